@@ -1,0 +1,44 @@
+"""Exceptions raised by airwayimg.
+
+Every domain error subclasses :class:`AirwayImgError`, itself a ``ValueError``
+(as tifffile's ``TiffFileError``), so callers may catch either.  The command
+line turns any of them into one sentence and a non-zero exit.
+"""
+
+__all__ = [
+    "AirwayImgError",
+    "StackReadError",
+    "VoxelSizeError",
+    "NoTissueError",
+    "NoLumenError",
+    "SpindleFileError",
+    "ParameterError",
+]
+
+
+class AirwayImgError(ValueError):
+    """Base class of every error airwayimg raises on bad input."""
+
+
+class StackReadError(AirwayImgError):
+    """An image stack could not be read (not an image, wrong shape, mixed sizes...)."""
+
+
+class VoxelSizeError(AirwayImgError):
+    """No usable voxel size in the file and none given on the command line."""
+
+
+class NoTissueError(AirwayImgError):
+    """A reconstruction stage found no tissue (e.g. an all-black stack)."""
+
+
+class NoLumenError(AirwayImgError):
+    """Tissue was found but no lumen (no apical contour) in any slice."""
+
+
+class SpindleFileError(AirwayImgError):
+    """A spindle table is malformed (missing column, missing value, coincident poles)."""
+
+
+class ParameterError(AirwayImgError):
+    """A parameter value is outside its allowed range or choices."""

@@ -1,0 +1,1 @@
+"""Cell-based mechanical model of the unfolded airway epithelium."""

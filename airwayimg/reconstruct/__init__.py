@@ -1,0 +1,1 @@
+"""Reconstruction stages, one module each, composed in order by :mod:`.pipeline`."""
