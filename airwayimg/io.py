@@ -21,7 +21,20 @@ __all__ = [
     "write_bytes",
     "write_png",
     "OutputBatch",
+    "write_mesh",
+    "MESH_FORMATS",
 ]
+
+#: Mesh file extensions we write, and the meshio format name of each.
+MESH_FORMATS = {
+    ".vtu": "vtu",
+    ".vtk": "vtk",
+    ".stl": "stl",
+    ".ply": "ply",
+    ".obj": "obj",
+    ".xdmf": "xdmf",
+    ".off": "off",
+}
 
 
 @contextlib.contextmanager
@@ -91,6 +104,40 @@ def write_png(figure, path, *, dpi: int = 110) -> Path:
     with atomic_path(path) as tmp:
         figure.savefig(tmp, format="png", dpi=dpi)
     return Path(path)
+
+
+def write_mesh(mesh, path, *, tmp_path=None) -> Path:
+    """Write a ``meshio.Mesh`` atomically, the format chosen from the extension.
+
+    Parameters
+    ----------
+    mesh : meshio.Mesh
+    path : str or Path
+        Destination; its extension must be one of :data:`MESH_FORMATS`.
+    tmp_path : Path, optional
+        Write here instead (used by :class:`OutputBatch`, which renames later).
+
+    Raises
+    ------
+    ParameterError
+        Unknown extension ("Pick one of ...").
+    """
+    import meshio
+
+    from ._validate import check_choice
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    check_choice("write_mesh", "file extension", ext, MESH_FORMATS)
+    fmt = MESH_FORMATS[ext]
+    # XDMF keeps its arrays inline (XML) so the file is self-contained and needs no h5py.
+    kwargs = {"data_format": "XML"} if fmt == "xdmf" else {}
+    if tmp_path is not None:
+        meshio.write(tmp_path, mesh, file_format=fmt, **kwargs)
+        return path
+    with atomic_path(path) as tmp:
+        meshio.write(tmp, mesh, file_format=fmt, **kwargs)
+    return path
 
 
 class OutputBatch:
