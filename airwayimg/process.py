@@ -1,0 +1,172 @@
+"""``airwayimg process`` as a library call: read a stack, reconstruct, write the outputs.
+
+All outputs of one run are published together (:class:`airwayimg.io.OutputBatch`): a run
+that fails at any stage leaves no partial files behind.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .io import OutputBatch, read_stack, write_csv, write_json, write_mesh, write_png
+from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
+from .reconstruct.types import SliceResult
+
+__all__ = ["ProcessResult", "process_stack", "default_output_dir", "default_qc_slices"]
+
+
+@dataclass
+class ProcessResult:
+    """What :func:`process_stack` produced: the reconstruction and the files written."""
+
+    reconstruction: Reconstruction
+    geometry: dict
+    files: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+def default_output_dir(input_path) -> Path:
+    """``<input stem>_airwayimg`` beside the input file or folder."""
+    p = Path(input_path)
+    stem = p.name if p.is_dir() else p.name.split(".")[0]
+    return p.parent / f"{stem}_airwayimg"
+
+
+def default_qc_slices(reconstruction: Reconstruction, n: int = 3) -> list:
+    """``n`` slice indices spread through the slices that hold tissue."""
+    has = np.flatnonzero(reconstruction.tissue.any(axis=(1, 2)))
+    if has.size == 0:
+        has = np.arange(reconstruction.tissue.shape[0])
+    picks = np.linspace(0, has.size - 1, n + 2)[1:-1]
+    return sorted({int(has[int(round(i))]) for i in picks})
+
+
+def slice_result(reconstruction: Reconstruction, raw_stack, z: int) -> SliceResult:
+    """The stage masks and loops of slice ``z`` as a :class:`SliceResult` (for QC panels)."""
+    r = reconstruction
+    return SliceResult(
+        raw=np.asarray(raw_stack[z]),
+        threshold=r.thresholded[z],
+        sticks=r.sticks[z],
+        smoothed=r.smoothed[z],
+        selected=r.tissue[z],
+        lumen=r.lumen[z],
+        loops=list(r.loops_by_slice[z]),
+        threshold_value=float(r.threshold_values[z]),
+    )
+
+
+def process_stack(
+    input_path,
+    *,
+    out_dir=None,
+    export=None,
+    voxel_size_um=None,
+    channel=None,
+    params: ReconstructionParams | None = None,
+    seed: int = 0,
+    workers: int = 1,
+    qc_dir=None,
+    qc_slices=None,
+    progress=None,
+) -> ProcessResult:
+    """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
+    ``geometry.json`` (and the mesh, and QC panels) atomically.
+
+    Parameters
+    ----------
+    input_path : str or Path
+        Stack file (TIFF, OME-TIFF, ImageJ hyperstack) or folder of slice images.
+    out_dir : str or Path, optional
+        Output folder; default :func:`default_output_dir`.
+    export : str or Path, optional
+        Mesh file to write; format from its extension (.vtu .vtk .stl .ply .obj .xdmf .off).
+    voxel_size_um : tuple of 3 float, optional
+        (dz, dy, dx) in um; overrides the file's metadata.
+    channel : int, optional
+        Channel of a multi-channel stack.
+    params : ReconstructionParams, optional
+    seed : int
+        Seed of every random step.
+    workers : int
+        Threads for the slice-by-slice stages.
+    qc_dir : str or Path, optional
+        Folder for per-slice QC panels (one PNG per slice).
+    qc_slices : list of int, optional
+        Slices for the QC panels (default: three spread through the tissue).
+    progress : callable(done, total), optional
+
+    Returns
+    -------
+    ProcessResult
+    """
+    from .io import MESH_FORMATS
+
+    params = ReconstructionParams() if params is None else params
+    if export is not None:
+        from ._validate import check_choice
+
+        check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
+    stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
+    rec = reconstruct_stack(
+        stack.data,
+        voxel_size_um=stack.voxel_size_um,
+        params=params,
+        seed=seed,
+        workers=workers,
+        progress=progress,
+    )
+    out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
+    geometry = rec.geometry()
+    geometry = {
+        "version": __version__,
+        "input": str(Path(input_path).resolve()),
+        "voxel_size_source": stack.voxel_size_source,
+        **geometry,
+    }
+    if qc_dir is not None and qc_slices is None:
+        qc_slices = default_qc_slices(rec)
+    result = ProcessResult(reconstruction=rec, geometry=geometry)
+
+    from .reconstruct.surfaces import build_mesh
+
+    with OutputBatch() as batch:
+        files = {
+            "contours": out / "contours.csv",
+            "axis": out / "axis.csv",
+            "geometry": out / "geometry.json",
+        }
+        write_csv(rec.contours_frame(), batch.path(files["contours"]))
+        write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
+        if export is not None:
+            export = Path(export)
+            mesh, note = build_mesh(
+                rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
+            )
+            write_mesh(mesh, export, tmp_path=batch.path(export))
+            files["mesh"] = export
+            if note:
+                result.notes.append(note)
+        if qc_dir is not None:
+            from .reconstruct.qc import stage_panels_figure
+
+            for z in qc_slices:
+                if not 0 <= int(z) < rec.tissue.shape[0]:
+                    from .errors import ParameterError
+
+                    raise ParameterError(
+                        f"process: --qc-slices {z} is outside the stack's slices 0..{rec.tissue.shape[0] - 1}"
+                    )
+                fig = stage_panels_figure(slice_result(rec, stack.data, int(z)), title=f"slice {z}")
+                qc_path = Path(qc_dir) / f"qc_slice_{int(z):03d}.png"
+                write_png(fig, batch.path(qc_path))
+                files.setdefault("qc", []).append(qc_path)
+        geometry["outputs"] = {k: ([str(p) for p in v] if isinstance(v, list) else str(v))
+                               for k, v in files.items()}
+        write_json(geometry, batch.path(files["geometry"]))
+    result.files = files
+    return result

@@ -1,0 +1,358 @@
+"""Compose the reconstruction stages, in order, on a whole stack.
+
+Stages 1-3 (threshold, stick filter, gradient-flow smoothing) run slice by slice
+(optionally in parallel threads); stage 4 (marching object selection) runs on the
+stacked masks, in 3-D by default; stage 5 (contours and apical/basal classification)
+runs slice by slice again; then the surfaces, the central axis and the tube
+measurements. Every parameter used is recorded in :attr:`Reconstruction.parameters`.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._validate import check_choice, check_positive
+from ..errors import NoLumenError, NoTissueError, ParameterError, StackReadError
+from .axis import AxisParams, compute_axis
+from .contours import ContourParams, classify_lumen, find_loops, loops_frame
+from .selection import SelectionParams, select_objects
+from .smoothing import SmoothingParams, smooth_mask
+from .sticks import StickParams, stick_filter
+from .surfaces import SurfaceParams, lumen_volume_um3, surface_from_masks
+from .threshold import ThresholdParams, threshold_mask, threshold_value
+from .types import Axis
+
+__all__ = ["ReconstructionParams", "Reconstruction", "reconstruct_stack", "slice_seeds"]
+
+
+@dataclass(frozen=True)
+class ReconstructionParams:
+    """Every parameter of the reconstruction, one frozen dataclass per stage.
+
+    Attributes
+    ----------
+    selection_scope : {'stack', 'slice'}
+        'stack' (default) keeps the 3-D connected components hit by the marching paths in
+        any slice; 'slice' applies the method text's 2-D selection to each slice alone.
+    """
+
+    threshold: ThresholdParams = field(default_factory=ThresholdParams)
+    sticks: StickParams = field(default_factory=StickParams)
+    smoothing: SmoothingParams = field(default_factory=SmoothingParams)
+    selection: SelectionParams = field(default_factory=SelectionParams)
+    contours: ContourParams = field(default_factory=ContourParams)
+    surfaces: SurfaceParams = field(default_factory=SurfaceParams)
+    axis: AxisParams = field(default_factory=AxisParams)
+    selection_scope: str = "stack"
+
+    def __post_init__(self):
+        check_choice("ReconstructionParams", "selection_scope", self.selection_scope, ("stack", "slice"))
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict of every parameter (as written to geometry.json)."""
+        return _jsonable(asdict(self))
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+@dataclass
+class Reconstruction:
+    """Result of :func:`reconstruct_stack`.
+
+    Attributes
+    ----------
+    voxel_size_um : tuple of float
+        (dz, dy, dx) in um.
+    threshold_values : (Z,) ndarray of float
+        Intensity threshold applied to each slice.
+    thresholded, sticks, smoothed, tissue, lumen : (Z, Y, X) ndarray of bool
+        Stage masks; ``tissue`` is the selected epithelium, ``lumen`` the classified lumen.
+    loops_by_slice : list of list of Loop
+        Classified contours of each slice.
+    apical, basal : TriSurface
+        Triangle meshes of the lumen boundary and of the outer boundary, in um.
+    axis : Axis
+        Central axis with per-station measurements.
+    minwidth : object
+        Diagnostics of the minimal-width axis (for the axis figure).
+    parameters : dict
+        Every parameter used.
+    """
+
+    voxel_size_um: tuple
+    threshold_values: np.ndarray
+    thresholded: np.ndarray
+    sticks: np.ndarray
+    smoothed: np.ndarray
+    tissue: np.ndarray
+    lumen: np.ndarray
+    loops_by_slice: list
+    apical: Any
+    basal: Any
+    axis: Axis
+    minwidth: Any
+    parameters: dict
+    seed: int = 0
+
+    @property
+    def outer(self) -> np.ndarray:
+        """Tissue and lumen together: the region inside the basal surface."""
+        return self.tissue | self.lumen
+
+    def contours_frame(self):
+        """The classified contours as the ``contours.csv`` DataFrame."""
+        return loops_frame(self.loops_by_slice, spacing_um=self.voxel_size_um)
+
+    def geometry(self) -> dict:
+        """Scalar tube measurements (um, um^2, um^3), as written to ``geometry.json``."""
+        ax = self.axis
+        dz, dy, dx = self.voxel_size_um
+
+        def stat(values):
+            v = np.asarray(values, float)
+            v = v[np.isfinite(v)]
+            if v.size == 0:
+                return {"median": None, "mean": None, "min": None, "max": None, "n": 0}
+            return {
+                "median": float(np.median(v)),
+                "mean": float(np.mean(v)),
+                "min": float(np.min(v)),
+                "max": float(np.max(v)),
+                "n": int(v.size),
+            }
+
+        lumen_r = stat(ax.lumen_radius_um)
+        outer_r = stat(ax.outer_radius_um)
+        wall = stat(ax.wall_thickness_um)
+        apical_c = stat(ax.apical_circumference_um)
+        basal_c = stat(ax.basal_circumference_um)
+        mid_c = stat(0.5 * (ax.apical_circumference_um + ax.basal_circumference_um))
+        lumen_vol = float(lumen_volume_um3(self.lumen, spacing_um=self.voxel_size_um))
+        outer_vol = float(lumen_volume_um3(self.outer, spacing_um=self.voxel_size_um))
+        direction = getattr(self.minwidth, "direction", None)
+        return {
+            "voxel_size_um": [float(dz), float(dy), float(dx)],
+            "stack_shape": [int(n) for n in self.tissue.shape],
+            "axis_method": ax.method,
+            "tube_direction_xy": None if direction is None else [float(d) for d in direction],
+            "minimal_width_um": _maybe_float(getattr(self.minwidth, "width_um", None)),
+            "axis_length_um": float(ax.length_um),
+            "n_stations": int(len(ax.points_um)),
+            "lumen_radius_um": lumen_r["median"],
+            "outer_radius_um": outer_r["median"],
+            "wall_thickness_um": wall["median"],
+            "apical_circumference_um": apical_c["median"],
+            "basal_circumference_um": basal_c["median"],
+            "mid_wall_circumference_um": mid_c["median"],
+            "lumen_radius_stats_um": lumen_r,
+            "outer_radius_stats_um": outer_r,
+            "wall_thickness_stats_um": wall,
+            "apical_circumference_stats_um": apical_c,
+            "basal_circumference_stats_um": basal_c,
+            "apical_area_um2": float(self.apical.area_um2),
+            "basal_area_um2": float(self.basal.area_um2),
+            "lumen_volume_um3": lumen_vol,
+            "wall_volume_um3": outer_vol - lumen_vol,
+            "n_slices": int(self.tissue.shape[0]),
+            "n_slices_with_tissue": int(np.count_nonzero(self.tissue.any(axis=(1, 2)))),
+            "n_slices_with_lumen": int(np.count_nonzero(self.lumen.any(axis=(1, 2)))),
+            "n_apical_loops": int(sum(lp.kind == "apical" for s in self.loops_by_slice for lp in s)),
+            "n_basal_loops": int(sum(lp.kind == "basal" for s in self.loops_by_slice for lp in s)),
+            "threshold_values": [float(v) for v in self.threshold_values],
+            "seed": int(self.seed),
+            "parameters": self.parameters,
+        }
+
+
+def _maybe_float(v):
+    return None if v is None else float(v)
+
+
+def slice_seeds(seed: int | None, n_slices: int) -> list:
+    """Independent per-slice seeds derived from one seed (``SeedSequence.spawn``)."""
+    children = np.random.SeedSequence(seed).spawn(n_slices)
+    return [int(c.generate_state(1)[0]) for c in children]
+
+
+def _check_stack(data) -> np.ndarray:
+    arr = np.asarray(data)
+    if arr.ndim != 3:
+        raise StackReadError(f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {arr.shape}")
+    if arr.shape[0] < 2:
+        raise StackReadError(f"reconstruct_stack: a stack needs at least 2 slices, got {arr.shape[0]}")
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
+            or arr.dtype == bool):
+        raise StackReadError(f"reconstruct_stack: unsupported pixel type {arr.dtype}")
+    return arr
+
+
+def reconstruct_stack(
+    data,
+    *,
+    voxel_size_um,
+    params: ReconstructionParams | None = None,
+    seed: int | None = 0,
+    workers: int = 1,
+    progress=None,
+) -> Reconstruction:
+    """Run every reconstruction stage on a (Z, Y, X) stack.
+
+    Parameters
+    ----------
+    data : (Z, Y, X) ndarray
+        Grey-scale stack (uint8, uint16 or float).
+    voxel_size_um : tuple of 3 float
+        (dz, dy, dx) in um.
+    params : ReconstructionParams, optional
+        Stage parameters (defaults throughout when None).
+    seed : int, optional
+        Seed of every random step (the Monte-Carlo stick filter); per-slice seeds are
+        derived with :func:`slice_seeds`, so results do not depend on ``workers``.
+    workers : int
+        Threads used for the slice-by-slice stages.
+    progress : callable(done, total), optional
+        Called as slices complete.
+
+    Returns
+    -------
+    Reconstruction
+
+    Raises
+    ------
+    NoTissueError
+        The stack is constant (e.g. all black), or no stage-4 selection found tissue.
+    NoLumenError
+        Tissue was found but no lumen in any slice.
+    """
+    params = ReconstructionParams() if params is None else params
+    arr = _check_stack(data)
+    if len(voxel_size_um) != 3:
+        raise ParameterError(f"reconstruct_stack: voxel_size_um must be 3 numbers, got {voxel_size_um!r}")
+    for v in voxel_size_um:
+        check_positive("reconstruct_stack", "voxel_size_um", v)
+    voxel_size_um = tuple(float(v) for v in voxel_size_um)
+    if int(workers) < 1:
+        raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
+    n_z = arr.shape[0]
+    lo, hi = (float(x) for x in (np.min(arr), np.max(arr)))
+    if not hi > lo:
+        raise NoTissueError(
+            f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
+        )
+
+    # Stage 1 threshold values: once for the stack, or per slice.
+    tp = params.threshold
+    if tp.scope == "stack":
+        values = np.full(n_z, threshold_value(arr, method=tp.method) * tp.scale, dtype=float)
+    else:
+        values = np.array([threshold_value(arr[z], method=tp.method) * tp.scale for z in range(n_z)])
+
+    seeds = slice_seeds(seed, n_z)
+    total = 2 * n_z
+    done = [0]
+
+    def tick():
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], total)
+
+    def stages_1_to_3(z):
+        thr = threshold_mask(arr[z], method=tp.method, scope="slice", scale=1.0, value=values[z])
+        sticks = stick_filter(thr, **asdict(params.sticks), seed=seeds[z])
+        smooth = smooth_mask(sticks, **asdict(params.smoothing))
+        return thr, sticks, smooth
+
+    with ThreadPoolExecutor(max_workers=int(workers)) as pool:
+        first = []
+        for res in pool.map(stages_1_to_3, range(n_z)):
+            first.append(res)
+            tick()
+        thresholded = np.stack([r[0] for r in first])
+        sticks = np.stack([r[1] for r in first])
+        smoothed = np.stack([r[2] for r in first])
+        del first
+
+        # Stage 4: marching object selection (3-D components by default).
+        sel = asdict(params.selection)
+        if params.selection_scope == "stack":
+            tissue = select_objects(smoothed, **sel)
+        else:
+            tissue = np.stack([select_objects(smoothed[z], **sel) for z in range(n_z)])
+        if not tissue.any():
+            if not thresholded.any():
+                stage = "threshold"
+            elif not sticks.any():
+                stage = "stick filter"
+            elif not smoothed.any():
+                stage = "gradient-flow smoothing"
+            else:
+                stage = "marching selection"
+            raise NoTissueError(f"no tube found: stage '{stage}' left no tissue in any slice")
+
+        # Stage 5: lumen classification and contours, slice by slice.
+        cp = asdict(params.contours)
+
+        def stage_5(z):
+            lum = classify_lumen(tissue[z], **_lumen_kwargs(cp))
+            loops = find_loops(tissue[z], lum, **_loop_kwargs(cp))
+            return lum, loops
+
+        lumen_list, loops_by_slice = [], []
+        for lum, loops in pool.map(stage_5, range(n_z)):
+            lumen_list.append(lum)
+            loops_by_slice.append(loops)
+            tick()
+    lumen = np.stack(lumen_list)
+    if not any(lp.kind == "apical" for s in loops_by_slice for lp in s):
+        raise NoLumenError(
+            "no lumen: stage 'contours' found tissue but no apical (lumen) contour in any slice"
+        )
+
+    sp = asdict(params.surfaces)
+    apical = surface_from_masks(lumen, spacing_um=voxel_size_um, **sp)
+    basal = surface_from_masks(tissue | lumen, spacing_um=voxel_size_um, **sp)
+    axis, minwidth = compute_axis(
+        loops_by_slice, lumen, tissue | lumen, voxel_size_um=voxel_size_um, **asdict(params.axis)
+    )
+    return Reconstruction(
+        voxel_size_um=voxel_size_um,
+        threshold_values=values,
+        thresholded=thresholded,
+        sticks=sticks,
+        smoothed=smoothed,
+        tissue=tissue,
+        lumen=lumen,
+        loops_by_slice=loops_by_slice,
+        apical=apical,
+        basal=basal,
+        axis=axis,
+        minwidth=minwidth,
+        parameters=params.to_dict(),
+        seed=0 if seed is None else int(seed),
+    )
+
+
+def _lumen_kwargs(cp: dict) -> dict:
+    import inspect
+
+    names = inspect.signature(classify_lumen).parameters
+    return {k: v for k, v in cp.items() if k in names}
+
+
+def _loop_kwargs(cp: dict) -> dict:
+    import inspect
+
+    names = inspect.signature(find_loops).parameters
+    return {k: v for k, v in cp.items() if k in names}
