@@ -1,0 +1,420 @@
+"""Stage 5: sub-pixel contours of a slice and their apical/basal classification.
+
+The tissue mask of a slice (output of the marching selection) is split into three
+pixel classes: tissue, lumen (background enclosed by, or lying between, tissue;
+:func:`classify_lumen`) and exterior. Contour lines are the level 0.5 of the
+*indicator field* (:func:`indicator_field`: the 0/1 mask blurred by a small
+Gaussian), found with marching squares (``skimage.measure.find_contours``):
+
+- **apical** loops are the boundary of the lumen mask (inner, lumen-side surface);
+- **basal** loops are the outer boundary of ``tissue | lumen`` (the filled outline,
+  outer surface of the wall).
+
+The field is padded with zeros before contouring, so loops that reach the image
+border close along it; those vertices are clamped onto the image and flagged
+``on_border``. The 3-D surface stage blurs the stacked masks with the same
+:func:`indicator_field` (in-plane only), so its iso-surfaces pass through these loops.
+
+References
+----------
+Supplement of the airway study (``seed/000_32dca862a0d153b8.txt``), Fig. S1-1.4:
+"inner (orange) and outer boundaries (blue) are automatically identified".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import ndimage as ndi
+from skimage.measure import find_contours
+
+from .._validate import check_choice, check_ndim, check_positive
+from ..errors import ParameterError
+from .types import Loop
+
+__all__ = [
+    "ContourParams",
+    "indicator_field",
+    "classify_lumen",
+    "find_loops",
+    "loops_frame",
+    "CONTOUR_COLUMNS",
+]
+
+#: Column order of ``contours.csv`` (DESIGN.md contract; ``on_border`` appended).
+CONTOUR_COLUMNS = ["z_index", "z_um", "loop_id", "kind", "point_index", "x_um", "y_um", "on_border"]
+
+
+@dataclass(frozen=True)
+class ContourParams:
+    """Parameters of :func:`find_loops` (stage 5).
+
+    Attributes
+    ----------
+    sigma_px : float
+        Gaussian sigma of the indicator field, pixels (>= 0; 0 = raw pixel edges).
+    min_loop_area_px : float
+        Loops enclosing less than this area (pixels^2) are dropped as noise.
+    max_border_run_px : float or None
+        Longest run of image-border contact a border-touching background component may
+        have and still be lumen (see :func:`classify_lumen`); None = half the shorter
+        image side.
+    connectivity : {1, 2}
+        Pixel connectivity of background components (1 = 4-neighbour, the dual of
+        8-connected tissue).
+    """
+
+    sigma_px: float = 1.0
+    min_loop_area_px: float = 20.0
+    max_border_run_px: float | None = None
+    connectivity: int = 1
+
+    def __post_init__(self):
+        _check_contour_args(
+            "ContourParams",
+            self.sigma_px,
+            self.min_loop_area_px,
+            self.max_border_run_px,
+            self.connectivity,
+        )
+
+
+def _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, connectivity):
+    check_positive(func, "sigma_px", sigma_px, allow_zero=True)
+    check_positive(func, "min_loop_area_px", min_loop_area_px, allow_zero=True)
+    if max_border_run_px is not None:
+        check_positive(func, "max_border_run_px", max_border_run_px)
+    check_choice(func, "connectivity", connectivity, (1, 2))
+
+
+def _as_mask(func, name, mask, ndim):
+    arr = check_ndim(func, name, mask, ndim)
+    if arr.dtype != bool:
+        if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+            raise ParameterError(f"{func}: {name} must be a boolean mask, got dtype {arr.dtype}")
+        arr = arr != 0
+    return arr
+
+
+def indicator_field(mask, *, sigma_px: float = 1.0) -> np.ndarray:
+    """Blur a 0/1 mask into a smooth indicator field whose 0.5 level is the boundary.
+
+    Parameters
+    ----------
+    mask : (M, N) or (Z, M, N) ndarray of bool
+        Mask of one slice, or a stack of slice masks.
+    sigma_px : float, optional
+        Gaussian sigma in pixels (>= 0). For a 3-D stack the blur is in-plane only
+        (sigma ``(0, s, s)``), so each slice of the field is the field of that slice.
+
+    Returns
+    -------
+    field : ndarray of float32, same shape as ``mask``
+        ``scipy.ndimage.gaussian_filter(mask, sigma, mode='nearest')``, values in [0, 1].
+
+    Raises
+    ------
+    ParameterError
+        ``mask`` not 2-D/3-D or empty; ``sigma_px`` negative or not finite.
+
+    Examples
+    --------
+    >>> m = np.zeros((5, 5), bool); m[:, 2:] = True
+    >>> f = indicator_field(m, sigma_px=0)
+    >>> f.dtype, float(f[0, 4])
+    (dtype('float32'), 1.0)
+    """
+    func = "indicator_field"
+    arr = _as_mask(func, "mask", mask, (2, 3))
+    check_positive(func, "sigma_px", sigma_px, allow_zero=True)
+    field = arr.astype(np.float32)
+    s = float(sigma_px)
+    if s == 0:
+        return field
+    sigma = (s, s) if arr.ndim == 2 else (0.0, s, s)
+    return ndi.gaussian_filter(field, sigma, mode="nearest")
+
+
+def _border_ring(labels):
+    """Labels along the image border in cyclic order (clockwise from the top-left)."""
+    top = labels[0, :]
+    right = labels[1:, -1]
+    bottom = labels[-1, -2::-1] if labels.shape[0] > 1 else labels[0, :0]
+    left = labels[-2:0:-1, 0] if labels.shape[1] > 1 else labels[:0, 0]
+    return np.concatenate([top, right, bottom, left])
+
+
+def _max_cyclic_runs(ring, n_labels):
+    """Longest cyclic run of each label along the border ring (index = label)."""
+    best = np.zeros(n_labels + 1, dtype=np.int64)
+    n = ring.size
+    if n == 0:
+        return best
+    if np.all(ring == ring[0]):
+        best[ring[0]] = n
+        return best
+    # rotate so the ring starts at a change of label: runs then do not wrap
+    change = np.flatnonzero(ring != np.roll(ring, 1))
+    ring = np.roll(ring, -change[0])
+    edges = np.flatnonzero(np.diff(ring)) + 1
+    starts = np.concatenate([[0], edges])
+    lengths = np.diff(np.concatenate([starts, [n]]))
+    np.maximum.at(best, ring[starts], lengths)
+    return best
+
+
+def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
+    m, n = tissue.shape
+    structure = ndi.generate_binary_structure(2, connectivity)
+    labels, n_labels = ndi.label(~tissue, structure=structure)
+    lumen_labels = np.zeros(n_labels + 1, dtype=bool)
+    if n_labels == 0:
+        return np.zeros_like(tissue)
+    ring = _border_ring(labels)
+    on_border = np.zeros(n_labels + 1, dtype=bool)
+    on_border[ring] = True
+    border_count = np.bincount(ring, minlength=n_labels + 1)
+    max_run = _max_cyclic_runs(ring, n_labels)
+    corners = np.zeros(n_labels + 1, dtype=bool)
+    corners[[labels[0, 0], labels[0, -1], labels[-1, 0], labels[-1, -1]]] = True
+    # contact with tissue: background pixels with a tissue 4-neighbour
+    grown = ndi.binary_dilation(tissue, structure=ndi.generate_binary_structure(2, 1))
+    tissue_contact = np.bincount(labels[grown & ~tissue], minlength=n_labels + 1)
+    limit = 0.5 * min(m, n) if max_border_run_px is None else float(max_border_run_px)
+    ids = np.arange(n_labels + 1)
+    holes = ~on_border
+    cut = on_border & ~corners & (max_run <= limit) & (border_count <= tissue_contact)
+    lumen_labels = (holes | cut) & (ids > 0)
+    return lumen_labels[labels]
+
+
+def classify_lumen(
+    tissue,
+    *,
+    max_border_run_px: float | None = None,
+    connectivity: int = 1,
+) -> np.ndarray:
+    """Classify background pixels as lumen (enclosed by, or between, tissue).
+
+    Rule, per connected component of the background (``~tissue``):
+
+    1. a component that does not touch the image border is a hole in the tissue:
+       **lumen**;
+    2. a component touching the border is **lumen** when it contains no image corner,
+       every run of its contact with the border is at most ``max_border_run_px`` pixels
+       long, and its total border contact (pixels) is at most its contact with tissue
+       (background pixels with a tissue 4-neighbour). This is the lumen of a tube
+       leaving the field of view: it reaches the border through short openings and is
+       otherwise walled by tissue;
+    3. every other component is **exterior**.
+
+    Known failure cases: a lumen reaching the border through an image corner, or
+    through an opening longer than ``max_border_run_px``, is called exterior; a bay of
+    exterior enclosed by tissue and a short stretch of border (tissue touching the
+    border at both sides of it, e.g. a U-shaped wall with no lumen) is called lumen.
+    Thresholding each slice alone, the rule cannot tell those apart; the 3-D context
+    (neighbouring slices) can.
+
+    Parameters
+    ----------
+    tissue : (M, N) or (Z, M, N) ndarray of bool
+        Tissue mask of a slice; a stack is classified slice by slice.
+    max_border_run_px : float or None, optional
+        Longest allowed border opening of a lumen, pixels (default None: half the
+        shorter image side).
+    connectivity : {1, 2}, optional
+        Connectivity of background components (1: 4-neighbour, the dual of
+        8-connected tissue).
+
+    Returns
+    -------
+    lumen : ndarray of bool, same shape as ``tissue``
+        True on lumen pixels (never on tissue).
+
+    Raises
+    ------
+    ParameterError
+        Wrong ndim, empty array, bad ``max_border_run_px`` or ``connectivity``.
+
+    Examples
+    --------
+    >>> t = np.zeros((7, 7), bool); t[1:6, 1:6] = True; t[3, 3] = False
+    >>> classify_lumen(t).sum()
+    1
+    """
+    func = "classify_lumen"
+    arr = _as_mask(func, "tissue", tissue, (2, 3))
+    if max_border_run_px is not None:
+        check_positive(func, "max_border_run_px", max_border_run_px)
+    check_choice(func, "connectivity", connectivity, (1, 2))
+    if arr.ndim == 2:
+        return _classify_lumen_2d(arr, max_border_run_px, connectivity)
+    return np.stack([_classify_lumen_2d(s, max_border_run_px, connectivity) for s in arr])
+
+
+def _signed_area(points_rc):
+    """Shoelace area in (x=col, y=row); positive = counter-clockwise."""
+    r, c = points_rc[:, 0], points_rc[:, 1]
+    return 0.5 * float(np.dot(c, np.roll(r, -1)) - np.dot(r, np.roll(c, -1)))
+
+
+def _outer_loops(mask, sigma_px, min_area, kind):
+    """Outer boundaries (islands of True) of ``mask`` as CCW loops, zero-padded."""
+    m, n = mask.shape
+    if not mask.any():
+        return []
+    field = np.pad(indicator_field(mask, sigma_px=sigma_px), 1, mode="constant")
+    loops = []
+    for c in find_contours(field, 0.5, positive_orientation="high"):
+        pts = c[:-1] - 1.0 if np.allclose(c[0], c[-1]) else c - 1.0
+        if len(pts) < 3:
+            continue
+        area = _signed_area(pts)
+        # with positive_orientation='high', islands of high values have negative
+        # area in (x=col, y=row); holes of the island have positive area.
+        if area >= 0 or -area < min_area:
+            continue
+        pts = pts[::-1]
+        lo = np.array([0.0, 0.0])
+        hi = np.array([m - 1.0, n - 1.0])
+        outside = np.any((pts < lo) | (pts > hi), axis=1)
+        pts = np.clip(pts, lo, hi)
+        # clamping can create repeated vertices along the border: drop them
+        keep = np.any(pts != np.roll(pts, 1, axis=0), axis=1)
+        if not keep.any():
+            continue
+        pts, outside = pts[keep], outside[keep]
+        if len(pts) < 3 or abs(_signed_area(pts)) < min_area:
+            continue
+        loops.append(Loop(points_rc=np.ascontiguousarray(pts), kind=kind, on_border=outside))
+    loops.sort(key=lambda lp: (-lp.area_px, float(lp.points_rc[:, 0].min()),
+                               float(lp.points_rc[:, 1].min())))
+    return loops
+
+
+def find_loops(
+    tissue,
+    lumen=None,
+    *,
+    sigma_px: float = 1.0,
+    min_loop_area_px: float = 20.0,
+    max_border_run_px: float | None = None,
+    connectivity: int = 1,
+) -> list:
+    """Find the classified sub-pixel contour loops of one slice.
+
+    Basal loops are the level-0.5 contours of ``indicator_field(tissue | lumen)`` that
+    bound it from outside; apical loops are the outer boundaries of
+    ``indicator_field(lumen)``. The field is zero-padded, so loops reaching the image
+    border close along it (vertices clamped onto the image, ``on_border`` True).
+
+    Parameters
+    ----------
+    tissue : (M, N) ndarray of bool
+        Selected tissue of the slice.
+    lumen : (M, N) ndarray of bool, optional
+        Lumen pixels; default ``classify_lumen(tissue, max_border_run_px=...,
+        connectivity=...)``. Tissue pixels are removed from it.
+    sigma_px : float, optional
+        Sigma of the indicator field, pixels (default 1).
+    min_loop_area_px : float, optional
+        Loops enclosing less area (pixels^2) are dropped (default 20).
+    max_border_run_px, connectivity : optional
+        Passed to :func:`classify_lumen` when ``lumen`` is None.
+
+    Returns
+    -------
+    loops : list of Loop
+        Basal loops first, then apical, each sorted by area (largest first). Points are
+        (row, col) pixels, counter-clockwise in (x=col, y=row) (positive shoelace area),
+        not repeating the first vertex. An empty list when there is no tissue.
+
+    Raises
+    ------
+    ParameterError
+        Wrong ndim or empty mask, mismatched ``lumen`` shape, bad parameter.
+
+    Examples
+    --------
+    >>> rr, cc = np.mgrid[:41, :41]
+    >>> d = np.hypot(rr - 20, cc - 20)
+    >>> loops = find_loops((d >= 8) & (d < 15))
+    >>> [lp.kind for lp in loops]
+    ['basal', 'apical']
+    """
+    func = "find_loops"
+    arr = _as_mask(func, "tissue", tissue, 2)
+    _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, connectivity)
+    if lumen is None:
+        lum = _classify_lumen_2d(arr, max_border_run_px, connectivity)
+    else:
+        lum = _as_mask(func, "lumen", lumen, 2)
+        if lum.shape != arr.shape:
+            raise ParameterError(
+                f"{func}: lumen shape {lum.shape} differs from tissue shape {arr.shape}"
+            )
+        lum = lum & ~arr
+    basal = _outer_loops(arr | lum, sigma_px, float(min_loop_area_px), "basal")
+    apical = _outer_loops(lum, sigma_px, float(min_loop_area_px), "apical")
+    return basal + apical
+
+
+def loops_frame(loops_by_slice, *, spacing_um) -> pd.DataFrame:
+    """Tidy table of the loops of a stack (the ``contours.csv`` contract).
+
+    Parameters
+    ----------
+    loops_by_slice : list of list of Loop
+        ``loops_by_slice[z]`` holds the loops of slice ``z``.
+    spacing_um : (3,) sequence of float
+        Voxel size ``(dz, dy, dx)`` in um.
+
+    Returns
+    -------
+    frame : DataFrame
+        One row per vertex, columns ``z_index, z_um, loop_id, kind, point_index, x_um,
+        y_um, on_border`` (``loop_id`` is the loop's index within its slice). An empty
+        frame with these columns and dtypes when there is no loop.
+
+    Raises
+    ------
+    ParameterError
+        ``spacing_um`` not three positive numbers.
+
+    Examples
+    --------
+    >>> lp = Loop(np.array([[0., 0.], [0., 2.], [2., 2.]]), "basal", np.zeros(3, bool))
+    >>> loops_frame([[lp]], spacing_um=(2.0, 0.5, 0.5))["x_um"].tolist()
+    [0.0, 1.0, 1.0]
+    """
+    func = "loops_frame"
+    try:
+        sp = [float(v) for v in spacing_um]
+    except (TypeError, ValueError):
+        raise ParameterError(f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}") from None
+    if len(sp) != 3:
+        raise ParameterError(f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}")
+    for v in sp:
+        check_positive(func, "spacing_um", v)
+    dz, dy, dx = sp
+    cols = {k: [] for k in CONTOUR_COLUMNS}
+    for z, loops in enumerate(loops_by_slice):
+        for i, lp in enumerate(loops):
+            k = len(lp.points_rc)
+            cols["z_index"].append(np.full(k, z, dtype=np.int64))
+            cols["z_um"].append(np.full(k, z * dz, dtype=float))
+            cols["loop_id"].append(np.full(k, i, dtype=np.int64))
+            cols["kind"].append(np.full(k, lp.kind, dtype=object))
+            cols["point_index"].append(np.arange(k, dtype=np.int64))
+            cols["x_um"].append(lp.points_rc[:, 1] * dx)
+            cols["y_um"].append(lp.points_rc[:, 0] * dy)
+            cols["on_border"].append(np.asarray(lp.on_border, dtype=bool))
+    dtypes = {"z_index": np.int64, "z_um": float, "loop_id": np.int64, "kind": object,
+              "point_index": np.int64, "x_um": float, "y_um": float, "on_border": bool}
+    data = {
+        k: (np.concatenate(v) if v else np.empty(0, dtype=dtypes[k])).astype(dtypes[k])
+        for k, v in cols.items()
+    }
+    return pd.DataFrame(data, columns=CONTOUR_COLUMNS)
