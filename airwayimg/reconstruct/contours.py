@@ -241,7 +241,7 @@ def classify_lumen(
     Examples
     --------
     >>> t = np.zeros((7, 7), bool); t[1:6, 1:6] = True; t[3, 3] = False
-    >>> classify_lumen(t).sum()
+    >>> int(classify_lumen(t).sum())
     1
     """
     func = "classify_lumen"
