@@ -1,0 +1,248 @@
+"""Tests of airwayimg.synthetic: the generator's analytic ground truth."""
+
+import numpy as np
+import pytest
+from scipy import ndimage as ndi
+
+from airwayimg.errors import ParameterError
+from airwayimg.synthetic import (
+    SPINDLE_POLE_COLUMNS,
+    SPINDLE_TRUTH_COLUMNS,
+    axis_truth_distance,
+    make_spindles,
+    make_synthetic_stack,
+)
+
+SMALL = dict(shape=(24, 160, 160), lumen_radius_um=8.0, wall_thickness_um=6.0)
+MEDIUM = dict(shape=(40, 256, 256), lumen_radius_um=12.0, wall_thickness_um=9.0)
+
+
+@pytest.fixture(scope="module", params=["straight", "banana", "tilted"])
+def medium(request):
+    return make_synthetic_stack(request.param, **MEDIUM)
+
+
+@pytest.fixture(scope="module")
+def banana_small():
+    return make_synthetic_stack("banana", **SMALL)
+
+
+def _trapezoid_volume(mask, spacing):
+    """Volume of a mask inside the box of pixel centres (border voxels weigh 1/2 per face)."""
+    w = np.ones(mask.shape)
+    for ax in range(3):
+        for end in (0, -1):
+            sl = [slice(None)] * 3
+            sl[ax] = end
+            w[tuple(sl)] *= 0.5
+    return float((mask * w).sum() * np.prod(spacing))
+
+
+def _mask_area(mask, spacing):
+    """Area of a mask's boundary by marching cubes on a slightly smoothed indicator."""
+    from skimage.measure import marching_cubes, mesh_surface_area
+
+    sigma = [0.6 * max(spacing) / s for s in spacing]
+    f = ndi.gaussian_filter(mask.astype(np.float32), sigma=sigma, mode="nearest")
+    verts, faces, _, _ = marching_cubes(f, 0.5, spacing=spacing)
+    return mesh_surface_area(verts, faces)
+
+
+@pytest.mark.parametrize("geometry", ["straight", "banana", "tilted"])
+@pytest.mark.parametrize("dtype", ["uint8", "uint16", "float32"])
+def test_shapes_and_dtypes(geometry, dtype):
+    s = make_synthetic_stack(geometry, dtype=dtype, **SMALL)
+    assert s.image.shape == SMALL["shape"] and s.image.dtype == np.dtype(dtype)
+    for m in (s.lumen_mask, s.wall_mask, s.corner_mask):
+        assert m.shape == s.image.shape and m.dtype == bool
+    assert not (s.lumen_mask & s.wall_mask).any()
+    assert s.outer_radius_um == pytest.approx(14.0)
+    if dtype == "float32":
+        assert 0 <= s.image.min() and s.image.max() <= 1
+
+
+def test_volume_and_area_against_masks(medium):
+    s = medium
+    vol = _trapezoid_volume(s.lumen_mask, s.voxel_size_um)
+    assert vol == pytest.approx(s.lumen_volume_um3, rel=0.02)
+    area = _mask_area(s.lumen_mask, s.voxel_size_um)
+    assert area == pytest.approx(s.apical_area_um2, rel=0.03)
+
+
+def test_straight_volume_analytic():
+    # Tube along x (angle 0) fully inside in y and z: the clipped cylinder is exact.
+    s = make_synthetic_stack("straight", angle_deg=0.0, **SMALL)
+    length = (SMALL["shape"][2] - 1) * 0.8
+    assert s.lumen_volume_um3 == pytest.approx(np.pi * 8.0**2 * length, rel=1e-6)
+    assert s.apical_area_um2 == pytest.approx(2 * np.pi * 8.0 * length, rel=1e-6)
+    assert s.axis_length_um == pytest.approx(length, rel=1e-9)
+
+
+def test_banana_pappus():
+    s = make_synthetic_stack("banana", arc_radius_um=36.0, **SMALL)
+    span = np.radians(135.0)
+    r = 8.0
+    assert s.lumen_volume_um3 == pytest.approx(np.pi * r * r * 36 * span + 4 / 3 * np.pi * r**3)
+    assert s.axis_length_um == pytest.approx(36 * span, rel=1e-4)
+
+
+def test_axis_inside_lumen_and_dense(medium):
+    s = medium
+    p = s.axis_points_um
+    dz, dy, dx = s.voxel_size_um
+    idx = np.rint(p[:, ::-1] / [dz, dy, dx]).astype(int)
+    assert s.lumen_mask[idx[:, 0], idx[:, 1], idx[:, 2]].all()
+    assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() <= 1.0
+    np.testing.assert_allclose(np.linalg.norm(s.axis_tangents, axis=1), 1.0)
+    hi = np.array([(s.shape[2] - 1) * dx, (s.shape[1] - 1) * dy, (s.shape[0] - 1) * dz])
+    assert (p >= -1e-9).all() and (p <= hi + 1e-9).all()
+
+
+def test_tube_reaches_border_or_not(medium):
+    s = medium
+    border = np.zeros(s.shape[1:], bool)
+    border[[0, -1], :] = border[:, [0, -1]] = True
+    touches = (s.lumen_mask & border).any() or s.lumen_mask[[0, -1]].any()
+    assert touches == (s.geometry != "banana")
+
+
+def test_corner_object_separate(medium):
+    s = medium
+    assert s.corner_mask.any()
+    tube = ndi.binary_dilation(s.wall_mask | s.lumen_mask, iterations=2)
+    assert not (tube & s.corner_mask).any()
+    # it is cut by an image corner: it touches two image borders in every slice
+    for z in (0, s.shape[0] // 2, s.shape[0] - 1):
+        m = s.corner_mask[z]
+        rows = m[0].any() or m[-1].any()
+        cols = m[:, 0].any() or m[:, -1].any()
+        assert rows and cols
+
+
+def test_banana_two_lumens_near_tips(banana_small):
+    s = banana_small
+    caps = np.array(s.params["centreline"]["cap_centres_um"])
+    z_tip = int(round(caps[0, 2] / s.voxel_size_um[0]))
+    assert ndi.label(s.lumen_mask[z_tip])[1] == 2
+    # the middle of the banana is lower: one lumen loop there
+    mid = s.axis_points_um[len(s.axis_points_um) // 2]
+    assert mid[2] < caps[0, 2]
+    assert ndi.label(s.lumen_mask[int(round(mid[2] / s.voxel_size_um[0]))])[1] == 1
+    # axis ends at the cap centres
+    np.testing.assert_allclose(s.axis_points_um[[0, -1]], caps, atol=1e-9)
+
+
+def test_banana_closed_tips(banana_small):
+    s = banana_small
+    # lumen never reaches the box faces; the wall closes around it.
+    assert not s.lumen_mask[[0, -1]].any()
+    assert not s.lumen_mask[:, [0, -1]].any() and not s.lumen_mask[:, :, [0, -1]].any()
+    filled = ndi.binary_fill_holes(s.wall_mask | s.lumen_mask)
+    assert (filled >= s.lumen_mask).all()
+
+
+def test_scaling_with_voxel_size():
+    a = make_synthetic_stack("straight", angle_deg=0.0, shape=(24, 160, 160),
+                             lumen_radius_um=8, wall_thickness_um=6)
+    b = make_synthetic_stack("straight", angle_deg=0.0, shape=(24, 320, 320),
+                             voxel_size_um=(2.0, 0.4, 0.4), lumen_radius_um=8,
+                             wall_thickness_um=6)
+    va = _trapezoid_volume(a.lumen_mask, a.voxel_size_um)
+    vb = _trapezoid_volume(b.lumen_mask, b.voxel_size_um)
+    assert va / a.axis_length_um == pytest.approx(vb / b.axis_length_um, rel=0.03)
+
+
+def test_appearance():
+    s = make_synthetic_stack("straight", dtype="float32", **MEDIUM)
+    img = s.image
+    bg = img[~ndi.binary_dilation(s.wall_mask | s.corner_mask, iterations=3)]
+    wall = img[s.wall_mask]
+    assert np.median(bg) == pytest.approx(0.08, abs=0.02)
+    assert np.median(wall) > 0.4
+    # some cells are almost as dark as the background
+    assert s.params["n_dark_cells"] >= 1
+    assert 0.03 < np.mean(wall < 0.25) < 0.35
+    # small bright spots outside the tube
+    spots = (img > 0.45) & ~ndi.binary_dilation(s.wall_mask | s.corner_mask, iterations=3)
+    lab, n = ndi.label(spots)
+    assert n >= 5
+    sizes = ndi.sum(spots, lab, range(1, n + 1))
+    assert sizes.max() < 25
+
+
+def test_seed_reproducible():
+    a = make_synthetic_stack("banana", seed=3, **SMALL)
+    b = make_synthetic_stack("banana", seed=3, **SMALL)
+    c = make_synthetic_stack("banana", seed=4, **SMALL)
+    np.testing.assert_array_equal(a.image, b.image)
+    assert not np.array_equal(a.image, c.image)
+    np.testing.assert_array_equal(a.lumen_mask, c.lumen_mask)
+
+
+def test_params_json_able():
+    import json
+
+    s = make_synthetic_stack("tilted", **SMALL)
+    text = json.dumps(s.params)
+    assert "tilted" in text and json.loads(text)["lumen_radius_um"] == 8.0
+
+
+def test_bad_parameters():
+    with pytest.raises(ParameterError, match="geometry"):
+        make_synthetic_stack("donut", **SMALL)
+    with pytest.raises(ParameterError, match="dtype"):
+        make_synthetic_stack("straight", dtype="int8", **SMALL)
+    with pytest.raises(ParameterError, match="lumen_radius_um"):
+        make_synthetic_stack("straight", shape=(24, 160, 160), lumen_radius_um=-1)
+    with pytest.raises(ParameterError, match="fit"):
+        make_synthetic_stack("banana", shape=(24, 160, 160))  # default 16 + 12 um too big
+
+
+def test_axis_truth_distance(medium):
+    s = medium
+    k = len(s.axis_points_um) // 2
+    t = s.axis_tangents[k]
+    n = np.cross(t, [0.0, 0.0, 1.0]) if abs(t[2]) < 0.9 else np.cross(t, [1.0, 0, 0])
+    n /= np.linalg.norm(n)
+    p = s.axis_points_um[k] + 2.5 * n
+    assert axis_truth_distance(p[None], s)[0] == pytest.approx(2.5, abs=1e-3)
+    np.testing.assert_allclose(axis_truth_distance(s.axis_points_um[::50], s), 0, atol=1e-9)
+
+
+def test_spindles_truth(medium):
+    s = medium
+    poles, truth = make_spindles(s, n=30, seed=1)
+    assert list(poles.columns) == SPINDLE_POLE_COLUMNS + ["genotype"]
+    assert list(truth.columns) == SPINDLE_TRUTH_COLUMNS
+    assert len(poles) == len(truth) == 30
+    p1 = poles[["x1", "y1", "z1"]].to_numpy()
+    p2 = poles[["x2", "y2", "z2"]].to_numpy()
+    mid = (p1 + p2) / 2
+    # midpoints in the wall
+    d = axis_truth_distance(mid, s)
+    assert (d > s.lumen_radius_um).all() and (d < s.outer_radius_um).all()
+    half = np.linalg.norm(p2 - p1, axis=1) / 2
+    assert (half >= 4).all() and (half <= 6).all()
+    # recompute the angles from the poles against the truth axis (DESIGN.md definitions)
+    from scipy.spatial import cKDTree
+
+    _, k = cKDTree(s.axis_points_um).query(mid)
+    t = s.axis_tangents[k]
+    r = mid - s.axis_points_um[k]
+    r -= np.einsum("ij,ij->i", r, t)[:, None] * t
+    r /= np.linalg.norm(r, axis=1)[:, None]
+    e = np.cross(t, r)
+    v = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1)[:, None]
+    ang = np.degrees(np.arccos(np.abs(np.einsum("ij,ij->i", v, t))))
+    inpl = np.degrees(np.arctan2(np.abs(np.einsum("ij,ij->i", v, e)),
+                                 np.abs(np.einsum("ij,ij->i", v, t))))
+    tilt = np.degrees(np.arcsin(np.abs(np.einsum("ij,ij->i", v, r))))
+    np.testing.assert_allclose(ang, truth["angle_to_axis_deg"], atol=0.05)
+    np.testing.assert_allclose(inpl, truth["in_plane_angle_deg"], atol=0.05)
+    np.testing.assert_allclose(tilt, truth["tilt_deg"], atol=0.05)
+    assert truth["angle_to_axis_deg"].between(0, 90).all()
+    assert truth["tilt_deg"].max() <= 30.0 + 1e-9
+    np.testing.assert_allclose(truth["station_s_um"], s.axis_s_um[k], atol=1.0)
+    # same seed -> same table
+    again, _ = make_spindles(s, n=30, seed=1)
+    assert again.equals(poles)
