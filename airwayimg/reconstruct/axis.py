@@ -1,0 +1,924 @@
+"""Central axis of the airway tube (DESIGN.md stage 7).
+
+Two methods:
+
+``'minwidth'`` (the method text, Supplementary file S1, Fig. 1.6)
+    Project the apical contours onto the xy-plane; the tube direction is parallel to
+    the pair of parallel lines of minimal separation that contain every projected
+    point (the minimum width of the convex hull, found by rotating calipers). Lines
+    perpendicular to that direction, ``spacing_um`` apart, cut the projected contours;
+    the mean (x, y, z) of the intersection points of one cutting line is an axis point.
+
+``'refined'`` (default; beyond the text)
+    Start from the minimal-width axis, resample it every ``spacing_um`` of arc length,
+    cut the lumen with the plane perpendicular to the local tangent at each station,
+    move the station to the centroid of its cross-section, smooth lightly, and iterate
+    until the axis moves less than ``tolerance_um``. One global cutting direction is
+    exact only for a straight tube: on a strongly bent ("banana") tube the
+    minimal-width axis errs by several um near the tips, the refined one by < 1 um.
+
+Ends (both methods measure, only ``'refined'`` places ends): where the tube leaves the
+stack the axis runs straight along its end tangent to the stack's face; at a closed
+bud tip it ends at the centre of the largest sphere that fits the tip and touches its
+pole (for a hemispherical cap of radius R, R back from the pole), found with an
+anisotropic Euclidean distance transform of the lumen.
+
+Per-station measurements come from the same perpendicular cross-sections: the
+lumen (outer) radius is ``sqrt(area / pi)`` of the lumen (outer = tissue | lumen)
+cross-section, the circumferences are the perimeters of its 0.5-level contour. A
+cross-section that the stack's box cuts gets NaN measurements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import ConvexHull, QhullError
+
+from .._validate import check_choice, check_positive, check_range
+from ..errors import NoLumenError, ParameterError
+from .types import Axis
+
+__all__ = [
+    "AxisParams",
+    "MinWidthResult",
+    "compute_axis",
+    "minimal_width",
+    "minwidth_axis",
+    "loops_xy_um",
+    "axis_figure",
+]
+
+AXIS_METHODS = ("refined", "minwidth")
+_DEBUG = False
+
+
+@dataclass(frozen=True)
+class AxisParams:
+    """Parameters of :func:`compute_axis` (field names equal its keywords).
+
+    Attributes
+    ----------
+    method : {'refined', 'minwidth'}
+        'refined' (default) iterates perpendicular cross-section centroids from the
+        minimal-width axis; 'minwidth' is the method text's unrefined axis.
+    spacing_um : float
+        Station spacing, um (> 0). 2 um is about one to two xy pixels of a typical
+        stack, so the nearest station to a spindle is never more than 1 um away along
+        the tube, while a 300 um tube still has only ~150 stations (cheap).
+    smoothing_um : float
+        Gaussian sigma (arc length, um) of the light smoothing applied to the refined
+        stations after each iteration (>= 0, 0 = none). The default 2 um removes
+        voxel-scale jitter and shifts a bend of radius 60 um by only ~0.03 um.
+    max_iterations : int
+        Maximum number of refinement iterations (>= 1).
+    tolerance_um : float
+        Stop when no station moves more than this from the previous axis, um (> 0).
+    """
+
+    method: str = "refined"
+    spacing_um: float = 2.0
+    smoothing_um: float = 2.0
+    max_iterations: int = 20
+    tolerance_um: float = 0.05
+
+    def __post_init__(self):
+        _check_params("AxisParams", self.method, self.spacing_um, self.smoothing_um,
+                      self.max_iterations, self.tolerance_um)
+
+
+def _check_params(func, method, spacing_um, smoothing_um, max_iterations, tolerance_um):
+    check_choice(func, "method", method, AXIS_METHODS)
+    check_positive(func, "spacing_um", spacing_um)
+    check_positive(func, "smoothing_um", smoothing_um, allow_zero=True)
+    check_positive(func, "tolerance_um", tolerance_um)
+    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations:
+        raise ParameterError(f"{func}: max_iterations must be an integer, got {max_iterations!r}")
+    check_range(func, "max_iterations", max_iterations, 1, None)
+
+
+@dataclass
+class MinWidthResult:
+    """Everything the minimal-width axis computed (for :func:`axis_figure` and QC).
+
+    Attributes
+    ----------
+    hull_xy_um : (H, 2) ndarray of float
+        Convex hull of the projected apical contour vertices, counter-clockwise (x, y) um.
+    direction : (2,) ndarray of float
+        Unit tube direction in xy (parallel to the minimal-width lines). Sign
+        convention: ``dx + dy > 0`` (``dx > 0`` on a tie), which is unchanged when x and
+        y are swapped.
+    normal : (2,) ndarray of float
+        ``direction`` rotated by +90 degrees.
+    width_um : float
+        Minimal width of the hull, um.
+    support_lines_xy_um : (2, 2, 2) ndarray of float
+        The two parallel supporting lines, each as two (x, y) end points spanning the hull.
+    cut_positions_um : (M,) ndarray of float
+        Position ``p . direction`` of each cutting line, um.
+    cut_lines_xy_um : (M, 2, 2) ndarray of float
+        Each cutting line as two (x, y) end points spanning the hull.
+    intersections_um : list of (n_i, 3) ndarray of float
+        Per cutting line, the (x, y, z) um points where it meets the projected contours.
+    points_um : (K, 3) ndarray of float
+        The raw minimal-width axis points (cuts with >= 2 intersections), ordered by
+        increasing position along ``direction``.
+    n_points : (K,) ndarray of int
+        Number of intersections behind each axis point.
+    cut_index : (K,) ndarray of int
+        Index of each axis point's cutting line.
+    """
+
+    hull_xy_um: np.ndarray
+    direction: np.ndarray
+    normal: np.ndarray
+    width_um: float
+    support_lines_xy_um: np.ndarray
+    cut_positions_um: np.ndarray
+    cut_lines_xy_um: np.ndarray
+    intersections_um: list = field(default_factory=list)
+    points_um: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    n_points: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    cut_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    iterations: int = 0
+
+
+# --------------------------------------------------------------------------- minimal width
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def _orient_xy(d):
+    """Apply the sign convention dx + dy > 0 (dx > 0 on a tie)."""
+    s = d[0] + d[1]
+    if s < -1e-12 or (abs(s) <= 1e-12 and d[0] < 0):
+        return -d
+    return d
+
+
+def minimal_width(points_xy):
+    """Minimum width of a planar point set by rotating calipers over its convex hull.
+
+    Parameters
+    ----------
+    points_xy : (N, 2) array_like of float
+        Points (any unit).
+
+    Returns
+    -------
+    width : float
+        Minimal distance between two parallel lines containing every point.
+    direction : (2,) ndarray of float
+        Unit vector parallel to those lines (sign: ``dx + dy > 0``).
+    hull : (H, 2) ndarray of float
+        Counter-clockwise hull vertices (two points for collinear input).
+    edge : int
+        Index ``i`` of the hull edge ``hull[i] -> hull[i + 1]`` that attains the width.
+    antipode : int
+        Index of the hull vertex farthest from that edge.
+
+    Raises
+    ------
+    ParameterError
+        If fewer than two distinct points are given.
+
+    Notes
+    -----
+    For every hull edge the farthest hull vertex from the edge's line is tracked by an
+    antipodal pointer that only advances (O(H) after the O(N log N) hull), as in
+    Toussaint (1983), "Solving geometric problems with the rotating calipers".
+
+    Examples
+    --------
+    >>> w, d, *_ = minimal_width([[0, 0], [4, 0], [4, 1], [0, 1], [2, 0.5]])
+    >>> round(w, 6), np.round(np.abs(d), 6).tolist()
+    (1.0, [1.0, 0.0])
+    """
+    pts = np.asarray(points_xy, float).reshape(-1, 2)
+    uniq = np.unique(pts, axis=0)
+    if len(uniq) < 2:
+        raise ParameterError(
+            f"minimal_width: points_xy needs at least 2 distinct points, got {len(uniq)}")
+    try:
+        hull = uniq[ConvexHull(uniq).vertices]
+    except QhullError:
+        hull = None
+    if hull is None or len(hull) < 3:
+        # collinear: the width is 0 along the points' line
+        c = uniq - uniq.mean(axis=0)
+        _, _, vt = np.linalg.svd(c, full_matrices=False)
+        d = _orient_xy(vt[0])
+        t = c @ d
+        hull = np.array([uniq[np.argmin(t)], uniq[np.argmax(t)]])
+        return 0.0, d, hull, 0, 1
+    h = len(hull)
+    nxt = np.roll(np.arange(h), -1)
+    edges = hull[nxt] - hull
+    lengths = np.linalg.norm(edges, axis=1)
+
+    def dist(i, j):
+        e = edges[i]
+        w = hull[j] - hull[i]
+        return (e[0] * w[1] - e[1] * w[0]) / lengths[i]
+
+    best_w, best_i, best_j = np.inf, 0, 0
+    j = 1
+    for i in range(h):
+        if i == 0:
+            while dist(0, (j + 1) % h) > dist(0, j):
+                j = (j + 1) % h
+        else:
+            while dist(i, (j + 1) % h) >= dist(i, j) and (j + 1) % h != i:
+                j = (j + 1) % h
+        w = dist(i, j)
+        if w < best_w - 1e-12 * max(1.0, best_w if np.isfinite(best_w) else 1.0):
+            best_w, best_i, best_j = w, i, j
+    d = _orient_xy(edges[best_i] / lengths[best_i])
+    return float(best_w), d, hull, int(best_i), int(best_j)
+
+
+def loops_xy_um(apical_loops_by_slice, voxel_size_um):
+    """Apical loops of every slice as (x, y) um arrays (for :func:`axis_figure`).
+
+    Parameters
+    ----------
+    apical_loops_by_slice : list of list of Loop
+        Index = z slice; loops of other kinds are skipped.
+    voxel_size_um : (3,) sequence of float
+        ``(dz, dy, dx)`` in um.
+
+    Returns
+    -------
+    list of (N, 2) ndarray of float
+    """
+    _, dy, dx = (float(v) for v in voxel_size_um)
+    return [lp.xy_um((dy, dx)) for loops in apical_loops_by_slice for lp in loops
+            if lp.kind == "apical"]
+
+
+def _segments(apical_loops_by_slice, voxel_size_um):
+    """All contour segments as (start xyz, end xyz); segments along the border dropped."""
+    dz, dy, dx = voxel_size_um
+    starts, ends, verts = [], [], []
+    for z, loops in enumerate(apical_loops_by_slice):
+        for lp in loops:
+            if lp.kind != "apical":
+                continue
+            rc = np.asarray(lp.points_rc, float)
+            if len(rc) < 2:
+                continue
+            xyz = np.column_stack([rc[:, 1] * dx, rc[:, 0] * dy, np.full(len(rc), z * dz)])
+            verts.append(xyz)
+            border = np.asarray(lp.on_border, bool).reshape(-1)
+            if border.shape != (len(rc),):
+                border = np.zeros(len(rc), bool)
+            nb = np.roll(border, -1)
+            keep = ~(border & nb)
+            starts.append(xyz[keep])
+            ends.append(np.roll(xyz, -1, axis=0)[keep])
+    if not verts:
+        return None, None, None
+    return np.concatenate(starts), np.concatenate(ends), np.concatenate(verts)
+
+
+def minwidth_axis(apical_loops_by_slice, *, voxel_size_um, spacing_um=2.0):
+    """The method text's minimal-width axis from stacked apical contours.
+
+    Parameters
+    ----------
+    apical_loops_by_slice : list of list of Loop
+        Index = z slice. Only ``kind == 'apical'`` loops are used. Contour segments
+        with both ends on the image border (the loop running along the field of
+        view) are not tube boundary and are ignored.
+    voxel_size_um : (3,) sequence of float
+        ``(dz, dy, dx)`` in um.
+    spacing_um : float, optional
+        Distance between cutting lines, um.
+
+    Returns
+    -------
+    MinWidthResult
+
+    Raises
+    ------
+    NoLumenError
+        If no slice has an apical contour.
+
+    Examples
+    --------
+    >>> from airwayimg.reconstruct.types import Loop
+    >>> sq = np.array([[0, 0], [0, 10], [4, 10], [4, 0]], float)  # rows 0-4, cols 0-10
+    >>> lp = Loop(points_rc=sq, kind="apical", on_border=np.zeros(4, bool))
+    >>> mw = minwidth_axis([[lp]], voxel_size_um=(1, 1, 1), spacing_um=2.0)
+    >>> mw.width_um, mw.points_um[0].tolist()
+    (4.0, [1.0, 2.0, 0.0])
+    """
+    voxel_size_um = tuple(float(v) for v in voxel_size_um)
+    a, b, verts = _segments(apical_loops_by_slice, voxel_size_um)
+    if verts is None:
+        raise NoLumenError("no lumen: compute_axis found no apical contour in any slice")
+    width, d, hull, ei, aj = minimal_width(verts[:, :2])
+    nrm = np.array([-d[1], d[0]])
+    u_h, w_h = hull @ d, hull @ nrm
+    t_lo, t_hi = float(u_h.min()), float(u_h.max())
+    w_lo, w_hi = float(w_h.min()), float(w_h.max())
+    # the two supporting lines: w = const through the extreme hull points
+    pad = 0.05 * (t_hi - t_lo) + spacing_um
+    ends_t = np.array([t_lo - pad, t_hi + pad])
+    support = np.array([[t * d + w * nrm for t in ends_t] for w in (w_lo, w_hi)])
+    n_cuts = int(np.floor((t_hi - t_lo) / spacing_um + 1e-9))
+    mid = 0.5 * (t_lo + t_hi)
+    cuts = mid + spacing_um * (np.arange(n_cuts) - (n_cuts - 1) / 2.0)
+    pad_w = 0.05 * (w_hi - w_lo) + spacing_um
+    cut_lines = np.array([[t * d + w * nrm for w in (w_lo - pad_w, w_hi + pad_w)]
+                          for t in cuts]).reshape(-1, 2, 2)
+    inter = [np.zeros((0, 3)) for _ in range(n_cuts)]
+    if n_cuts and a is not None and len(a):
+        t0 = cuts[0]
+        ka = (a[:, :2] @ d - t0) / spacing_um
+        kb = (b[:, :2] @ d - t0) / spacing_um
+        lo, hi = np.minimum(ka, kb), np.maximum(ka, kb)
+        f_lo, f_hi = np.floor(lo).astype(np.int64), np.floor(hi).astype(np.int64)
+        count = f_hi - f_lo  # cuts k with lo < k <= hi
+        seg = np.repeat(np.arange(len(a)), count)
+        k = np.repeat(f_lo + 1, count) + (np.arange(count.sum())
+                                          - np.repeat(np.cumsum(count) - count, count))
+        ok = (k >= 0) & (k < n_cuts)
+        seg, k = seg[ok], k[ok]
+        lam = (k - ka[seg]) / (kb[seg] - ka[seg])
+        pts = a[seg] + lam[:, None] * (b[seg] - a[seg])
+        order = np.argsort(k, kind="stable")
+        k, pts = k[order], pts[order]
+        splits = np.searchsorted(k, np.arange(1, n_cuts))
+        inter = list(np.split(pts, splits))
+    counts = np.array([len(p) for p in inter], dtype=int)
+    good = np.flatnonzero(counts >= 2)
+    points = (np.array([inter[i].mean(axis=0) for i in good]) if len(good)
+              else np.zeros((0, 3)))
+    return MinWidthResult(
+        hull_xy_um=hull,
+        direction=d,
+        normal=nrm,
+        width_um=width,
+        support_lines_xy_um=support,
+        cut_positions_um=cuts,
+        cut_lines_xy_um=cut_lines,
+        intersections_um=inter,
+        points_um=points.reshape(-1, 3),
+        n_points=counts[good],
+        cut_index=good,
+    )
+
+
+# --------------------------------------------------------------------------- polylines
+
+
+def _arclength(p):
+    if len(p) < 2:
+        return np.zeros(len(p))
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def _dedupe(p):
+    if len(p) < 2:
+        return p
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(p, axis=0), axis=1) > 1e-9])
+    return p[keep]
+
+
+def _resample(p, spacing):
+    """Resample a polyline at near-uniform arc length (both ends kept)."""
+    p = _dedupe(np.asarray(p, float))
+    if len(p) < 2:
+        return p.copy()
+    s = _arclength(p)
+    n = max(1, int(round(s[-1] / spacing)))
+    q = np.linspace(0.0, s[-1], n + 1)
+    return np.column_stack([np.interp(q, s, p[:, i]) for i in range(3)])
+
+
+def _tangents(p):
+    if len(p) < 2:
+        return np.tile([1.0, 0.0, 0.0], (len(p), 1))
+    t = np.gradient(p, axis=0)
+    return _unit(t)
+
+
+def _smooth(p, sigma_um, spacing):
+    """Gaussian smoothing along the polyline with point-reflected ends (keeps lines)."""
+    if sigma_um <= 0 or len(p) < 3:
+        return p
+    sig = sigma_um / spacing
+    r = int(np.ceil(3 * sig))
+    if r < 1:
+        return p
+    r = min(r, len(p) - 1)
+    head = 2 * p[0] - p[r:0:-1]
+    tail = 2 * p[-1] - p[-2:-r - 2:-1]
+    ext = np.concatenate([head, p, tail])
+    out = ndimage.gaussian_filter1d(ext, sig, axis=0, mode="nearest", truncate=3.0)
+    return out[r:r + len(p)]
+
+
+def _dist_to_polyline(q, p):
+    """Distance of each point of q (M, 3) to the polyline p (K, 3)."""
+    q = np.asarray(q, float)
+    if len(p) == 1:
+        return np.linalg.norm(q - p[0], axis=1)
+    a, b = p[:-1], p[1:]
+    ab = b - a
+    ll = np.maximum((ab * ab).sum(1), 1e-30)
+    out = np.full(len(q), np.inf)
+    for start in range(0, len(q), 256):
+        qq = q[start:start + 256, None, :]
+        lam = np.clip(((qq - a) * ab).sum(-1) / ll, 0.0, 1.0)
+        d = np.linalg.norm(qq - (a + lam[..., None] * ab), axis=-1).min(axis=1)
+        out[start:start + 256] = d
+    return out
+
+
+# --------------------------------------------------------------------------- sampling
+
+
+class _Field:
+    """A bool stack as a float field in a cropped box, sampled in um."""
+
+    def __init__(self, mask, voxel, lo, hi, shape):
+        self.voxel = np.asarray(voxel, float)  # (dz, dy, dx)
+        self.lo = lo
+        self.data = np.ascontiguousarray(mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]],
+                                         dtype=np.float32)
+        self.shape = np.asarray(shape, float)
+
+    def index(self, xyz):
+        """Full-stack (z, y, x) index coordinates of (N, 3) x, y, z um points."""
+        xyz = np.asarray(xyz, float)
+        return np.stack([xyz[..., 2] / self.voxel[0], xyz[..., 1] / self.voxel[1],
+                         xyz[..., 0] / self.voxel[2]], axis=0)
+
+    def inbox(self, idx):
+        eps = 1e-6
+        return np.all((idx >= -eps) & (idx <= (self.shape - 1)[:, None] + eps), axis=0)
+
+    def sample(self, idx):
+        local = idx - np.asarray(self.lo, float)[:, None]
+        return ndimage.map_coordinates(self.data, local, order=1, mode="constant", cval=0.0)
+
+
+def _box_um(shape, voxel):
+    dz, dy, dx = voxel
+    return np.zeros(3), np.array([(shape[2] - 1) * dx, (shape[1] - 1) * dy,
+                                  (shape[0] - 1) * dz])
+
+
+def _plane_basis(t):
+    t = _unit(t)
+    ref = np.where(np.abs(t[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    u = _unit(np.cross(t, ref))
+    v = np.cross(t, u)
+    return u, v
+
+
+@dataclass
+class _Sections:
+    status: np.ndarray      # 0 ok, 1 cut by box, 2 empty, 3 touches grid edge
+    centroid: np.ndarray    # (K, 3)
+    area: np.ndarray        # (K,) um^2 (NaN unless ok)
+    perimeter: np.ndarray   # (K,)
+    n_samples: np.ndarray   # (K,)
+
+
+def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
+                    want_perimeter=False):
+    """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``."""
+    k = len(stations)
+    m = int(np.ceil(half_um / step_um))
+    g = (np.arange(2 * m + 1) - m) * step_um
+    gu, gv = np.meshgrid(g, g, indexing="ij")
+    u, v = _plane_basis(tangents)
+    pts = (stations[:, None, :] + gu.reshape(1, -1, 1) * u[:, None, :]
+           + gv.reshape(1, -1, 1) * v[:, None, :])  # (K, G, 3)
+    idx = fld.index(pts.reshape(-1, 3))
+    inbox = fld.inbox(idx).reshape(k, 2 * m + 1, 2 * m + 1)
+    vals = fld.sample(idx).reshape(k, 2 * m + 1, 2 * m + 1)
+    status = np.full(k, 2, int)
+    cen = stations.copy()
+    area = np.full(k, np.nan)
+    perim = np.full(k, np.nan)
+    nsamp = np.zeros(k, int)
+    r2 = gu * gu + gv * gv
+    struct = np.ones((3, 3), bool)
+    for i in range(k):
+        inside = (vals[i] >= 0.5) & inbox[i]
+        if not inside.any():
+            continue
+        lab, _ = ndimage.label(inside, structure=struct)
+        c = lab[m, m]
+        if c == 0:
+            cand = lab > 0
+            j = np.argmin(np.where(cand, r2, np.inf))
+            if r2.flat[j] > search_um ** 2:
+                continue
+            c = lab.flat[j]
+        comp = lab == c
+        nsamp[i] = int(comp.sum())
+        # indicator-weighted centroid and area over the component and its rim: continuous
+        # in the station position (a thresholded count would jitter by voxel steps)
+        ring = ndimage.binary_dilation(comp, structure=struct)
+        w = np.where(ring & inbox[i], vals[i], 0.0)
+        wsum = float(w.sum())
+        cen[i] = stations[i] + ((w * gu).sum() / wsum * u[i] + (w * gv).sum() / wsum * v[i])
+        if (ring & ~inbox[i]).any():
+            status[i] = 1
+            continue
+        if comp[0].any() or comp[-1].any() or comp[:, 0].any() or comp[:, -1].any():
+            status[i] = 3
+            continue
+        status[i] = 0
+        area[i] = wsum * step_um * step_um
+        if want_perimeter:
+            perim[i] = _perimeter(np.where(comp, vals[i], 0.0), step_um)
+    return _Sections(status, cen, area, perim, nsamp)
+
+
+def _perimeter(grid, step_um):
+    """Length of the longest 0.5-level contour of a (lightly smoothed) section grid."""
+    from skimage.measure import find_contours
+
+    g = ndimage.gaussian_filter(grid, 0.7, mode="constant")
+    best = 0.0
+    for c in find_contours(np.pad(g, 1), 0.5):
+        seg = np.linalg.norm(np.diff(c, axis=0), axis=1).sum()
+        best = max(best, float(seg))
+    return best * step_um if best > 0 else np.nan
+
+
+# --------------------------------------------------------------------------- ends
+
+
+def _ray_box_exit(p, t, lo, hi):
+    """Distance along unit t from p (inside the box) to the box's boundary."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = np.where(t > 1e-12, (hi - p) / t, np.where(t < -1e-12, (lo - p) / t, np.inf))
+    return float(max(0.0, np.min(ta)))
+
+
+def _end_tangent(q, back_um):
+    """Unit direction of the last ``back_um`` of the polyline (least-squares line fit)."""
+    s = _arclength(q)
+    j = int(np.searchsorted(s, s[-1] - back_um, side="right")) - 1
+    j = min(max(j, 0), len(q) - 2)
+    tail = q[j:]
+    c = tail - tail.mean(axis=0)
+    _, _, vt = np.linalg.svd(c, full_matrices=False)
+    t = vt[0]
+    if t @ (q[-1] - q[j]) < 0:
+        t = -t
+    return _unit(t)
+
+
+class _TipEDT:
+    """Lazily computed, cropped anisotropic distance transform of the lumen."""
+
+    def __init__(self, lumen, voxel):
+        self.lumen = lumen
+        self.voxel = np.asarray(voxel, float)
+        self.cache = {}
+
+    def sample(self, xyz, around_xyz, radius_um):
+        shape = np.array(self.lumen.shape)
+        c_idx = np.array([around_xyz[2], around_xyz[1], around_xyz[0]]) / self.voxel
+        half = np.ceil(radius_um / self.voxel).astype(int) + 2
+        lo = np.clip(np.floor(c_idx).astype(int) - half, 0, shape)
+        hi = np.clip(np.ceil(c_idx).astype(int) + half + 1, 0, shape)
+        key = (tuple(lo), tuple(hi))
+        if key not in self.cache:
+            crop = self.lumen[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+            self.cache[key] = ndimage.distance_transform_edt(crop, sampling=self.voxel)
+        edt = self.cache[key]
+        xyz = np.asarray(xyz, float)
+        idx = np.stack([xyz[:, 2] / self.voxel[0] - lo[0], xyz[:, 1] / self.voxel[1] - lo[1],
+                        xyz[:, 0] / self.voxel[2] - lo[2]])
+        return ndimage.map_coordinates(edt, idx, order=1, mode="nearest")
+
+
+def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
+    """Continue the polyline ``q`` (ending at its last point) to a face or tip centre."""
+    lo, hi = box
+    back = max(2.0 * spacing, min(r_lumen, 0.25 * _arclength(q)[-1]))
+    t = _end_tangent(q, back)
+    e = q[-1]
+    d_box = _ray_box_exit(e, t, lo, hi)
+    ds = 0.25 * step
+    n = int(np.ceil(d_box / ds)) + 1
+    s = np.minimum(np.arange(n) * ds, d_box)
+    ray = e + s[:, None] * t
+    val = fld.sample(fld.index(ray))
+    outside = np.flatnonzero(val < 0.5)
+    if len(outside) == 0:
+        # the lumen reaches the stack's face: run straight to it
+        ext = e + np.arange(1, int(np.floor(d_box / spacing)) + 1)[:, None] * spacing * t
+        face = e + d_box * t
+        return np.concatenate([q, ext, face[None]]) if d_box > 1e-9 else q
+    j = outside[0]
+    if j == 0:
+        s_pole = 0.0
+    else:
+        v0, v1 = val[j - 1], val[j]
+        s_pole = s[j - 1] + (v0 - 0.5) / max(v0 - v1, 1e-12) * (s[j] - s[j - 1])
+    pole = e + s_pole * t
+    # largest sphere on the end ray that touches the pole and fits the lumen
+    span = 2.5 * r_lumen + s_pole
+    sc = np.arange(0.0, span, 0.25 * step)
+    cand = pole - sc[:, None] * t
+    dist_edt = edt.sample(cand, pole, 3.0 * r_lumen + 2 * step)
+    # calibrate the voxel-centre bias of the EDT on the measured cross-sections
+    corr = 0.0
+    if ok_r is not None and len(ok_r[0]):
+        pts, radii = ok_r
+        bias = edt.sample(pts, pole, 3.0 * r_lumen + 2 * step) - radii
+        corr = float(np.median(bias))
+    g = dist_edt - corr - sc
+    fits = g >= 0
+    if fits.any() and not fits.all():
+        jj = int(np.flatnonzero(fits)[-1])
+        if jj + 1 < len(sc):
+            g0, g1 = g[jj], g[jj + 1]
+            s_c = sc[jj] + g0 / max(g0 - g1, 1e-12) * (sc[jj + 1] - sc[jj])
+        else:
+            s_c = sc[jj]
+    else:
+        s_c = r_lumen
+    centre = pole - s_c * t
+    # trim the polyline back to the centre's projection, or extend to it
+    ahead = float((centre - e) @ t)
+    if ahead >= 0:
+        ext = e + np.arange(1, int(np.floor(ahead / spacing)) + 1)[:, None] * spacing * t
+        return np.concatenate([q, ext[:len(ext)], centre[None]])
+    keep = (q - centre) @ t < -0.5 * spacing
+    keep[0] = True
+    last = int(np.flatnonzero(~keep)[0]) if (~keep).any() else len(q)
+    return np.concatenate([q[:max(last, 1)], centre[None]])
+
+
+# --------------------------------------------------------------------------- main
+
+
+def compute_axis(
+    apical_loops_by_slice,
+    lumen,
+    outer,
+    *,
+    voxel_size_um,
+    method: str = "refined",
+    spacing_um: float = 2.0,
+    smoothing_um: float = 2.0,
+    max_iterations: int = 20,
+    tolerance_um: float = 0.05,
+    progress=None,
+):
+    """Central axis of the tube with per-station radii and circumferences.
+
+    Parameters
+    ----------
+    apical_loops_by_slice : list of list of Loop
+        Index = z slice; loops whose ``kind`` is not 'apical' are skipped.
+    lumen : (Z, Y, X) ndarray of bool
+        Lumen mask.
+    outer : (Z, Y, X) ndarray of bool
+        Outer mask (tissue | lumen), same shape as ``lumen``.
+    voxel_size_um : (3,) sequence of float
+        ``(dz, dy, dx)`` in um.
+    method : {'refined', 'minwidth'}, optional
+        See the module docstring. The result records it in ``Axis.method``.
+    spacing_um : float, optional
+        Station spacing (um). For 'minwidth', the cutting-line spacing.
+    smoothing_um : float, optional
+        Gaussian sigma (um of arc length) of the per-iteration smoothing, 0 = none.
+    max_iterations : int, optional
+        Maximum number of refinement iterations.
+    tolerance_um : float, optional
+        Convergence: largest station displacement between iterations, um.
+    progress : callable(done, total), optional
+        Called after each refinement iteration.
+
+    Returns
+    -------
+    axis : Axis
+        Stations ordered along the minimal-width direction (``s`` increases with
+        ``p . direction``); unit tangents towards increasing ``s`` (central
+        differences); ``n_points`` = contour intersections ('minwidth') or lumen
+        cross-section samples ('refined'); ``lumen_radius_um`` / ``outer_radius_um`` =
+        ``sqrt(area / pi)`` of the perpendicular cross-section; circumferences = its
+        perimeter. NaN where the cross-section is cut by the stack's box or not found.
+    minwidth : MinWidthResult
+        The minimal-width diagnostics (its ``iterations`` field holds the number of
+        refinement iterations run, 0 for 'minwidth').
+
+    Raises
+    ------
+    NoLumenError
+        If no slice has an apical contour, or the lumen mask is empty.
+    ParameterError
+        On a wrong ``ndim``, mismatched shapes, a bad voxel size or parameter.
+
+    References
+    ----------
+    Supplementary file S1 (``seed/000_32dca862a0d153b8.txt``), Fig. 1.6; DESIGN.md stage 7.
+    """
+    func = "compute_axis"
+    _check_params(func, method, spacing_um, smoothing_um, max_iterations, tolerance_um)
+    lumen = np.asarray(lumen)
+    outer = np.asarray(outer)
+    for name, arr in (("lumen", lumen), ("outer", outer)):
+        if arr.ndim != 3:
+            raise ParameterError(f"{func}: {name} must be 3-D (Z, Y, X), got shape {arr.shape}")
+    if lumen.shape != outer.shape:
+        raise ParameterError(
+            f"{func}: lumen and outer must have the same shape, got {lumen.shape} and "
+            f"{outer.shape}")
+    try:
+        voxel = tuple(float(v) for v in voxel_size_um)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"{func}: voxel_size_um must be 3 numbers (dz, dy, dx), got {voxel_size_um!r}"
+        ) from None
+    if len(voxel) != 3 or not all(np.isfinite(v) and v > 0 for v in voxel):
+        raise ParameterError(
+            f"{func}: voxel_size_um must be 3 positive numbers (dz, dy, dx), got "
+            f"{voxel_size_um!r}")
+    if len(apical_loops_by_slice) != lumen.shape[0]:
+        raise ParameterError(
+            f"{func}: apical_loops_by_slice must have one list per slice "
+            f"({lumen.shape[0]}), got {len(apical_loops_by_slice)}")
+    lumen = lumen.astype(bool, copy=False)
+    outer = outer.astype(bool, copy=False)
+    if not lumen.any():
+        raise NoLumenError("no lumen: compute_axis found an empty lumen mask and no apical "
+                           "contour in any slice")
+    spacing_um, smoothing_um = float(spacing_um), float(smoothing_um)
+    tolerance_um, max_iterations = float(tolerance_um), int(max_iterations)
+
+    mw = minwidth_axis(apical_loops_by_slice, voxel_size_um=voxel, spacing_um=spacing_um)
+    if len(mw.points_um) == 0:
+        raise NoLumenError("no lumen: compute_axis found no cutting line meeting two apical "
+                           "contour points (no apical contour in any slice?)")
+
+    shape = lumen.shape
+    nz = np.flatnonzero(outer.any(axis=(1, 2)) | lumen.any(axis=(1, 2)))
+    ny = np.flatnonzero(outer.any(axis=(0, 2)) | lumen.any(axis=(0, 2)))
+    nx = np.flatnonzero(outer.any(axis=(0, 1)) | lumen.any(axis=(0, 1)))
+    lo = (max(nz[0] - 1, 0), max(ny[0] - 1, 0), max(nx[0] - 1, 0))
+    hi = (min(nz[-1] + 2, shape[0]), min(ny[-1] + 2, shape[1]), min(nx[-1] + 2, shape[2]))
+    f_lumen = _Field(lumen, voxel, lo, hi, shape)
+    f_outer = _Field(outer, voxel, lo, hi, shape)
+    box = _box_um(shape, voxel)
+    step = min(voxel)
+    edt = _TipEDT(lumen, voxel)
+
+    # lumen radius scale for the section grids: from a generous first cut
+    pts0 = mw.points_um
+    tan0 = _tangents(pts0) if len(pts0) > 1 else np.tile(np.r_[mw.direction, 0.0], (1, 1))
+    half0 = max(0.6 * mw.width_um, 4 * step)
+    sec0 = _cross_sections(f_lumen, pts0, tan0, half_um=half0, step_um=step,
+                           search_um=half0)
+    ok0 = sec0.status == 0
+    r_lumen = (float(np.median(np.sqrt(sec0.area[ok0] / np.pi))) if ok0.any()
+               else 0.5 * mw.width_um)
+    r_lumen = max(r_lumen, 2 * step)
+
+    iterations = 0
+    if method == "refined":
+        p = _dedupe(pts0)
+        for it in range(max_iterations):
+            st = _resample(p, spacing_um)
+            tg = _tangents(st)
+            sec = _cross_sections(f_lumen, st, tg, half_um=2.0 * r_lumen + 2 * step,
+                                  step_um=step, search_um=r_lumen)
+            # tiny sections near a tip's pole are too noisy to place a station
+            ok = (sec.status == 0) & (sec.area >= np.pi * (0.5 * r_lumen) ** 2)
+            iterations = it + 1
+            if ok.sum() < 2:
+                break
+            q = _smooth(sec.centroid[ok], smoothing_um, spacing_um)
+            radii = np.sqrt(sec.area[ok] / np.pi)
+            r_lumen = max(float(np.median(radii)), 2 * step)
+            # EDT calibration points: well inside the run, away from both ends
+            cal = (q[len(q) // 4: 3 * len(q) // 4 + 1], radii[len(q) // 4: 3 * len(q) // 4 + 1])
+            kw = dict(spacing=spacing_um, r_lumen=r_lumen, step=step)
+            q = _close_end(q, cal, f_lumen, edt, box, **kw)
+            q = _close_end(q[::-1], cal, f_lumen, edt, box, **kw)[::-1]
+            q = _dedupe(q)
+            move = max(float(_dist_to_polyline(q, p).max()), float(_dist_to_polyline(p, q).max()))
+            p = q
+            if _DEBUG:
+                print(f"it {it}: move {move:.4f} K={len(q)} ok={ok.sum()}/{len(ok)}")
+            if progress is not None:
+                progress(it + 1, max_iterations)
+            if move < tolerance_um:
+                break
+        stations = _resample(p, spacing_um)
+        tangents = _tangents(stations)
+    else:
+        stations = pts0.copy()
+        tangents = _tangents(stations) if len(stations) > 1 else np.tile(
+            np.r_[mw.direction, 0.0], (len(stations), 1))
+    n_mw = mw.n_points.copy()
+    # orientation: s increases along +direction (xy)
+    if len(stations) > 1 and (stations[-1, :2] - stations[0, :2]) @ mw.direction < 0:
+        stations, tangents = stations[::-1].copy(), -tangents[::-1]
+        n_mw = n_mw[::-1]
+    mw.iterations = iterations
+
+    # per-station measurements
+    sec_l = _cross_sections(f_lumen, stations, tangents, half_um=2.5 * r_lumen + 2 * step,
+                            step_um=step, search_um=r_lumen, want_perimeter=True)
+    r_l = np.sqrt(sec_l.area / np.pi)
+    half_o = 2.5 * r_lumen + 2 * step
+    for _ in range(4):
+        sec_o = _cross_sections(f_outer, stations, tangents, half_um=half_o, step_um=step,
+                                search_um=r_lumen, want_perimeter=True)
+        if not np.any(sec_o.status == 3) or half_o > np.linalg.norm(box[1]):
+            break
+        r_o_est = np.sqrt(np.nanmedian(sec_o.area) / np.pi) if np.any(sec_o.status == 0) else 0
+        half_o = max(2.0 * half_o, 1.5 * r_o_est)
+    r_o = np.sqrt(sec_o.area / np.pi)
+    if method == "refined":
+        n_points = sec_l.n_samples
+    else:
+        n_points = n_mw
+    axis = Axis(
+        points_um=stations,
+        tangents=tangents,
+        n_points=np.asarray(n_points, dtype=int),
+        lumen_radius_um=r_l,
+        outer_radius_um=r_o,
+        apical_circumference_um=sec_l.perimeter,
+        basal_circumference_um=sec_o.perimeter,
+        method=method,
+    )
+    return axis, mw
+
+
+# --------------------------------------------------------------------------- figure
+
+
+def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
+    """The method text's Fig. 1.6: projected contours, minimal-width lines and axis.
+
+    Parameters
+    ----------
+    minwidth : MinWidthResult
+        From :func:`compute_axis` or :func:`minwidth_axis`.
+    loops_xy_um : list of (N, 2) array_like of float
+        Projected apical contours, (x, y) um (see :func:`loops_xy_um`).
+    axis : Axis, optional
+        Refined axis, drawn as a green line.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Blue projected contours, the two black minimal-width lines, dashed cutting
+        lines, pink-asterisk axis points; y grows downwards as in the image.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 6.4))
+    ax = fig.add_subplot(1, 1, 1)
+    for lp in loops_xy_um:
+        lp = np.asarray(lp, float)
+        if len(lp):
+            closed = np.vstack([lp, lp[:1]])
+            ax.plot(closed[:, 0], closed[:, 1], color="tab:blue", lw=0.6, alpha=0.6)
+    for line in minwidth.cut_lines_xy_um:
+        ax.plot(line[:, 0], line[:, 1], color="black", lw=0.5, ls="--", alpha=0.5)
+    for line in minwidth.support_lines_xy_um:
+        ax.plot(line[:, 0], line[:, 1], color="black", lw=1.5)
+    pts = minwidth.points_um
+    if len(pts):
+        ax.plot(pts[:, 0], pts[:, 1], ls="none", marker="*", ms=7, color="hotpink",
+                label="minimal-width axis")
+    if axis is not None and len(axis.points_um):
+        ax.plot(axis.points_um[:, 0], axis.points_um[:, 1], color="tab:green", lw=2,
+                label=f"{axis.method} axis")
+    ax.set_aspect("equal")
+    allxy = [np.asarray(lp, float) for lp in loops_xy_um if len(lp)]
+    if allxy:
+        xy = np.vstack(allxy)
+        pad = 0.1 * max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1]), 1.0)
+        ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
+        ax.set_ylim(xy[:, 1].max() + pad, xy[:, 1].min() - pad)
+    ax.set_xlabel("x (um)")
+    ax.set_ylabel("y (um)")
+    ax.set_title(f"minimal width {minwidth.width_um:.1f} um, "
+                 f"direction ({minwidth.direction[0]:.2f}, {minwidth.direction[1]:.2f})")
+    if len(pts) or axis is not None:
+        ax.legend(loc="best", fontsize=8)
+    return fig
