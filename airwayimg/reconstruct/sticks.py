@@ -598,6 +598,7 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     --------
     Two white pixels 27 px apart are joined; a lone speck vanishes:
 
+    >>> import numpy as np
     >>> m = np.zeros((5, 60), dtype=bool)
     >>> m[2, 3] = m[2, 30] = True
     >>> m[2, 50] = True
