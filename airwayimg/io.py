@@ -9,10 +9,15 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import tempfile
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .errors import ParameterError, StackReadError, VoxelSizeError
 
 __all__ = [
     "atomic_path",
@@ -23,6 +28,12 @@ __all__ = [
     "OutputBatch",
     "write_mesh",
     "MESH_FORMATS",
+    "Stack",
+    "read_stack",
+    "write_stack_tiff",
+    "write_slice_folder",
+    "natural_sort_key",
+    "IMAGE_SUFFIXES",
 ]
 
 #: Mesh file extensions we write, and the meshio format name of each.
@@ -185,3 +196,574 @@ class OutputBatch:
                     tmp.unlink()
         self._pending.clear()
         return False
+
+
+# ---------------------------------------------------------------------------- stacks
+#: Suffixes of per-slice image files read from a folder (case-insensitive).
+IMAGE_SUFFIXES = (".bmp", ".png", ".tif", ".tiff")
+_TIFF_SUFFIXES = (".tif", ".tiff", ".btf", ".tf8", ".tf2")
+_SINGLE_IMAGE_SUFFIXES = (".bmp", ".png", ".jpg", ".jpeg", ".gif")
+_VOXEL_HINT = "pass --voxel-size Z Y X (in um)"
+
+# Length units (as written by OME, ImageJ and others) -> factor to micrometres.
+_UM_PER_UNIT = {
+    "um": 1.0, "µm": 1.0, "micron": 1.0, "microns": 1.0, "micrometer": 1.0,
+    "micrometre": 1.0, "micrometers": 1.0, "micrometres": 1.0,
+    "nm": 1e-3, "nanometer": 1e-3, "nanometre": 1e-3, "nanometers": 1e-3,
+    "mm": 1e3, "millimeter": 1e3, "millimetre": 1e3, "millimeters": 1e3,
+    "cm": 1e4, "centimeter": 1e4, "m": 1e6, "meter": 1e6, "metre": 1e6,
+    "pm": 1e-6, "a": 1e-4, "å": 1e-4, "angstrom": 1e-4,
+    "inch": 25400.0, "in": 25400.0,
+}
+# Units meaning "no physical calibration".
+_NO_UNIT = ("", "pixel", "pixels", "px", "none")
+# Grey value of an RGB pixel (ITU-R BT.601 luma) when the three channels differ.
+_LUMA = (0.299, 0.587, 0.114)
+
+
+@dataclass
+class Stack:
+    """An image stack read from disk with its voxel size.
+
+    Attributes
+    ----------
+    data : (Z, Y, X) ndarray
+        Grey values in the file's dtype (uint8, uint16, float32...); a read-only
+        ``np.memmap`` when the TIFF is contiguous and uncompressed.
+    voxel_size_um : tuple of float
+        ``(dz, dy, dx)`` in um.
+    source : str
+        The path as given.
+    voxel_size_source : {'ome', 'imagej', 'override', 'tiff-resolution'}
+        Where the voxel size came from.
+    metadata : dict
+        Small JSON-able extras: format, dtype, shape, axes, channel, n_channels,
+        unit, memmap, n_files, rgb_rule...
+    """
+
+    data: np.ndarray
+    voxel_size_um: tuple
+    source: str
+    voxel_size_source: str
+    metadata: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(self.data.shape)
+
+
+def natural_sort_key(name) -> list:
+    """Sort key that orders embedded numbers numerically (``z2`` before ``z10``).
+
+    Examples
+    --------
+    >>> sorted(["z10.bmp", "z2.bmp", "z1.bmp"], key=natural_sort_key)
+    ['z1.bmp', 'z2.bmp', 'z10.bmp']
+    """
+    parts = re.split(r"(\d+)", str(name))
+    return [int(p) if i % 2 else p.lower() for i, p in enumerate(parts)]
+
+
+def _um_per(unit, path) -> float | None:
+    """Micrometres per ``unit``; None for uncalibrated ('pixel', empty)."""
+    if unit is None:
+        return None
+    u = str(unit).strip().replace("\\u00B5", "µ").replace("\\u00b5", "µ").replace("μ", "µ")
+    u = u.lower()
+    if u in _NO_UNIT:
+        return None
+    if u not in _UM_PER_UNIT:
+        raise StackReadError(f"{path} gives its voxel size in an unknown unit {unit!r}; {_VOXEL_HINT}")
+    return _UM_PER_UNIT[u]
+
+
+def _check_voxel_override(voxel_size_um) -> tuple:
+    try:
+        v = tuple(float(x) for x in voxel_size_um)
+    except (TypeError, ValueError):
+        raise VoxelSizeError(
+            f"the voxel size must be three numbers Z Y X in um (--voxel-size), got {voxel_size_um!r}"
+        ) from None
+    if len(v) != 3 or not all(np.isfinite(x) and x > 0 for x in v):
+        raise VoxelSizeError(
+            f"the voxel size must be three positive numbers Z Y X in um (--voxel-size), "
+            f"got {voxel_size_um!r}"
+        )
+    return v
+
+
+def _ome_voxel(tf, path):
+    """(dz, dy, dx) from OME-XML Pixels PhysicalSize* (None where missing), plus extras."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.fromstring(tf.ome_metadata)
+    except ET.ParseError as exc:
+        raise StackReadError(f"{path} has unreadable OME metadata ({exc})") from None
+    pixels = next((el for el in root.iter() if el.tag.rsplit("}", 1)[-1] == "Pixels"), None)
+    if pixels is None:
+        return (None, None, None), {}
+    out = []
+    for ax in "ZYX":
+        val = pixels.get(f"PhysicalSize{ax}")
+        if val is None:
+            out.append(None)
+            continue
+        try:
+            val = float(val)
+        except ValueError:
+            raise StackReadError(f"{path} has an unreadable OME PhysicalSize{ax} {val!r}") from None
+        f = _um_per(pixels.get(f"PhysicalSize{ax}Unit", "µm"), path)
+        out.append(None if f is None or not val > 0 else val * f)
+    return tuple(out), {"ome_dimension_order": pixels.get("DimensionOrder")}
+
+
+def _resolution_um(page, factor):
+    """(dy, dx) from X/YResolution (pixels per unit, so inverted) times um per unit."""
+    dyx = []
+    for tag in ("YResolution", "XResolution"):
+        t = page.tags.get(tag)
+        if t is None:
+            return None
+        num, den = t.value if isinstance(t.value, tuple) else (t.value, 1)
+        if not num or not den:
+            return None
+        dyx.append(factor * den / num)
+    return tuple(dyx)
+
+
+def _tiff_voxel(tf, path):
+    """Voxel size (dz, dy, dx; None where unknown), its source and the unit."""
+    page = tf.pages.first if hasattr(tf.pages, "first") else tf.pages[0]
+    if tf.is_ome and tf.ome_metadata:
+        (dz, dy, dx), extra = _ome_voxel(tf, path)
+        if dy is not None or dx is not None or dz is not None:
+            return (dz, dy, dx), "ome", "um"
+    if tf.is_imagej:
+        md = tf.imagej_metadata or {}
+        f = _um_per(md.get("unit"), path)
+        if f is not None:
+            dyx = _resolution_um(page, f)
+            dy, dx = dyx if dyx is not None else (None, None)
+            sp = md.get("spacing")
+            dz = float(sp) * f if sp is not None and float(sp) > 0 else None
+            return (dz, dy, dx), "imagej", md.get("unit")
+        return (None, None, None), "imagej", None
+    # Plain TIFF: only the resolution tags with a physical ResolutionUnit (2 inch, 3 cm).
+    ru = page.tags.get("ResolutionUnit")
+    ru = int(ru.value) if ru is not None else 2
+    factor = {2: 25400.0, 3: 10000.0}.get(ru)
+    if factor is not None:
+        dyx = _resolution_um(page, factor)
+        if dyx is not None and not (dyx[0] == dyx[1] == factor / 72.0):  # 72 dpi: a default
+            return (None, dyx[0], dyx[1]), "tiff-resolution", "um"
+    return (None, None, None), "tiff-resolution", None
+
+
+def _to_grey(data, path, axis):
+    """Collapse an RGB(A) sample axis: one channel if all equal, else BT.601 luma (warns)."""
+    n = data.shape[axis]
+    if n not in (3, 4):
+        raise StackReadError(f"{path} has {n} samples per pixel; only grey or RGB(A) images are read")
+    rgb = [np.take(data, i, axis=axis) for i in range(3)]
+    if np.array_equal(rgb[0], rgb[1]) and np.array_equal(rgb[0], rgb[2]):
+        return rgb[0], "rgb-equal-channels"
+    warnings.warn(
+        f"{path} is an RGB image; converted to grey as 0.299 R + 0.587 G + 0.114 B",
+        stacklevel=3,
+    )
+    grey = sum(w * c.astype(np.float32) for w, c in zip(_LUMA, rgb))
+    if np.issubdtype(data.dtype, np.integer):
+        info = np.iinfo(data.dtype)
+        grey = np.clip(np.rint(grey), info.min, info.max).astype(data.dtype)
+    return grey, "rgb-luma-bt601"
+
+
+def _select_axes(data, axes, path, channel):
+    """Reduce a tifffile series array with ``axes`` to (Z, Y, X); returns (array, extras)."""
+    axes = list(axes)
+    extra = {"axes": "".join(axes)}
+    if "S" in axes:
+        i = axes.index("S")
+        if data.shape[i] == 1:
+            data = np.take(data, 0, axis=i)
+        else:
+            data, extra["rgb_rule"] = _to_grey(data, path, i)
+        axes.pop(i)
+    if "T" in axes:
+        i = axes.index("T")
+        if data.shape[i] > 1:
+            raise StackReadError(
+                f"{path} is a time series of {data.shape[i]} frames (T axis); save one time "
+                "point as its own stack (e.g. Fiji Image > Duplicate)"
+            )
+        data = np.take(data, 0, axis=i)
+        axes.pop(i)
+    n_channels = 1
+    if "C" in axes:
+        i = axes.index("C")
+        n_channels = data.shape[i]
+        if n_channels > 1 and channel is None:
+            raise StackReadError(
+                f"{path} has {n_channels} channels; pass --channel N (0 to {n_channels - 1})"
+            )
+        c = 0 if channel is None else channel
+        if not 0 <= c < n_channels:
+            raise StackReadError(
+                f"{path} has {n_channels} channel(s); --channel {channel} is not in 0 to {n_channels - 1}"
+            )
+        data = np.take(data, c, axis=i) if n_channels > 1 else np.take(data, 0, axis=i)
+        axes.pop(i)
+        extra["channel"] = int(c)
+    elif channel not in (None, 0):
+        raise StackReadError(f"{path} has 1 channel; --channel {channel} is not available")
+    extra["n_channels"] = int(n_channels)
+    if axes[-2:] != ["Y", "X"]:
+        raise StackReadError(f"{path} has unsupported axes {''.join(axes)!r} (no Y X image plane)")
+    # Squeeze every other axis of length 1; one stacking axis (Z, or generic I/Q pages) remains.
+    keep = [i for i, a in enumerate(axes[:-2]) if data.shape[i] > 1]
+    if len(keep) > 1:
+        names = "".join(axes[i] for i in keep)
+        raise StackReadError(f"{path} has more than one stacking axis ({names!r}); expected Z only")
+    squeeze = tuple(i for i in range(len(axes) - 2) if i not in keep)
+    if squeeze:
+        data = data.squeeze(axis=squeeze)
+    if data.ndim == 2 or (data.ndim == 3 and data.shape[0] == 1):
+        raise StackReadError(
+            f"{path} is a single 2-D image (1 slice); a Z-stack of at least 2 slices is needed"
+        )
+    return data, extra
+
+
+def _read_tiff(path, channel):
+    import tifffile
+
+    try:
+        tf = tifffile.TiffFile(path)
+    except Exception as exc:  # tifffile raises TiffFileError, ValueError, struct.error...
+        raise StackReadError(f"{path} is not a readable TIFF image ({exc})") from None
+    with tf:
+        if not tf.series:
+            raise StackReadError(f"{path} contains no image data")
+        series = tf.series[0]
+        try:
+            voxel, src, unit = _tiff_voxel(tf, path)
+        except StackReadError:
+            raise
+        except Exception as exc:
+            raise StackReadError(f"{path} has unreadable metadata ({exc})") from None
+        page = series.pages[0]
+        contiguous = (
+            series.dataoffset is not None
+            and getattr(page, "compression", 1) == 1
+            and not getattr(page, "is_tiled", False)
+        )
+        data, mapped = None, False
+        if contiguous:
+            try:
+                data = tifffile.memmap(path, series=0, mode="r")
+                mapped = True
+            except Exception:
+                data = None
+        if data is None:
+            try:
+                data = series.asarray()
+            except Exception as exc:
+                raise StackReadError(f"{path} has unreadable image data ({exc})") from None
+        axes = series.axes
+        fmt = "ome-tiff" if tf.is_ome else "imagej-tiff" if tf.is_imagej else "tiff"
+    if data.ndim != len(axes):
+        raise StackReadError(f"{path} has inconsistent axes {axes!r} for shape {data.shape}")
+    data, extra = _select_axes(data, axes, path, channel)
+    extra.update({"format": fmt, "memmap": isinstance(data, np.memmap) and mapped, "unit": unit})
+    return data, voxel, src, extra
+
+
+def _read_slice_file(p):
+    """One 2-D slice (grey) from a BMP/PNG/TIFF file; returns (array, rgb rule or None)."""
+    if p.suffix.lower() in (".tif", ".tiff"):
+        import tifffile
+
+        try:
+            img = tifffile.imread(p)
+        except Exception as exc:
+            raise StackReadError(f"{p} is not a readable TIFF image ({exc})") from None
+        img = np.squeeze(img)
+        if img.ndim == 3 and img.shape[-1] in (3, 4):
+            return _to_grey(img, p, -1)
+    else:
+        import cv2
+
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise StackReadError(f"{p} is not a readable image")
+        if img.ndim == 3 and img.shape[-1] in (3, 4):
+            img = img[..., [2, 1, 0]]  # OpenCV gives BGR(A)
+            return _to_grey(img, p, -1)
+    if img.ndim != 2:
+        raise StackReadError(f"{p} is not a 2-D slice (shape {img.shape})")
+    return img, None
+
+
+def _read_folder(folder):
+    files = [p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")]
+    if not files:
+        raise StackReadError(f"folder {folder} is empty; expected per-slice images (BMP, PNG or TIFF)")
+    files = sorted((p for p in files if p.suffix.lower() in IMAGE_SUFFIXES),
+                   key=lambda p: natural_sort_key(p.name))
+    if not files:
+        raise StackReadError(f"folder {folder} holds no images (BMP, PNG or TIFF slices)")
+    if len(files) == 1:
+        raise StackReadError(
+            f"folder {folder} holds a single 2-D image (1 slice); a Z-stack of at least 2 slices is needed"
+        )
+    slices, rules = [], set()
+    for p in files:
+        img, rule = _read_slice_file(p)
+        if slices and img.shape != slices[0].shape:
+            raise StackReadError(
+                f"folder {folder} has slices of different sizes: {files[0].name} is "
+                f"{slices[0].shape[0]}x{slices[0].shape[1]} but {p.name} is {img.shape[0]}x{img.shape[1]}"
+            )
+        if rule:
+            rules.add(rule)
+        slices.append(img)
+    data = np.stack(slices, axis=0)
+    extra = {
+        "format": "folder",
+        "n_files": len(files),
+        "first_file": files[0].name,
+        "last_file": files[-1].name,
+        "memmap": False,
+        "n_channels": 1,
+        "axes": "ZYX",
+        "unit": None,
+    }
+    if rules:
+        extra["rgb_rule"] = sorted(rules)[-1]
+    return data, extra
+
+
+def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
+    """Read a Z-stack as (Z, Y, X) with its voxel size in um.
+
+    Parameters
+    ----------
+    path : str or Path
+        A multi-page TIFF, OME-TIFF or ImageJ hyperstack, or a folder of per-slice
+        BMP/PNG/TIFF images, read in natural order (``z2`` before ``z10``).
+    voxel_size_um : tuple of 3 float, optional
+        ``(dz, dy, dx)`` in um; overrides any metadata.
+    channel : int, optional
+        Channel index (0-based) of a multi-channel stack (required when it has
+        more than one channel).
+
+    Returns
+    -------
+    Stack
+        ``data`` keeps the file's dtype; an uncompressed contiguous TIFF is
+        memory-mapped read-only (``np.memmap``), others are read into memory.
+
+    Raises
+    ------
+    StackReadError
+        Missing path, not an image, a single 2-D image, an empty folder or one
+        without images, slices of different sizes, unreadable metadata, several
+        channels without ``channel``, or a time series (T > 1).
+    VoxelSizeError
+        No voxel size in the file (or only the pixel size, not the z step) and no
+        ``voxel_size_um``.
+
+    Notes
+    -----
+    Voxel-size precedence: ``voxel_size_um`` > OME ``PhysicalSizeZ/Y/X`` (with
+    their units) > ImageJ ``spacing`` (z) and X/YResolution (pixels per ``unit``,
+    inverted) > TIFF resolution tags in inch/cm (x, y only). Units nm, mm, cm...
+    are converted to um; 'pixel' means uncalibrated.
+
+    RGB(A) slices become grey: if R, G and B are equal, one of them (silently);
+    otherwise ``0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601) with a warning; the
+    alpha channel is ignored. ``metadata['rgb_rule']`` records which.
+
+    Constant (e.g. all-black) stacks are read normally; the pipeline rejects them.
+    """
+    src_path = str(path)
+    path = Path(path)
+    override = None if voxel_size_um is None else _check_voxel_override(voxel_size_um)
+    if channel is not None:
+        try:
+            channel = int(channel)
+        except (TypeError, ValueError):
+            raise StackReadError(f"{path}: --channel must be an integer, got {channel!r}") from None
+    if not path.exists():
+        raise StackReadError(f"{path} does not exist")
+    if path.is_dir():
+        data, extra = _read_folder(path)
+        if channel not in (None, 0):
+            raise StackReadError(f"folder {path} holds grey slices (1 channel); --channel {channel} is not available")
+        voxel, src = (None, None, None), None
+        where = f"folder {path}"
+    else:
+        suffix = path.suffix.lower()
+        if suffix in _SINGLE_IMAGE_SUFFIXES:
+            raise StackReadError(
+                f"{path} is a single 2-D image (1 slice); a Z-stack is needed: a multi-page TIFF "
+                "or a folder of slices"
+            )
+        try:
+            data, voxel, src, extra = _read_tiff(path, channel)
+        except StackReadError as exc:
+            if suffix not in _TIFF_SUFFIXES and "not a readable TIFF" in str(exc):
+                raise StackReadError(
+                    f"{path} is not an image stack (expected a TIFF, OME-TIFF or a folder of "
+                    "BMP/PNG/TIFF slices)"
+                ) from None
+            raise
+        where = str(path)
+    if override is not None:
+        voxel, src = override, "override"
+    else:
+        dz, dy, dx = voxel
+        if dy is None or dx is None:
+            raise VoxelSizeError(f"{where} has no voxel size metadata; {_VOXEL_HINT}")
+        if dz is None:
+            raise VoxelSizeError(
+                f"{where} gives the pixel size ({dy:.4g} x {dx:.4g} um) but not the z step of its "
+                f"voxel size; {_VOXEL_HINT}"
+            )
+        voxel = (float(dz), float(dy), float(dx))
+    extra.update({"dtype": str(data.dtype), "shape": [int(v) for v in data.shape]})
+    return Stack(data=data, voxel_size_um=tuple(float(v) for v in voxel), source=src_path,
+                 voxel_size_source=src, metadata=extra)
+
+
+def _stack_for_tiff(data, func):
+    from ._validate import check_ndim
+
+    data = check_ndim(func, "data", data, 3)
+    if data.dtype == bool:
+        return data.astype(np.uint8)
+    if data.dtype in (np.uint8, np.uint16, np.float32):
+        return data
+    if data.dtype == np.float64:
+        return data.astype(np.float32)
+    raise ParameterError(
+        f"{func}: data dtype {data.dtype} is not supported by ImageJ TIFF. Pick one of "
+        "bool, uint8, uint16, float32"
+    )
+
+
+def write_stack_tiff(path, data, *, voxel_size_um, compression=None, tmp_path=None) -> Path:
+    """Write a (Z, Y, X) stack as an ImageJ hyperstack TIFF with its voxel size, atomically.
+
+    The z step goes in the ImageJ ``spacing``, the pixel size in X/YResolution
+    (pixels per um) and the unit is 'um', so Fiji and :func:`read_stack` get the
+    voxel size back. The bytes depend only on the data and arguments.
+
+    Parameters
+    ----------
+    path : str or Path
+    data : (Z, Y, X) ndarray of bool, uint8, uint16, float32 (or float64, stored as float32)
+        Bool masks are stored as uint8 0/1.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    compression : {None, 'zlib'}, optional
+        'zlib' (deflate; read by Fiji and tifffile without extra codecs). Uncompressed
+        files are memory-mapped by :func:`read_stack`.
+    tmp_path : Path, optional
+        Write here instead (used with :class:`OutputBatch`, which renames later).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ParameterError
+        Data not 3-D, unsupported dtype, bad voxel size or compression.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "s.tif"
+    >>> _ = write_stack_tiff(p, np.zeros((3, 4, 5), np.uint8), voxel_size_um=(2, 0.5, 0.5))
+    >>> read_stack(p).voxel_size_um
+    (2.0, 0.5, 0.5)
+    """
+    import tifffile
+
+    from ._validate import check_choice, check_positive
+
+    func = "write_stack_tiff"
+    data = _stack_for_tiff(data, func)
+    vs = tuple(voxel_size_um)
+    if len(vs) != 3:
+        raise ParameterError(f"{func}: voxel_size_um must be (dz, dy, dx), got {voxel_size_um!r}")
+    for v in vs:
+        check_positive(func, "voxel_size_um", v)
+    check_choice(func, "compression", compression, (None, "zlib"))
+    dz, dy, dx = (float(v) for v in vs)
+    kwargs = dict(
+        imagej=True,
+        resolution=(1.0 / dx, 1.0 / dy),
+        metadata={"spacing": dz, "unit": "um", "axes": "ZYX"},
+        compression=compression,
+    )
+    data = np.ascontiguousarray(data)
+    if tmp_path is not None:
+        tifffile.imwrite(tmp_path, data, **kwargs)
+        return Path(path)
+    with atomic_path(path) as tmp:
+        tifffile.imwrite(tmp, data, **kwargs)
+    return Path(path)
+
+
+def write_slice_folder(folder, data, *, fmt="bmp", prefix="z", batch=None) -> Path:
+    """Write a (Z, Y, X) stack as one 8-bit image per slice: ``z0.bmp``, ``z1.bmp``...
+
+    Parameters
+    ----------
+    folder : str or Path
+        Created if missing.
+    data : (Z, Y, X) ndarray
+        uint8 is written as is; bool as 0/255; any other dtype is mapped linearly
+        from the stack's [min, max] to [0, 255] (a constant stack becomes 0).
+    fmt : {'bmp', 'png', 'tif'}
+    prefix : str
+        File-name prefix before the slice index.
+    batch : OutputBatch, optional
+        Publish the files with this batch (all-or-nothing); otherwise each file is
+        written atomically.
+
+    Returns
+    -------
+    Path
+        The folder.
+    """
+    import cv2
+
+    from ._validate import check_choice, check_ndim
+
+    func = "write_slice_folder"
+    check_choice(func, "fmt", fmt, ("bmp", "png", "tif"))
+    data = check_ndim(func, "data", data, 3)
+    if data.dtype == bool:
+        data8 = data.astype(np.uint8) * 255
+    elif data.dtype == np.uint8:
+        data8 = data
+    else:
+        lo, hi = float(np.min(data)), float(np.max(data))
+        scale = 255.0 / (hi - lo) if hi > lo else 0.0
+        data8 = np.clip(np.rint((data.astype(np.float64) - lo) * scale), 0, 255).astype(np.uint8)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for z in range(data8.shape[0]):
+        final = folder / f"{prefix}{z}.{fmt}"
+        ok, buf = cv2.imencode(f".{fmt}", np.ascontiguousarray(data8[z]))
+        if not ok:  # pragma: no cover - OpenCV always encodes these formats
+            raise StackReadError(f"{final}: could not encode the slice as {fmt}")
+        if batch is not None:
+            batch.path(final).write_bytes(buf.tobytes())
+        else:
+            write_bytes(buf.tobytes(), final)
+    return folder
