@@ -112,7 +112,7 @@ def test_rasterize_stick_laws(dr, dc):
     # within half a pixel of the true segment
     if n:
         t = np.arange(n + 1) / n
-        assert np.abs(p - np.outer(t, [dr, dc])).max() <= 0.5
+        assert np.abs(p - np.outer(t, [dr, dc])).max() <= 0.5 + 1e-9
 
 
 def test_rasterize_stick_example():

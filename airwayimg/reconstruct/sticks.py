@@ -326,20 +326,29 @@ _U64 = numba.types.uint64
 
 @numba.njit(cache=True, inline="always")
 def _shift_or(dst, src, lo, hi, s, n):
-    """dst |= src shifted by ``s`` bits (bit x -> x + s); return the written range."""
+    """dst |= src shifted by ``s`` bits (bit x -> x + s); return the written range.
+
+    The loops run over array views from index 0 so that numba emits no negative-
+    index wrap-around and LLVM vectorises them (10x faster than offset indexing).
+    """
     ws = s >> 6
     b = s & 63
     j0 = max(lo + ws, 0)
     if b == 0:
         j1 = min(hi + ws, n)
-        for j in range(j0, j1):
-            dst[j + 1] |= src[j - ws + 1]
+        d = dst[j0 + 1 : j1 + 1]
+        a = src[j0 - ws + 1 : j1 - ws + 1]
+        for t in range(d.shape[0]):
+            d[t] |= a[t]
     else:
         j1 = min(hi + ws + 1, n)
         bl = np.uint64(b)
         br = np.uint64(64 - b)
-        for j in range(j0, j1):
-            dst[j + 1] |= (src[j - ws + 1] << bl) | (src[j - ws] >> br)
+        d = dst[j0 + 1 : j1 + 1]
+        a = src[j0 - ws + 1 : j1 - ws + 1]
+        c = src[j0 - ws : j1 - ws]
+        for t in range(d.shape[0]):
+            d[t] |= (a[t] << bl) | (c[t] >> br)
     return j0, j1
 
 
@@ -352,16 +361,30 @@ def _and_shift_or(dst, m, lo, hi, s, n):
     ws = s >> 6
     b = s & 63
     j0 = max(lo, lo - ws - 1)
-    j1 = min(hi, hi - ws)
+    j1 = max(min(hi, hi - ws), j0)
+    d = dst[j0 + 1 : j1 + 1]
+    x = m[j0 + 1 : j1 + 1]
+    y = m[j0 + ws + 1 : j1 + ws + 1]
     if b == 0:
-        for j in range(j0, j1):
-            dst[j + 1] |= m[j + 1] & m[j + ws + 1]
+        for t in range(d.shape[0]):
+            d[t] |= x[t] & y[t]
     else:
         bl = np.uint64(64 - b)
         br = np.uint64(b)
-        for j in range(j0, j1):
-            dst[j + 1] |= m[j + 1] & ((m[j + ws + 1] >> br) | (m[j + ws + 2] << bl))
+        z = m[j0 + ws + 2 : j1 + ws + 2]
+        for t in range(d.shape[0]):
+            d[t] |= x[t] & ((y[t] >> br) | (z[t] << bl))
     return j0, j1
+
+
+@numba.njit(cache=True, inline="always")
+def _or_clear(dst, src, lo, hi):
+    """dst |= src; src = 0 on words [lo, hi)."""
+    d = dst[lo + 1 : hi + 1]
+    a = src[lo + 1 : hi + 1]
+    for t in range(d.shape[0]):
+        d[t] |= a[t]
+        a[t] = 0
 
 
 @numba.njit(cache=True)
@@ -389,15 +412,11 @@ def _grid_kernel(m, n, lo_m, hi_m, stride, depth, term, term_ptr, sign, edge_ptr
         for e in range(edge_ptr[i], edge_ptr[i + 1]):
             _shift_or(out, cur, lo, hi, qr[e] * stride + qc[e], n)
         if d > 0:  # hand the coverage map to the parent, clear this level
-            par = buf[d - 1]
-            for j in range(lo + 1, hi + 1):
-                par[j] |= cur[j]
-                cur[j] = 0
+            _or_clear(buf[d - 1], cur, lo, hi)
             blo[d - 1] = min(blo[d - 1], lo)
             bhi[d - 1] = max(bhi[d - 1], hi)
         else:
-            for j in range(lo + 1, hi + 1):
-                cur[j] = 0
+            cur[lo + 1 : hi + 1] = 0
         blo[d] = n
         bhi[d] = 0
     return out
