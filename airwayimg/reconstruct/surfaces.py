@@ -42,6 +42,8 @@ doi:10.1109/38.135915.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -232,26 +234,29 @@ def _crop_box(mask, margin_yx=2):
     return tuple(box)
 
 
-def _distance_px(binary: np.ndarray, dy: float, dx: float) -> np.ndarray:
-    """Euclidean distance (um) of each True pixel to the nearest False pixel, in-plane."""
+def _distance_to(zeros: np.ndarray, dy: float, dx: float) -> np.ndarray:
+    """In-plane Euclidean distance (um, float32) of every pixel to the nearest True pixel."""
     if dy == dx:
         import cv2
 
-        d = cv2.distanceTransform(binary.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        free = np.logical_not(zeros).view(np.uint8)
+        d = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         return d * np.float32(dx)
     from scipy import ndimage as ndi
 
-    return ndi.distance_transform_edt(binary, sampling=(dy, dx)).astype(np.float32)
+    return ndi.distance_transform_edt(~zeros, sampling=(dy, dx)).astype(np.float32)
 
 
 def _distance_field(field: np.ndarray, spacing_um, sigma_px: float) -> np.ndarray:
     """Signed in-plane distance (um, > 0 inside) to each slice's 0.5 contour of ``field``.
 
-    On pixels with an in-plane 4-neighbour on the other side of the level it is
-    ``(field - 0.5) * c`` (exact zero crossings on those pixel edges); elsewhere the
-    distance to the nearest pixel across the level minus half a pixel, clipped to
-    ``cap = max(2 dz, 2 px)``. Slices with no pixel above 0.5 are ``-cap``, slices with
-    no pixel below are ``+cap``.
+    On the *contour pixels* (those with an in-plane 4-neighbour on the other side of
+    the level) it is ``(field - 0.5) * c``, ``c = max(sqrt(2 pi) sigma, 1)`` pixels (the
+    inverse slope of the blurred edge), so its zero crossings on the pixel edges are
+    exactly those of ``field - 0.5``. Elsewhere it is the distance to the nearest
+    pixel across the level minus half a pixel (the contour lies about half-way),
+    clipped to ``cap = max(2 dz, 2 px)``. Slices with no pixel above the level are
+    ``-cap``, slices with no pixel below it ``+cap``.
     """
     dz, dy, dx = spacing_um
     px = float(np.sqrt(dy * dx))
@@ -269,21 +274,26 @@ def _distance_field(field: np.ndarray, spacing_um, sigma_px: float) -> np.ndarra
         near[tuple(hi)] |= d
     g = np.empty(field.shape, np.float32)
     half = np.float32(0.5 * px)
-    for k in range(field.shape[0]):
+
+    def one_slice(k):
         pk = pos[k]
-        n_in = int(np.count_nonzero(pk))
-        if n_in == 0:
-            g[k] = -cap
-            continue
-        if n_in == pk.size:
-            g[k] = cap
-            continue
-        din = _distance_px(pk, dy, dx)
-        dout = _distance_px(~pk, dy, dx)
-        np.minimum(din - half, cap, out=din)
-        np.minimum(dout - half, cap, out=dout)
-        g[k] = np.where(pk, din, -dout)
-    # slope of the field across a straight edge is 1 / (sqrt(2 pi) sigma) per pixel
+        if not near[k].any():  # no contour: all outside or all inside
+            g[k] = cap if pk[0, 0] else -cap
+            return
+        d_in = _distance_to(~pk, dy, dx)  # inside pixels: to the nearest outside pixel
+        d_out = _distance_to(pk, dy, dx)  # outside pixels: to the nearest inside pixel
+        d = np.where(pk, d_in, d_out)
+        d -= half
+        np.minimum(d, cap, out=d)
+        g[k] = np.where(pk, d, -d)
+
+    n_workers = min(4, os.cpu_count() or 1, field.shape[0])
+    if n_workers > 1 and field[0].size >= 65536:  # the transforms release the GIL
+        with ThreadPoolExecutor(n_workers) as pool:
+            list(pool.map(one_slice, range(field.shape[0])))
+    else:
+        for k in range(field.shape[0]):
+            one_slice(k)
     c = np.float32(max(np.sqrt(2.0 * np.pi) * sigma_px, 1.0) * px)
     g[near] = h[near] * c
     return g
@@ -332,9 +342,11 @@ def _snap_in_plane(verts_px: np.ndarray, field: np.ndarray, g: np.ndarray) -> np
 def _vertex_normals(vertices, faces) -> np.ndarray:
     tri = vertices[faces]
     cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |cr| = 2 * area
-    n = np.zeros_like(vertices)
-    for j in range(3):
-        np.add.at(n, faces[:, j], cr)
+    nv = len(vertices)
+    idx = faces.ravel()
+    n = np.column_stack(
+        [np.bincount(idx, weights=np.repeat(cr[:, j], 3), minlength=nv) for j in range(3)]
+    )
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
