@@ -37,6 +37,7 @@ __all__ = [
     "ellipse_sector_area",
     "ellipse_parametric_angle",
     "ellipse_polygon",
+    "ellipse_signed_distance",
 ]
 
 
@@ -434,3 +435,96 @@ def ellipse_polygon(
     c, s = np.cos(th), np.sin(th)
     cx, cy = np.asarray(center, dtype=float).reshape(2)
     return np.column_stack([cx + c * x - s * y, cy + s * x + c * y])
+
+
+def ellipse_signed_distance(points, a: float, b: float, *, n_iter: int = 80) -> np.ndarray:
+    """Signed Euclidean distance from points to the curve of an x-aligned ellipse.
+
+    The ellipse is ``(x/a)^2 + (y/b)^2 = 1`` centred at the origin.  The distance is
+    the length to the nearest point of the curve, negative for points inside.
+    Computed with Eberly's robust method (reflect into the first quadrant, bisect
+    on the Lagrange parameter of the closest-point condition; vectorised, so
+    ``n_iter`` bisection steps give full double precision for ``n_iter ~ 80``).
+
+    Parameters
+    ----------
+    points : (N, 2) array_like of float
+        Points ``(x, y)`` in um relative to the ellipse centre.
+    a, b : float
+        Semi-axes along x and y in um, > 0 (either may be the larger).
+    n_iter : int
+        Bisection steps.
+
+    Returns
+    -------
+    (N,) ndarray of float
+        Signed distance in um (< 0 inside, 0 on the curve, > 0 outside).
+
+    Raises
+    ------
+    ParameterError
+        If ``points`` is not ``(N, 2)`` or ``a``, ``b`` are not > 0.
+
+    References
+    ----------
+    D. Eberly, "Distance from a Point to an Ellipse, an Ellipsoid, or a
+    Hyperellipsoid", Geometric Tools (2013).
+
+    Examples
+    --------
+    >>> ellipse_signed_distance([[3.0, 0.0], [0.0, 0.5], [0.0, 0.0]], 2.0, 1.0)
+    array([ 1. , -0.5, -1. ])
+    """
+    check_positive("ellipse_signed_distance", "a", a)
+    check_positive("ellipse_signed_distance", "b", b)
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ParameterError(
+            f"ellipse_signed_distance: points must have shape (N, 2), got shape {p.shape}"
+        )
+    # Reflect into the first quadrant with e0 >= e1 along the first coordinate.
+    if a >= b:
+        e0, e1 = float(a), float(b)
+        y0, y1 = np.abs(p[:, 0]), np.abs(p[:, 1])
+    else:
+        e0, e1 = float(b), float(a)
+        y0, y1 = np.abs(p[:, 1]), np.abs(p[:, 0])
+    inside = (y0 / e0) ** 2 + (y1 / e1) ** 2 < 1.0
+    dist = np.empty(p.shape[0])
+
+    # General case y1 > 0, y0 > 0: root s of G(s) = (r0 z0/(s+r0))^2 + (z1/(s+1))^2 - 1.
+    gen = (y1 > 0) & (y0 > 0)
+    z0, z1 = y0[gen] / e0, y1[gen] / e1
+    g = z0 * z0 + z1 * z1 - 1.0
+    r0 = (e0 / e1) ** 2
+    n0 = r0 * z0
+    s0 = z1 - 1.0
+    s1 = np.where(g < 0, 0.0, np.hypot(n0, z1) - 1.0)
+    for _ in range(int(n_iter)):
+        s = 0.5 * (s0 + s1)
+        ra, rb = n0 / (s + r0), z1 / (s + 1.0)
+        gs = ra * ra + rb * rb - 1.0
+        pos = gs > 0
+        s0 = np.where(pos, s, s0)
+        s1 = np.where(pos, s1, s)
+    s = 0.5 * (s0 + s1)
+    x0 = r0 * y0[gen] / (s + r0)
+    x1 = y1[gen] / (s + 1.0)
+    dist[gen] = np.hypot(x0 - y0[gen], x1 - y1[gen])
+
+    # On the minor axis (y0 == 0): the closest point is the co-vertex.
+    m = (y1 > 0) & (y0 == 0)
+    dist[m] = np.abs(y1[m] - e1)
+    # On the major axis (y1 == 0): off-axis closest point when deep enough inside.
+    m = y1 == 0
+    numer0 = e0 * y0[m]
+    denom0 = e0 * e0 - e1 * e1
+    near = numer0 < denom0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xde0 = np.where(near, numer0 / denom0 if denom0 > 0 else 0.0, 0.0)
+    x0 = e0 * xde0
+    x1 = e1 * np.sqrt(np.clip(1.0 - xde0 * xde0, 0.0, None))
+    d_near = np.hypot(x0 - y0[m], x1)
+    d_far = np.abs(y0[m] - e0)
+    dist[m] = np.where(near, d_near, d_far)
+    return np.where(inside, -dist, dist)
