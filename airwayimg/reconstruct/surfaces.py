@@ -564,7 +564,8 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
     mesh : meshio.Mesh
         For .vtu/.vtk/.xdmf: points = apical vertices, basal vertices, axis points;
         cells = apical triangles, basal triangles, axis lines; cell data ``surface``
-        (1 apical, 2 basal, 0 axis, see :data:`MESH_SURFACE_IDS`); point data
+        (1 apical, 2 basal, 0 axis, see :data:`MESH_SURFACE_IDS`; int32, float64 for
+        .vtk because VTK's legacy reader rejects meshio's int32 type name); point data
         ``normals`` (outward unit normals; zero on the axis points). For
         .stl/.ply/.obj/.off: the triangles of both surfaces in one block, nothing else.
     note : str
@@ -616,14 +617,17 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
             + " are left out: export to .vtu, .vtk or .xdmf to keep them."
         )
         return mesh, note
+    # legacy .vtk: meshio writes int32 as 'vtktypeint32', which VTK's legacy reader
+    # (ParaView, pyvista) rejects; 'double' is read everywhere.
+    id_dtype = np.float64 if ext == ".vtk" else np.int32
     cells = [("triangle", t) for t in tri_blocks]
-    cell_ids = [np.full(len(t), sid, np.int32) for t, sid in zip(tri_blocks, ids)]
+    cell_ids = [np.full(len(t), sid, id_dtype) for t, sid in zip(tri_blocks, ids)]
     if axis is not None:
         points.append(axis)
         normals.append(np.zeros_like(axis))
         k = len(axis)
         cells.append(("line", np.column_stack([np.arange(k - 1), np.arange(1, k)]) + n))
-        cell_ids.append(np.full(k - 1, MESH_SURFACE_IDS["axis"], np.int32))
+        cell_ids.append(np.full(k - 1, MESH_SURFACE_IDS["axis"], id_dtype))
     mesh = meshio.Mesh(
         np.concatenate(points),
         cells,
