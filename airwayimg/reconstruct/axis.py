@@ -130,6 +130,14 @@ class MinWidthResult:
         Number of intersections behind each axis point.
     cut_index : (K,) ndarray of int
         Index of each axis point's cutting line.
+    iterations : int
+        Refinement iterations run by :func:`compute_axis` (0 for 'minwidth').
+    converged : bool
+        True when the last iteration moved the axis less than ``tolerance_um``; False
+        when it stopped at ``max_iterations`` or because the move stagnated (a
+        voxel-scale limit cycle, typically a tip centre flipping by ~0.1 voxel).
+    final_move_um : float
+        Largest station displacement of the last iteration, um (NaN for 'minwidth').
     """
 
     hull_xy_um: np.ndarray
@@ -144,6 +152,8 @@ class MinWidthResult:
     n_points: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     cut_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     iterations: int = 0
+    converged: bool = False
+    final_move_um: float = float("nan")
 
 
 # --------------------------------------------------------------------------- minimal width
@@ -452,23 +462,22 @@ class _Field:
 
     def __init__(self, mask, voxel, lo, hi, shape):
         self.voxel = np.asarray(voxel, float)  # (dz, dy, dx)
-        self.lo = lo
+        self.lo = np.asarray(lo, float)
         self.data = np.ascontiguousarray(mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]],
                                          dtype=np.float32)
         self.shape = np.asarray(shape, float)
 
     def index(self, xyz):
-        """Full-stack (z, y, x) index coordinates of (N, 3) x, y, z um points."""
-        xyz = np.asarray(xyz, float)
-        return np.stack([xyz[..., 2] / self.voxel[0], xyz[..., 1] / self.voxel[1],
-                         xyz[..., 0] / self.voxel[2]], axis=0)
+        """Full-stack (3, N) (z, y, x) index coordinates of (N, 3) x, y, z um points."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        return (xyz[:, ::-1] / self.voxel).T
 
     def inbox(self, idx):
         eps = 1e-6
         return np.all((idx >= -eps) & (idx <= (self.shape - 1)[:, None] + eps), axis=0)
 
     def sample(self, idx):
-        local = idx - np.asarray(self.lo, float)[:, None]
+        local = idx - self.lo[:, None]
         return ndimage.map_coordinates(self.data, local, order=1, mode="constant", cval=0.0)
 
 
@@ -495,64 +504,101 @@ class _Sections:
     n_samples: np.ndarray   # (K,)
 
 
+_IN_PLANE = np.zeros((3, 3, 3), bool)
+_IN_PLANE[1] = True  # 8-connectivity inside each station's plane, none across stations
+
+
 def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
-                    want_perimeter=False):
-    """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``."""
+                    want_perimeter=False, smooth_um=0.0):
+    """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``.
+
+    Every station's plane is sampled on a square grid (trilinear interpolation); the
+    0.5-level connected component containing the station (or the nearest one within
+    ``search_um``) is its cross-section. Its centroid and area are weighted by the
+    interpolated indicator over the component and its one-sample rim, so they vary
+    continuously with the station (no voxel-step jitter).
+    """
     k = len(stations)
-    m = int(np.ceil(half_um / step_um))
-    g = (np.arange(2 * m + 1) - m) * step_um
-    gu, gv = np.meshgrid(g, g, indexing="ij")
-    u, v = _plane_basis(tangents)
-    pts = (stations[:, None, :] + gu.reshape(1, -1, 1) * u[:, None, :]
-           + gv.reshape(1, -1, 1) * v[:, None, :])  # (K, G, 3)
-    idx = fld.index(pts.reshape(-1, 3))
-    inbox = fld.inbox(idx).reshape(k, 2 * m + 1, 2 * m + 1)
-    vals = fld.sample(idx).reshape(k, 2 * m + 1, 2 * m + 1)
     status = np.full(k, 2, int)
-    cen = stations.copy()
+    cen = np.array(stations, float, copy=True)
     area = np.full(k, np.nan)
     perim = np.full(k, np.nan)
     nsamp = np.zeros(k, int)
+    if k == 0:
+        return _Sections(status, cen, area, perim, nsamp)
+    m = int(np.ceil(half_um / step_um))
+    n = 2 * m + 1
+    g = (np.arange(n) - m) * step_um
+    u, v = _plane_basis(tangents)
+    # (3, K, n, n) index coordinates, built per axis to keep temporaries small
+    idx = np.empty((3, k, n, n))
+    for ax_i, c in enumerate((2, 1, 0)):  # z, y, x
+        idx[ax_i] = (stations[:, c, None, None] + g[None, :, None] * u[:, c, None, None]
+                     + g[None, None, :] * v[:, c, None, None]) / fld.voxel[ax_i]
+    idx = idx.reshape(3, -1)
+    inbox = fld.inbox(idx).reshape(k, n, n)
+    vals = fld.sample(idx).reshape(k, n, n)
+    del idx
+    inside = (vals >= 0.5) & inbox
+    lab, _ = ndimage.label(inside, structure=_IN_PLANE)
+    chosen = lab[:, m, m].copy()
+    gu, gv = np.meshgrid(g, g, indexing="ij")
     r2 = gu * gu + gv * gv
-    struct = np.ones((3, 3), bool)
-    for i in range(k):
-        inside = (vals[i] >= 0.5) & inbox[i]
-        if not inside.any():
+    for i in np.flatnonzero(chosen == 0):
+        cand = lab[i] > 0
+        if not cand.any():
             continue
-        lab, _ = ndimage.label(inside, structure=struct)
-        c = lab[m, m]
-        if c == 0:
-            cand = lab > 0
-            j = np.argmin(np.where(cand, r2, np.inf))
-            if r2.flat[j] > search_um ** 2:
-                continue
-            c = lab.flat[j]
-        comp = lab == c
-        nsamp[i] = int(comp.sum())
-        # indicator-weighted centroid and area over the component and its rim: continuous
-        # in the station position (a thresholded count would jitter by voxel steps)
-        ring = ndimage.binary_dilation(comp, structure=struct)
-        w = np.where(ring & inbox[i], vals[i], 0.0)
-        wsum = float(w.sum())
-        cen[i] = stations[i] + ((w * gu).sum() / wsum * u[i] + (w * gv).sum() / wsum * v[i])
-        if (ring & ~inbox[i]).any():
-            status[i] = 1
-            continue
-        if comp[0].any() or comp[-1].any() or comp[:, 0].any() or comp[:, -1].any():
-            status[i] = 3
-            continue
-        status[i] = 0
-        area[i] = wsum * step_um * step_um
-        if want_perimeter:
-            perim[i] = _perimeter(np.where(comp, vals[i], 0.0), step_um)
+        j = int(np.argmin(np.where(cand, r2, np.inf)))
+        if r2.flat[j] <= search_um ** 2:
+            chosen[i] = lab[i].flat[j]
+    found = chosen > 0
+    comp = (lab == chosen[:, None, None]) & found[:, None, None]
+    ring = ndimage.binary_dilation(comp, structure=_IN_PLANE)
+    w = np.where(ring & inbox, vals, 0.0)
+    wsum = w.sum(axis=(1, 2))
+    safe = np.where(wsum > 0, wsum, 1.0)
+    cu = np.einsum("kij,ij->k", w, gu) / safe
+    cv = np.einsum("kij,ij->k", w, gv) / safe
+    cen[found] = stations[found] + cu[found, None] * u[found] + cv[found, None] * v[found]
+    nsamp = comp.sum(axis=(1, 2)).astype(int)
+    cut = (ring & ~inbox).any(axis=(1, 2))
+    edge = (comp[:, 0].any(axis=1) | comp[:, -1].any(axis=1) | comp[:, :, 0].any(axis=1)
+            | comp[:, :, -1].any(axis=1))
+    status[found] = 0
+    status[found & edge] = 3
+    status[found & cut] = 1
+    ok = status == 0
+    area[ok] = wsum[ok] * step_um * step_um
+    if want_perimeter:
+        sig = smooth_um / step_um
+        for i in np.flatnonzero(ok):
+            perim[i] = _perimeter(np.where(ring[i], vals[i], 0.0), step_um, sig)
     return _Sections(status, cen, area, perim, nsamp)
 
 
-def _perimeter(grid, step_um):
+def _measure(fld, stations, tangents, *, half_um, step_um, search_um, smooth_um,
+             max_half_um):
+    """Final cross-sections; stations whose section overflows the grid are retried larger."""
+    sec = _cross_sections(fld, stations, tangents, half_um=half_um, step_um=step_um,
+                          search_um=search_um, want_perimeter=True, smooth_um=smooth_um)
+    while half_um < max_half_um:
+        redo = np.flatnonzero(sec.status == 3)
+        if len(redo) == 0:
+            break
+        half_um = min(2.0 * half_um, max_half_um)
+        sub = _cross_sections(fld, stations[redo], tangents[redo], half_um=half_um,
+                              step_um=step_um, search_um=search_um, want_perimeter=True,
+                              smooth_um=smooth_um)
+        for name in ("status", "centroid", "area", "perimeter", "n_samples"):
+            getattr(sec, name)[redo] = getattr(sub, name)
+    return sec
+
+
+def _perimeter(grid, step_um, sigma):
     """Length of the longest 0.5-level contour of a (lightly smoothed) section grid."""
     from skimage.measure import find_contours
 
-    g = ndimage.gaussian_filter(grid, 0.7, mode="constant")
+    g = ndimage.gaussian_filter(grid, sigma, mode="constant") if sigma > 0 else grid
     best = 0.0
     for c in find_contours(np.pad(g, 1), 0.5):
         seg = np.linalg.norm(np.diff(c, axis=0), axis=1).sum()
@@ -585,27 +631,31 @@ def _end_tangent(q, back_um):
 
 
 class _TipEDT:
-    """Lazily computed, cropped anisotropic distance transform of the lumen."""
+    """Anisotropic distance transform of the lumen in boxes around the tips (cached)."""
 
     def __init__(self, lumen, voxel):
         self.lumen = lumen
         self.voxel = np.asarray(voxel, float)
-        self.cache = {}
+        self.boxes = []  # (lo, hi, edt)
 
     def sample(self, xyz, around_xyz, radius_um):
+        """EDT (um) at (N, 3) points, using a box of ``radius_um`` around ``around_xyz``."""
         shape = np.array(self.lumen.shape)
-        c_idx = np.array([around_xyz[2], around_xyz[1], around_xyz[0]]) / self.voxel
+        c_idx = np.asarray(around_xyz, float)[::-1] / self.voxel
         half = np.ceil(radius_um / self.voxel).astype(int) + 2
         lo = np.clip(np.floor(c_idx).astype(int) - half, 0, shape)
         hi = np.clip(np.ceil(c_idx).astype(int) + half + 1, 0, shape)
-        key = (tuple(lo), tuple(hi))
-        if key not in self.cache:
-            crop = self.lumen[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
-            self.cache[key] = ndimage.distance_transform_edt(crop, sampling=self.voxel)
-        edt = self.cache[key]
-        xyz = np.asarray(xyz, float)
-        idx = np.stack([xyz[:, 2] / self.voxel[0] - lo[0], xyz[:, 1] / self.voxel[1] - lo[1],
-                        xyz[:, 0] / self.voxel[2] - lo[2]])
+        for blo, bhi, edt in self.boxes:
+            if np.all(blo <= lo) and np.all(bhi >= hi):
+                break
+        else:
+            # grow the box by half a radius so that later iterations reuse it
+            grow = np.ceil(0.5 * radius_um / self.voxel).astype(int)
+            blo, bhi = np.clip(lo - grow, 0, shape), np.clip(hi + grow, 0, shape)
+            crop = self.lumen[blo[0]:bhi[0], blo[1]:bhi[1], blo[2]:bhi[2]]
+            edt = ndimage.distance_transform_edt(crop, sampling=self.voxel)
+            self.boxes.append((blo, bhi, edt))
+        idx = (np.asarray(xyz, float).reshape(-1, 3)[:, ::-1] / self.voxel - blo).T
         return ndimage.map_coordinates(edt, idx, order=1, mode="nearest")
 
 
@@ -639,11 +689,15 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     sc = np.arange(0.0, span, 0.25 * step)
     cand = pole - sc[:, None] * t
     dist_edt = edt.sample(cand, pole, 3.0 * r_lumen + 2 * step)
-    # calibrate the voxel-centre bias of the EDT on the measured cross-sections
-    corr = 0.0
-    if ok_r is not None and len(ok_r[0]):
-        pts, radii = ok_r
-        bias = edt.sample(pts, pole, 3.0 * r_lumen + 2 * step) - radii
+    # calibrate the voxel-centre bias of the EDT (distance to the nearest background
+    # voxel centre, about half a voxel more than to the boundary) on the measured
+    # cross-sections 1.5-2.5 radii behind the pole, where the tube is cylindrical
+    corr = 0.5 * step
+    pts, radii = ok_r
+    near = np.linalg.norm(pts - pole, axis=1)
+    use = (near >= 1.5 * r_lumen) & (near <= 2.5 * r_lumen) & np.isfinite(radii)
+    if use.any():
+        bias = edt.sample(pts[use], pole, 3.0 * r_lumen + 2 * step) - radii[use]
         corr = float(np.median(bias))
     g = dist_edt - corr - sc
     fits = g >= 0
@@ -783,25 +837,25 @@ def compute_axis(
     step = min(voxel)
     edt = _TipEDT(lumen, voxel)
 
-    # lumen radius scale for the section grids: from a generous first cut
+    # radius scales for the section grids: volume / length of a cylinder
     pts0 = mw.points_um
-    tan0 = _tangents(pts0) if len(pts0) > 1 else np.tile(np.r_[mw.direction, 0.0], (1, 1))
-    half0 = max(0.6 * mw.width_um, 4 * step)
-    sec0 = _cross_sections(f_lumen, pts0, tan0, half_um=half0, step_um=step,
-                           search_um=half0)
-    ok0 = sec0.status == 0
-    r_lumen = (float(np.median(np.sqrt(sec0.area[ok0] / np.pi))) if ok0.any()
-               else 0.5 * mw.width_um)
-    r_lumen = max(r_lumen, 2 * step)
+    length0 = max(float(_arclength(pts0)[-1]) if len(pts0) > 1 else 0.0, spacing_um)
+    vvox = float(np.prod(voxel))
+    r_lumen = float(np.sqrt(np.count_nonzero(lumen) * vvox / (np.pi * length0)))
+    r_lumen = float(np.clip(r_lumen, 2 * step, max(0.5 * mw.width_um, 2 * step)))
+    r_outer = float(np.sqrt(np.count_nonzero(outer | lumen) * vvox / (np.pi * length0)))
+    r_outer = max(r_outer, r_lumen)
+    it_step = max(step, r_lumen / 12.0)
 
-    iterations = 0
+    iterations, converged, final_move = 0, False, float("nan")
     if method == "refined":
         p = _dedupe(pts0)
+        best_move, stale = np.inf, 0
         for it in range(max_iterations):
             st = _resample(p, spacing_um)
             tg = _tangents(st)
-            sec = _cross_sections(f_lumen, st, tg, half_um=2.0 * r_lumen + 2 * step,
-                                  step_um=step, search_um=r_lumen)
+            sec = _cross_sections(f_lumen, st, tg, half_um=2.0 * r_lumen + 2 * it_step,
+                                  step_um=it_step, search_um=r_lumen)
             # tiny sections near a tip's pole are too noisy to place a station
             ok = (sec.status == 0) & (sec.area >= np.pi * (0.5 * r_lumen) ** 2)
             iterations = it + 1
@@ -810,8 +864,7 @@ def compute_axis(
             q = _smooth(sec.centroid[ok], smoothing_um, spacing_um)
             radii = np.sqrt(sec.area[ok] / np.pi)
             r_lumen = max(float(np.median(radii)), 2 * step)
-            # EDT calibration points: well inside the run, away from both ends
-            cal = (q[len(q) // 4: 3 * len(q) // 4 + 1], radii[len(q) // 4: 3 * len(q) // 4 + 1])
+            cal = (q, radii)
             kw = dict(spacing=spacing_um, r_lumen=r_lumen, step=step)
             q = _close_end(q, cal, f_lumen, edt, box, **kw)
             q = _close_end(q[::-1], cal, f_lumen, edt, box, **kw)[::-1]
@@ -822,8 +875,18 @@ def compute_axis(
                 print(f"it {it}: move {move:.4f} K={len(q)} ok={ok.sum()}/{len(ok)}")
             if progress is not None:
                 progress(it + 1, max_iterations)
+            final_move = move
             if move < tolerance_um:
+                converged = True
                 break
+            # voxel-scale limit cycles (a tip centre flipping by ~0.1 voxel): stop when
+            # a sub-voxel move has not shrunk below 0.9 x its best for 3 iterations
+            if move < 0.9 * best_move or move > step:
+                best_move, stale = move, 0
+            else:
+                stale += 1
+                if stale >= 3:
+                    break
         stations = _resample(p, spacing_um)
         tangents = _tangents(stations)
     else:
@@ -835,20 +898,17 @@ def compute_axis(
     if len(stations) > 1 and (stations[-1, :2] - stations[0, :2]) @ mw.direction < 0:
         stations, tangents = stations[::-1].copy(), -tangents[::-1]
         n_mw = n_mw[::-1]
-    mw.iterations = iterations
+    mw.iterations, mw.converged, mw.final_move_um = iterations, converged, final_move
 
-    # per-station measurements
-    sec_l = _cross_sections(f_lumen, stations, tangents, half_um=2.5 * r_lumen + 2 * step,
-                            step_um=step, search_um=r_lumen, want_perimeter=True)
+    # per-station measurements (perimeters of lightly smoothed sections: the voxel
+    # staircase of an oblique cut would otherwise lengthen them by a few %)
+    smooth_c = 0.5 * max(voxel)
+    diag = float(np.linalg.norm(box[1])) + 2 * step
+    sec_l = _measure(f_lumen, stations, tangents, half_um=2.0 * r_lumen + 2 * step,
+                     step_um=step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+    sec_o = _measure(f_outer, stations, tangents, half_um=1.5 * r_outer + 2 * step,
+                     step_um=step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
     r_l = np.sqrt(sec_l.area / np.pi)
-    half_o = 2.5 * r_lumen + 2 * step
-    for _ in range(4):
-        sec_o = _cross_sections(f_outer, stations, tangents, half_um=half_o, step_um=step,
-                                search_um=r_lumen, want_perimeter=True)
-        if not np.any(sec_o.status == 3) or half_o > np.linalg.norm(box[1]):
-            break
-        r_o_est = np.sqrt(np.nanmedian(sec_o.area) / np.pi) if np.any(sec_o.status == 0) else 0
-        half_o = max(2.0 * half_o, 1.5 * r_o_est)
     r_o = np.sqrt(sec_o.area / np.pi)
     if method == "refined":
         n_points = sec_l.n_samples
