@@ -8,29 +8,52 @@ Methods are scikit-image's global thresholds (``'otsu'``, ``'li'``, ``'triangle'
 ``'yen'``, ``'mean'``, ``'isodata'``) or a fixed intensity (a number, or a string that
 parses as one). ``scale`` multiplies the computed value, to lower it further.
 
-Choice of the default (measured by ``tests/test_threshold.py::test_wall_kept_per_method``
-on the synthetic stacks of :mod:`airwayimg.synthetic`, straight and banana, shape
-(24, 160, 160), seed 0, scope 'slice'; fraction of the true wall kept / fraction of the
-true background let in):
+Before thresholding, an in-plane 3 x 3 median filter (``despeckle_px=3``) removes
+single-pixel speckle: the stick filter cannot remove a bright speck lying 25-30 px from
+tissue, it ties it to the tissue with a fan of accepted sticks, and such fans merged the
+unrelated corner object with the tube on the synthetic stacks.
 
-==========  ============  ============  ============  ============
-method      straight wall straight bg   banana wall   banana bg
-==========  ============  ============  ============  ============
-otsu        see DEFAULT_METHOD_TABLE below (filled from the measurement)
-==========  ============  ============  ============  ============
+Choice of the default, measured on :mod:`airwayimg.synthetic` stacks ('straight'
+(24, 160, 160) and 'banana' (24, 200, 200), voxel (4, 0.8, 0.8) um, seed 0, scope
+'slice', despeckle 3): fraction of the true wall kept / of the true exterior background
+let in, before the stick filter; then after sticks (grid), smoothing and the 3-D
+selection, the fraction of the corner object selected and the IoU with the true wall.
+
+==========  =============  =============  ==============  ==============
+method      straight       banana         corner selected  IoU wall after
+            wall / bg      wall / bg      (str. / ban.)    (str. / ban.)
+==========  =============  =============  ==============  ==============
+otsu        0.855 / 1e-4   0.852 / <1e-4  0.00 / 0.00     0.90 / 0.84
+li          0.862 / 1e-4   0.859 / 1e-4   0.00 / 0.00     0.90 / 0.84
+triangle    0.913 / 4e-3   0.926 / 3e-3   1.00 / 1.00     0.64 / 0.52
+yen         0.916 / 5e-3   0.929 / 4e-3   1.00 / 1.00     0.57 / 0.49
+mean        0.869 / 0.088  0.887 / 0.067  (floods)
+isodata     0.855 / 1e-4   0.852 / <1e-4  as otsu
+==========  =============  =============  ==============  ==============
+
+The default is **'li'** (scale 1): it keeps the most wall of the methods that let in
+almost no background (~86 %; the rest is the synthetic "dark cells", a few percent
+above background, which the stick filter bridges: ~98-99 % of the wall after sticks).
+Triangle and Yen keep ~92 % of the wall but let in 0.3-0.5 % of the background, which
+the stick filter turns into nets joining the corner object to the tube. Without the
+median filter Li lets in 1.5 % of the banana's background (bg 0.0148). Lowering the
+threshold further (``scale`` 0.6-0.8 with 'otsu' or 'li') keeps 87-88 % and still
+drops the corner on these stacks; with noisier data it lets noise through first.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+from scipy import ndimage as ndi
 from skimage import filters
 
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 
-__all__ = ["ThresholdParams", "threshold_value", "threshold_mask", "THRESHOLD_METHODS"]
+__all__ = ["ThresholdParams", "threshold_value", "threshold_mask", "despeckle", "THRESHOLD_METHODS"]
 
 _METHODS = {
     "otsu": filters.threshold_otsu,
@@ -75,6 +98,43 @@ def _check_method(func, method):
     return None
 
 
+def _check_despeckle(func, despeckle_px):
+    ok = (not isinstance(despeckle_px, bool) and isinstance(despeckle_px, (int, np.integer))
+          and despeckle_px >= 0 and (despeckle_px <= 1 or despeckle_px % 2 == 1))
+    if not ok:
+        raise ParameterError(
+            f"{func}: despeckle_px must be 0, 1 or an odd integer >= 3, got {despeckle_px!r}"
+        )
+
+
+def despeckle(image, *, despeckle_px: int = 3) -> np.ndarray:
+    """In-plane median filter of a slice or stack (``mode='nearest'``); a copy when off.
+
+    Parameters
+    ----------
+    image : (M, N) or (Z, M, N) ndarray
+    despeckle_px : int, optional
+        Median window side in pixels (odd), 0 or 1 for none.
+
+    Returns
+    -------
+    ndarray, same shape and dtype as ``image``
+    """
+    func = "despeckle"
+    arr = _check_image(func, image)
+    _check_despeckle(func, despeckle_px)
+    k = int(despeckle_px)
+    if k <= 1:
+        return arr.copy()
+    if arr.ndim == 3:
+        return np.stack([despeckle(s, despeckle_px=k) for s in arr])
+    fast = arr.dtype == np.uint8 or (arr.dtype in (np.uint16, np.float32) and k in (3, 5))
+    if fast and arr.shape[0] >= 2 and arr.shape[1] >= 2:
+        # OpenCV replicates the border, like scipy's mode='nearest'
+        return cv2.medianBlur(np.ascontiguousarray(arr), k)
+    return ndi.median_filter(arr, size=k, mode="nearest")
+
+
 def _check_image(func, image):
     arr = check_ndim(func, "image", image, (2, 3))
     if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
@@ -95,19 +155,25 @@ class ThresholdParams:
         Threshold each slice on its own, or once for the whole stack.
     scale : float
         Factor (> 0) applied to the computed threshold (< 1 keeps dimmer pixels).
+    despeckle_px : int
+        Size of the in-plane median filter applied before thresholding (odd; 0 or 1
+        = off). Removes single-pixel speckle, which the stick filter would otherwise
+        tie to nearby tissue with fans of sticks.
     """
 
-    method: str = "triangle"
+    method: str = "li"
     scope: str = "slice"
     scale: float = 1.0
+    despeckle_px: int = 3
 
     def __post_init__(self):
         _check_method("ThresholdParams", self.method)
         check_choice("ThresholdParams", "scope", self.scope, _SCOPES)
         check_positive("ThresholdParams", "scale", self.scale)
+        _check_despeckle("ThresholdParams", self.despeckle_px)
 
 
-def threshold_value(image, *, method="triangle") -> float:
+def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
     """Compute one global intensity threshold of an image or a stack.
 
     Parameters
@@ -119,6 +185,9 @@ def threshold_value(image, *, method="triangle") -> float:
         One of ``'otsu', 'li', 'triangle', 'yen', 'mean', 'isodata'``
         (``skimage.filters.threshold_<method>``), or a fixed intensity (a number or a
         numeric string), returned as is.
+    despeckle_px : int, optional
+        Median filter size applied (in-plane) before computing the value (default 3;
+        0 = none), as :func:`threshold_mask` does before comparing.
 
     Returns
     -------
@@ -134,7 +203,7 @@ def threshold_value(image, *, method="triangle") -> float:
     Examples
     --------
     >>> img = np.array([[0, 0, 10, 10]], dtype=np.uint8)
-    >>> threshold_value(img, method="mean")
+    >>> threshold_value(img, method="mean", despeckle_px=0)
     5.0
     >>> threshold_value(img, method="7")
     7.0
@@ -142,8 +211,11 @@ def threshold_value(image, *, method="triangle") -> float:
     func = "threshold_value"
     fixed = _check_method(func, method)
     arr = _check_image(func, image)
+    _check_despeckle(func, despeckle_px)
     if fixed is not None:
         return fixed
+    if int(despeckle_px) > 1:
+        arr = despeckle(arr, despeckle_px=despeckle_px)
     values = arr.astype(np.float32, copy=False) if arr.dtype == bool else arr
     if np.issubdtype(values.dtype, np.floating):
         finite = np.isfinite(values)
@@ -157,7 +229,9 @@ def threshold_value(image, *, method="triangle") -> float:
     return float(_METHODS[method.lower()](values))
 
 
-def threshold_mask(image, *, method="triangle", scope="slice", scale=1.0, value=None) -> np.ndarray:
+def threshold_mask(
+    image, *, method="li", scope="slice", scale=1.0, value=None, despeckle_px: int = 3
+) -> np.ndarray:
     """Binary mask of the pixels brighter than a threshold.
 
     Parameters
@@ -166,8 +240,7 @@ def threshold_mask(image, *, method="triangle", scope="slice", scale=1.0, value=
         Grey-scale slice or stack (uint8, uint16, float...).
     method : str or float, optional
         Threshold method or fixed intensity, see :func:`threshold_value`.
-        Default 'triangle': on the synthetic stacks it keeps >= 90 % of the wall
-        (see the module docstring), Otsu keeps less of the dim cells.
+        Default 'li' (see the module docstring for the measurements behind it).
     scope : {'slice', 'stack'}, optional
         For a 3-D stack: threshold each slice with its own value ('slice', default), or
         the whole stack with one value ('stack'). Ignored for a 2-D image.
@@ -176,11 +249,15 @@ def threshold_mask(image, *, method="triangle", scope="slice", scale=1.0, value=
     value : float, optional
         Use this intensity instead of computing one (``method`` and ``scale`` are
         then ignored); the pipeline passes per-slice values it computed itself.
+    despeckle_px : int, optional
+        Side of the in-plane median filter applied first (default 3; 0 = none). It
+        removes single-pixel speckle that the stick filter would otherwise tie to
+        nearby tissue by fans of sticks (see the module docstring).
 
     Returns
     -------
     mask : ndarray of bool, same shape as ``image``
-        ``image > threshold * scale``. A constant image (e.g. all black) gives an
+        ``despeckle(image) > threshold * scale``. A constant image (e.g. all black) gives an
         all-False mask; no exception (the pipeline reports it).
 
     Raises
@@ -191,14 +268,17 @@ def threshold_mask(image, *, method="triangle", scope="slice", scale=1.0, value=
     Examples
     --------
     >>> img = np.array([[0, 2, 10, 12]], dtype=np.uint8)
-    >>> threshold_mask(img, method="mean").tolist()
+    >>> threshold_mask(img, method="mean", despeckle_px=0).tolist()
     [[False, False, True, True]]
     """
     func = "threshold_mask"
     _check_method(func, method)
     check_choice(func, "scope", scope, _SCOPES)
     check_positive(func, "scale", scale)
+    _check_despeckle(func, despeckle_px)
     arr = _check_image(func, image)
+    if int(despeckle_px) > 1:
+        arr = despeckle(arr, despeckle_px=despeckle_px)
     if value is not None:
         try:
             t = float(value)
@@ -222,4 +302,4 @@ def _apply(arr, method, scale):
         vals = arr[np.isfinite(arr)]
     if vals.size == 0 or not np.max(vals) > np.min(vals):
         return np.zeros(arr.shape, dtype=bool)
-    return arr > threshold_value(arr, method=method) * scale
+    return arr > threshold_value(arr, method=method, despeckle_px=0) * scale
