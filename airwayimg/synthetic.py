@@ -75,7 +75,6 @@ SPINDLE_TRUTH_COLUMNS = [
 ]
 
 # Intensities (fraction of full scale) of the appearance model.
-_BACKGROUND = 0.08
 _CELL_BRIGHTNESS = (0.45, 0.95)
 _DARK_CELL_EXCESS = (0.02, 0.08)  # dark cells: background + this
 _SPECKLE_FRACTION = 0.002
@@ -143,6 +142,37 @@ class SyntheticStack:
     def axis_length_um(self) -> float:
         """Length of the truth axis inside the stack, um."""
         return float(self.axis_s_um[-1])
+
+    def axis_frame(self):
+        """The truth axis as a DataFrame: ``x_um, y_um, z_um, tx, ty, tz, s_um``."""
+        import pandas as pd
+
+        p, t = self.axis_points_um, self.axis_tangents
+        return pd.DataFrame({"x_um": p[:, 0], "y_um": p[:, 1], "z_um": p[:, 2],
+                             "tx": t[:, 0], "ty": t[:, 1], "tz": t[:, 2], "s_um": self.axis_s_um})
+
+    def truth_dict(self) -> dict:
+        """JSON-able scalar truth: radii, volume, area, axis length, voxel size, parameters."""
+        from . import __version__
+
+        return {
+            "airwayimg_version": __version__,
+            "geometry": self.geometry,
+            "shape_zyx": list(self.shape),
+            "voxel_size_um": list(self.voxel_size_um),
+            "dtype": str(self.image.dtype),
+            "lumen_radius_um": self.lumen_radius_um,
+            "outer_radius_um": self.outer_radius_um,
+            "wall_thickness_um": self.outer_radius_um - self.lumen_radius_um,
+            "lumen_volume_um3": self.lumen_volume_um3,
+            "apical_area_um2": self.apical_area_um2,
+            "axis_length_um": self.axis_length_um,
+            "axis_n_points": int(len(self.axis_points_um)),
+            "axis_ends_um": self.axis_points_um[[0, -1]].tolist(),
+            "inside_box_note": "volume, area and axis are clipped to the box of pixel centres "
+            "x in [0, (X-1) dx], y in [0, (Y-1) dy], z in [0, (Z-1) dz]",
+            "params": self.params,
+        }
 
 
 # ---------------------------------------------------------------------------- centre lines
@@ -380,7 +410,7 @@ def _corner_object(shape, spacing, dist, outer_r, gap_um, radius_frac):
     return mask, {"present": True, "centre_xy_um": [ox, oy], "radius_um": radius}
 
 
-def _cell_texture(region, spacing, cell_size_um, dark_fraction, rng):
+def _cell_texture(region, spacing, cell_size_um, dark_fraction, background, rng):
     """Per-voxel brightness of Voronoi cells tiling ``region`` (float32, 0 outside)."""
     from scipy.spatial import cKDTree
 
@@ -396,7 +426,7 @@ def _cell_texture(region, spacing, cell_size_um, dark_fraction, rng):
     tree = cKDTree(np.column_stack([sz * dz, sy * dy, sx * dx]))
     bright = rng.uniform(*_CELL_BRIGHTNESS, size=len(sz))
     dark = rng.random(len(sz)) < dark_fraction
-    bright[dark] = _BACKGROUND + rng.uniform(*_DARK_CELL_EXCESS, size=int(dark.sum()))
+    bright[dark] = background + rng.uniform(*_DARK_CELL_EXCESS, size=int(dark.sum()))
     zz, yy, xx = np.unravel_index(idx, region.shape)
     _, label = tree.query(np.column_stack([zz * dz, yy * dy, xx * dx]), k=1)
     out.flat[idx] = bright[label].astype(np.float32)
@@ -440,6 +470,9 @@ def make_synthetic_stack(
     arc_radius_um: float | None = None,
     arc_span_deg: float = 135.0,
     noise: float = 0.05,
+    noise_model: str = "gaussian",
+    background: float = 0.08,
+    photons: float = 30.0,
     cell_size_um: float = 9.0,
     dark_cell_fraction: float = 0.12,
     n_spots: int | None = None,
@@ -474,8 +507,18 @@ def make_synthetic_stack(
     arc_span_deg : float
         'banana' only: arc angle between the two cap centres, degrees (default 135).
     noise : float
-        Standard deviation of the gaussian background noise, in fractions of full
-        scale (the background level is 0.08, cells 0.45-0.95).
+        Standard deviation of the additive gaussian noise, in fractions of full
+        scale (cells have brightness 0.45-0.95).
+    noise_model : {'gaussian', 'poisson'}
+        'gaussian': clean image + gaussian noise of std ``noise``. 'poisson': shot
+        noise, ``Poisson(clean * photons) / photons``, then + gaussian ``noise``
+        (use ``noise=0`` for pure photon counting). Both add sparse speckle
+        (0.2 % of the voxels, +0.15..0.5).
+    background : float
+        Background level (fraction of full scale) of the clean image; dark cells
+        are ``background + 0.02..0.08``.
+    photons : float
+        'poisson' only: expected photon count at full scale (brightness 1).
     cell_size_um : float
         Typical cell diameter of the Voronoi texture, um.
     dark_cell_fraction : float
@@ -526,6 +569,9 @@ def make_synthetic_stack(
     check_positive(fn, "wall_thickness_um", wall_thickness_um)
     check_positive(fn, "cell_size_um", cell_size_um)
     check_positive(fn, "noise", noise, allow_zero=True)
+    check_choice(fn, "noise_model", noise_model, ("gaussian", "poisson"))
+    check_range(fn, "background", background, 0.0, 0.5)
+    check_positive(fn, "photons", photons)
     check_range(fn, "dark_cell_fraction", dark_cell_fraction, 0.0, 1.0)
     check_range(fn, "arc_span_deg", arc_span_deg, 1.0, 300.0)
     if arc_radius_um is not None:
@@ -574,7 +620,9 @@ def make_synthetic_stack(
     else:
         corner, corner_info = np.zeros(shape, bool), {"present": False}
 
-    tex, n_cells, n_dark = _cell_texture(wall | corner, voxel, cell_size_um, dark_cell_fraction, rng)
+    bg = np.float32(background)
+    tex, n_cells, n_dark = _cell_texture(wall | corner, voxel, cell_size_um, dark_cell_fraction,
+                                         bg, rng)
     signal = tex
 
     def clear_of_tissue(c):
@@ -594,10 +642,12 @@ def make_synthetic_stack(
         from scipy.ndimage import gaussian_filter
 
         signal = gaussian_filter(signal, sigma=tuple(sig_px), mode="nearest")
-    bg_mask = signal < _BACKGROUND  # background level fills wherever the signal is darker
-    img = np.where(bg_mask, np.float32(_BACKGROUND), signal)
-    del signal, bg_mask
-    img += rng.standard_normal(shape, dtype=np.float32) * np.float32(noise)
+    img = np.maximum(signal, bg)  # the background level fills wherever the signal is darker
+    del signal
+    if noise_model == "poisson":
+        img = (rng.poisson(img * np.float32(photons)) / np.float32(photons)).astype(np.float32)
+    if noise > 0:
+        img += rng.standard_normal(shape, dtype=np.float32) * np.float32(noise)
     speck = rng.random(shape, dtype=np.float32) < _SPECKLE_FRACTION
     img[speck] += rng.uniform(*_SPECKLE_VALUE, size=int(speck.sum())).astype(np.float32)
     np.clip(img, 0.0, 1.0, out=img)
@@ -620,6 +670,8 @@ def make_synthetic_stack(
         "arc_radius_um": centreline.rc if geometry == "banana" else None,
         "arc_span_deg": float(arc_span_deg) if geometry == "banana" else None,
         "noise": float(noise),
+        "noise_model": noise_model,
+        "photons": float(photons),
         "cell_size_um": float(cell_size_um),
         "dark_cell_fraction": float(dark_cell_fraction),
         "n_spots": n_spots,
@@ -631,7 +683,7 @@ def make_synthetic_stack(
         "psf_sigma_um": psf.tolist(),
         "seed": seed if seed is None else int(seed),
         "dtype": dtype,
-        "background_level": _BACKGROUND,
+        "background": float(background),
         "centreline": centreline.describe(),
     }
     return SyntheticStack(

@@ -246,3 +246,56 @@ def test_spindles_truth(medium):
     # same seed -> same table
     again, _ = make_spindles(s, n=30, seed=1)
     assert again.equals(poles)
+
+
+# ---------------------------------------------------------------------------- CLI
+CLI_ARGS = ["--geometry", "straight", "--shape", "12", "96", "96", "--lumen-radius", "6",
+            "--wall-thickness", "5", "--n-spindles", "6", "--quiet"]
+
+
+def test_cli_synth_writes_files(tmp_path, capsys):
+    import json
+
+    import pandas as pd
+
+    from airwayimg.cli import main
+    from airwayimg.io import read_stack
+
+    out = tmp_path / "syn"
+    assert main(["synth", "--out", str(out), "--bmp", *CLI_ARGS]) == 0
+    assert capsys.readouterr().out == ""
+    names = {p.name for p in out.iterdir()}
+    assert names == {"stack.tif", "truth_lumen.tif", "truth_wall.tif", "truth_axis.csv",
+                     "truth.json", "spindles.csv", "spindles_truth.csv", "slices"}
+    ref = make_synthetic_stack("straight", shape=(12, 96, 96), lumen_radius_um=6,
+                               wall_thickness_um=5)
+    st = read_stack(out / "stack.tif")
+    assert st.voxel_size_um == pytest.approx((2.0, 0.8, 0.8))
+    np.testing.assert_array_equal(st.data, ref.image)
+    np.testing.assert_array_equal(read_stack(out / "truth_lumen.tif").data, ref.lumen_mask)
+    np.testing.assert_array_equal(read_stack(out / "truth_wall.tif").data, ref.wall_mask)
+    sl = read_stack(out / "slices", voxel_size_um=(2, 0.8, 0.8))
+    np.testing.assert_array_equal(sl.data, ref.image)
+    axis = pd.read_csv(out / "truth_axis.csv")
+    assert list(axis.columns[:6]) == ["x_um", "y_um", "z_um", "tx", "ty", "tz"]
+    np.testing.assert_allclose(axis[["x_um", "y_um", "z_um"]], ref.axis_points_um, atol=1e-3)
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["lumen_volume_um3"] == pytest.approx(ref.lumen_volume_um3)
+    assert truth["params"]["seed"] == 0 and truth["airwayimg_version"]
+    poles = pd.read_csv(out / "spindles.csv")
+    assert list(poles.columns) == SPINDLE_POLE_COLUMNS + ["genotype"] and len(poles) == 6
+    assert len(pd.read_csv(out / "spindles_truth.csv")) == 6
+    # same command, same bytes
+    out2 = tmp_path / "again"
+    assert main(["synth", "--out", str(out2), *CLI_ARGS]) == 0
+    assert (out / "stack.tif").read_bytes() == (out2 / "stack.tif").read_bytes()
+
+
+def test_cli_synth_bad_input_no_partial_output(tmp_path, capsys):
+    from airwayimg.cli import main
+
+    out = tmp_path / "bad"
+    rc = main(["synth", "--out", str(out), "--geometry", "banana", "--shape", "12", "96", "96"])
+    assert rc == 2
+    assert "fit" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
