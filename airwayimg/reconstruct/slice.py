@@ -177,9 +177,9 @@ def reconstruct_slice(
 
     Examples
     --------
-    >>> rr, cc = np.mgrid[:96, :96]
-    >>> d = np.hypot(rr - 47.5, cc - 47.5)
-    >>> img = np.where((d > 15) & (d < 35), 200, 10).astype(np.uint8)
+    >>> rr, cc = np.mgrid[:128, :128]
+    >>> d = np.hypot(rr - 63.5, cc - 63.5)
+    >>> img = np.where((d > 30) & (d < 50), 200, 10).astype(np.uint8)
     >>> res = reconstruct_slice(img, seed=0)
     >>> [lp.kind for lp in res.loops]
     ['basal', 'apical']
