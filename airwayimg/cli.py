@@ -105,10 +105,83 @@ def _run_report(args) -> int:
 # ---------------------------------------------------------------------------- synth
 def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    p.add_argument("--geometry", choices=["straight", "banana", "tilted"], default="banana",
+                   help="tube shape (default banana)")
+    p.add_argument("--shape", nargs=3, type=int, metavar=("Z", "Y", "X"), default=[60, 512, 512],
+                   help="stack shape in voxels (default 60 512 512)")
+    p.add_argument("--voxel-size", nargs=3, type=float, metavar=("Z", "Y", "X"),
+                   default=[2.0, 0.8, 0.8], help="voxel size in um (default 2 0.8 0.8)")
+    p.add_argument("--lumen-radius", type=float, default=16.0, metavar="UM",
+                   help="lumen radius in um (default 16)")
+    p.add_argument("--wall-thickness", type=float, default=12.0, metavar="UM",
+                   help="epithelium thickness in um (default 12)")
+    p.add_argument("--angle", type=float, default=None, metavar="DEG",
+                   help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)")
+    p.add_argument("--noise", type=float, default=0.05,
+                   help="gaussian noise std, fraction of full scale (default 0.05)")
+    p.add_argument("--noise-model", choices=["gaussian", "poisson"], default="gaussian",
+                   help="gaussian: + gaussian noise; poisson: photon shot noise (then + gaussian "
+                   "--noise); default gaussian")
+    p.add_argument("--background", type=float, default=0.08,
+                   help="background level, fraction of full scale (default 0.08)")
+    p.add_argument("--photons", type=float, default=30.0,
+                   help="poisson: photons at full scale (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
+    p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
+    p.add_argument("--dtype", choices=["uint8", "uint16", "float32"], default="uint8",
+                   help="stack data type (default uint8)")
+    p.add_argument("--quiet", action="store_true", help="do not list the files written")
 
 
 def _run_synth(args) -> int:
-    _not_built("synth")
+    from pathlib import Path
+
+    from . import io
+    from .synthetic import make_spindles, make_synthetic_stack
+
+    stack = make_synthetic_stack(
+        args.geometry, shape=tuple(args.shape), voxel_size_um=tuple(args.voxel_size),
+        lumen_radius_um=args.lumen_radius, wall_thickness_um=args.wall_thickness,
+        angle_deg=args.angle, noise=args.noise, noise_model=args.noise_model,
+        background=args.background, photons=args.photons, seed=args.seed, dtype=args.dtype,
+    )
+    poles, spindle_truth = make_spindles(stack, n=args.n_spindles, seed=args.seed)
+    out = Path(args.out)
+    truth = stack.truth_dict()
+    truth["spindles"] = {"n": int(args.n_spindles), "seed": args.seed}
+    truth["command"] = "airwayimg synth " + " ".join(
+        [f"--geometry {args.geometry}", "--shape " + " ".join(map(str, args.shape)),
+         "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
+         f"--lumen-radius {args.lumen_radius:g}", f"--wall-thickness {args.wall_thickness:g}"]
+        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
+        + [f"--noise {args.noise:g}", f"--noise-model {args.noise_model}",
+           f"--background {args.background:g}", f"--photons {args.photons:g}",
+           f"--seed {args.seed}", f"--n-spindles {args.n_spindles}",
+           f"--dtype {args.dtype}"] + (["--bmp"] if args.bmp else []))
+    vs = stack.voxel_size_um
+    written = []
+    with io.OutputBatch() as batch:
+        for name, image in (("stack.tif", stack.image), ("truth_lumen.tif", stack.lumen_mask),
+                            ("truth_wall.tif", stack.wall_mask)):
+            io.write_stack_tiff(out / name, image, voxel_size_um=vs, compression="zlib",
+                                tmp_path=batch.path(out / name))
+            written.append(out / name)
+        for name, frame in (("truth_axis.csv", stack.axis_frame()), ("spindles.csv", poles),
+                            ("spindles_truth.csv", spindle_truth)):
+            io.write_csv(frame, batch.path(out / name))
+            written.append(out / name)
+        io.write_json(truth, batch.path(out / "truth.json"))
+        written.append(out / "truth.json")
+        if args.bmp:
+            io.write_slice_folder(out / "slices", stack.image, fmt="bmp", batch=batch)
+            written.append(out / "slices" / f"z0.bmp ... z{stack.shape[0] - 1}.bmp")
+    if not args.quiet:
+        print(f"airwayimg synth: {args.geometry} tube, stack {stack.shape} at {vs} um "
+              f"(z, y, x), seed {args.seed}; wrote:")
+        for p in written:
+            print(f"  {p}")
+    return 0
 
 
 # ---------------------------------------------------------------------------- demo
