@@ -1,11 +1,13 @@
 """Mitotic-spindle orientation relative to the local tube axis.
 
 A spindle is two pole positions (um). For its midpoint ``m`` we find the nearest
-point ``f`` on the central-axis *polyline* (not merely the nearest station): the
-foot of the perpendicular on the nearest segment, with the unit tangent ``t``
-interpolated linearly between the two station tangents of that segment (and
-re-normalised). The radial unit vector ``r`` is ``m - f`` made orthogonal to
-``t``; ``b = t x r`` completes the local frame, so ``(t, b)`` spans the
+point ``f`` on the central axis, not merely the nearest station: first the foot
+of the perpendicular on the nearest segment of the station polyline, then a few
+Newton steps on the cubic Hermite curve through that segment's two stations and
+their tangents (exact for a straight axis; on a curved axis this removes the
+chord error). The unit tangent ``t`` is that curve's direction at ``f``. The
+radial unit vector ``r`` is ``m - f`` made orthogonal to ``t``; ``b = t x r``
+completes the local frame, so ``(t, b)`` spans the
 epithelial plane. With the unit spindle vector ``v`` (pole 2 - pole 1)
 
 - ``angle_to_axis_deg`` = arccos(|v.t|), in [0, 90];
@@ -487,8 +489,49 @@ def _axis_arrays(axis: Axis):
     return P, T, s
 
 
+def _hermite_foot(m, P, T, D, L2, j, u, n_iter=8):
+    """Newton search of the nearest point to ``m`` on the Hermite curve of segment ``j``.
+
+    Returns (u, foot, unit tangent, squared distance, j).
+    """
+    L = np.sqrt(L2[j])
+    p0, p1 = P[j], P[j + 1]
+    s0 = np.where(np.einsum("ij,ij->i", T[j], D[j]) < 0, -1.0, 1.0)
+    s1 = np.where(np.einsum("ij,ij->i", T[j + 1], D[j]) < 0, -1.0, 1.0)
+    m0 = T[j] * (s0 * L)[:, None]
+    m1 = T[j + 1] * (s1 * L)[:, None]
+
+    def curve(uu):
+        u2, u3 = uu * uu, uu * uu * uu
+        h = [2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + uu, -2 * u3 + 3 * u2, u3 - u2]
+        dh = [6 * u2 - 6 * uu, 3 * u2 - 4 * uu + 1, -6 * u2 + 6 * uu, 3 * u2 - 2 * uu]
+        ddh = [12 * uu - 6, 6 * uu - 4, -12 * uu + 6, 6 * uu - 2]
+        basis = (p0, m0, p1, m1)
+        return [sum(w[:, None] * b for w, b in zip(hh, basis)) for hh in (h, dh, ddh)]
+
+    for _ in range(n_iter):  # Newton steps on (c(u) - m) . c'(u) = 0
+        c, c1, c2 = curve(u)
+        w = c - m
+        f = np.einsum("ij,ij->i", w, c1)
+        fp = np.einsum("ij,ij->i", c1, c1) + np.einsum("ij,ij->i", w, c2)
+        step = np.where(fp > 0, f / np.where(fp > 0, fp, 1.0), 0.0)
+        u = np.clip(u - np.clip(step, -0.5, 0.5), 0.0, 1.0)
+    foot, c1, _ = curve(u)
+    t, tn = _unit(c1 * s0[:, None])
+    flat = ~np.isfinite(tn) | (tn < 1e-9 * np.maximum(L, 1e-300))
+    if np.any(flat):  # zero-length segment: keep the station tangent
+        t[flat] = T[j[flat]]
+    d2 = np.einsum("ij,ij->i", m - foot, m - foot)
+    return u, foot, t, d2, j
+
+
 def _project(m, P, T, s, chunk=512):
-    """Nearest point on the polyline for each row of ``m``.
+    """Nearest point on the axis curve for each row of ``m``.
+
+    The nearest point on the station polyline is found first (foot of the
+    perpendicular on the nearest segment), then refined by Newton steps on the
+    cubic Hermite curve through the two stations of that segment and their
+    tangents; the tangent is that curve's unit derivative there.
 
     Returns foot (M, 3), tangent (M, 3), arc length (M,), nearest station (M,),
     beyond_end (M,) bool.
@@ -515,17 +558,25 @@ def _project(m, P, T, s, chunk=512):
         j_all[lo:lo + chunk] = j
         u_all[lo:lo + chunk] = u[rows, j]
         uraw_all[lo:lo + chunk] = uraw[rows, j]
-    j, u = j_all, u_all
-    foot = A[j] + u[:, None] * D[j]
-    t, tn = _unit((1.0 - u)[:, None] * T[j] + u[:, None] * T[j + 1])
-    flat = ~np.isfinite(tn) | (tn < 1e-9)
-    if np.any(flat):  # opposite station tangents: use the segment direction, oriented like T[j]
-        dseg, _ = _unit(D[j[flat]])
-        sign = np.sign(np.einsum("ij,ij->i", dseg, T[j[flat]]))
-        t[flat] = dseg * np.where(sign == 0, 1.0, sign)[:, None]
+    # Refine on the cubic Hermite curve through the stations with their tangents (exact for a
+    # straight axis; on a circle of radius R with stations h apart the chord would misplace
+    # the foot by up to h^2 / (8 R), which tilts r by that over the distance to the axis).
+    # The refined foot may lie on a neighbouring segment: try j - 1, j, j + 1, keep the nearest.
+    best = None
+    for shift, u0 in ((0, u_all), (-1, np.ones(M)), (1, np.zeros(M))):
+        jj = np.clip(j_all + shift, 0, K - 2)
+        cand = _hermite_foot(m, P, T, D, L2, jj, u0.copy())
+        if best is None:
+            best = cand
+            continue
+        better = cand[3] < best[3] - 1e-12
+        best = tuple(np.where(better.reshape((-1,) + (1,) * (np.ndim(x) - 1)), y, x)
+                     for x, y in zip(best, cand))
+    u, foot, t, _, j = best
+    j = j.astype(int)
     arc = s[j] + u * np.sqrt(L2[j])
     station = j + (u >= 0.5)
-    beyond = ((j == 0) & (uraw_all < 0)) | ((j == K - 2) & (uraw_all > 1))
+    beyond = ((j_all == 0) & (uraw_all < -1e-9)) | ((j_all == K - 2) & (uraw_all > 1 + 1e-9))
     return foot, t, arc, station.astype(int), beyond
 
 
@@ -628,7 +679,7 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
         One row per spindle, columns :data:`ANGLE_COLUMNS` then the carried ones:
         ``x_um, y_um, z_um`` the midpoint; ``station`` the axis station nearest the
         foot point; ``s_um`` the arc length of the foot point (the nearest point
-        on the axis polyline); ``distance_to_axis_um`` from the midpoint to it;
+        on the axis curve, see the module notes); ``distance_to_axis_um`` from the midpoint to it;
         the three angles in degrees, each in [0, 90]; ``outside_wall`` True when
         the midpoint is not in the wall of the nearest slice (inside a basal loop
         and not inside an apical one; also True when that slice has no contours);
@@ -652,8 +703,8 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
     ...           tangents=np.tile([0.0, 0.0, 1.0], (len(z), 1)), n_points=np.ones(len(z), int),
     ...           lumen_radius_um=z * 0 + 10, outer_radius_um=z * 0 + 20,
     ...           apical_circumference_um=z * 0, basal_circumference_um=z * 0)
-    >>> sp = pd.DataFrame({"x1_um": [15.0], "y1_um": [0.0], "z1_um": [20.0],
-    ...                    "x2_um": [15.0], "y2_um": [5.0], "z2_um": [25.0]})
+    >>> sp = pd.DataFrame({"x1_um": [15.0], "y1_um": [-2.5], "z1_um": [20.0],
+    ...                    "x2_um": [15.0], "y2_um": [2.5], "z2_um": [25.0]})
     >>> row = spindle_angles(sp, ax).iloc[0]
     >>> [round(float(row[c]), 3) for c in ("angle_to_axis_deg", "in_plane_angle_deg", "tilt_deg")]
     [45.0, 45.0, 0.0]
