@@ -66,13 +66,62 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", choices=["px", "um"], default="um", help="units of the pole coordinates")
     p.add_argument("--format", choices=["auto", "poles", "fiji", "napari"], default="auto",
                    help="spindle file layout (default: detected from the header)")
-    p.add_argument("-o", "--output", metavar="CSV", help="output table (default PROCESS_DIR/angles.csv)")
-    p.add_argument("--plot", metavar="PNG", help="write a histogram / rose diagram of the angles")
+    p.add_argument("-o", "--output", metavar="CSV",
+                   help="output table (default PROCESS_DIR/angles.csv); the summary "
+                   "<stem>_summary.json is written beside it")
+    p.add_argument("--plot", metavar="PNG",
+                   help="write histograms of the three angles with the random-orientation density")
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
 
 
 def _run_angles(args) -> int:
-    _not_built("angles")
+    from pathlib import Path
+
+    from . import spindles as sp
+    from .errors import ParameterError
+    from .io import OutputBatch, write_csv, write_json, write_png
+
+    pdir = Path(args.process_dir)
+    out = Path(args.output) if args.output else pdir / "angles.csv"
+    summary_path = out.with_name(out.stem + "_summary.json")
+    src = Path(args.spindles).resolve()
+    targets = [out, summary_path] + ([Path(args.plot)] if args.plot else [])
+    if any(t.resolve() == src for t in targets):
+        raise ParameterError(f"angles: an output path is the spindle file {args.spindles}; "
+                             "pick another -o/--plot")
+    if args.plot and Path(args.plot).suffix.lower() != ".png":
+        raise ParameterError(f"angles: --plot {args.plot} must end in .png")
+    axis, geometry, contours = sp.read_process_dir(pdir)
+    vox = geometry["voxel_size_um"]
+    table = sp.read_spindles(args.spindles, fmt=args.format, units=args.units, voxel_size_um=vox)
+    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
+    summary = sp.angle_summary(angles)
+    meta = {
+        "version": __version__,
+        "process_dir": str(pdir),
+        "spindles_file": str(args.spindles),
+        "format": table.attrs.get("format", args.format),
+        "units": args.units,
+        "voxel_size_um": [float(v) for v in vox],
+        "axis_location": "nearest point on the axis: polyline foot refined on the cubic "
+        "Hermite curve through the stations and their tangents",
+        "contours_used": contours is not None,
+        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
+        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
+        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
+    }
+    fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
+    with OutputBatch() as batch:
+        write_csv(angles, batch.path(out), float_format="%.10g")
+        write_json({**meta, **summary}, batch.path(summary_path))
+        if fig is not None:
+            write_png(fig, batch.path(args.plot))
+    if not args.quiet:
+        table_txt = sp.summary_frame(summary).to_string(index=False, float_format=lambda v: f"{v:.3g}")
+        print(f"{len(angles)} spindles -> {out}")
+        print(table_txt)
+        print(f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)")
+    return 0
 
 
 # ---------------------------------------------------------------------------- model
