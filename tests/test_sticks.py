@@ -239,12 +239,24 @@ def test_montecarlo_seed(tube_slice):
     assert not np.array_equal(a, c)
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (1, 80), (80, 1), (3, 3), (31, 65)])
+def test_all_white_edges(shape):
+    # every accepted stick lies inside the slice; sticks near the border are kept
+    mask = np.ones(shape, dtype=bool)
+    fits = max(shape) >= 26 or (shape[0] - 1) ** 2 + (shape[1] - 1) ** 2 >= 625
+    grid = stick_filter(mask)
+    assert grid.all() == fits and grid.any() == fits
+    mc = stick_filter(mask, method="montecarlo", n_sticks=1e8, seed=0)
+    assert not (mc & ~grid).any()
+    assert np.array_equal(stick_filter(mask, length_px=(2, 12)), _grid_reference(mask, (2, 12)))
+
+
 def test_montecarlo_count_scales_with_area():
     # one white stick-length pair; the chance to hit it grows with n_sticks
     mask = np.zeros((64, 64), dtype=bool)
     mask[30, 10] = mask[30, 37] = True
     hits = [stick_filter(mask, method="montecarlo", n_sticks=n, seed=0).any() for n in
-            (1e3, 1e9)]  # fmt: skip
+            (1e3, 5e8)]  # fmt: skip
     assert hits == [False, True]
 
 

@@ -422,18 +422,40 @@ def _grid_kernel(m, n, lo_m, hi_m, stride, depth, term, term_ptr, sign, edge_ptr
     return out
 
 
+#: cos and sin of pi * k / _TRIG_N for the Monte-Carlo angles (see _montecarlo_kernel).
+_TRIG_N = 2048
+_COS_TABLE = np.cos(np.pi * np.arange(_TRIG_N) / _TRIG_N)
+_SIN_TABLE = np.sin(np.pi * np.arange(_TRIG_N) / _TRIG_N)
+
+
 @numba.njit(cache=True)
-def _montecarlo_kernel(u, m, out, lo, hi, table, t0, off_r, off_c, path_r, path_c, path_len):
-    """Snap the sticks given by uniforms ``u`` (n, 4) and paint the accepted ones."""
-    h, w = m.shape
-    tw = table.shape[1]
+def _montecarlo_kernel(u, m, out, h, w, pad, lo, hi, cos_tab, sin_tab, table, t0, off_flat,
+                       path_flat, path_len):  # fmt: skip
+    """Snap the sticks given by uniforms ``u`` (n, 4) and paint the accepted ones.
+
+    ``m`` and ``out`` are flat (h + 2 pad) x (w + 2 pad) uint8 images with a black
+    margin of ``pad`` pixels, wide enough for any snapped stick, so a stick with
+    an end outside the slice is rejected by the mask test alone.  cos and sin of
+    the angle come from a table at pi / 2048 steps and the angle-addition formula
+    with Taylor series of the remainder (error < 1e-16, no libm call).
+    """
+    wp = w + 2 * pad
+    ntrig = cos_tab.shape[0]
+    step = np.pi / ntrig
     for i in range(u.shape[0]):
         cr = -0.5 + u[i, 0] * h
         cc = -0.5 + u[i, 1] * w
-        theta = np.pi * u[i, 2]
+        x = u[i, 2] * ntrig  # angle pi * u in [0, pi)
+        kt = int(x)
+        f = (x - kt) * step
+        f2 = f * f
+        cl = 1.0 - f2 * (0.5 - f2 * (1.0 / 24.0 - f2 * (1.0 / 720.0)))
+        sl = f * (1.0 - f2 * (1.0 / 6.0 - f2 * (1.0 / 120.0)))
+        cos_t = cos_tab[kt] * cl - sin_tab[kt] * sl
+        sin_t = sin_tab[kt] * cl + cos_tab[kt] * sl
         length = lo + (hi - lo) * u[i, 3]
-        vr = length * np.sin(theta)
-        vc = length * np.cos(theta)
+        vr = length * sin_t
+        vc = length * cos_t
         sr = int(np.floor(cr - 0.5 * vr + 0.5))
         sc = int(np.floor(cc - 0.5 * vc + 0.5))
         orr = int(np.floor(vr + 0.5))
@@ -443,16 +465,11 @@ def _montecarlo_kernel(u, m, out, lo, hi, table, t0, off_r, off_c, path_r, path_
             sc += occ
             orr = -orr
             occ = -occ
-        k = table[orr, occ + t0] if (orr < table.shape[0] and 0 <= occ + t0 < tw) else -1
-        if k < 0:
-            continue
-        er = sr + off_r[k]
-        ec = sc + off_c[k]
-        if sr < 0 or sr >= h or sc < 0 or sc >= w or er < 0 or er >= h or ec < 0 or ec >= w:
-            continue
-        if m[sr, sc] and m[er, ec]:
+        k = table[orr, occ + t0]
+        start = (sr + pad) * wp + sc + pad
+        if m[start] and m[start + off_flat[k]]:
             for j in range(path_len[k]):
-                out[sr + path_r[k, j], sc + path_c[k, j]] = 1
+                out[start + path_flat[k, j]] = 1
 
 
 # --------------------------------------------------------------------------- the stage
@@ -526,17 +543,28 @@ def _montecarlo(mask: np.ndarray, lo: float, hi: float, n_sticks: float, seed) -
     h, w = mask.shape
     total = int(round(n_sticks * h * w / _REFERENCE_AREA_PX))
     rng = np.random.default_rng(seed)
-    tables = _mc_tables(lo, hi)
-    m = np.ascontiguousarray(mask, dtype=np.uint8)
-    out = np.zeros((h, w), dtype=np.uint8)
+    table, t0, off_r, off_c, path_r, path_c, path_len = _mc_tables(lo, hi)
+    # Snapped starts lie within hi/2 + 1 px of the slice, starts moved to the other end
+    # within a further t0 px, and ends within t0 px of their start (t0 > hi): every
+    # pixel the kernel reads is inside the black margin.
+    pad = 3 * t0 + 2
+    wp = w + 2 * pad
+    m = np.zeros((h + 2 * pad, wp), dtype=np.uint8)
+    m[pad : pad + h, pad : pad + w] = mask
+    out = np.zeros_like(m)
+    off_flat = off_r * wp + off_c
+    path_flat = path_r * wp + path_c
     buf = np.empty((_MC_CHUNK, 4), dtype=np.float64)
     done = 0
     while done < total:
         u = buf[: min(_MC_CHUNK, total - done)]
         rng.random(out=u)
-        _montecarlo_kernel(u, m, out, lo, hi, *tables)
+        _montecarlo_kernel(
+            u, m.ravel(), out.ravel(), h, w, pad, lo, hi, _COS_TABLE, _SIN_TABLE, table, t0,
+            off_flat, path_flat, path_len,
+        )  # fmt: skip
         done += u.shape[0]
-    return out.view(bool)
+    return out[pad : pad + h, pad : pad + w].view(bool)
 
 
 def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, seed=None):
