@@ -12,10 +12,14 @@ hexagonal one: columns along y (so the ghost columns are straight), alternate
 columns shifted by half a row, and a column spacing over row spacing near
 ``(sqrt(3) / 2) (a / b)``.  In the rescaled frame every ellipse is a circle and
 every Voronoi cell a regular hexagon, so a regular lattice with cell area ``A0``
-is a rest state of both forces.  The ghost columns sit at ``x = 0`` and
-``x = L``; the ``n`` real cells fill ``nx`` columns between them (``nx ny >= n``;
-surplus sites are dropped at random) and each site is moved by a uniform random
-offset of at most ``jitter`` times the smaller lattice spacing.
+is a rest state of both forces.  The ``n`` real cells fill ``nx`` columns of
+spacing ``dx = L / nx`` covering ``[0, L]`` (``nx ny >= n``; surplus sites, if any,
+are dropped at random), so each real cell starts with the area ``L H / n``, which
+is ``A0`` when ``n = round(L H / A0)``: the tissue starts (nearly) relaxed.  The
+ghost columns sit half a spacing outside, at ``x = -dx / 2`` and ``L + dx / 2``, so
+the reported section length ``L_max - L_min`` starts at ``L + dx`` (centre to
+centre of the ghost columns).  Each site is then moved by a uniform random offset of
+at most ``jitter`` times the smaller lattice spacing.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from .params import ModelParams
 __all__ = [
     "Tissue",
     "lattice_tissue",
+    "relaxed_tissue",
     "initial_tissue",
     "geometry_dimensions",
     "params_from_geometry",
@@ -113,9 +118,16 @@ class Tissue:
 
     @property
     def x_bounds_um(self) -> tuple[float, float]:
-        """Where the ghost cells' outer sides are clipped, um."""
+        """Where the ghost cells' outer sides are clipped, um.
+
+        Half a ghost width outside each ghost column's mean x, widened when needed so
+        that every centre lies at least a quarter ghost width inside.
+        """
         h = 0.5 * self.ghost_width_um
-        return (self.L_min - h, self.L_max + h)
+        x = self.centers[:, 0]
+        lo = min(self.L_min - h, float(x.min()) - 0.5 * h)
+        hi = max(self.L_max + h, float(x.max()) + 0.5 * h)
+        return (lo, hi)
 
     def with_centers(self, centers, *, height_um=None) -> "Tissue":
         """A copy with new centres (y wrapped into ``[0, H)``) and optionally a new H."""
@@ -131,9 +143,9 @@ def _lattice_shape(n: int, length: float, height: float, ratio: float) -> tuple[
     best = None
     for ny in range(1, max(2, n) + 1):
         nx = math.ceil(n / ny)
-        dx = length / (nx + 1)
+        dx = length / nx
         dy = height / ny
-        cost = abs(math.log((dx / dy) / ratio)) + 0.5 * (nx * ny - n) / n
+        cost = abs(math.log((dx / dy) / ratio)) + 5.0 * (nx * ny - n) / n
         if best is None or cost < best[0]:
             best = (cost, nx, ny)
     return best[1], best[2]
@@ -155,7 +167,8 @@ def lattice_tissue(
     Parameters
     ----------
     length_um, height_um : float
-        Distance between the ghost columns (L) and periodic height (H), um.
+        Length L covered by the real cells (the ghost columns are centred half a column
+        spacing outside it) and periodic height H, um.
     n_cells : int
         Number of real cells.
     a_um, b_um : float
@@ -182,7 +195,7 @@ def lattice_tissue(
     --------
     >>> t = lattice_tissue(length_um=60, height_um=40, n_cells=20)
     >>> t.n_real, t.length_um, t.height_um
-    (20, 60.0, 40.0)
+    (20, 72.0, 40.0)
     """
     if not (length_um > 0 and height_um > 0):
         raise ParameterError(f"lattice_tissue: length_um and height_um must be > 0, got "
@@ -197,12 +210,12 @@ def lattice_tissue(
         nx, ny = (int(v) for v in shape)
         if nx * ny < n_cells:
             raise ParameterError(f"lattice_tissue: shape {shape} has fewer than {n_cells} sites")
-    dx = length_um / (nx + 1)
+    dx = length_um / nx
     dy = height_um / ny
     rng = np.random.default_rng(seed)
     cols = np.arange(nx + 2)  # 0 and nx + 1 are the ghost columns
     cx, ry = np.meshgrid(cols, np.arange(ny), indexing="ij")
-    x = cx * dx
+    x = (cx - 0.5) * dx
     y = (ry + 0.5 * (cx % 2)) * dy
     side = np.zeros(cx.shape, dtype=np.int8)
     side[0] = -1
@@ -228,8 +241,48 @@ def lattice_tissue(
         ghost_side=side,
         cell_id=np.arange(centers.shape[0]),
         height_um=float(height_um),
-        ghost_width_um=float(dx),
+        ghost_width_um=float(_ghost_width(dx)),
     )
+
+
+def _ghost_width(dx: float) -> float:
+    """Clip width of a ghost cell: the column spacing ``dx``.
+
+    A ghost has no neighbour outside, so its region is its inner half-hexagon plus a
+    rectangle of height ``dy`` out to the clip line.  Clipping ``dx / 2`` outside the
+    column gives that rectangle the area ``dx dy / 2``, so on the rest lattice a
+    ghost has exactly the area ``A0`` of a real cell.
+    """
+    return float(dx)
+
+
+def relaxed_tissue(nx: int, ny: int, *, a_um: float = 6.9, b_um: float = 4.7) -> Tissue:
+    """The rest state: an exact affine-hexagonal lattice whose cells all have area ``A0``.
+
+    Parameters
+    ----------
+    nx, ny : int
+        Real columns and rows (``nx * ny`` real cells; ``ny`` >= 2).
+    a_um, b_um : float
+        Ellipse semi-axes, um.
+
+    Returns
+    -------
+    Tissue
+        Column spacing ``dx`` and row spacing ``dy`` with ``dx / dy = (sqrt 3 / 2) a / b``
+        and ``dx dy = A0 = pi a b``; real cells cover ``nx dx``, ``H = ny dy``.
+
+    Examples
+    --------
+    >>> t = relaxed_tissue(4, 4)
+    >>> t.n_real, t.n
+    (16, 24)
+    """
+    ratio = 0.5 * math.sqrt(3.0) * a_um / b_um
+    dy = math.sqrt(math.pi * a_um * b_um / ratio)
+    dx = ratio * dy
+    return lattice_tissue(length_um=nx * dx, height_um=ny * dy, n_cells=nx * ny,
+                          a_um=a_um, b_um=b_um, shape=(nx, ny))
 
 
 def initial_tissue(params: ModelParams) -> Tissue:

@@ -69,18 +69,27 @@ class ModelParams:
         External longitudinal force on each ghost column, F per column, spread evenly
         over its cells: ``+stretch`` (along +x) on the right column, ``-stretch`` on the
         left one.  Positive pulls the tissue apart (default 0).
-    h_rule : {'abs', 'signed'}
-        Update of the periodic height H_max.  ``abs`` (the text):
+    h_rule : {'signed', 'abs'}
+        Update of the periodic height H_max.  ``abs`` (the text's rule):
         ``dH = h_rate mu dt (2 / n) sum_edges |F_ij . e_y|``;
-        ``signed``: each edge term counts ``+`` when the pair pushes apart and ``-``
-        when it pulls together, so a stretched tissue shrinks in y.
-        ``n`` is the number of cells, so ``h_rate`` is a dimensionless factor
-        independent of the tissue size.
+        ``signed`` (default): each edge term counts ``+`` when the pair pushes apart and
+        ``-`` when it pulls together, so a compressed tissue widens and a stretched one
+        narrows.  ``n`` is the number of cells, so ``h_rate`` is a dimensionless factor
+        independent of the tissue size.  ``abs`` can only increase H, and it does so
+        whenever any edge force is non-zero, which with the configuration force is
+        also the case in a force-balanced tissue: the widening stretches the cells in
+        y, which raises the forces, a runaway (default tissue without divisions, ``h_rate
+        = 1``: H 180 -> 480 um and L 211 -> 127 um within 150 steps).  Hence ``signed`` is
+        the default and ``abs`` an option (stable over a few hundred steps for
+        ``h_rate = 0.1``).
     h_rate : float
-        Proportionality constant of the H_max update, dimensionless (default 1; >= 0).
+        Proportionality constant of the H_max update, dimensionless (default 0.1; >= 0).
+        It sets how fast H follows the stress compared with L, which follows by the
+        (slower, diffusive) motion of the ghost columns.
     length_um, height_um : float
-        Initial section length L (distance between the ghost columns) and
-        circumference H, um (default 200 x 180).
+        Length L covered by the real cells at the start and circumference H, um
+        (default 200 x 180).  The ghost columns are centred half a column spacing
+        outside ``[0, L]``, so the reported ``L_max - L_min`` starts at ``L + dx``.
     n_cells : int
         Number of non-ghost cells at the start (default 360).
     daughter_offset_um : float or None
@@ -116,8 +125,8 @@ class ModelParams:
     sigma_deg: float = 15.0
     mode: str = "oriented"
     stretch: float = 0.0
-    h_rule: str = "abs"
-    h_rate: float = 1.0
+    h_rule: str = "signed"
+    h_rate: float = 0.1
     length_um: float = 200.0
     height_um: float = 180.0
     n_cells: int = 360
