@@ -54,13 +54,19 @@ def _cylinder(shape=CYL_SHAPE, spacing=SPACING, r=CYL_R, centre_zy=CYL_CENTRE_ZY
 # An arch (banana): a torus section in the x-z plane (axis of revolution along y),
 # spine radius R0, tube radius r, spanning phi in [-30, 210] degrees, with
 # hemispherical caps at both ends (two closed bud tips inside the box).
-ARCH = dict(R0=28.0, r=10.0, phi0=np.deg2rad(-30.0), phi1=np.deg2rad(210.0))
+ARCH = {"R0": 28.0, "r": 10.0, "phi0": np.deg2rad(-30.0), "phi1": np.deg2rad(210.0)}
 ARCH_SHAPE = (35, 36, 100)
 ARCH_CENTRE = (26.3, 14.1, 39.7)  # z, y, x of the torus centre, um
 
 
-def _arch_distance(shape=ARCH_SHAPE, spacing=SPACING, centre=ARCH_CENTRE, R0=ARCH["R0"],
-                   phi0=ARCH["phi0"], phi1=ARCH["phi1"]):
+def _arch_distance(
+    shape=ARCH_SHAPE,
+    spacing=SPACING,
+    centre=ARCH_CENTRE,
+    R0=ARCH["R0"],
+    phi0=ARCH["phi0"],
+    phi1=ARCH["phi1"],
+):
     """Distance (um) of every voxel centre to the arch's spine (circular arc)."""
     z, y, x = _grid(shape, spacing)
     u, w, v = x - centre[2], y - centre[1], z - centre[0]
@@ -168,8 +174,9 @@ def _max_section_error(mask, surf, spacing, sigma_px=1.0):
 
 
 def _on_box(points, shape, spacing, tol=1e-9):
-    hi = np.array([(shape[2] - 1) * spacing[2], (shape[1] - 1) * spacing[1],
-                   (shape[0] - 1) * spacing[0]])
+    hi = np.array(
+        [(shape[2] - 1) * spacing[2], (shape[1] - 1) * spacing[1], (shape[0] - 1) * spacing[0]]
+    )
     return np.any((np.abs(points) < tol) | (np.abs(points - hi) < tol), axis=1)
 
 
@@ -253,8 +260,14 @@ def test_synthetic_banana_truth():
     from airwayimg.synthetic import make_synthetic_stack
 
     st = make_synthetic_stack(
-        "banana", shape=(40, 128, 128), voxel_size_um=SPACING, lumen_radius_um=10.0,
-        wall_thickness_um=6.0, noise=0.0, n_spots=0, corner_object=False,
+        "banana",
+        shape=(40, 128, 128),
+        voxel_size_um=SPACING,
+        lumen_radius_um=10.0,
+        wall_thickness_um=6.0,
+        noise=0.0,
+        n_spots=0,
+        corner_object=False,
     )
     s = surface_from_masks(st.lumen_mask, spacing_um=st.voxel_size_um)
     assert s.area_um2 == pytest.approx(st.apical_area_um2, rel=0.03)
@@ -300,6 +313,13 @@ def test_shift_moves_the_surface_exactly(arch):
     assert b.n_faces == a.n_faces
     assert b.area_um2 == pytest.approx(a.area_um2, rel=1e-9)
     assert np.allclose(b.vertices_um - shift, a.vertices_um, atol=1e-9)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+def test_numeric_masks_count_nonzero(arch, dtype):
+    mask, s = arch
+    s2 = surface_from_masks(mask.astype(dtype) * 3, spacing_um=SPACING)
+    assert np.array_equal(s2.vertices_um, s.vertices_um) and np.array_equal(s2.faces, s.faces)
 
 
 def test_params_feed_the_stage(arch):
@@ -411,21 +431,21 @@ def test_build_mesh_without_axis_or_one_surface(two_surfaces):
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(mask=np.ones((5, 5), bool)), "mask must be 3-D"),
-        (dict(mask=np.zeros((3, 5, 5), bool)), "mask has no foreground"),
-        (dict(mask=np.zeros((0, 5, 5), bool)), "mask is empty"),
-        (dict(mask=np.ones((3, 5, 5), np.uint8)), "mask must be a boolean"),
-        (dict(spacing_um=(1.0, 1.0)), "spacing_um must be 3 positive"),
-        (dict(spacing_um=(1.0, -1.0, 1.0)), "spacing_um must be 3 positive"),
-        (dict(spacing_um="abc"), "spacing_um must be 3 positive"),
-        (dict(spacing_um=(1.0, np.nan, 1.0)), "spacing_um must be 3 positive"),
-        (dict(sigma_px=-1.0), "sigma_px"),
-        (dict(step_size=0), "step_size"),
-        (dict(step_size=1.5), "step_size"),
+        ({"mask": np.ones((5, 5), bool)}, "mask must be 3-D"),
+        ({"mask": np.zeros((3, 5, 5), bool)}, "mask has no foreground"),
+        ({"mask": np.zeros((0, 5, 5), bool)}, "mask is empty"),
+        ({"mask": np.full((3, 5, 5), "a")}, "mask must be a boolean mask"),
+        ({"spacing_um": (1.0, 1.0)}, "spacing_um must be 3 positive"),
+        ({"spacing_um": (1.0, -1.0, 1.0)}, "spacing_um must be 3 positive"),
+        ({"spacing_um": "abc"}, "spacing_um must be 3 positive"),
+        ({"spacing_um": (1.0, np.nan, 1.0)}, "spacing_um must be 3 positive"),
+        ({"sigma_px": -1.0}, "sigma_px"),
+        ({"step_size": 0}, "step_size"),
+        ({"step_size": 1.5}, "step_size"),
     ],
 )
 def test_surface_bad_input(kwargs, match):
-    args = dict(mask=_cylinder(shape=(6, 52, 8)), spacing_um=SPACING)
+    args = {"mask": _cylinder(shape=(6, 52, 8)), "spacing_um": SPACING}
     args.update(kwargs)
     mask = args.pop("mask")
     with pytest.raises(ParameterError, match=match):

@@ -53,15 +53,15 @@ from .._validate import check_choice, check_ndim, check_nonempty, check_positive
 from ..errors import ParameterError
 
 __all__ = [
+    "MESH_SURFACE_IDS",
     "SurfaceParams",
     "TriSurface",
-    "surface_from_masks",
-    "slice_areas_um2",
-    "lumen_volume_um3",
-    "wall_volume_um3",
     "build_mesh",
+    "lumen_volume_um3",
+    "slice_areas_um2",
+    "surface_from_masks",
     "to_pyvista",
-    "MESH_SURFACE_IDS",
+    "wall_volume_um3",
 ]
 
 #: Values of the ``surface`` cell data in exported meshes.
@@ -148,11 +148,11 @@ class TriSurface:
 
     @property
     def n_vertices(self) -> int:
-        return int(len(self.vertices_um))
+        return len(self.vertices_um)
 
     @property
     def n_faces(self) -> int:
-        return int(len(self.faces))
+        return len(self.faces)
 
     @cached_property
     def face_normals(self) -> np.ndarray:
@@ -351,14 +351,16 @@ def _vertex_normals(vertices, faces) -> np.ndarray:
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
-def surface_from_masks(mask, *, spacing_um, sigma_px: float = 1.0, step_size: int = 1) -> TriSurface:
+def surface_from_masks(
+    mask, *, spacing_um, sigma_px: float = 1.0, step_size: int = 1
+) -> TriSurface:
     """Triangulated boundary of a stack of slice masks, through the slice contours.
 
     Parameters
     ----------
     mask : (Z, Y, X) ndarray of bool
         Per-slice masks of the region (the lumen for the apical surface, tissue | lumen
-        for the basal surface). Not modified.
+        for the basal surface); numeric arrays count as ``mask != 0``. Not modified.
     spacing_um : tuple of 3 float
         Voxel size ``(dz, dy, dx)`` in um.
     sigma_px : float, optional
@@ -377,7 +379,7 @@ def surface_from_masks(mask, *, spacing_um, sigma_px: float = 1.0, step_size: in
     Raises
     ------
     ParameterError
-        ``mask`` not 3-D, empty or all False; ``spacing_um`` not 3 positive numbers;
+        ``mask`` not 3-D, empty, not numeric or all False; ``spacing_um`` not 3 positive numbers;
         ``sigma_px`` < 0; ``step_size`` not an integer >= 1.
 
     Notes
@@ -398,7 +400,9 @@ def surface_from_masks(mask, *, spacing_um, sigma_px: float = 1.0, step_size: in
     func = "surface_from_masks"
     arr = check_ndim(func, "mask", mask, 3)
     if arr.dtype != bool:
-        raise ParameterError(f"{func}: mask must be a boolean array, got dtype {arr.dtype}")
+        if not np.issubdtype(arr.dtype, np.number):
+            raise ParameterError(f"{func}: mask must be a boolean mask, got dtype {arr.dtype}")
+        arr = arr != 0
     check_nonempty(func, "mask", arr)
     sp = _check_spacing(func, spacing_um)
     _check_params(func, sigma_px, step_size)
@@ -461,7 +465,7 @@ def slice_areas_um2(fields, *, spacing_um) -> np.ndarray:
     """
     func = "slice_areas_um2"
     arr = check_ndim(func, "fields", fields, 3)
-    dz, dy, dx = _check_spacing(func, spacing_um)
+    _dz, dy, dx = _check_spacing(func, spacing_um)
     wy = _trapezoid_weights(arr.shape[1])
     wx = _trapezoid_weights(arr.shape[2])
     a = np.einsum("zyx,y,x->z", arr.astype(np.float64, copy=False), wy, wx)
