@@ -468,17 +468,20 @@ class _Field:
         self.shape = np.asarray(shape, float)
 
     def index(self, xyz):
-        """Full-stack (3, N) (z, y, x) index coordinates of (N, 3) x, y, z um points."""
+        """Crop (3, N) (z, y, x) index coordinates of (N, 3) x, y, z um points."""
         xyz = np.asarray(xyz, float).reshape(-1, 3)
-        return (xyz[:, ::-1] / self.voxel).T
+        return (xyz[:, ::-1] / self.voxel - self.lo).T
 
     def inbox(self, idx):
+        """True where crop index coordinates lie inside the full stack's box."""
         eps = 1e-6
-        return np.all((idx >= -eps) & (idx <= (self.shape - 1)[:, None] + eps), axis=0)
+        lo = (-self.lo - eps)[:, None]
+        hi = (self.shape - 1 - self.lo + eps)[:, None]
+        return np.all((idx >= lo) & (idx <= hi), axis=0)
 
     def sample(self, idx):
-        local = idx - self.lo[:, None]
-        return ndimage.map_coordinates(self.data, local, order=1, mode="constant", cval=0.0)
+        return ndimage.map_coordinates(self.data, idx, order=1, mode="constant", cval=0.0,
+                                       prefilter=False)
 
 
 def _box_um(shape, voxel):
@@ -534,7 +537,7 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     idx = np.empty((3, k, n, n))
     for ax_i, c in enumerate((2, 1, 0)):  # z, y, x
         idx[ax_i] = (stations[:, c, None, None] + g[None, :, None] * u[:, c, None, None]
-                     + g[None, None, :] * v[:, c, None, None]) / fld.voxel[ax_i]
+                     + g[None, None, :] * v[:, c, None, None]) / fld.voxel[ax_i] - fld.lo[ax_i]
     idx = idx.reshape(3, -1)
     inbox = fld.inbox(idx).reshape(k, n, n)
     vals = fld.sample(idx).reshape(k, n, n)
@@ -569,10 +572,16 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     status[found & cut] = 1
     ok = status == 0
     area[ok] = wsum[ok] * step_um * step_um
-    if want_perimeter:
+    if want_perimeter and ok.any():
+        # coarea formula: the total variation of the smoothed section indicator is the
+        # mean length of its level lines, i.e. the perimeter of the 0.5-level contour
+        # to O(sigma^2 / R); smoothing removes the voxel staircase of oblique cuts
+        f = np.where(ring[ok], vals[ok], 0.0)
         sig = smooth_um / step_um
-        for i in np.flatnonzero(ok):
-            perim[i] = _perimeter(np.where(ring[i], vals[i], 0.0), step_um, sig)
+        if sig > 0:
+            f = ndimage.gaussian_filter(f, (0, sig, sig), mode="constant")
+        gy, gx = np.gradient(f, axis=(1, 2))
+        perim[ok] = np.sqrt(gy * gy + gx * gx).sum(axis=(1, 2)) * step_um
     return _Sections(status, cen, area, perim, nsamp)
 
 
@@ -649,8 +658,9 @@ class _TipEDT:
             if np.all(blo <= lo) and np.all(bhi >= hi):
                 break
         else:
-            # grow the box by half a radius so that later iterations reuse it
-            grow = np.ceil(0.5 * radius_um / self.voxel).astype(int)
+            # grow the box a little so that later iterations (the pole moving by a
+            # voxel or two) reuse it
+            grow = np.ceil(0.1 * radius_um / self.voxel).astype(int) + 1
             blo, bhi = np.clip(lo - grow, 0, shape), np.clip(hi + grow, 0, shape)
             crop = self.lumen[blo[0]:bhi[0], blo[1]:bhi[1], blo[2]:bhi[2]]
             edt = ndimage.distance_transform_edt(crop, sampling=self.voxel)
@@ -685,31 +695,34 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
         s_pole = s[j - 1] + (v0 - 0.5) / max(v0 - v1, 1e-12) * (s[j] - s[j - 1])
     pole = e + s_pole * t
     # largest sphere on the end ray that touches the pole and fits the lumen
-    span = 2.5 * r_lumen + s_pole
-    sc = np.arange(0.0, span, 0.25 * step)
+    box_r = 3.3 * r_lumen + 2 * step
+    sc = np.arange(0.0, 2.0 * r_lumen, 0.25 * step)
     cand = pole - sc[:, None] * t
-    dist_edt = edt.sample(cand, pole, 3.0 * r_lumen + 2 * step)
+    dist_edt = edt.sample(cand, pole, box_r)
     # calibrate the voxel-centre bias of the EDT (distance to the nearest background
     # voxel centre, about half a voxel more than to the boundary) on the measured
-    # cross-sections 1.5-2.5 radii behind the pole, where the tube is cylindrical
+    # cross-sections 1.5-2.2 radii behind the pole, where the tube is cylindrical
     corr = 0.5 * step
     pts, radii = ok_r
     near = np.linalg.norm(pts - pole, axis=1)
-    use = (near >= 1.5 * r_lumen) & (near <= 2.5 * r_lumen) & np.isfinite(radii)
+    use = (near >= 1.5 * r_lumen) & (near <= 2.2 * r_lumen) & np.isfinite(radii)
     if use.any():
-        bias = edt.sample(pts[use], pole, 3.0 * r_lumen + 2 * step) - radii[use]
+        bias = edt.sample(pts[use], pole, box_r) - radii[use]
         corr = float(np.median(bias))
     g = dist_edt - corr - sc
     fits = g >= 0
     if fits.any() and not fits.all():
-        jj = int(np.flatnonzero(fits)[-1])
+        # end of the first run of fitting spheres, walking back from the pole
+        f0 = int(np.argmax(fits))
+        rest = np.flatnonzero(~fits[f0:])
+        jj = f0 + int(rest[0]) - 1 if len(rest) else len(sc) - 1
         if jj + 1 < len(sc):
             g0, g1 = g[jj], g[jj + 1]
             s_c = sc[jj] + g0 / max(g0 - g1, 1e-12) * (sc[jj + 1] - sc[jj])
         else:
             s_c = sc[jj]
     else:
-        s_c = r_lumen
+        s_c = min(r_lumen, s_pole) if not fits.any() else sc[-1]
     centre = pole - s_c * t
     # trim the polyline back to the centre's projection, or extend to it
     ahead = float((centre - e) @ t)
@@ -904,10 +917,11 @@ def compute_axis(
     # staircase of an oblique cut would otherwise lengthen them by a few %)
     smooth_c = 0.5 * max(voxel)
     diag = float(np.linalg.norm(box[1])) + 2 * step
-    sec_l = _measure(f_lumen, stations, tangents, half_um=2.0 * r_lumen + 2 * step,
-                     step_um=step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
-    sec_o = _measure(f_outer, stations, tangents, half_um=1.5 * r_outer + 2 * step,
-                     step_um=step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+    m_step = max(step, r_lumen / 16.0)
+    sec_l = _measure(f_lumen, stations, tangents, half_um=1.4 * r_lumen + 2 * m_step,
+                     step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+    sec_o = _measure(f_outer, stations, tangents, half_um=1.25 * r_outer + 2 * m_step,
+                     step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
     r_l = np.sqrt(sec_l.area / np.pi)
     r_o = np.sqrt(sec_o.area / np.pi)
     if method == "refined":
