@@ -274,18 +274,29 @@ def _distance_field(field: np.ndarray, spacing_um, sigma_px: float) -> np.ndarra
         near[tuple(hi)] |= d
     g = np.empty(field.shape, np.float32)
     half = np.float32(0.5 * px)
+    m_y = int(np.ceil(cap / dy)) + 2
+    m_x = int(np.ceil(cap / dx)) + 2
 
     def one_slice(k):
         pk = pos[k]
         if not near[k].any():  # no contour: all outside or all inside
             g[k] = cap if pk[0, 0] else -cap
             return
-        d_in = _distance_to(~pk, dy, dx)  # inside pixels: to the nearest outside pixel
-        d_out = _distance_to(pk, dy, dx)  # outside pixels: to the nearest inside pixel
-        d = np.where(pk, d_in, d_out)
+        # Only a window around the inside pixels needs distances: farther out every
+        # value is -cap. The window keeps >= 1 outside pixel beyond the inside ones (or
+        # reaches the image border), so its distances equal the whole slice's.
+        rows = np.flatnonzero(pk.any(axis=1))
+        cols = np.flatnonzero(pk.any(axis=0))
+        r0, r1 = max(rows[0] - m_y, 0), min(rows[-1] + m_y + 1, pk.shape[0])
+        c0, c1 = max(cols[0] - m_x, 0), min(cols[-1] + m_x + 1, pk.shape[1])
+        w = pk[r0:r1, c0:c1]
+        d_in = _distance_to(~w, dy, dx)  # inside pixels: to the nearest outside pixel
+        d_out = _distance_to(w, dy, dx)  # outside pixels: to the nearest inside pixel
+        d = np.where(w, d_in, d_out)
         d -= half
         np.minimum(d, cap, out=d)
-        g[k] = np.where(pk, d, -d)
+        g[k] = -cap
+        g[k, r0:r1, c0:c1] = np.where(w, d, -d)
 
     n_workers = min(4, os.cpu_count() or 1, field.shape[0])
     if n_workers > 1 and field[0].size >= 65536:  # the transforms release the GIL
