@@ -53,14 +53,40 @@ def realistic_slice(seed=0):
 
 
 def timeit(fn, repeat=7, warmup=1):
+    """Median wall time and median CPU time (s) of ``fn()`` after ``warmup`` calls.
+
+    The CPU time (``time.process_time``) is the fairer figure on a shared machine.
+    """
     for _ in range(warmup):
         fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def naive_opencv(mask, length_px=(25.0, 30.0)):
+    """The naive grid form: one OpenCV dilation per offset (for comparison)."""
+    import cv2
+
+    h, w = mask.shape
+    r = int(np.floor(length_px[1]))
+    pm = np.zeros((h + 2 * r, w + 2 * r), dtype=np.uint8)
+    pm[r : r + h, r : r + w] = mask
+    out = np.zeros((h, w), dtype=np.uint8)
+    m8 = mask.astype(np.uint8)
+    for dr, dc in stick_offsets(length_px):
+        acc = m8 & pm[r + dr : r + dr + h, r + dc : r + dc + w]
+        path = sticks.rasterize_stick(dr, dc)
+        # cv2.dilate: out(x) = max over k(y) = 1 of acc(x + y - anchor); we want the
+        # max over the stick's pixels q of acc(x - q), so k(anchor - q) = 1
+        k = np.zeros((2 * r + 1, 2 * r + 1), dtype=np.uint8)
+        k[r - path[:, 0], r - path[:, 1]] = 1
+        out |= cv2.dilate(acc, k, anchor=(r, r), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.astype(bool)
 
 
 def iou(a, b):
@@ -78,28 +104,36 @@ def main():
     n_px = sum(sticks.rasterize_stick(*o).shape[0] for o in stick_offsets())
     print(f"offsets K = {k}; shifted ORs: {n_ops} (+ {2 * k} AND maps) vs {n_px} naive")
 
-    t_grid = timeit(lambda: stick_filter(mask), repeat=21)
-    print(f"grid (25, 30)       : {1e3 * t_grid:7.2f} ms / slice")
-    t_full = timeit(lambda: stick_filter(np.ones((512, 512), bool)), repeat=11)
-    print(f"grid, all-white     : {1e3 * t_full:7.2f} ms / slice (worst case)")
-    t_ref = timeit(lambda: sticks._grid_reference(mask), repeat=3)
-    print(f"numpy reference     : {1e3 * t_ref:7.1f} ms / slice")
+    def show(label, t, unit="ms"):
+        f = 1e3 if unit == "ms" else 1.0
+        print(f"{label:<22}: {f * t[0]:8.2f} {unit} / slice (CPU {f * t[1]:8.2f} {unit})")
+
+    show("grid (25, 30)", timeit(lambda: stick_filter(mask), repeat=21))
+    show("grid, all-white", timeit(lambda: stick_filter(np.ones((512, 512), bool)), repeat=11))
+    show("naive OpenCV dilations", timeit(lambda: naive_opencv(mask), repeat=5))
+    show("numpy reference", timeit(lambda: sticks._grid_reference(mask), repeat=3))
     grid = stick_filter(mask)
     assert np.array_equal(grid, sticks._grid_reference(mask))
+    assert np.array_equal(grid, naive_opencv(mask))
 
-    t_mc = timeit(lambda: stick_filter(mask, method="montecarlo", seed=1), repeat=5)
-    print(f"Monte-Carlo 1e7     : {t_mc:7.3f} s / slice")
+    show("Monte-Carlo 1e7", timeit(lambda: stick_filter(mask, method="montecarlo", seed=1),
+                                   repeat=5), unit="s")  # fmt: skip
     rng = np.random.default_rng(0)
-    t_rng = timeit(lambda: rng.random((10**7, 4)), repeat=3)
-    print(f"  (of which drawing 4e7 uniforms alone: {t_rng:.3f} s)")
+    buf = np.empty((sticks._MC_CHUNK, 4))
+
+    def draw():  # the same chunked draws the Monte-Carlo form makes
+        for _ in range(-(-10**7 // sticks._MC_CHUNK)):
+            rng.random(out=buf)
+
+    show("  of which 4e7 uniforms", timeit(draw, repeat=3), unit="s")
 
     print("grid cost vs stick length:")
     for lp in [(5.0, 6.0), (10.0, 12.0), (25.0, 30.0), (50.0, 60.0)]:
         t = timeit(lambda lp=lp: stick_filter(mask, length_px=lp), repeat=7)
         kk = stick_offsets(lp).shape[0]
         ops = sticks._grid_program(*lp).qr.size
-        print(f"  length {lp}: K = {kk:5d} offsets, {ops:6d} shifted ORs, "
-              f"{1e3 * t:8.2f} ms / slice")
+        print(f"  length {str(lp):<12}: K = {kk:5d} offsets, {ops:6d} shifted ORs, "
+              f"{1e3 * t[0]:8.2f} ms / slice (CPU {1e3 * t[1]:8.2f} ms)")
 
     tissue = ndi.binary_dilation(wall, iterations=3)
     print("Monte-Carlo vs grid (seed 1):")
