@@ -434,6 +434,7 @@ def test_build_mesh_without_axis_or_one_surface(two_surfaces):
         ({"mask": np.ones((5, 5), bool)}, "mask must be 3-D"),
         ({"mask": np.zeros((3, 5, 5), bool)}, "mask has no foreground"),
         ({"mask": np.zeros((0, 5, 5), bool)}, "mask is empty"),
+        ({"mask": np.ones((1, 5, 5), bool)}, "at least 2 slices"),
         ({"mask": np.full((3, 5, 5), "a")}, "mask must be a boolean mask"),
         ({"spacing_um": (1.0, 1.0)}, "spacing_um must be 3 positive"),
         ({"spacing_um": (1.0, -1.0, 1.0)}, "spacing_um must be 3 positive"),

@@ -390,7 +390,8 @@ def surface_from_masks(
     Raises
     ------
     ParameterError
-        ``mask`` not 3-D, empty, not numeric or all False; ``spacing_um`` not 3 positive numbers;
+        ``mask`` not 3-D, smaller than 2 along an axis, not numeric or all False;
+        ``spacing_um`` not 3 positive numbers;
         ``sigma_px`` < 0; ``step_size`` not an integer >= 1.
 
     Notes
@@ -414,6 +415,10 @@ def surface_from_masks(
         if not np.issubdtype(arr.dtype, np.number):
             raise ParameterError(f"{func}: mask must be a boolean mask, got dtype {arr.dtype}")
         arr = arr != 0
+    if min(arr.shape) < 2:
+        raise ParameterError(
+            f"{func}: mask must have at least 2 slices, rows and columns, got shape {arr.shape}"
+        )
     check_nonempty(func, "mask", arr)
     sp = _check_spacing(func, spacing_um)
     _check_params(func, sigma_px, step_size)
