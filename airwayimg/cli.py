@@ -134,10 +134,95 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", metavar="DIR", default="airwayimg_model", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--compare", action="store_true",
+                   help="also run the other division mode with the same seed and write "
+                   "comparison.csv (oriented vs random tube elongation L/H)")
+    p.add_argument("--division-rate", type=float, default=None, metavar="RATE",
+                   help="mean division events per time step over the tissue (default 0.1)")
+    p.add_argument("--h-rule", choices=["signed", "abs"], default=None,
+                   help="H_max update: signed (default) or abs (the text's rule)")
+    p.add_argument("--dt", type=float, default=None, help="time step (default 0.5)")
+
+
+def _model_params(args):
+    """ModelParams from the defaults, geometry.json and the flags that were given."""
+    import json
+
+    from .model.generation import params_from_geometry
+    from .model.params import ModelParams
+
+    kw = {"mode": args.mode, "seed": args.seed}
+    for flag, field in (("steps", "steps"), ("stretch", "stretch"), ("dt", "dt"),
+                        ("division_rate", "division_rate"), ("h_rule", "h_rule")):
+        if getattr(args, flag) is not None:
+            kw[field] = getattr(args, flag)
+    params = ModelParams(**kw)
+    if args.geometry:
+        try:
+            with open(args.geometry, encoding="utf-8") as fh:
+                geometry = json.load(fh)
+        except json.JSONDecodeError as exc:
+            from .errors import ParameterError
+
+            raise ParameterError(
+                f"{args.geometry}: not valid JSON ({exc.msg}, line {exc.lineno})"
+            ) from None
+        try:
+            params = params_from_geometry(geometry, params)
+        except AirwayImgError as exc:
+            raise type(exc)(f"{args.geometry}: {exc}") from None
+    return params
 
 
 def _run_model(args) -> int:
-    _not_built("model")
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .io import OutputBatch, write_csv, write_json, write_mesh, write_png
+    from .model.figures import timeseries_figure, tissue_figure
+    from .model.run import compare_modes, final_cells_mesh, run_model
+
+    params = _model_params(args)
+    out = Path(args.out)
+    bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
+    if args.compare:
+        other = "random" if params.mode == "oriented" else "oriented"
+        results, comparison = compare_modes(params, progress=bar, modes=(params.mode, other))
+        result, control = results[params.mode], results[other]
+    else:
+        result, control, comparison = run_model(params, progress=bar), None, None
+    summary = dict(result.summary)
+    summary["geometry"] = str(args.geometry) if args.geometry else None
+    if comparison is not None:
+        summary["comparison"] = comparison.to_dict(orient="records")
+    figs = {"tissue_final.png": tissue_figure(result),
+            "timeseries.png": timeseries_figure(result, others=(
+                {control.params.mode: control} if control is not None else None))}
+    mesh = final_cells_mesh(result)
+    with OutputBatch() as batch:
+        write_csv(result.divisions, batch.path(out / "divisions.csv"))
+        write_csv(result.timeseries, batch.path(out / "timeseries.csv"))
+        write_mesh(mesh, out / "cells_final.vtk", tmp_path=batch.path(out / "cells_final.vtk"))
+        for name, fig in figs.items():
+            write_png(fig, batch.path(out / name))
+        if comparison is not None:
+            write_csv(comparison, batch.path(out / "comparison.csv"))
+        write_json(summary, batch.path(out / "summary.json"))
+    if not args.quiet:
+        f0, f1 = summary["initial"], summary["final"]
+        print(f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
+              f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}")
+        print(f"  L {f0['L_um']:.1f} -> {f1['L_um']:.1f} um, H {f0['H_um']:.1f} -> "
+              f"{f1['H_um']:.1f} um, L/H {f0['L_over_H']:.3f} -> {f1['L_over_H']:.3f} "
+              f"(x{summary['L_over_H_ratio']:.3f})")
+        print(f"  mean q {f1['mean_q']:.3f}, elongated {f1['fraction_elongated']:.1%}, "
+              f"fixed-spindle divisions {summary['fraction_fixed_spindle']:.1%}")
+        if comparison is not None:
+            for row in comparison.itertuples():
+                print(f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
+                      f"to the axis {row.mean_division_to_axis_deg:.1f} deg")
+        print(f"  outputs in {out}")
+    return 0
 
 
 # ---------------------------------------------------------------------------- report
