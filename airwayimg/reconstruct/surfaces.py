@@ -11,8 +11,10 @@ the outer region (tissue | lumen). Both are built the same way by
    contour, in um, positive inside: on the pixels next to the contour it is the
    field itself, ``(f - 0.5) * c`` with one constant ``c`` (so the zero crossings on
    the in-plane pixel edges are exactly the 0.5 crossings of ``f``); farther away it
-   is the Euclidean distance to the contour, clipped to ``±2 dz``. A slice with no
-   foreground is ``-2 dz`` everywhere. This is shape-based interpolation
+   is the Euclidean distance to the contour, clipped to ``±cap``, ``cap = max(2 dz,
+   2 px)``. A slice with no foreground is ``-cap`` everywhere (so a region ending
+   between slices closes like one that meets a far-away contour). This is shape-based
+   interpolation
    (Raya & Udupa 1990; Herman, Zheng & Bucholtz 1992): linear interpolation of the
    distances in z moves a contour straight from one slice to the next, where linear
    interpolation of the 0/1-like field would put a step half-way between slices.
@@ -24,9 +26,12 @@ the outer region (tissue | lumen). Both are built the same way by
    centres the surface stays open (no padding, no caps); a region that ends between
    slices (a closed bud tip) closes between them.
 
-On a straight cylinder of radius 15 um along x sampled at 2 um in z and 0.8 um in
-x, y the area is within ~1.5 % of ``2 pi r L`` (plain marching cubes of the field:
-~3 %); on a sphere within ~0.5 %.
+Accuracy (``benchmarks/bench_surfaces.py``): on a straight cylinder of radius 15 um
+along x sampled at 2 um in z and 0.8 um in x, y the area is within ~0.3 % of
+``2 pi r L`` on average (plain marching cubes at 0.5 of the stacked fields: ~2.6 %);
+at isotropic 0.8 um voxels both are ~3 % high, because the slice contours of a
+pixelated mask themselves step by whole pixels. Synthetic tubes of DESIGN.md
+(60 x 512 x 512, 2 x 0.8 x 0.8 um): apical area within 0.5 % of the analytic value.
 
 Volumes (:func:`lumen_volume_um3`) do not use the mesh: they are Cavalieri
 estimates from per-slice areas, see there.
