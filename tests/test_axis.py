@@ -1,0 +1,562 @@
+"""Tests of airwayimg.reconstruct.axis: minimal width, refined axis, ends, radii."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from skimage.measure import find_contours
+
+from airwayimg.errors import NoLumenError, ParameterError
+from airwayimg.reconstruct.axis import (
+    AxisParams,
+    MinWidthResult,
+    axis_figure,
+    compute_axis,
+    loops_xy_um,
+    minimal_width,
+    minwidth_axis,
+)
+from airwayimg.reconstruct.types import AXIS_COLUMNS, Axis, Loop
+
+# ----------------------------------------------------------------------------- fixtures
+
+SHAPE = (40, 256, 256)
+VOXEL = (2.0, 1.6, 1.6)  # dz, dy, dx (um)
+R_LUMEN = 14.0
+WALL = 10.0
+
+
+def _grid(shape, voxel):
+    dz, dy, dx = voxel
+    z = np.arange(shape[0])[:, None, None] * dz
+    y = np.arange(shape[1])[None, :, None] * dy
+    x = np.arange(shape[2])[None, None, :] * dx
+    return x, y, z
+
+
+def _box_hi(shape, voxel):
+    return np.array([(shape[2] - 1) * voxel[2], (shape[1] - 1) * voxel[1],
+                     (shape[0] - 1) * voxel[0]])
+
+
+class Tube:
+    """Analytic truth: masks from a distance field to a centre curve, dense truth line."""
+
+    def __init__(self, dist, line, shape=SHAPE, voxel=VOXEL, r=R_LUMEN, wall=WALL,
+                 caps=()):
+        x, y, z = _grid(shape, voxel)
+        d = dist(x, y, z)
+        self.lumen = d < r
+        self.outer = d < r + wall
+        self.voxel = voxel
+        self.r, self.r_outer = r, r + wall
+        hi = _box_hi(shape, voxel)
+        inside = np.all((line >= -1e-9) & (line <= hi + 1e-9), axis=1)
+        self.line = line[inside]  # truth centre line clipped to the box of voxel centres
+        self.caps = [np.asarray(c, float) for c in caps]
+        self.loops = loops_from_lumen(self.lumen)
+
+    def axis(self, **kw):
+        return compute_axis(self.loops, self.lumen, self.outer, voxel_size_um=self.voxel, **kw)
+
+
+def loops_from_lumen(lumen):
+    """Apical loops of perfect masks, one list per slice (skimage.find_contours)."""
+    out = []
+    for sl in lumen:
+        m, n = sl.shape
+        loops = []
+        if sl.any():
+            for c in find_contours(np.pad(sl.astype(float), 1), 0.5):
+                pts = c[:-1] - 1.0
+                border = np.any((pts < 0) | (pts > [m - 1, n - 1]), axis=1)
+                pts = np.clip(pts, 0, [m - 1, n - 1])
+                loops.append(Loop(points_rc=pts, kind="apical", on_border=border))
+        out.append(loops)
+    return out
+
+
+def _seg_dist(q, a, b):
+    """Distance of points q (N, 3) to the polyline through a (K, 3) -> b (K, 3) segments."""
+    ab = b - a
+    ll = np.maximum((ab * ab).sum(1), 1e-30)
+    out = np.full(len(q), np.inf)
+    for s in range(0, len(q), 512):
+        qq = q[s:s + 512, None, :]
+        lam = np.clip(((qq - a) * ab).sum(-1) / ll, 0, 1)
+        out[s:s + 512] = np.linalg.norm(qq - (a + lam[..., None] * ab), axis=-1).min(1)
+    return out
+
+
+def polyline_distance(q, line):
+    """Distance of each point of q to the polyline ``line``."""
+    q = np.atleast_2d(q)
+    return _seg_dist(q, line[:-1], line[1:])
+
+
+def errors(axis, tube):
+    """(mean, max) of axis-to-truth distance and max truth-to-axis distance (coverage)."""
+    e = polyline_distance(axis.points_um, tube.line)
+    cover = polyline_distance(tube.line, axis.points_um)
+    return float(e.mean()), float(e.max()), float(cover.max())
+
+
+def straight_tube(angle_deg=30.0, **kw):
+    hi = _box_hi(kw.get("shape", SHAPE), kw.get("voxel", VOXEL))
+    c = 0.5 * hi
+    a = math.radians(angle_deg)
+    t = np.array([math.cos(a), math.sin(a), 0.0])
+
+    def dist(x, y, z):
+        rx, ry, rz = x - c[0], y - c[1], z - c[2]
+        s = rx * t[0] + ry * t[1] + rz * t[2]
+        return np.sqrt(np.maximum(rx * rx + ry * ry + rz * rz - s * s, 0.0))
+
+    s = np.arange(-600, 600, 0.25)
+    return Tube(dist, c + s[:, None] * t, **kw), t
+
+
+def tilted_tube(elev_deg=40.0, azim_deg=30.0, **kw):
+    hi = _box_hi(kw.get("shape", SHAPE), kw.get("voxel", VOXEL))
+    c = 0.5 * hi
+    e, a = math.radians(elev_deg), math.radians(azim_deg)
+    t = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+
+    def dist(x, y, z):
+        rx, ry, rz = x - c[0], y - c[1], z - c[2]
+        s = rx * t[0] + ry * t[1] + rz * t[2]
+        return np.sqrt(np.maximum(rx * rx + ry * ry + rz * rz - s * s, 0.0))
+
+    s = np.arange(-600, 600, 0.25)
+    return Tube(dist, c + s[:, None] * t, **kw), t
+
+
+def capsule(p0, p1, **kw):
+    """Straight tube with hemispherical caps (closed both ends) from p0 to p1 (um)."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    ab = p1 - p0
+    ll = float(ab @ ab)
+
+    def dist(x, y, z):
+        rx, ry, rz = x - p0[0], y - p0[1], z - p0[2]
+        lam = np.clip((rx * ab[0] + ry * ab[1] + rz * ab[2]) / ll, 0, 1)
+        return np.sqrt((rx - lam * ab[0]) ** 2 + (ry - lam * ab[1]) ** 2
+                       + (rz - lam * ab[2]) ** 2)
+
+    s = np.linspace(0, 1, int(np.sqrt(ll) / 0.25) + 2)
+    return Tube(dist, p0 + s[:, None] * ab, caps=(p0, p1), **kw)
+
+
+def banana(span_deg=135.0, tilt_deg=25.0, rc=90.0, **kw):
+    """Torus section of arc radius rc in a plane tilted about y, hemispherical caps."""
+    shape, voxel = kw.get("shape", SHAPE), kw.get("voxel", VOXEL)
+    hi = _box_hi(shape, voxel)
+    h = math.radians(span_deg) / 2
+    tl = math.radians(tilt_deg)
+    e1 = np.array([math.cos(tl), 0.0, -math.sin(tl)])  # towards the arc's middle
+    e2 = np.array([0.0, 1.0, 0.0])
+    nrm = np.cross(e1, e2)
+    phi = np.linspace(-h, h, int(rc * 2 * h / 0.25) + 2)
+    arc0 = rc * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+    centre = 0.5 * hi - 0.5 * (arc0.max(0) + arc0.min(0))
+    line = centre + arc0
+
+    def dist(x, y, z):
+        rx, ry, rz = x - centre[0], y - centre[1], z - centre[2]
+        a = rx * e1[0] + ry * e1[1] + rz * e1[2]
+        b = rx * e2[0] + ry * e2[1] + rz * e2[2]
+        hh = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
+        ang = np.arctan2(b, a)
+        d_arc = np.sqrt((np.sqrt(a * a + b * b) - rc) ** 2 + hh * hh)
+        out = np.full(np.broadcast(rx, ry, rz).shape, np.inf, dtype=float)
+        for end in (line[0], line[-1]):
+            out = np.minimum(out, np.sqrt((x - end[0]) ** 2 + (y - end[1]) ** 2
+                                          + (z - end[2]) ** 2))
+        return np.where(np.abs(ang) <= h, d_arc, out)
+
+    return Tube(dist, line, caps=(line[0], line[-1]), **kw)
+
+
+@pytest.fixture(scope="module")
+def straight():
+    return straight_tube(30.0)
+
+
+@pytest.fixture(scope="module")
+def banana_tube():
+    return banana()
+
+
+@pytest.fixture(scope="module")
+def tilted():
+    return tilted_tube(40.0)
+
+
+@pytest.fixture(scope="module")
+def banana_axes(banana_tube):
+    return banana_tube.axis(method="refined"), banana_tube.axis(method="minwidth")
+
+
+# ----------------------------------------------------------------------------- minimal width
+
+
+def _width_at(pts, theta):
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    w = pts @ n
+    return w.max() - w.min()
+
+
+def _brute_force_width(pts):
+    """Exact minimum width: it is attained parallel to a line through two points."""
+    best = np.inf
+    for i in range(len(pts)):
+        for j in range(i + 1, len(pts)):
+            d = pts[j] - pts[i]
+            if np.hypot(*d) > 0:
+                best = min(best, _width_at(pts, math.atan2(d[1], d[0])))
+    return best
+
+
+points_strategy = st.lists(
+    st.tuples(st.floats(-100, 100, allow_nan=False), st.floats(-100, 100, allow_nan=False)),
+    min_size=3, max_size=40,
+).map(lambda v: np.array(v, float)).filter(
+    lambda p: len(np.unique(p, axis=0)) >= 3
+    and np.linalg.svd(p - p.mean(0), compute_uv=False)[1] > 1e-3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(points_strategy)
+def test_rotating_calipers_equals_brute_force(pts):
+    w, d, hull, _, _ = minimal_width(pts)
+    exact = _brute_force_width(pts)
+    assert w == pytest.approx(exact, rel=1e-9, abs=1e-9)
+    # the returned direction attains the width
+    assert _width_at(pts, math.atan2(d[1], d[0])) == pytest.approx(w, rel=1e-9, abs=1e-9)
+    # and a fine angle scan never finds a narrower strip
+    scan = min(_width_at(pts, th) for th in np.linspace(0, np.pi, 3601))
+    assert scan >= w - 1e-9
+    assert scan <= w + np.ptp(pts, axis=0).max() * (np.pi / 3600) + 1e-9
+    assert np.hypot(*d) == pytest.approx(1.0)
+    assert d[0] + d[1] >= -1e-12
+
+
+def test_minimal_width_rotated_rectangle():
+    rng = np.random.default_rng(1)
+    theta = math.radians(23.0)
+    local = np.column_stack([rng.uniform(-50, 50, 500), rng.uniform(-7, 7, 500)])
+    local = np.vstack([local, [[-50, -7], [50, -7], [50, 7], [-50, 7]]])
+    rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    w, d, *_ = minimal_width(local @ rot.T + [3.0, -4.0])
+    assert w == pytest.approx(14.0, abs=1e-9)
+    assert abs(d @ [math.cos(theta), math.sin(theta)]) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_minimal_width_collinear_and_degenerate():
+    w, d, hull, *_ = minimal_width([[0, 0], [1, 1], [3, 3]])
+    assert w == 0.0 and np.allclose(d, [2 ** -0.5, 2 ** -0.5])
+    with pytest.raises(ParameterError, match="2 distinct points"):
+        minimal_width([[1, 1], [1, 1]])
+
+
+# ----------------------------------------------------------------------------- minwidth axis
+
+
+def test_minwidth_axis_straight_tube_exact(straight):
+    tube, t = straight
+    mw = minwidth_axis(tube.loops, voxel_size_um=VOXEL, spacing_um=2.0)
+    assert isinstance(mw, MinWidthResult)
+    assert abs(mw.direction @ t[:2]) == pytest.approx(1.0, abs=1e-3)
+    assert mw.direction.sum() > 0
+    # cuts are perpendicular to the direction, spaced 2 um; every point has >= 2 hits
+    assert np.allclose(np.diff(mw.cut_positions_um), 2.0)
+    assert np.all(mw.n_points >= 2)
+    assert len(mw.points_um) == len(mw.cut_index)
+    for k, p in zip(mw.cut_index, mw.points_um):
+        assert np.allclose(mw.intersections_um[k].mean(axis=0), p)
+        assert np.allclose(mw.intersections_um[k][:, :2] @ mw.direction,
+                           mw.cut_positions_um[k])
+    # away from the faces the unrefined axis is right too
+    e = polyline_distance(mw.points_um, tube.line)
+    mid = np.abs(mw.cut_positions_um[mw.cut_index] - np.median(mw.cut_positions_um)) < 80
+    assert e[mid].max() < 0.5
+
+
+def test_minwidth_ignores_basal_and_border_segments(straight):
+    tube, _ = straight
+    ref = minwidth_axis(tube.loops, voxel_size_um=VOXEL)
+    basal = Loop(points_rc=np.array([[0.0, 0.0], [0, 255], [255, 255], [255, 0]]),
+                 kind="basal", on_border=np.ones(4, bool))
+    mixed = [[*lps, basal] for lps in tube.loops]
+    got = minwidth_axis(mixed, voxel_size_um=VOXEL)
+    assert np.array_equal(ref.points_um, got.points_um)
+
+
+def test_loops_xy_um_units():
+    lp = Loop(points_rc=np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 1.0]]), kind="apical",
+              on_border=np.zeros(3, bool))
+    bas = Loop(points_rc=lp.points_rc, kind="basal", on_border=np.zeros(3, bool))
+    xy = loops_xy_um([[lp, bas]], (2.0, 0.5, 0.25))
+    assert len(xy) == 1 and np.allclose(xy[0][0], [0.5, 0.5])
+
+
+# ----------------------------------------------------------------------------- refined axis
+
+
+def _check_axis_contract(axis):
+    assert isinstance(axis, Axis)
+    k = len(axis.points_um)
+    assert axis.tangents.shape == (k, 3)
+    assert np.allclose(np.linalg.norm(axis.tangents, axis=1), 1.0)
+    # tangents point towards increasing s
+    steps = np.diff(axis.points_um, axis=0)
+    assert np.all(np.einsum("ij,ij->i", steps, axis.tangents[:-1]) > 0)
+    frame = axis.to_frame()
+    assert list(frame.columns) == AXIS_COLUMNS and len(frame) == k
+
+
+def test_refined_straight_tube_in_xy(straight):
+    tube, t = straight
+    axis, mw = tube.axis()
+    _check_axis_contract(axis)
+    mean, mx, cover = errors(axis, tube)
+    assert axis.method == "refined" and mw.iterations >= 1
+    assert mean <= 1.0 and mx <= 3.0 and cover <= 3.0, (mean, mx, cover)
+    # the axis runs to the stack's faces (the tube leaves the stack)
+    hi = _box_hi(SHAPE, VOXEL)
+    for end in (axis.points_um[0], axis.points_um[-1]):
+        assert min(np.abs(end[:2]).min(), np.abs(end[:2] - hi[:2]).min()) < 0.5
+    # s increases along +direction; stations about spacing apart
+    assert (axis.points_um[-1, :2] - axis.points_um[0, :2]) @ mw.direction > 0
+    assert np.allclose(np.diff(axis.s_um), 2.0, atol=0.1)
+    r = np.nanmedian(axis.lumen_radius_um)
+    ro = np.nanmedian(axis.outer_radius_um)
+    assert r == pytest.approx(R_LUMEN, rel=0.03)
+    assert ro == pytest.approx(R_LUMEN + WALL, rel=0.03)
+    assert np.nanmedian(axis.apical_circumference_um) == pytest.approx(2 * np.pi * R_LUMEN,
+                                                                        rel=0.03)
+    assert np.nanmedian(axis.basal_circumference_um) == pytest.approx(
+        2 * np.pi * (R_LUMEN + WALL), rel=0.03)
+    # cross-sections cut by the box (oblique exit) have NaN radii, the middle ones not
+    assert np.isnan(axis.lumen_radius_um[0]) and np.isnan(axis.lumen_radius_um[-1])
+    assert np.isfinite(axis.lumen_radius_um[len(axis.points_um) // 2])
+    assert np.all(axis.n_points > 0)
+
+
+def test_refined_banana_and_minwidth_errs_more(banana_tube, banana_axes):
+    (axis, mw), (axis_mw, _) = banana_axes
+    _check_axis_contract(axis)
+    mean, mx, cover = errors(axis, banana_tube)
+    mean_mw, max_mw, cover_mw = errors(axis_mw, banana_tube)
+    print(f"banana refined mean {mean:.3f} max {mx:.3f} cover {cover:.3f}; "
+          f"minwidth mean {mean_mw:.3f} max {max_mw:.3f} cover {cover_mw:.3f}")
+    assert mean <= 1.0 and mx <= 3.0 and cover <= 3.0
+    assert mean_mw > 2 * mean and max_mw > 2 * mx
+    assert max_mw > 3.0  # the unrefined axis really is off near the tips
+    assert axis_mw.method == "minwidth"
+    assert np.nanmedian(axis.lumen_radius_um) == pytest.approx(R_LUMEN, rel=0.03)
+    assert np.nanmedian(axis.outer_radius_um) == pytest.approx(R_LUMEN + WALL, rel=0.03)
+
+
+def test_banana_ends_at_cap_centres(banana_tube, banana_axes):
+    (axis, _), _ = banana_axes
+    ends = axis.points_um[[0, -1]]
+    caps = np.array(banana_tube.caps)
+    d = np.linalg.norm(ends[:, None, :] - caps[None], axis=2)
+    err = max(d[0].min(), d[1].min())
+    assert err <= 2.0, d
+    assert d[0].argmin() != d[1].argmin()
+    # not at the pole: the pole is one lumen radius beyond the centre
+    assert err < 0.5 * R_LUMEN
+
+
+def test_refined_tilted_tube(tilted):
+    tube, t = tilted
+    axis, mw = tube.axis()
+    mean, mx, cover = errors(axis, tube)
+    axis_mw, _ = tube.axis(method="minwidth")
+    mean_mw, max_mw, _ = errors(axis_mw, tube)
+    print(f"tilted refined mean {mean:.3f} max {mx:.3f} cover {cover:.3f}; "
+          f"minwidth mean {mean_mw:.3f} max {max_mw:.3f}")
+    assert mean <= 1.0 and mx <= 3.0 and cover <= 3.0
+    assert np.nanmedian(axis.lumen_radius_um) == pytest.approx(R_LUMEN, rel=0.03)
+    # the axis reaches the z faces of the stack
+    zmax = (SHAPE[0] - 1) * VOXEL[0]
+    assert sorted([axis.points_um[0, 2], axis.points_um[-1, 2]]) == pytest.approx(
+        [0.0, zmax], abs=0.5)
+    # the mean tangent is the tube direction
+    assert abs(np.mean(axis.tangents, axis=0) @ t) == pytest.approx(1.0, abs=2e-3)
+
+
+def test_capsule_tip_centres_and_length():
+    p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
+    tube = capsule(p0, p1)
+    axis, _ = tube.axis()
+    ends = axis.points_um[[0, -1]]
+    assert np.linalg.norm(ends[0] - p0) <= 2.0 and np.linalg.norm(ends[1] - p1) <= 2.0
+    assert axis.length_um == pytest.approx(np.linalg.norm(p1 - p0), abs=3.0)
+    mean, mx, cover = errors(axis, tube)
+    assert mean <= 1.0 and mx <= 3.0 and cover <= 3.0
+
+
+def test_minwidth_method_contract(straight):
+    tube, _ = straight
+    axis, mw = tube.axis(method="minwidth")
+    _check_axis_contract(axis)
+    assert axis.method == "minwidth" and mw.iterations == 0
+    assert np.array_equal(axis.points_um, mw.points_um)
+    assert np.array_equal(axis.n_points, mw.n_points)
+    assert np.nanmedian(axis.lumen_radius_um) == pytest.approx(R_LUMEN, rel=0.03)
+
+
+# ----------------------------------------------------------------------------- invariances
+
+
+@pytest.fixture(scope="module")
+def small_capsule():
+    shape = (24, 128, 128)
+    return capsule([40.0, 50.0, 22.0], [150.0, 120.0, 24.0], shape=shape, r=10.0, wall=6.0)
+
+
+def test_axis_moves_with_shifted_stack(small_capsule):
+    tube = small_capsule
+    ref, _ = tube.axis()
+    shift = (3, 5, 7)  # slices, rows, cols
+    pad = [(s, 0) for s in shift]
+    lumen = np.pad(tube.lumen, pad)
+    outer = np.pad(tube.outer, pad)
+    loops = loops_from_lumen(lumen)
+    got, _ = compute_axis(loops, lumen, outer, voxel_size_um=tube.voxel)
+    off = np.array([shift[2] * VOXEL[2], shift[1] * VOXEL[1], shift[0] * VOXEL[0]])
+    assert got.points_um.shape == ref.points_um.shape
+    np.testing.assert_allclose(got.points_um, ref.points_um + off, atol=1e-6)
+    np.testing.assert_allclose(got.lumen_radius_um, ref.lumen_radius_um, atol=1e-6)
+
+
+def test_axis_same_for_transposed_stack(small_capsule):
+    tube = small_capsule
+    ref, mw = tube.axis()
+    lumen = np.ascontiguousarray(tube.lumen.transpose(0, 2, 1))
+    outer = np.ascontiguousarray(tube.outer.transpose(0, 2, 1))
+    got, mw_t = compute_axis(loops_from_lumen(lumen), lumen, outer, voxel_size_um=tube.voxel)
+    assert np.allclose(mw_t.direction, mw.direction[::-1])
+    assert got.points_um.shape == ref.points_um.shape
+    np.testing.assert_allclose(got.points_um, ref.points_um[:, [1, 0, 2]], atol=1e-6)
+
+
+def test_deterministic(small_capsule):
+    a, _ = small_capsule.axis()
+    b, _ = small_capsule.axis()
+    assert np.array_equal(a.points_um, b.points_um)
+    assert np.array_equal(a.lumen_radius_um, b.lumen_radius_um, equal_nan=True)
+
+
+def test_inputs_not_modified(small_capsule):
+    tube = small_capsule
+    lumen, outer = tube.lumen.copy(), tube.outer.copy()
+    tube.axis()
+    assert np.array_equal(lumen, tube.lumen) and np.array_equal(outer, tube.outer)
+
+
+# ----------------------------------------------------------------------------- synthetic stacks
+
+
+@pytest.mark.parametrize("geometry", ["straight", "banana", "tilted"])
+def test_synthetic_truth_masks(geometry):
+    from airwayimg.synthetic import axis_truth_distance, make_synthetic_stack
+
+    s = make_synthetic_stack(geometry, shape=(40, 256, 256), voxel_size_um=(2.0, 1.6, 1.6),
+                             noise=0.0, n_spots=0, corner_object=False, psf_sigma_um=0)
+    outer = s.lumen_mask | s.wall_mask
+    axis, _ = compute_axis(loops_from_lumen(s.lumen_mask), s.lumen_mask, outer,
+                           voxel_size_um=s.voxel_size_um)
+    e = axis_truth_distance(axis.points_um, s)
+    cover = polyline_distance(s.axis_points_um, axis.points_um)
+    assert e.mean() <= 1.0 and e.max() <= 3.0 and cover.max() <= 3.0, (e.mean(), e.max())
+    assert np.nanmedian(axis.lumen_radius_um) == pytest.approx(s.lumen_radius_um, rel=0.03)
+    assert np.nanmedian(axis.outer_radius_um) == pytest.approx(s.outer_radius_um, rel=0.03)
+    if geometry == "banana":  # closed tips: ends at the cap centres
+        caps = np.array(s.params["centreline"]["cap_centres_um"])
+        d = np.linalg.norm(axis.points_um[[0, -1], None, :] - caps[None], axis=2)
+        assert d.min(axis=1).max() <= 2.0
+    assert axis.length_um == pytest.approx(s.axis_length_um, rel=0.02)
+
+
+# ----------------------------------------------------------------------------- errors
+
+
+def test_empty_lumen_raises_no_lumen():
+    lumen = np.zeros((4, 16, 16), bool)
+    outer = lumen.copy()
+    outer[:, 4:12, 4:12] = True
+    with pytest.raises(NoLumenError, match="no lumen.*no apical contour in any slice"):
+        compute_axis([[] for _ in range(4)], lumen, outer, voxel_size_um=(1, 1, 1))
+
+
+def test_no_apical_loops_raises_no_lumen():
+    lumen = np.zeros((4, 16, 16), bool)
+    lumen[:, 6:10, 6:10] = True
+    with pytest.raises(NoLumenError, match="no apical contour in any slice"):
+        compute_axis([[] for _ in range(4)], lumen, lumen, voxel_size_um=(1, 1, 1))
+
+
+def test_wrong_ndim_and_shapes():
+    lumen = np.zeros((16, 16), bool)
+    with pytest.raises(ParameterError, match="lumen must be 3-D"):
+        compute_axis([[]], lumen, lumen, voxel_size_um=(1, 1, 1))
+    a, b = np.zeros((2, 8, 8), bool), np.zeros((2, 8, 9), bool)
+    with pytest.raises(ParameterError, match="same shape"):
+        compute_axis([[], []], a, b, voxel_size_um=(1, 1, 1))
+    with pytest.raises(ParameterError, match="one list per slice"):
+        compute_axis([[]], a, a, voxel_size_um=(1, 1, 1))
+    with pytest.raises(ParameterError, match="voxel_size_um"):
+        compute_axis([[], []], a, a, voxel_size_um=(1, 0, 1))
+
+
+@pytest.mark.parametrize("kw, name", [
+    ({"method": "spline"}, "method"),
+    ({"spacing_um": 0}, "spacing_um"),
+    ({"smoothing_um": -1}, "smoothing_um"),
+    ({"max_iterations": 0}, "max_iterations"),
+    ({"max_iterations": 2.5}, "max_iterations"),
+    ({"tolerance_um": float("nan")}, "tolerance_um"),
+])
+def test_bad_parameters(kw, name):
+    with pytest.raises(ParameterError, match=name):
+        AxisParams(**kw)
+    a = np.ones((2, 8, 8), bool)
+    with pytest.raises(ParameterError, match=name):
+        compute_axis([[], []], a, a, voxel_size_um=(1, 1, 1), **kw)
+
+
+def test_params_fields_are_keywords(small_capsule):
+    from dataclasses import asdict
+
+    tube = small_capsule
+    axis, _ = compute_axis(tube.loops, tube.lumen, tube.outer, voxel_size_um=tube.voxel,
+                           **asdict(AxisParams(spacing_um=4.0)))
+    assert np.allclose(np.diff(axis.s_um), 4.0, atol=0.3)
+
+
+# ----------------------------------------------------------------------------- figure
+
+
+def test_axis_figure(banana_tube, banana_axes):
+    from matplotlib.figure import Figure
+
+    (axis, mw), _ = banana_axes
+    fig = axis_figure(mw, loops_xy_um(banana_tube.loops, VOXEL), axis=axis)
+    assert isinstance(fig, Figure)
+    ax = fig.axes[0]
+    stars = [ln for ln in ax.lines if ln.get_marker() == "*"]
+    assert len(stars) == 1 and len(stars[0].get_xdata()) == len(mw.points_um)
+    dashed = [ln for ln in ax.lines if ln.get_linestyle() == "--"]
+    assert len(dashed) == len(mw.cut_positions_um)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    assert buf.getvalue()[:4] == b"\x89PNG"
