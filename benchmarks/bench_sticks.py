@@ -21,14 +21,14 @@ import os
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-import statistics  # noqa: E402
-import time  # noqa: E402
+import statistics
+import time
 
-import numpy as np  # noqa: E402
-from scipy import ndimage as ndi  # noqa: E402
+import numpy as np
+from scipy import ndimage as ndi
 
-from airwayimg.reconstruct import sticks  # noqa: E402
-from airwayimg.reconstruct.sticks import stick_filter, stick_offsets  # noqa: E402
+from airwayimg.reconstruct import sticks
+from airwayimg.reconstruct.sticks import stick_filter, stick_offsets
 
 
 def realistic_slice(seed=0):
@@ -96,8 +96,10 @@ def iou(a, b):
 
 def main():
     mask, wall = realistic_slice()
-    print(f"slice 512 x 512, white fraction {mask.mean():.3f}, numba threads "
-          f"{os.environ.get('NUMBA_NUM_THREADS')}")
+    print(
+        f"slice 512 x 512, white fraction {mask.mean():.3f}, numba threads "
+        f"{os.environ.get('NUMBA_NUM_THREADS')}"
+    )
     k = stick_offsets().shape[0]
     prog = sticks._grid_program(25.0, 30.0)
     n_ops = prog.qr.size
@@ -122,7 +124,7 @@ def main():
     buf = np.empty((sticks._MC_CHUNK, 4))
 
     def draw():  # the same chunked draws the Monte-Carlo form makes
-        for _ in range(-(-10**7 // sticks._MC_CHUNK)):
+        for _ in range(-(-(10**7) // sticks._MC_CHUNK)):
             rng.random(out=buf)
 
     show("  of which 4e7 uniforms", timeit(draw, repeat=3), unit="s")
@@ -132,8 +134,10 @@ def main():
         t = timeit(lambda lp=lp: stick_filter(mask, length_px=lp), repeat=7)
         kk = stick_offsets(lp).shape[0]
         ops = sticks._grid_program(*lp).qr.size
-        print(f"  length {str(lp):<12}: K = {kk:5d} offsets, {ops:6d} shifted ORs, "
-              f"{1e3 * t[0]:8.2f} ms / slice (CPU {1e3 * t[1]:8.2f} ms)")
+        print(
+            f"  length {lp!s:<12}: K = {kk:5d} offsets, {ops:6d} shifted ORs, "
+            f"{1e3 * t[0]:8.2f} ms / slice (CPU {1e3 * t[1]:8.2f} ms)"
+        )
 
     tissue = ndi.binary_dilation(wall, iterations=3)
     print("Monte-Carlo vs grid (seed 1):")
@@ -141,10 +145,12 @@ def main():
         mc = stick_filter(mask, method="montecarlo", n_sticks=n, seed=1)
         assert not (mc & ~grid).any()
         per_pair = n / (512 * 512 * k)
-        print(f"  N = {n:7.0e}: samples per (start, offset) pair {per_pair:6.3f}; "
-              f"IoU in tissue {iou(mc & tissue, grid & tissue):.4f}, "
-              f"whole slice {iou(mc, grid):.4f}, outside tissue "
-              f"{(grid & ~tissue).sum()} grid px vs {(mc & ~tissue).sum()} MC px")
+        print(
+            f"  N = {n:7.0e}: samples per (start, offset) pair {per_pair:6.3f}; "
+            f"IoU in tissue {iou(mc & tissue, grid & tissue):.4f}, "
+            f"whole slice {iou(mc, grid):.4f}, outside tissue "
+            f"{(grid & ~tissue).sum()} grid px vs {(mc & ~tissue).sum()} MC px"
+        )
 
 
 if __name__ == "__main__":

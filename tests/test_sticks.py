@@ -266,14 +266,14 @@ def test_montecarlo_count_scales_with_area():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(length_px=(30, 25)), "length_px"),
-        (dict(length_px=(1, 5)), "length_px"),
-        (dict(length_px=(2.1, 2.2)), "length_px"),
-        (dict(length_px=(np.nan, 5)), "length_px"),
-        (dict(length_px=5), "length_px"),
-        (dict(method="random"), "method.*'grid', 'montecarlo'"),
-        (dict(n_sticks=0), "n_sticks"),
-        (dict(n_sticks=-1e7), "n_sticks"),
+        ({"length_px": (30, 25)}, "length_px"),
+        ({"length_px": (1, 5)}, "length_px"),
+        ({"length_px": (2.1, 2.2)}, "length_px"),
+        ({"length_px": (np.nan, 5)}, "length_px"),
+        ({"length_px": 5}, "length_px"),
+        ({"method": "random"}, "method.*'grid', 'montecarlo'"),
+        ({"n_sticks": 0}, "n_sticks"),
+        ({"n_sticks": -1e7}, "n_sticks"),
     ],
 )
 def test_bad_parameters(kwargs, match):
@@ -299,6 +299,11 @@ def test_bad_mask(mask, match):
         stick_filter(mask)
 
 
+def test_bad_seed():
+    with pytest.raises(ParameterError, match="seed"):
+        stick_filter(np.ones((40, 40), bool), method="montecarlo", seed="abc")
+
+
 def test_params_dataclass():
     p = StickParams(length_px=[10, 12], n_sticks=1e6)
     assert p.length_px == (10.0, 12.0) and p.method == "grid"
@@ -308,7 +313,9 @@ def test_params_dataclass():
     assert np.array_equal(
         stick_filter(mask, **dataclasses.asdict(p)), stick_filter(mask, length_px=(10, 12))
     )
-    assert dataclasses.asdict(StickParams()) == dict(
-        length_px=(25.0, 30.0), method="grid", n_sticks=1e7
-    )
+    assert dataclasses.asdict(StickParams()) == {
+        "length_px": (25.0, 30.0),
+        "method": "grid",
+        "n_sticks": 1e7,
+    }
     assert math.isclose(StickParams(n_sticks=5).n_sticks, 5.0)

@@ -49,7 +49,7 @@ import numpy as np
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 
-__all__ = ["StickParams", "stick_filter", "stick_offsets", "rasterize_stick", "METHODS"]
+__all__ = ["METHODS", "StickParams", "rasterize_stick", "stick_filter", "stick_offsets"]
 
 #: Valid values of ``method``.
 METHODS = ("grid", "montecarlo")
@@ -162,7 +162,7 @@ def rasterize_stick(drow, dcol) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _offsets_cached(lo: float, hi: float) -> np.ndarray:
-    r = int(math.floor(hi))
+    r = math.floor(hi)
     dr, dc = np.mgrid[0 : r + 1, -r : r + 1]
     dr, dc = dr.ravel(), dc.ravel()
     length = np.hypot(dr, dc)
@@ -300,7 +300,7 @@ def _grid_program(lo: float, hi: float) -> _GridProgram:
             qr.extend(px[0] for px in edge)
             qc.extend(px[1] for px in edge)
             ptr.append(len(qr))
-    arr = lambda x: np.asarray(x, dtype=np.int64)  # noqa: E731
+    arr = lambda x: np.asarray(x, dtype=np.int64)
     return _GridProgram(
         depth=arr(depth),
         term=arr(term),
@@ -320,8 +320,6 @@ def _grid_program(lo: float, hi: float) -> _GridProgram:
 # j + 1 (guard words 0 and n + 1 stay zero), bit x of the flat image is bit x % 64
 # of word x // 64, and pixel (r, c) is bit r * stride + c.  Each buffer carries the
 # half-open range [lo, hi) of words that may be nonzero.
-
-_U64 = numba.types.uint64
 
 
 @numba.njit(cache=True, inline="always")
@@ -507,7 +505,7 @@ def _unpack(words: np.ndarray, h: int, w: int, stride: int) -> np.ndarray:
 def _grid(mask: np.ndarray, lo: float, hi: float) -> np.ndarray:
     h, w = mask.shape
     prog = _grid_program(lo, hi)
-    words, stride = _pack(mask, int(math.floor(hi)))
+    words, stride = _pack(mask, math.floor(hi))
     n = words.shape[0] - 2
     nz = np.flatnonzero(words[1:-1])
     out = _grid_kernel(
@@ -523,7 +521,7 @@ def _grid(mask: np.ndarray, lo: float, hi: float) -> np.ndarray:
 def _mc_tables(lo: float, hi: float):
     """Nearest-offset table and rasterised paths for the Monte-Carlo snapping."""
     offsets = _offsets_cached(lo, hi)
-    t0 = int(math.floor(hi)) + 1
+    t0 = math.floor(hi) + 1
     rr, cc = np.mgrid[0 : t0 + 1, -t0 : t0 + 1]
     d2 = (rr[..., None] - offsets[:, 0]) ** 2 + (cc[..., None] - offsets[:, 1]) ** 2
     table = np.argmin(d2, axis=-1).astype(np.int64)  # ties: the first in stick_offsets order
@@ -541,7 +539,7 @@ def _mc_tables(lo: float, hi: float):
 
 def _montecarlo(mask: np.ndarray, lo: float, hi: float, n_sticks: float, seed) -> np.ndarray:
     h, w = mask.shape
-    total = int(round(n_sticks * h * w / _REFERENCE_AREA_PX))
+    total = round(n_sticks * h * w / _REFERENCE_AREA_PX)
     rng = np.random.default_rng(seed)
     table, t0, off_r, off_c, path_r, path_c, path_len = _mc_tables(lo, hi)
     # Snapped starts lie within hi/2 + 1 px of the slice, starts moved to the other end
@@ -619,7 +617,8 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     ParameterError
         If ``mask`` is not a non-empty 2-D bool/numeric array or contains NaN,
         ``length_px`` is not a valid range (min < 2, min > max, no integer
-        offset inside), ``method`` is unknown or ``n_sticks <= 0``.
+        offset inside), ``method`` is unknown, ``n_sticks <= 0`` or (Monte-Carlo)
+        ``seed`` is not accepted by :func:`numpy.random.default_rng`.
 
     Notes
     -----
@@ -628,13 +627,18 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     offset) pair only 1e7 / (512**2 * 440) ~ 0.09 times on average (DESIGN.md
     quotes ~0.06; the count depends on how offsets are counted).  Inside tissue
     every output pixel is covered by many accepted pairs, so the Monte-Carlo
-    output matches the grid output there (IoU ~0.9 or better within 3 px of the
-    tissue), but the grid form also keeps thin bridges between background
-    specks that only a few pairs support; Monte-Carlo mostly misses those.  It
+    output matches the grid output there, but the grid form also keeps thin
+    bridges between background specks 25-30 px apart, each supported by a single
+    pair, and Monte-Carlo misses most of them.  On the benchmark slice (a
+    synthetic tube wall with dim cells and speckle), IoU(Monte-Carlo, grid) within
+    3 px of the true wall is 0.94 at 1e7 sticks and 0.997 at 1e8; over the whole
+    slice it is only 0.72 at 1e7 (0.93 at 1e8), because of those bridges.  It
     converges to the grid form as ``n_sticks`` grows.
 
-    Speed (one core, 512 x 512, see ``benchmarks/bench_sticks.py``): grid
-    ~ milliseconds per slice; Monte-Carlo with 1e7 sticks ~ 0.3-0.5 s.
+    Speed (one core, CPU time per 512 x 512 slice, ``benchmarks/bench_sticks.py``):
+    grid ~5 ms (the naive one OpenCV dilation per offset: ~64 ms; the numpy
+    reference ~250 ms); Monte-Carlo with 1e7 sticks ~0.25-0.3 s, of which ~0.08 s
+    is drawing the random numbers.
 
     References
     ----------
@@ -658,6 +662,11 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     lo, hi = _check_length_px(func, length_px)
     check_choice(func, "method", method, METHODS)
     check_positive(func, "n_sticks", n_sticks)
+    if method == "montecarlo":
+        try:
+            seed = np.random.default_rng(seed)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"{func}: seed={seed!r} is not a valid seed ({exc})") from None
     if not m.any():
         return np.zeros(m.shape, dtype=bool)
     if method == "grid":
@@ -670,7 +679,7 @@ def _grid_reference(mask, length_px=(25.0, 30.0)) -> np.ndarray:
     m = np.asarray(mask, dtype=bool)
     h, w = m.shape
     lo, hi = _check_length_px("_grid_reference", length_px)
-    r = int(math.floor(hi))
+    r = math.floor(hi)
     pm = np.zeros((h + 2 * r, w + 2 * r), dtype=bool)
     pm[r : r + h, r : r + w] = m
     po = np.zeros_like(pm)
