@@ -59,8 +59,8 @@ class ContourParams:
         Loops enclosing less than this area (pixels^2) are dropped as noise.
     max_border_run_px : float or None
         Longest run of image-border contact a border-touching background component may
-        have and still be lumen (see :func:`classify_lumen`); None = half the shorter
-        image side.
+        have and still be lumen (see :func:`classify_lumen`); None = the shorter image
+        side.
     connectivity : {1, 2}
         Pixel connectivity of background components (1 = 4-neighbour, the dual of
         8-connected tissue).
@@ -182,7 +182,7 @@ def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
     # contact with tissue: background pixels with a tissue 4-neighbour
     grown = ndi.binary_dilation(tissue, structure=ndi.generate_binary_structure(2, 1))
     tissue_contact = np.bincount(labels[grown & ~tissue], minlength=n_labels + 1)
-    limit = 0.5 * min(m, n) if max_border_run_px is None else float(max_border_run_px)
+    limit = float(min(m, n)) if max_border_run_px is None else float(max_border_run_px)
     ids = np.arange(n_labels + 1)
     holes = ~on_border
     cut = on_border & ~corners & (max_run <= limit) & (border_count <= tissue_contact)
@@ -222,8 +222,9 @@ def classify_lumen(
     tissue : (M, N) or (Z, M, N) ndarray of bool
         Tissue mask of a slice; a stack is classified slice by slice.
     max_border_run_px : float or None, optional
-        Longest allowed border opening of a lumen, pixels (default None: half the
-        shorter image side).
+        Longest allowed border opening of a lumen, pixels (default None: the shorter
+        image side). Set it to about the largest lumen width expected to reject wide
+        exterior bays.
     connectivity : {1, 2}, optional
         Connectivity of background components (1: 4-neighbour, the dual of
         8-connected tissue).
