@@ -53,16 +53,16 @@ from .errors import AirwayImgError, ParameterError, SpindleFileError
 from .reconstruct.types import Axis
 
 __all__ = [
-    "SpindleParams",
-    "SPINDLE_FORMATS",
     "ANGLE_COLUMNS",
     "ANGLE_NAMES",
+    "SPINDLE_FORMATS",
+    "SpindleParams",
+    "angle_histogram_figure",
+    "angle_summary",
+    "read_process_dir",
     "read_spindles",
     "spindle_angles",
-    "angle_summary",
     "summary_frame",
-    "angle_histogram_figure",
-    "read_process_dir",
 ]
 
 #: Accepted spindle file layouts (``fmt`` of :func:`read_spindles`).
@@ -200,9 +200,7 @@ def _numeric(path, frame, column, what="column") -> np.ndarray:
     for i, raw in enumerate(frame[column].tolist()):
         cell = "" if raw is None else str(raw).strip()
         if cell == "" or cell.lower() in ("nan", "na", "n/a", "null", "none"):
-            raise SpindleFileError(
-                f"{path}: data row {i + 1} has no value in {what} '{column}'"
-            )
+            raise SpindleFileError(f"{path}: data row {i + 1} has no value in {what} '{column}'")
         try:
             val = float(cell)
         except ValueError:
@@ -374,7 +372,9 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
             ids = _carry(frame[id_col])
             if ids.astype(str).str.strip().eq("").any():
                 i = int(np.flatnonzero(ids.astype(str).str.strip().eq(""))[0])
-                raise SpindleFileError(f"{path}: data row {i + 1} has no value in column '{id_col}'")
+                raise SpindleFileError(
+                    f"{path}: data row {i + 1} has no value in column '{id_col}'"
+                )
         else:
             ids = pd.Series(np.arange(1, len(frame) + 1))
         used = set(mapping.values()) | {id_col}
@@ -481,8 +481,10 @@ def _axis_arrays(axis: Axis):
             raise ParameterError("spindle_angles: the single axis station has no usable tangent")
         fd, fn = _unit(np.gradient(P, axis=0))
         if np.any(bad & (~np.isfinite(fn) | (fn < 1e-12))):
-            raise ParameterError("spindle_angles: axis tangents are zero or NaN and cannot be "
-                                 "estimated from the stations")
+            raise ParameterError(
+                "spindle_angles: axis tangents are zero or NaN and cannot be "
+                "estimated from the stations"
+            )
         T[bad] = fd[bad]
     seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
@@ -538,8 +540,13 @@ def _project(m, P, T, s, chunk=512):
     """
     M, K = len(m), len(P)
     if K == 1:
-        return (np.repeat(P, M, 0), np.repeat(T, M, 0), np.zeros(M), np.zeros(M, int),
-                np.ones(M, bool))
+        return (
+            np.repeat(P, M, 0),
+            np.repeat(T, M, 0),
+            np.zeros(M),
+            np.zeros(M, int),
+            np.ones(M, bool),
+        )
     A, D = P[:-1], np.diff(P, axis=0)
     L2 = np.einsum("ij,ij->i", D, D)
     safe = np.where(L2 > 0, L2, 1.0)
@@ -547,7 +554,7 @@ def _project(m, P, T, s, chunk=512):
     u_all = np.empty(M)
     uraw_all = np.empty(M)
     for lo in range(0, M, chunk):
-        c = m[lo:lo + chunk]
+        c = m[lo : lo + chunk]
         w = c[:, None, :] - A[None]
         uraw = np.where(L2 > 0, np.einsum("mkj,kj->mk", w, D) / safe, 0.0)
         u = np.clip(uraw, 0.0, 1.0)
@@ -555,9 +562,9 @@ def _project(m, P, T, s, chunk=512):
         d2 = np.einsum("mkj,mkj->mk", c[:, None, :] - foot, c[:, None, :] - foot)
         j = np.argmin(d2, axis=1)
         rows = np.arange(len(c))
-        j_all[lo:lo + chunk] = j
-        u_all[lo:lo + chunk] = u[rows, j]
-        uraw_all[lo:lo + chunk] = uraw[rows, j]
+        j_all[lo : lo + chunk] = j
+        u_all[lo : lo + chunk] = u[rows, j]
+        uraw_all[lo : lo + chunk] = uraw[rows, j]
     # Refine on the cubic Hermite curve through the stations with their tangents (exact for a
     # straight axis; on a circle of radius R with stations h apart the chord would misplace
     # the foot by up to h^2 / (8 R), which tilts r by that over the distance to the axis).
@@ -570,8 +577,10 @@ def _project(m, P, T, s, chunk=512):
             best = cand
             continue
         better = cand[3] < best[3] - 1e-12
-        best = tuple(np.where(better.reshape((-1,) + (1,) * (np.ndim(x) - 1)), y, x)
-                     for x, y in zip(best, cand))
+        best = tuple(
+            np.where(better.reshape((-1,) + (1,) * (np.ndim(x) - 1)), y, x)
+            for x, y in zip(best, cand)
+        )
     u, foot, t, _, j = best
     j = j.astype(int)
     arc = s[j] + u * np.sqrt(L2[j])
@@ -723,7 +732,9 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
     poles = spindles[_POLE_UM].to_numpy(float)
     if not np.all(np.isfinite(poles)):
         i = int(np.flatnonzero(~np.all(np.isfinite(poles), axis=1))[0])
-        raise ParameterError(f"spindle_angles: spindle row {i + 1} has a NaN or infinite coordinate")
+        raise ParameterError(
+            f"spindle_angles: spindle row {i + 1} has a NaN or infinite coordinate"
+        )
     if "spindle_id" in spindles.columns:
         ids = spindles["spindle_id"].to_numpy()
     else:
@@ -834,7 +845,7 @@ def angle_summary(angles) -> dict:
     if missing:
         raise ParameterError(f"angle_summary: angles lacks column(s) {', '.join(missing)}")
     result = {
-        "n_spindles": int(len(angles)),
+        "n_spindles": len(angles),
         "test": "one-sample Kolmogorov-Smirnov, two-sided (scipy.stats.kstest) of the "
         "transformed angle against U(0, 1)",
         "bins_deg": [list(b) for b in _BINS],
@@ -847,8 +858,11 @@ def angle_summary(angles) -> dict:
         entry = {"n": int(a.size)}
         nan = float("nan")
         if a.size:
-            entry.update(mean_deg=float(a.mean()), median_deg=float(np.median(a)),
-                         std_deg=float(a.std(ddof=1)) if a.size > 1 else nan)
+            entry.update(
+                mean_deg=float(a.mean()),
+                median_deg=float(np.median(a)),
+                std_deg=float(a.std(ddof=1)) if a.size > 1 else nan,
+            )
         else:
             entry.update(mean_deg=nan, median_deg=nan, std_deg=nan)
         for lo, hi in _BINS:
@@ -878,9 +892,22 @@ def summary_frame(summary: dict) -> pd.DataFrame:
     rows = []
     for name, e in summary["angles"].items():
         rows.append({"angle": name, **{k: v for k, v in e.items() if k not in ("null", "test")}})
-    cols = ["angle", "n", "mean_deg", "median_deg", "std_deg", "frac_0_30", "frac_30_60",
-            "frac_60_90", "null_mean_deg", "null_frac_0_30", "null_frac_30_60",
-            "null_frac_60_90", "statistic", "p_value"]
+    cols = [
+        "angle",
+        "n",
+        "mean_deg",
+        "median_deg",
+        "std_deg",
+        "frac_0_30",
+        "frac_30_60",
+        "frac_60_90",
+        "null_mean_deg",
+        "null_frac_0_30",
+        "null_frac_30_60",
+        "null_frac_60_90",
+        "statistic",
+        "p_value",
+    ]
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -919,7 +946,7 @@ def angle_histogram_figure(angles, *, bin_width_deg=10.0, summary=None, title=No
         "in_plane_angle_deg": "in-plane angle (deg)",
         "tilt_deg": "apical-basal tilt (deg)",
     }
-    nb = max(1, int(round(90.0 / bin_width_deg)))
+    nb = max(1, round(90.0 / bin_width_deg))
     edges = np.linspace(0.0, 90.0, nb + 1)
     grid = np.linspace(0.0, 90.0, 181)
     fig = Figure(figsize=(11, 3.6), layout="constrained")
@@ -928,10 +955,21 @@ def angle_histogram_figure(angles, *, bin_width_deg=10.0, summary=None, title=No
         a = pd.to_numeric(angles[name], errors="coerce").to_numpy(float)
         a = a[np.isfinite(a)]
         if a.size:
-            ax.hist(a, bins=edges, density=True, color="#4c72b0", edgecolor="white",
-                    label=f"spindles (n={a.size})")
-        ax.plot(grid, _NULLS[name]["pdf_per_deg"](grid), color="#c44e52", lw=2,
-                label="random orientation")
+            ax.hist(
+                a,
+                bins=edges,
+                density=True,
+                color="#4c72b0",
+                edgecolor="white",
+                label=f"spindles (n={a.size})",
+            )
+        ax.plot(
+            grid,
+            _NULLS[name]["pdf_per_deg"](grid),
+            color="#c44e52",
+            lw=2,
+            label="random orientation",
+        )
         e = summary["angles"][name]
         p = e["p_value"]
         ptxt = "n/a" if not np.isfinite(p) else (f"{p:.2g}" if p >= 1e-4 else f"{p:.1e}")
@@ -940,7 +978,19 @@ def angle_histogram_figure(angles, *, bin_width_deg=10.0, summary=None, title=No
         ax.set_xticks(np.arange(0, 91, 30))
         ax.set_xlabel(labels[name])
         ax.set_ylabel("density (1/deg)")
-        ax.legend(fontsize=8, loc="upper left" if name == "tilt_deg" else "upper right")
+    handles = [h for ax in axes for h in ax.get_legend_handles_labels()[0]]
+    labels_ = [lb for ax in axes for lb in ax.get_legend_handles_labels()[1]]
+    seen = {}
+    for h, lb in zip(handles, labels_):
+        seen.setdefault(lb, h)
+    fig.legend(
+        list(seen.values()),
+        list(seen.keys()),
+        loc="outside lower center",
+        ncols=2,
+        fontsize=9,
+        frameon=False,
+    )
     if title:
         fig.suptitle(title)
     return fig
@@ -983,7 +1033,9 @@ def read_process_dir(path):
     """
     d = Path(path)
     if not d.is_dir():
-        raise AirwayImgError(f"{d}: is not a folder (expected the output folder of 'airwayimg process')")
+        raise AirwayImgError(
+            f"{d}: is not a folder (expected the output folder of 'airwayimg process')"
+        )
     axis_path, geo_path, cont_path = d / "axis.csv", d / "geometry.json", d / "contours.csv"
     for f in (axis_path, geo_path):
         if not f.is_file():

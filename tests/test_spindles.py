@@ -87,7 +87,7 @@ class Arc:
 
     def __init__(self, phi_max=2.0, step_um=2.0):
         self.e1, self.e2 = _perp_pair(self.NORMAL)
-        self.phi = np.linspace(0.0, phi_max, int(round(phi_max * self.R / step_um)) + 1)
+        self.phi = np.linspace(0.0, phi_max, round(phi_max * self.R / step_um) + 1)
         self.phi_max = phi_max
         pts = np.array([self._c(p) for p in self.phi])
         tan = np.array([self._t(p) for p in self.phi])
@@ -126,8 +126,9 @@ def _truth(alpha_deg, tilt_deg):
 
 def _table(p1, p2, ids=None):
     p1, p2 = np.atleast_2d(p1), np.atleast_2d(p2)
-    df = pd.DataFrame(np.column_stack([p1, p2]),
-                      columns=["x1_um", "y1_um", "z1_um", "x2_um", "y2_um", "z2_um"])
+    df = pd.DataFrame(
+        np.column_stack([p1, p2]), columns=["x1_um", "y1_um", "z1_um", "x2_um", "y2_um", "z2_um"]
+    )
     df.insert(0, "spindle_id", np.arange(1, len(df) + 1) if ids is None else ids)
     return df
 
@@ -167,7 +168,9 @@ angle_cases = st.tuples(
 
 
 @pytest.mark.parametrize("geom", [STRAIGHT, ARC], ids=["straight-oblique", "arc"])
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(case=angle_cases)
 def test_known_angles_recovered(geom, case):
     u, beta, d, alpha, tilt, length = case
@@ -187,8 +190,15 @@ def test_arc_many_spindles_max_error_small():
     rows, truth = [], []
     for _ in range(300):
         alpha, tilt = rng.uniform(-180, 180), rng.uniform(-89, 89)
-        p1, p2 = _place(ARC, rng.uniform(), rng.uniform(0, 2 * np.pi), rng.uniform(3, 40),
-                        alpha, tilt, rng.uniform(2, 15))
+        p1, p2 = _place(
+            ARC,
+            rng.uniform(),
+            rng.uniform(0, 2 * np.pi),
+            rng.uniform(3, 40),
+            alpha,
+            tilt,
+            rng.uniform(2, 15),
+        )
         rows.append(np.concatenate([p1, p2]))
         truth.append(_truth(alpha, tilt))
     df = _table(np.array(rows)[:, :3], np.array(rows)[:, 3:])
@@ -220,7 +230,8 @@ def test_angle_laws(m, v):
     if np.isfinite(ip):
         assert 0 <= ip <= 90
         assert np.cos(np.radians(a)) == pytest.approx(
-            np.cos(np.radians(tl)) * np.cos(np.radians(ip)), abs=1e-9)
+            np.cos(np.radians(tl)) * np.cos(np.radians(ip)), abs=1e-9
+        )
 
 
 def test_pole_order_does_not_matter():
@@ -283,8 +294,9 @@ def _pvalues(geom, reps, n, seed, isotropic=True):
     rng = np.random.default_rng(seed)
     out = np.empty((reps, 3))
     for k in range(reps):
-        s = angle_summary(spindle_angles(_random_spindles(geom, rng, n, isotropic=isotropic),
-                                         geom.axis))
+        s = angle_summary(
+            spindle_angles(_random_spindles(geom, rng, n, isotropic=isotropic), geom.axis)
+        )
         out[k] = [s["angles"][c]["p_value"] for c in ANG]
     return out
 
@@ -308,17 +320,22 @@ def test_null_rejected_for_spindles_along_axis():
 def test_uniform_angle_to_axis_is_not_the_null():
     """Angles uniform on [0, 90] (the wrong null) are detected as non-isotropic."""
     a = np.linspace(0.5, 89.5, 400)
-    s = angle_summary(pd.DataFrame({"angle_to_axis_deg": a, "in_plane_angle_deg": a,
-                                    "tilt_deg": a}))
+    s = angle_summary(
+        pd.DataFrame({"angle_to_axis_deg": a, "in_plane_angle_deg": a, "tilt_deg": a})
+    )
     assert s["angles"]["angle_to_axis_deg"]["p_value"] < 1e-6
     assert s["angles"]["tilt_deg"]["p_value"] < 1e-6
     assert s["angles"]["in_plane_angle_deg"]["p_value"] > 0.5
 
 
 def test_summary_numbers():
-    df = pd.DataFrame({"angle_to_axis_deg": [10.0, 40.0, 70.0, 90.0],
-                       "in_plane_angle_deg": [0.0, 30.0, 60.0, np.nan],
-                       "tilt_deg": [5.0, 5.0, 5.0, 5.0]})
+    df = pd.DataFrame(
+        {
+            "angle_to_axis_deg": [10.0, 40.0, 70.0, 90.0],
+            "in_plane_angle_deg": [0.0, 30.0, 60.0, np.nan],
+            "tilt_deg": [5.0, 5.0, 5.0, 5.0],
+        }
+    )
     s = angle_summary(df)
     e = s["angles"]["angle_to_axis_deg"]
     assert e["n"] == 4 and e["mean_deg"] == pytest.approx(52.5) and e["median_deg"] == 55.0
@@ -342,11 +359,17 @@ def _write(path, text):
 def _poles_csv(path, df, *, scale=(1.0, 1.0, 1.0), extra=None):
     """Write a poles CSV from an um table, dividing by (dx, dy, dz) for pixels."""
     dx, dy, dz = scale
-    out = pd.DataFrame({
-        "spindle_id": df["spindle_id"],
-        "x1": df["x1_um"] / dx, "y1": df["y1_um"] / dy, "z1": df["z1_um"] / dz,
-        "x2": df["x2_um"] / dx, "y2": df["y2_um"] / dy, "z2": df["z2_um"] / dz,
-    })
+    out = pd.DataFrame(
+        {
+            "spindle_id": df["spindle_id"],
+            "x1": df["x1_um"] / dx,
+            "y1": df["y1_um"] / dy,
+            "z1": df["z1_um"] / dz,
+            "x2": df["x2_um"] / dx,
+            "y2": df["y2_um"] / dy,
+            "z2": df["z2_um"] / dz,
+        }
+    )
     if extra:
         for k, v in extra.items():
             out[k] = v
@@ -358,8 +381,9 @@ def test_px_and_um_poles_agree(tmp_path):
     dz, dy, dx = VOX
     df = _random_spindles(STRAIGHT, np.random.default_rng(0), 12)
     um = read_spindles(_poles_csv(tmp_path / "um.csv", df), units="um")
-    px = read_spindles(_poles_csv(tmp_path / "px.csv", df, scale=(dx, dy, dz)), units="px",
-                       voxel_size_um=VOX)
+    px = read_spindles(
+        _poles_csv(tmp_path / "px.csv", df, scale=(dx, dy, dz)), units="px", voxel_size_um=VOX
+    )
     assert um.attrs["format"] == "poles"
     np.testing.assert_allclose(px.iloc[:, 1:7].to_numpy(), um.iloc[:, 1:7].to_numpy(), rtol=1e-10)
     a = spindle_angles(um, STRAIGHT.axis)[ANG].to_numpy()
@@ -368,8 +392,9 @@ def test_px_and_um_poles_agree(tmp_path):
 
 
 def test_poles_without_id_and_carried_columns(tmp_path):
-    f = _write(tmp_path / "p.csv", "X1,Y1,Z1,X2,Y2,Z2,genotype,time\n"
-               "0,0,0,1,0,0,wt,3\n0,0,0,0,1,0,ko,4\n")
+    f = _write(
+        tmp_path / "p.csv", "X1,Y1,Z1,X2,Y2,Z2,genotype,time\n0,0,0,1,0,0,wt,3\n0,0,0,0,1,0,ko,4\n"
+    )
     df = read_spindles(f)
     assert list(df["spindle_id"]) == [1, 2]
     assert list(df["genotype"]) == ["wt", "ko"] and list(df["time"]) == [3, 4]
@@ -392,7 +417,7 @@ def _fiji_text(pts_um, *, units, sep=","):
     for i, (x, y, z) in enumerate(pts_um):
         vals[f"x{i}"] = x / dx if units == "px" else x
         vals[f"y{i}"] = y / dy if units == "px" else y
-        vals[f"s{i}"] = int(round(z / dz)) + 1
+        vals[f"s{i}"] = round(z / dz) + 1
     return FIJI.format(**vals).replace(",", sep)
 
 
@@ -412,11 +437,13 @@ def test_fiji_parses_and_pairs(tmp_path):
 
 
 def test_fiji_pairs_within_counter(tmp_path):
-    text = ("X,Y,Slice,Counter\n"
-            "0,0,1,0\n"  # counter 0 pole 1
-            "100,0,1,1\n"  # counter 1 pole 1
-            "5,0,1,0\n"  # counter 0 pole 2
-            "100,7,1,1\n")  # counter 1 pole 2
+    text = (
+        "X,Y,Slice,Counter\n"
+        "0,0,1,0\n"  # counter 0 pole 1
+        "100,0,1,1\n"  # counter 1 pole 1
+        "5,0,1,0\n"  # counter 0 pole 2
+        "100,7,1,1\n"
+    )  # counter 1 pole 2
     df = read_spindles(_write(tmp_path / "c.csv", text), voxel_size_um=VOX)
     assert df[["x1_um", "x2_um"]].to_numpy().tolist() == [[0, 5], [100, 100]]
     assert list(df["Counter"]) == [0, 1]
@@ -425,8 +452,15 @@ def test_fiji_pairs_within_counter(tmp_path):
 def test_napari_parses_px_and_um(tmp_path):
     dz, dy, dx = VOX
     pts = np.array([[4.0, 20.0, 10.0], [8.0, 24.0, 13.0], [10.0, 60.0, 50.0], [10.0, 61.0, 50.0]])
-    um = pd.DataFrame({"index": range(4), "axis-0": pts[:, 0], "axis-1": pts[:, 1],
-                       "axis-2": pts[:, 2], "label": ["a", "a", "b", "b"]})
+    um = pd.DataFrame(
+        {
+            "index": range(4),
+            "axis-0": pts[:, 0],
+            "axis-1": pts[:, 1],
+            "axis-2": pts[:, 2],
+            "label": ["a", "a", "b", "b"],
+        }
+    )
     um.to_csv(tmp_path / "n_um.csv", index=False)
     px = um.copy()
     px["axis-0"] /= dz
@@ -449,20 +483,48 @@ def test_napari_4d_carries_leading_axis(tmp_path):
 
 
 BAD = [
-    ("coincident.csv", "spindle_id,x1,y1,z1,x2,y2,z2\n1,0,0,0,1,1,1\n2,5,5,5,5,5,5\n", {},
-     r"spindle 2 \(data row 2\) has coincident poles"),
-    ("missing.csv", "x1,y1,z1,x2,y2,z2\n0,0,0,1,1,1\n1,1,1,2,2,2\n0,0,0,1,1,\n", {},
-     r"data row 3 has no value in column 'z2'"),
-    ("text.csv", "x1,y1,z1,x2,y2,z2\n0,0,0,1,abc,1\n", {},
-     r"data row 1, column 'y2': 'abc' is not a number"),
-    ("unknown.csv", "a,b,c\n1,2,3\n", {},
-     r"unknown spindle file layout, columns found: 'a', 'b', 'c'; accepted layouts"),
-    ("odd.csv", " ,X,Y,Slice\n1,0,0,1\n2,1,1,1\n3,2,2,2\n", {"voxel_size_um": VOX},
-     r"has 3 points, an odd count"),
-    ("oddcounter.csv", "X,Y,Slice,Counter\n0,0,1,0\n1,1,1,0\n2,2,2,1\n", {"voxel_size_um": VOX},
-     r"counter '1' has 1 points, an odd count"),
-    ("fijicoinc.csv", "X,Y,Slice\n0,0,1\n4,4,3\n2,2,2\n2,2,2\n", {"voxel_size_um": VOX},
-     r"spindle 2 \(points on data rows 3 and 4\) has coincident poles"),
+    (
+        "coincident.csv",
+        "spindle_id,x1,y1,z1,x2,y2,z2\n1,0,0,0,1,1,1\n2,5,5,5,5,5,5\n",
+        {},
+        r"spindle 2 \(data row 2\) has coincident poles",
+    ),
+    (
+        "missing.csv",
+        "x1,y1,z1,x2,y2,z2\n0,0,0,1,1,1\n1,1,1,2,2,2\n0,0,0,1,1,\n",
+        {},
+        r"data row 3 has no value in column 'z2'",
+    ),
+    (
+        "text.csv",
+        "x1,y1,z1,x2,y2,z2\n0,0,0,1,abc,1\n",
+        {},
+        r"data row 1, column 'y2': 'abc' is not a number",
+    ),
+    (
+        "unknown.csv",
+        "a,b,c\n1,2,3\n",
+        {},
+        r"unknown spindle file layout, columns found: 'a', 'b', 'c'; accepted layouts",
+    ),
+    (
+        "odd.csv",
+        " ,X,Y,Slice\n1,0,0,1\n2,1,1,1\n3,2,2,2\n",
+        {"voxel_size_um": VOX},
+        r"has 3 points, an odd count",
+    ),
+    (
+        "oddcounter.csv",
+        "X,Y,Slice,Counter\n0,0,1,0\n1,1,1,0\n2,2,2,1\n",
+        {"voxel_size_um": VOX},
+        r"counter '1' has 1 points, an odd count",
+    ),
+    (
+        "fijicoinc.csv",
+        "X,Y,Slice\n0,0,1\n4,4,3\n2,2,2\n2,2,2\n",
+        {"voxel_size_um": VOX},
+        r"spindle 2 \(points on data rows 3 and 4\) has coincident poles",
+    ),
     ("slice0.csv", "X,Y,Slice\n0,0,0\n4,4,3\n", {"voxel_size_um": VOX}, r"data row 1.*below 1"),
     ("empty.csv", "", {}, r"spindle file is empty"),
     ("header.csv", "x1,y1,z1,x2,y2,z2\n", {}, r"has a header but no spindle rows"),
@@ -510,8 +572,12 @@ def _process_dir(tmp_path, *, contours=True):
     d = tmp_path / "proc"
     d.mkdir()
     STRAIGHT.axis.to_frame().to_csv(d / "axis.csv", index=False)
-    geo = {"voxel_size_um": list(VOX), "stack_shape": [ZS, 300, 300], "version": "test",
-           "input": "synthetic"}
+    geo = {
+        "voxel_size_um": list(VOX),
+        "stack_shape": [ZS, 300, 300],
+        "version": "test",
+        "input": "synthetic",
+    }
     (d / "geometry.json").write_text(json.dumps(geo))
     if contours:
         t = STRAIGHT.T
@@ -523,20 +589,25 @@ def _process_dir(tmp_path, *, contours=True):
             z = k * VOX[0]
             centre = STRAIGHT.C[:2] + (z - STRAIGHT.C[2]) / t[2] * t[:2]
             for loop_id, (kind, rad) in enumerate([("basal", 20.0), ("apical", 10.0)]):
-                xy = (centre + rad * np.cos(th)[:, None] * uperp
-                      + rad / abs(t[2]) * np.sin(th)[:, None] * upar)
+                xy = (
+                    centre
+                    + rad * np.cos(th)[:, None] * uperp
+                    + rad / abs(t[2]) * np.sin(th)[:, None] * upar
+                )
                 for i, (x, y) in enumerate(xy):
                     rows.append((k, z, loop_id, kind, i, x, y))
-        pd.DataFrame(rows, columns=["z_index", "z_um", "loop_id", "kind", "point_index",
-                                    "x_um", "y_um"]).to_csv(d / "contours.csv", index=False)
+        pd.DataFrame(
+            rows, columns=["z_index", "z_um", "loop_id", "kind", "point_index", "x_um", "y_um"]
+        ).to_csv(d / "contours.csv", index=False)
     return d
 
 
 def _cli_spindles(tmp_path):
     """Spindles in the lumen (d=5), the wall (d=15) and outside (d=30): known angles."""
     rows = []
-    for i, (d, alpha, tilt) in enumerate([(5.0, 10.0, 0.0), (15.0, 80.0, 20.0), (30.0, 45.0, 60.0),
-                                          (15.0, 30.0, 5.0)]):
+    for i, (d, alpha, tilt) in enumerate(
+        [(5.0, 10.0, 0.0), (15.0, 80.0, 20.0), (30.0, 45.0, 60.0), (15.0, 30.0, 5.0)]
+    ):
         p1, p2 = _place(STRAIGHT, 0.3 + 0.1 * i, 0.7 * i, d, alpha, tilt, 8.0)
         rows.append((i + 1, *p1, *p2, ["wt", "ko", "wt", "ko"][i]))
     df = pd.DataFrame(rows, columns=["spindle_id", "x1", "y1", "z1", "x2", "y2", "z2", "genotype"])
@@ -560,13 +631,17 @@ def test_read_process_dir(tmp_path):
 
 def test_outside_wall_from_contours(tmp_path):
     d = _process_dir(tmp_path)
-    axis, geo, cont = read_process_dir(d)
+    axis, _geo, cont = read_process_dir(d)
     df = read_spindles(_cli_spindles(tmp_path))
     out = spindle_angles(df, axis, contours=cont, z_step_um=VOX[0])
     assert out["outside_wall"].tolist() == [True, False, True, False]
     # z step inferred from contours gives the same answer
-    assert spindle_angles(df, axis, contours=cont)["outside_wall"].tolist() == [True, False, True,
-                                                                                False]
+    assert spindle_angles(df, axis, contours=cont)["outside_wall"].tolist() == [
+        True,
+        False,
+        True,
+        False,
+    ]
     assert spindle_angles(df, axis)["outside_wall"].isna().all()
 
 
@@ -609,8 +684,10 @@ def test_cli_px_units(tmp_path):
     um = read_spindles(_cli_spindles(tmp_path))
     dz, dy, dx = VOX
     px = _poles_csv(tmp_path / "px.csv", um, scale=(dx, dy, dz))
-    assert main(["angles", str(d), str(px), "--units", "px", "-o", str(tmp_path / "a.csv"),
-                 "--quiet"]) == 0
+    assert (
+        main(["angles", str(d), str(px), "--units", "px", "-o", str(tmp_path / "a.csv"), "--quiet"])
+        == 0
+    )
     want = spindle_angles(um, STRAIGHT.axis)[ANG].to_numpy()
     np.testing.assert_allclose(pd.read_csv(tmp_path / "a.csv")[ANG].to_numpy(), want, atol=1e-5)
 
