@@ -596,7 +596,9 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
         with the start moved to the other end (the same stick); an offset whose
         length falls outside ``length_px`` after rounding is replaced by the
         nearest grid offset (Euclidean; ties to the first in
-        :func:`stick_offsets` order), keeping the start pixel.  Both forms then
+        :func:`stick_offsets` order), keeping the start pixel (about 4 % of the
+        sticks for the default lengths; so every stick thrown is used, and each
+        offset is drawn at 0.46-1.1 times the mean rate).  Both forms then
         rasterise with :func:`rasterize_stick`, so the Monte-Carlo output is
         always a subset of the grid output.
     n_sticks : float, optional
@@ -633,7 +635,10 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     synthetic tube wall with dim cells and speckle), IoU(Monte-Carlo, grid) within
     3 px of the true wall is 0.94 at 1e7 sticks and 0.997 at 1e8; over the whole
     slice it is only 0.72 at 1e7 (0.93 at 1e8), because of those bridges.  It
-    converges to the grid form as ``n_sticks`` grows.
+    converges to the grid form as ``n_sticks`` grows.  So on a speckled mask the
+    grid form leaves more debris outside the tissue (and can tie a bright speck
+    25-30 px from the tissue to it by a fan of sticks); remove single-pixel
+    speckle before thresholding (the threshold stage's median filter does).
 
     Speed (one core, CPU time per 512 x 512 slice, ``benchmarks/bench_sticks.py``):
     grid ~5 ms (the naive one OpenCV dilation per offset: ~64 ms; the numpy
