@@ -18,10 +18,14 @@ under which a disk of radius R shrinks as ``R^2 - 2 t`` and thin parts vanish; i
 offered for comparison, not as default, because it erodes the thin dim parts of the wall.
 ``method='none'`` returns the mask unchanged.
 
-Each step moves the boundary by about ``dt * curvature`` pixels; a step must be long
-enough (sigma = sqrt(2 dt) >~ 1 px) for the flow to move on the pixel grid at all.
-Defaults: ``time_px2=8``, ``n_steps=4`` (dt = 2 px^2, sigma = 2 px): the smoothing
-length is ~ sqrt(2 time) = 4 px, small compared with a lumen 20-40 px wide.
+Each step moves the boundary by about ``dt * curvature`` pixels, and on the pixel grid a
+move below ~0.5 px is rounded away (the known *pinning* of threshold dynamics). So with
+the defaults ``time_px2=8``, ``n_steps=4`` (dt = 2 px^2, sigma = 2 px) only features
+with a radius of curvature below ~2 dt = 4 px move: the ragged, pixel-scale edges and
+spurs that the stick filter leaves, and one-pixel lines (which vanish), while smooth
+boundaries (radius >~ 4 px) and a lumen 20-40 px wide stay where they are. Larger steps
+(e.g. ``time_px2=80, n_steps=4``) follow the continuum flow closely (the tests check a
+disk shrinking as ``R^2 - 2 t`` under 'mbo-plain').
 
 References
 ----------
