@@ -25,12 +25,14 @@ from dataclasses import asdict, dataclass
 from .._validate import check_choice, check_positive, check_range
 from ..errors import ParameterError
 
-__all__ = ["ModelParams", "MODES", "H_RULES"]
+__all__ = ["ModelParams", "MODES", "H_RULES", "TESSELLATIONS"]
 
 #: Division-angle rules: ``oriented`` (the method) and ``random`` (the control).
 MODES = ("oriented", "random")
 #: H_max update rules: ``abs`` (the text: sum of |F_y|) or ``signed``.
 H_RULES = ("abs", "signed")
+#: Distances of the ellipse Voronoi (see :func:`airwayimg.model.tessellation.tessellate`).
+TESSELLATIONS = ("affine", "curve")
 
 
 @dataclass(frozen=True)
@@ -100,6 +102,14 @@ class ModelParams:
         spacing (default 0.05; in [0, 0.5)).
     seed : int or None
         Seed of every random draw (initial jitter, division events, angles).
+    tessellation : {'affine', 'curve'}
+        Distance that defines "nearer to ellipse i" in
+        :func:`airwayimg.model.tessellation.tessellate`: ``affine`` (default), the
+        ellipse norm, an exact point Voronoi after the rescale ``x -> x b / a``
+        (straight edges; the affine-hexagonal lattice is then an exact rest state with
+        every edge force zero; 8.6 ms for 400 cells, 0.2 s for 10,000); ``curve``, the
+        signed distance to the ellipse curves (curved edges, about 2.5x slower; at the
+        lattice the configuration force vanishes per cell but not per edge).
 
     Raises
     ------
@@ -133,6 +143,7 @@ class ModelParams:
     daughter_offset_um: float | None = None
     jitter: float = 0.05
     seed: int | None = 0
+    tessellation: str = "affine"
 
     def __post_init__(self):
         f = "ModelParams"
@@ -159,6 +170,7 @@ class ModelParams:
         check_range(f, "jitter", self.jitter, 0.0, 0.49)
         if self.seed is not None:
             _check_int(f, "seed", self.seed, low=0)
+        check_choice(f, "tessellation", self.tessellation, TESSELLATIONS)
         # Integers given as floats (e.g. from JSON) are stored as int.
         object.__setattr__(self, "steps", int(self.steps))
         object.__setattr__(self, "n_cells", int(self.n_cells))

@@ -35,6 +35,7 @@ rescaled by ``H_new / H`` (the periodic box dilates uniformly), so a tissue at r
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
@@ -75,10 +76,19 @@ class StepInfo:
     sum_abs_Fy: float
 
 
+_HAS_METHOD = "method" in inspect.signature(tessellate).parameters
+
+
 def tessellate_tissue(tissue: Tissue, params: ModelParams):
-    """Tessellation of ``tissue`` with the run's ellipse, clipped at the ghost columns."""
+    """Tessellation of ``tissue`` with the run's ellipse, clipped at the ghost columns.
+
+    ``params.tessellation`` picks the distance (``affine`` or ``curve``).
+    """
+    kw = {"method": params.tessellation} if _HAS_METHOD else {}
+    if not _HAS_METHOD and params.tessellation != "affine":
+        raise ParameterError("tessellate_tissue: this tessellate() has only the affine method")
     return tessellate(tissue.centers, height_um=tissue.height_um, a_um=params.a_um,
-                      b_um=params.b_um, x_bounds_um=tissue.x_bounds_um)
+                      b_um=params.b_um, x_bounds_um=tissue.x_bounds_um, **kw)
 
 
 def height_change(tissue: Tissue, tess, f_edge, params: ModelParams) -> tuple[float, float]:
@@ -159,8 +169,9 @@ def _contact(tissue: Tissue, params: ModelParams) -> np.ndarray:
 
 
 @lru_cache(maxsize=32)
-def _stability_limit(a, b, k, c, mu, nx, ny, iters) -> float:
-    params = ModelParams(a_um=a, b_um=b, stiffness_k=k, jamming_C=c, mobility_mu=mu)
+def _stability_limit(a, b, k, c, mu, nx, ny, iters, method) -> float:
+    params = ModelParams(a_um=a, b_um=b, stiffness_k=k, jamming_C=c, mobility_mu=mu,
+                         tessellation=method)
     base = relaxed_tissue(nx, ny, a_um=a, b_um=b)
     rng = np.random.default_rng(12345)
     v = rng.standard_normal(base.centers.shape)
@@ -198,7 +209,7 @@ def stability_limit(params: ModelParams, *, nx: int = 6, ny: int = 6, iters: int
     """
     return _stability_limit(float(params.a_um), float(params.b_um), float(params.stiffness_k),
                             float(params.jamming_C), float(params.mobility_mu), int(nx),
-                            int(ny), int(iters))
+                            int(ny), int(iters), params.tessellation)
 
 
 def check_time_step(params: ModelParams) -> float:
