@@ -233,7 +233,7 @@ points_strategy = st.lists(
 @settings(max_examples=60, deadline=None)
 @given(points_strategy)
 def test_rotating_calipers_equals_brute_force(pts):
-    w, d, hull, _, _ = minimal_width(pts)
+    w, d, _hull, _, _ = minimal_width(pts)
     exact = _brute_force_width(pts)
     assert w == pytest.approx(exact, rel=1e-9, abs=1e-9)
     # the returned direction attains the width
@@ -258,7 +258,7 @@ def test_minimal_width_rotated_rectangle():
 
 
 def test_minimal_width_collinear_and_degenerate():
-    w, d, hull, *_ = minimal_width([[0, 0], [1, 1], [3, 3]])
+    w, d, _hull, *_ = minimal_width([[0, 0], [1, 1], [3, 3]])
     assert w == 0.0 and np.allclose(d, [2 ** -0.5, 2 ** -0.5])
     with pytest.raises(ParameterError, match="2 distinct points"):
         minimal_width([[1, 1], [1, 1]])
@@ -321,7 +321,7 @@ def _check_axis_contract(axis):
 
 
 def test_refined_straight_tube_in_xy(straight):
-    tube, t = straight
+    tube, _t = straight
     axis, mw = tube.axis()
     _check_axis_contract(axis)
     mean, mx, cover = errors(axis, tube)
@@ -349,7 +349,7 @@ def test_refined_straight_tube_in_xy(straight):
 
 
 def test_refined_banana_and_minwidth_errs_more(banana_tube, banana_axes):
-    (axis, mw), (axis_mw, _) = banana_axes
+    (axis, _mw), (axis_mw, _) = banana_axes
     _check_axis_contract(axis)
     mean, mx, cover = errors(axis, banana_tube)
     mean_mw, max_mw, cover_mw = errors(axis_mw, banana_tube)
@@ -377,7 +377,7 @@ def test_banana_ends_at_cap_centres(banana_tube, banana_axes):
 
 def test_refined_tilted_tube(tilted):
     tube, t = tilted
-    axis, mw = tube.axis()
+    axis, _mw = tube.axis()
     mean, mx, cover = errors(axis, tube)
     axis_mw, _ = tube.axis(method="minwidth")
     mean_mw, max_mw, _ = errors(axis_mw, tube)

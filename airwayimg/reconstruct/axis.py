@@ -44,15 +44,14 @@ from .types import Axis
 __all__ = [
     "AxisParams",
     "MinWidthResult",
+    "axis_figure",
     "compute_axis",
+    "loops_xy_um",
     "minimal_width",
     "minwidth_axis",
-    "loops_xy_um",
-    "axis_figure",
 ]
 
 AXIS_METHODS = ("refined", "minwidth")
-_DEBUG = False
 
 
 @dataclass(frozen=True)
@@ -334,7 +333,7 @@ def minwidth_axis(apical_loops_by_slice, *, voxel_size_um, spacing_um=2.0):
     a, b, verts = _segments(apical_loops_by_slice, voxel_size_um)
     if verts is None:
         raise NoLumenError("no lumen: compute_axis found no apical contour in any slice")
-    width, d, hull, ei, aj = minimal_width(verts[:, :2])
+    width, d, hull, _ei, _aj = minimal_width(verts[:, :2])
     nrm = np.array([-d[1], d[0]])
     u_h, w_h = hull @ d, hull @ nrm
     t_lo, t_hi = float(u_h.min()), float(u_h.max())
@@ -409,7 +408,7 @@ def _resample(p, spacing):
     if len(p) < 2:
         return p.copy()
     s = _arclength(p)
-    n = max(1, int(round(s[-1] / spacing)))
+    n = max(1, round(s[-1] / spacing))
     q = np.linspace(0.0, s[-1], n + 1)
     return np.column_stack([np.interp(q, s, p[:, i]) for i in range(3)])
 
@@ -728,7 +727,7 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     ahead = float((centre - e) @ t)
     if ahead >= 0:
         ext = e + np.arange(1, int(np.floor(ahead / spacing)) + 1)[:, None] * spacing * t
-        return np.concatenate([q, ext[:len(ext)], centre[None]])
+        return np.concatenate([q, ext, centre[None]])
     keep = (q - centre) @ t < -0.5 * spacing
     keep[0] = True
     last = int(np.flatnonzero(~keep)[0]) if (~keep).any() else len(q)
@@ -799,6 +798,32 @@ def compute_axis(
     References
     ----------
     Supplementary file S1 (``seed/000_32dca862a0d153b8.txt``), Fig. 1.6; DESIGN.md stage 7.
+
+    Examples
+    --------
+    A tube of radius 4 um along x that leaves the stack through both x faces:
+
+    >>> from skimage.measure import find_contours
+    >>> from airwayimg.reconstruct.types import Loop
+    >>> zz, yy, xx = np.mgrid[:9, :24, :48]
+    >>> lumen = (yy - 11.5) ** 2 + (zz - 4) ** 2 < 16
+    >>> outer = (yy - 11.5) ** 2 + (zz - 4) ** 2 < 49
+    >>> def apical_loops(sl):
+    ...     hi = np.array(sl.shape) - 1
+    ...     out = []
+    ...     for c in find_contours(np.pad(sl, 1).astype(float), 0.5):
+    ...         rc = c[:-1] - 1
+    ...         border = np.any((rc < 0) | (rc > hi), axis=1)
+    ...         out.append(Loop(np.clip(rc, 0, hi), "apical", border))
+    ...     return out
+    >>> axis, mw = compute_axis([apical_loops(s) for s in lumen], lumen, outer,
+    ...                         voxel_size_um=(1.0, 1.0, 1.0))
+    >>> axis.method, mw.direction.tolist(), round(axis.length_um, 6)
+    ('refined', [1.0, 0.0], 47.0)
+    >>> bool(np.allclose(axis.points_um[:, 1:], [11.5, 4.0], atol=1e-3))
+    True
+    >>> bool(abs(np.nanmedian(axis.lumen_radius_um) - 4.0) < 0.15)
+    True
     """
     func = "compute_axis"
     _check_params(func, method, spacing_um, smoothing_um, max_iterations, tolerance_um)
@@ -878,14 +903,12 @@ def compute_axis(
             radii = np.sqrt(sec.area[ok] / np.pi)
             r_lumen = max(float(np.median(radii)), 2 * step)
             cal = (q, radii)
-            kw = dict(spacing=spacing_um, r_lumen=r_lumen, step=step)
+            kw = {"spacing": spacing_um, "r_lumen": r_lumen, "step": step}
             q = _close_end(q, cal, f_lumen, edt, box, **kw)
             q = _close_end(q[::-1], cal, f_lumen, edt, box, **kw)[::-1]
             q = _dedupe(q)
             move = max(float(_dist_to_polyline(q, p).max()), float(_dist_to_polyline(p, q).max()))
             p = q
-            if _DEBUG:
-                print(f"it {it}: move {move:.4f} K={len(q)} ok={ok.sum()}/{len(ok)}")
             if progress is not None:
                 progress(it + 1, max_iterations)
             final_move = move
