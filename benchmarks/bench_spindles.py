@@ -140,6 +140,27 @@ def main():
         + f" (binomial sd {np.sqrt(0.05 * 0.95 / reps):.3f})"
     )
 
+    print("4. spindles of airwayimg.synthetic.make_spindles on the truth axis (cross-check of the")
+    print("   two implementations of the DESIGN.md definitions)")
+    from airwayimg.synthetic import make_spindles, make_synthetic_stack
+
+    for geo in ("banana", "tilted", "straight"):
+        stack = make_synthetic_stack(
+            geo,
+            shape=(40, 256, 256),
+            voxel_size_um=(2.0, 0.8, 0.8),
+            lumen_radius_um=10,
+            wall_thickness_um=8,
+            noise=0.0,
+        )
+        poles, truth = make_spindles(stack, n=200, seed=1)
+        frame = stack.axis_frame()
+        frame["n_points"] = 1
+        sp = poles.rename(columns={c: c + "_um" for c in ["x1", "y1", "z1", "x2", "y2", "z2"]})
+        got = spindle_angles(sp, Axis.from_frame(frame))
+        err = np.abs(got[ANG].to_numpy() - truth[ANG].to_numpy()).max(0)
+        print(f"   {geo:<9} max |error| (deg): " + ", ".join(f"{e:.1e}" for e in err))
+
 
 if __name__ == "__main__":
     main()

@@ -729,3 +729,25 @@ def test_histogram_figure_has_three_panels():
     assert all(len(ax.lines) == 1 for ax in fig.axes)  # the null density
     with pytest.raises(ParameterError):
         angle_histogram_figure(df, bin_width_deg=0)
+
+
+def test_fiji_unnamed_index_and_semicolons(tmp_path):
+    f = _write(tmp_path / "f.csv", ",X,Y,Slice\n1,0,0,1\n2,3,4,1\n")
+    df = read_spindles(f, voxel_size_um=VOX)
+    assert list(df.columns) == ["spindle_id", *[f"{a}{i}_um" for i in (1, 2) for a in "xyz"]]
+    g = _write(tmp_path / "g.csv", "x1;y1;z1;x2;y2;z2;note\n0;0;0;1;1;1;a\n")
+    assert read_spindles(g)["note"].tolist() == ["a"]
+
+
+def test_cli_summary_json_is_strict(tmp_path):
+    """A purely radial spindle has no in-plane angle: its statistics are null, not NaN."""
+    d = _process_dir(tmp_path, contours=False)
+    p1, p2 = _place(STRAIGHT, 0.4, 1.0, 15.0, 0.0, 90.0, 6.0)
+    f = tmp_path / "radial.csv"
+    pd.DataFrame([[*p1, *p2]], columns=["x1", "y1", "z1", "x2", "y2", "z2"]).to_csv(f, index=False)
+    assert main(["angles", str(d), str(f), "--quiet"]) == 0
+    text = (d / "angles_summary.json").read_text()
+    assert "NaN" not in text
+    summ = json.loads(text)
+    assert summ["angles"]["in_plane_angle_deg"]["n"] == 0
+    assert summ["angles"]["in_plane_angle_deg"]["p_value"] is None
