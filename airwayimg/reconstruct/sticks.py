@@ -523,8 +523,14 @@ def _mc_tables(lo: float, hi: float):
     offsets = _offsets_cached(lo, hi)
     t0 = math.floor(hi) + 1
     rr, cc = np.mgrid[0 : t0 + 1, -t0 : t0 + 1]
-    d2 = (rr[..., None] - offsets[:, 0]) ** 2 + (cc[..., None] - offsets[:, 1]) ** 2
-    table = np.argmin(d2, axis=-1).astype(np.int64)  # ties: the first in stick_offsets order
+    # A rounded offset is within sqrt(2)/2 px of a vector of length in [lo, hi]: only
+    # cells in that band are ever looked up; the others get index 0 (never used).
+    table = np.zeros(rr.shape, dtype=np.int64)
+    band = np.flatnonzero((np.hypot(rr, cc) >= lo - 1.0) & (np.hypot(rr, cc) <= hi + 1.0))
+    for part in np.array_split(band, max(1, band.size * offsets.shape[0] // 2**22)):
+        r, c = rr.flat[part], cc.flat[part]
+        d2 = (r[:, None] - offsets[:, 0]) ** 2 + (c[:, None] - offsets[:, 1]) ** 2
+        table.flat[part] = np.argmin(d2, axis=1)  # ties: the first in stick_offsets order
     paths = [rasterize_stick(dr, dc) for dr, dc in offsets]
     lmax = max(p.shape[0] for p in paths)
     path_r = np.zeros((len(paths), lmax), dtype=np.int64)
