@@ -111,6 +111,10 @@ class SyntheticStack:
     params : dict
         Every generation parameter plus the analytic centre-line description
         (JSON-able).
+    wall_volume_um3 : float
+        Analytic volume of the wall (between apical and basal surfaces) inside the box, um^3.
+    basal_area_um2 : float
+        Analytic area of the outer (basal) surface inside the box, cut faces excluded, um^2.
     """
 
     image: np.ndarray
@@ -126,6 +130,8 @@ class SyntheticStack:
     apical_area_um2: float
     geometry: str
     params: dict
+    wall_volume_um3: float = float("nan")
+    basal_area_um2: float = float("nan")
 
     @property
     def shape(self) -> tuple:
@@ -166,6 +172,8 @@ class SyntheticStack:
             "wall_thickness_um": self.outer_radius_um - self.lumen_radius_um,
             "lumen_volume_um3": self.lumen_volume_um3,
             "apical_area_um2": self.apical_area_um2,
+            "wall_volume_um3": self.wall_volume_um3,
+            "basal_area_um2": self.basal_area_um2,
             "axis_length_um": self.axis_length_um,
             "axis_n_points": int(len(self.axis_points_um)),
             "axis_ends_um": self.axis_points_um[[0, -1]].tolist(),
@@ -309,7 +317,7 @@ def _clipped_cylinder(line: _Line, radius, lo, hi, *, n_rho=64, n_theta=4096):
 # ---------------------------------------------------------------------------- geometry setup
 def _build_centreline(geometry, box_hi, lumen_r, outer_r, angle_deg, azimuth_deg,
                       arc_radius_um, arc_span_deg, margin_um):
-    """Return (centre line object, analytic volume, analytic area, axis points, tangents)."""
+    """Return (centre line, {lumen/outer volume and area}, axis points, tangents)."""
     lo = np.zeros(3)
     hi = np.asarray(box_hi, dtype=float)  # (x, y, z) upper bounds of pixel centres
     centre = 0.5 * hi
@@ -322,13 +330,16 @@ def _build_centreline(geometry, box_hi, lumen_r, outer_r, angle_deg, azimuth_deg
             t = np.array([np.cos(a) * np.cos(az), np.cos(a) * np.sin(az), np.sin(a)])
         line = _Line(centre, t)
         vol, area = _clipped_cylinder(line, lumen_r, lo, hi)
+        vol_o, area_o = _clipped_cylinder(line, outer_r, lo, hi)
+        truth = {"lumen_volume": vol, "lumen_area": area, "outer_volume": vol_o,
+                 "outer_area": area_o}
         s0, s1 = _slab_interval(line.p0[None, :], line.t, lo, hi)
         s0, s1 = float(s0[0]), float(s1[0])
         n = max(int(np.ceil((s1 - s0) / 0.5)) + 1, 2)
         s = np.linspace(s0, s1, n)
         pts = line.p0 + s[:, None] * line.t
         tangents = np.tile(line.t, (n, 1))
-        return line, vol, area, pts, tangents
+        return line, truth, pts, tangents
 
     # banana: arc in the (eu, ev) plane; eu is the symmetry direction (middle of the arc),
     # ev the chord direction. Tilting about ev lifts points with small u (the tips).
@@ -359,11 +370,14 @@ def _build_centreline(geometry, box_hi, lumen_r, outer_r, angle_deg, azimuth_deg
     mid = 0.5 * (probe.max(axis=0) + probe.min(axis=0))
     arc = _Arc(centre - mid, rc, half, eu, ev)
     span = 2 * half
-    vol = np.pi * lumen_r**2 * rc * span + 4.0 / 3.0 * np.pi * lumen_r**3
-    area = 2 * np.pi * lumen_r * rc * span + 4 * np.pi * lumen_r**2
+    # Pappus: torus section of arc length rc * span, plus two hemispheres (one sphere).
+    truth = {}
+    for key, r in (("lumen", lumen_r), ("outer", outer_r)):
+        truth[f"{key}_volume"] = float(np.pi * r**2 * rc * span + 4.0 / 3.0 * np.pi * r**3)
+        truth[f"{key}_area"] = float(2 * np.pi * r * rc * span + 4 * np.pi * r**2)
     n = max(int(np.ceil(rc * span / 0.5)) + 1, 2)
     phi = np.linspace(-half, half, n)
-    return arc, float(vol), float(area), arc.point(phi), arc.tangent(phi)
+    return arc, truth, arc.point(phi), arc.tangent(phi)
 
 
 def _grid(shape, spacing):
@@ -597,7 +611,7 @@ def make_synthetic_stack(
     outer_r = lumen_r + float(wall_thickness_um)
     box_hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
     margin = max(2.0 * dz, 2.0 * dx, 2.0 * dy, 3.0)
-    centreline, vol, area, pts, tans = _build_centreline(
+    centreline, truth, pts, tans = _build_centreline(
         geometry, box_hi, lumen_r, outer_r, angle, azimuth, arc_radius_um, arc_span_deg, margin
     )
     rng = np.random.default_rng(seed)
@@ -696,10 +710,12 @@ def make_synthetic_stack(
         axis_tangents=tans,
         lumen_radius_um=lumen_r,
         outer_radius_um=outer_r,
-        lumen_volume_um3=vol,
-        apical_area_um2=area,
+        lumen_volume_um3=truth["lumen_volume"],
+        apical_area_um2=truth["lumen_area"],
         geometry=geometry,
         params=params,
+        wall_volume_um3=truth["outer_volume"] - truth["lumen_volume"],
+        basal_area_um2=truth["outer_area"],
     )
 
 

@@ -67,6 +67,11 @@ def test_volume_and_area_against_masks(medium):
     assert vol == pytest.approx(s.lumen_volume_um3, rel=0.02)
     area = _mask_area(s.lumen_mask, s.voxel_size_um)
     assert area == pytest.approx(s.apical_area_um2, rel=0.03)
+    wall = _trapezoid_volume(s.wall_mask, s.voxel_size_um)
+    assert wall == pytest.approx(s.wall_volume_um3, rel=0.02)
+    # basal surface: boundary of lumen + wall (the cut faces at the box are open)
+    basal = _mask_area(s.wall_mask | s.lumen_mask, s.voxel_size_um)
+    assert basal == pytest.approx(s.basal_area_um2, rel=0.03)
 
 
 def test_straight_volume_analytic():
