@@ -347,6 +347,14 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
     ParameterError
         Bad ``fmt``/``units``, or a voxel size needed but not given.
 
+    Notes
+    -----
+    ImageJ's pixel ``i`` spans ``[i, i + 1)``, so it may report a clicked pixel's
+    centre as ``i + 0.5``, while airwayimg puts pixel centres at integers. No
+    half-pixel offset is applied: it moves both poles equally, so the angles are
+    unchanged; only the midpoint (distance to the axis, ``outside_wall``) moves by
+    at most half a pixel.
+
     Examples
     --------
     >>> import tempfile, pathlib

@@ -751,3 +751,12 @@ def test_cli_summary_json_is_strict(tmp_path):
     summ = json.loads(text)
     assert summ["angles"]["in_plane_angle_deg"]["n"] == 0
     assert summ["angles"]["in_plane_angle_deg"]["p_value"] is None
+
+
+def test_no_spindles_gives_empty_frame_with_columns():
+    empty = _table(np.zeros((0, 3)), np.zeros((0, 3)))
+    out = spindle_angles(empty, STRAIGHT.axis)
+    assert list(out.columns) == ANGLE_COLUMNS and len(out) == 0
+    assert out["angle_to_axis_deg"].dtype == float
+    s = angle_summary(out)
+    assert s["n_spindles"] == 0 and np.isnan(s["angles"]["tilt_deg"]["p_value"])
