@@ -336,7 +336,7 @@ def _tiff_voxel(tf, path):
     """Voxel size (dz, dy, dx; None where unknown), its source and the unit."""
     page = tf.pages.first if hasattr(tf.pages, "first") else tf.pages[0]
     if tf.is_ome and tf.ome_metadata:
-        (dz, dy, dx), extra = _ome_voxel(tf, path)
+        (dz, dy, dx), _ = _ome_voxel(tf, path)
         if dy is not None or dx is not None or dz is not None:
             return (dz, dy, dx), "ome", "um"
     if tf.is_imagej:

@@ -48,13 +48,13 @@ from ._validate import check_choice, check_positive, check_range
 from .errors import ParameterError
 
 __all__ = [
-    "SyntheticStack",
-    "make_synthetic_stack",
-    "axis_truth_distance",
-    "make_spindles",
     "GEOMETRIES",
     "SPINDLE_POLE_COLUMNS",
     "SPINDLE_TRUTH_COLUMNS",
+    "SyntheticStack",
+    "axis_truth_distance",
+    "make_spindles",
+    "make_synthetic_stack",
 ]
 
 #: Geometries understood by :func:`make_synthetic_stack`.
@@ -175,7 +175,7 @@ class SyntheticStack:
             "wall_volume_um3": self.wall_volume_um3,
             "basal_area_um2": self.basal_area_um2,
             "axis_length_um": self.axis_length_um,
-            "axis_n_points": int(len(self.axis_points_um)),
+            "axis_n_points": len(self.axis_points_um),
             "axis_ends_um": self.axis_points_um[[0, -1]].tolist(),
             "inside_box_note": "volume, area and axis are clipped to the box of pixel centres "
             "x in [0, (X-1) dx], y in [0, (Y-1) dy], z in [0, (Z-1) dz]",
@@ -396,7 +396,7 @@ def _corner_object(shape, spacing, dist, outer_r, gap_um, radius_frac):
     dz, dy, dx = spacing
     w, h = (nx - 1) * dx, (ny - 1) * dy
     tube = dist < outer_r
-    zi, yi, xi = np.nonzero(tube)
+    _, yi, xi = np.nonzero(tube)
     tube_xy = np.column_stack([xi * dx, yi * dy])
     best = None
     # Corners in the order lower-left (as in the text's figure), lower-right, upper-left, upper-right.
@@ -444,13 +444,12 @@ def _cell_texture(region, spacing, cell_size_um, dark_fraction, background, rng)
     zz, yy, xx = np.unravel_index(idx, region.shape)
     _, label = tree.query(np.column_stack([zz * dz, yy * dy, xx * dx]), k=1)
     out.flat[idx] = bright[label].astype(np.float32)
-    return out, int(len(sz)), int(dark.sum())
+    return out, len(sz), int(dark.sum())
 
 
 def _place_spots(shape, spacing, n_spots, clearance_fn, rng):
     """Small bright ellipsoidal spots (radius 1-2.5 px in xy, <= 1 slice in z)."""
     nz, ny, nx = shape
-    dz, dy, dx = spacing
     img = np.zeros(shape, np.float32)
     placed = 0
     tries = 0

@@ -304,3 +304,22 @@ def test_cli_synth_bad_input_no_partial_output(tmp_path, capsys):
     assert rc == 2
     assert "fit" in capsys.readouterr().err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_bundled_sample_reproduces(tmp_path):
+    """The command in sample_synthetic/README.md regenerates the bundled files byte for byte."""
+    import re
+    from pathlib import Path
+
+    from airwayimg.cli import main
+
+    sample = Path(__file__).resolve().parents[1] / "sample_synthetic"
+    readme = (sample / "README.md").read_text()
+    cmd = re.search(r"^airwayimg synth .*$", readme, flags=re.MULTILINE).group(0).split()
+    i = cmd.index("--out")
+    cmd[i + 1] = str(tmp_path / "s")
+    assert main([*cmd[1:], "--quiet"]) == 0
+    for name in ("stack.tif", "truth_lumen.tif", "truth_wall.tif", "truth.json",
+                 "truth_axis.csv", "spindles.csv", "spindles_truth.csv"):
+        assert (tmp_path / "s" / name).read_bytes() == (sample / name).read_bytes(), name
+    assert sum(p.stat().st_size for p in sample.iterdir()) < 5e6
