@@ -395,7 +395,8 @@ def _select_axes(data, axes, path, channel):
         if data.shape[i] > 1:
             raise StackReadError(
                 f"{path} is a time series of {data.shape[i]} frames (T axis); save one time "
-                "point as its own stack (e.g. Fiji Image > Duplicate)"
+                "point as its own stack (Fiji Image > Duplicate), or, if the frames are really "
+                "z-slices, swap them in Fiji Image > Properties"
             )
         data = np.take(data, 0, axis=i)
         axes.pop(i)
@@ -472,10 +473,12 @@ def _read_tiff(path, channel):
                 raise StackReadError(f"{path} has unreadable image data ({exc})") from None
         axes = series.axes
         fmt = "ome-tiff" if tf.is_ome else "imagej-tiff" if tf.is_imagej else "tiff"
+        n_series = len(tf.series)
     if data.ndim != len(axes):
         raise StackReadError(f"{path} has inconsistent axes {axes!r} for shape {data.shape}")
     data, extra = _select_axes(data, axes, path, channel)
-    extra.update({"format": fmt, "memmap": isinstance(data, np.memmap) and mapped, "unit": unit})
+    extra.update({"format": fmt, "memmap": isinstance(data, np.memmap) and mapped, "unit": unit,
+                  "n_series": n_series})
     return data, voxel, src, extra
 
 

@@ -333,3 +333,13 @@ def test_time_series_refused(tmp_path):
                      metadata={"spacing": 2.0, "unit": "um", "axes": "TZYX"})
     with pytest.raises(StackReadError, match="time series of 2 frames"):
         read_stack(p)
+
+
+def test_imagej_fiji_micro_sign_unit(tmp_path):
+    # Fiji writes the micro sign escaped in the ASCII ImageJ description.
+    p = tmp_path / "mu.tif"
+    tifffile.imwrite(p, _stack("uint8"), imagej=True, resolution=(2.0, 4.0),
+                     metadata={"spacing": 3.0, "unit": "\\u00B5m", "axes": "ZYX"})
+    s = read_stack(p)
+    assert s.voxel_size_um == pytest.approx((3.0, 0.25, 0.5))
+    assert s.metadata["n_series"] == 1
