@@ -278,3 +278,47 @@ def test_params_match_function_keywords():
                        **dataclasses.asdict(ContourParams()))
     assert [lp.kind for lp in loops] == ["basal", "apical"]
     assert isinstance(loops[0], Loop)
+
+
+# ------------------------------------------------------------------ laws (hypothesis)
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as hst  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    cr=hst.floats(70, 90),
+    cc=hst.floats(70, 90),
+    r_in=hst.floats(12, 30),
+    wall=hst.floats(8, 25),
+)
+def test_annulus_law(cr, cc, r_in, wall):
+    """Any rasterised annulus: one basal and one apical loop, each within 0.5 px of its
+    circle (+ the sigma^2 / 2r curvature bias of the blurred edge), CCW, and encloses
+    the area of the rasterised disk (its pixel count)."""
+    r_out = r_in + wall
+    tissue = annulus((160, 160), (cr, cc), r_in, r_out)
+    loops = find_loops(tissue)
+    assert [lp.kind for lp in loops] == ["basal", "apical"]
+    for lp, radius in zip(loops, (r_out, r_in)):
+        assert radial_error(lp, (cr, cc), radius) <= 0.5 + 1.0 / (2 * radius) + 1e-6
+        assert signed_area(lp.points_rc) > 0
+        rr, cc_ = np.mgrid[:160, :160]
+        n_px = np.count_nonzero(np.hypot(rr - cr, cc_ - cc) < radius)
+        assert lp.area_px == pytest.approx(n_px, rel=0.02)
+
+
+@settings(max_examples=15, deadline=None)
+@given(dr=hst.integers(-20, 20), dc=hst.integers(-20, 20))
+def test_loops_move_with_the_tissue(dr, dc):
+    base = annulus((160, 160), (80.3, 79.6), 20, 34)
+    shifted = np.roll(base, (dr, dc), axis=(0, 1))
+    a, b = find_loops(base), find_loops(shifted)
+    assert [lp.kind for lp in a] == [lp.kind for lp in b]
+    for la, lb in zip(a, b):
+        assert la.points_rc.shape == lb.points_rc.shape
+        np.testing.assert_allclose(np.sort(lb.points_rc[:, 0]), np.sort(la.points_rc[:, 0]) + dr,
+                                   atol=1e-9)
+        np.testing.assert_allclose(np.sort(lb.points_rc[:, 1]), np.sort(la.points_rc[:, 1]) + dc,
+                                   atol=1e-9)
