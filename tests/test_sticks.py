@@ -131,23 +131,46 @@ def test_grid_equals_reference_random(seed):
     shape = tuple(rng.integers([3, 3], [90, 150]))
     mask = rng.random(shape) < rng.uniform(0.01, 0.4)
     for length_px in [(25, 30), (2, 3), (6.5, 9)]:
-        got = stick_filter(mask, length_px=length_px)
+        got = stick_filter(mask, length_px=length_px, border="black")
         assert got.dtype == bool and got.shape == mask.shape
         assert np.array_equal(got, _grid_reference(mask, length_px)), (shape, length_px)
+        # 'extend' is the reference on the edge-padded mask, cropped
+        pad = math.ceil(max(length_px)) + 1
+        ref = _grid_reference(np.pad(mask, pad, mode="edge"), length_px)[pad:-pad, pad:-pad]
+        assert np.array_equal(stick_filter(mask, length_px=length_px), ref), (shape, length_px)
 
 
 @pytest.mark.parametrize("shape", [(1, 200), (200, 1), (64, 64), (31, 129)])
 def test_grid_equals_reference_shapes(shape):
     rng = np.random.default_rng(7)
     mask = rng.random(shape) < 0.2
-    assert np.array_equal(stick_filter(mask), _grid_reference(mask))
+    assert np.array_equal(stick_filter(mask, border="black"), _grid_reference(mask))
+
+
+def test_extend_border_keeps_tissue_that_leaves_the_slice():
+    # a slanted band 8 px wide running off the right edge, with the edge columns cut dim
+    rr, cc = np.mgrid[0:120, 0:120]
+    band = np.abs((rr - 60) - 0.5 * (cc - 60)) < 5
+    mask = band.copy()
+    mask[:, 112:] &= (rr[:, 112:] % 3) != 0  # dim pixels near the edge
+    black = stick_filter(mask, border="black")
+    extend = stick_filter(mask)
+    # with a black border the band is eroded short of the edge; extended, it reaches it
+    assert not black[:, -1][band[:, -1]].all()
+    assert extend[:, -1][band[:, -1]].all()
+    # the extension fills the wedge between the slanted band and its straight
+    # continuation beyond the edge a little (< 4 px), and only near the edges
+    assert not (extend & ~ndi.binary_dilation(band, iterations=4)).any()
+    assert np.array_equal(extend[:, 30:90], (black | band)[:, 30:90])
+    with pytest.raises(ParameterError, match="border"):
+        stick_filter(mask, border="mirror")
 
 
 def test_single_stick_and_border():
     mask = np.zeros((40, 70), dtype=bool)
     mask[0, 0] = mask[0, 27] = True  # on the border: inside pixels, so accepted
     mask[39, 69] = True  # alone
-    out = stick_filter(mask)
+    out = stick_filter(mask, border="black")
     expect = np.zeros_like(mask)
     expect[0, :28] = True
     assert np.array_equal(out, expect)
@@ -244,11 +267,14 @@ def test_all_white_edges(shape):
     # every accepted stick lies inside the slice; sticks near the border are kept
     mask = np.ones(shape, dtype=bool)
     fits = max(shape) >= 26 or (shape[0] - 1) ** 2 + (shape[1] - 1) ** 2 >= 625
-    grid = stick_filter(mask)
+    grid = stick_filter(mask, border="black")
     assert grid.all() == fits and grid.any() == fits
-    mc = stick_filter(mask, method="montecarlo", n_sticks=1e8, seed=0)
+    mc = stick_filter(mask, method="montecarlo", n_sticks=1e8, seed=0, border="black")
     assert not (mc & ~grid).any()
-    assert np.array_equal(stick_filter(mask, length_px=(2, 12)), _grid_reference(mask, (2, 12)))
+    assert np.array_equal(
+        stick_filter(mask, length_px=(2, 12), border="black"), _grid_reference(mask, (2, 12))
+    )
+    assert stick_filter(mask).all()  # extended border: an all-white slice stays white
 
 
 def test_montecarlo_count_scales_with_area():
@@ -317,5 +343,6 @@ def test_params_dataclass():
         "length_px": (25.0, 30.0),
         "method": "grid",
         "n_sticks": 1e7,
+        "border": "extend",
     }
     assert math.isclose(StickParams(n_sticks=5).n_sticks, 5.0)

@@ -98,16 +98,20 @@ class StickParams:
         Deterministic grid form (default) or the seeded Monte-Carlo form.
     n_sticks : float
         Monte-Carlo sticks per 512 x 512 pixels (scaled by the slice area).
+    border : {'extend', 'black'}
+        What lies beyond the slice edge: the edge pixels extended outward (default) or black.
     """
 
     length_px: tuple[float, float] = (25.0, 30.0)
     method: str = "grid"
     n_sticks: float = 1e7
+    border: str = "extend"
 
     def __post_init__(self):
         object.__setattr__(self, "length_px", _check_length_px("StickParams", self.length_px))
         check_choice("StickParams", "method", self.method, METHODS)
         check_positive("StickParams", "n_sticks", self.n_sticks)
+        check_choice("StickParams", "border", self.border, BORDERS)
         object.__setattr__(self, "n_sticks", float(self.n_sticks))
 
 
@@ -571,14 +575,26 @@ def _montecarlo(mask: np.ndarray, lo: float, hi: float, n_sticks: float, seed) -
     return out[pad : pad + h, pad : pad + w].view(bool)
 
 
-def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, seed=None):
+BORDERS = ("extend", "black")
+
+
+def stick_filter(
+    mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, border="extend", seed=None
+):
     """Keep the union of the sticks whose two end pixels are both white.
 
     A stick of length in ``length_px`` is accepted when both of its end pixels are
     white; every pixel on an accepted stick becomes white in the output.  White
     specks shorter than the shortest stick vanish; dim gaps inside bright tissue
-    that a stick can span are bridged.  Pixels outside the slice count as black,
-    so a stick with an end outside is rejected.
+    that a stick can span are bridged.  With ``border='black'`` pixels outside the
+    slice count as black, so a stick with an end outside is rejected and tissue
+    that leaves the field of view at a slant is eroded near the edge (a wall that
+    stops short of the border lets the lumen leak out); the default
+    ``border='extend'`` repeats the edge pixels outward by ``ceil(max length) + 1``
+    px (numpy ``mode='edge'``), runs the filter and crops, so tissue cut by the
+    border reaches it.  (Mirroring would be wrong: a speck near the edge and its
+    mirror image would hold a stick between them.)  The price: a white speck that
+    touches the border survives, extended outward into a line.
 
     Parameters
     ----------
@@ -610,6 +626,10 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     n_sticks : float, optional
         Monte-Carlo only: sticks per 512 x 512 pixels (default 1e7, the text's
         number); the number thrown is ``round(n_sticks * M * N / 512**2)``.
+    border : {'extend', 'black'}, optional
+        Beyond the slice edge: the edge pixels repeated outward (default) or black
+        (the text's literal rule).  Monte-Carlo throws its sticks over the padded slice at the
+        same density.
     seed : None, int or numpy.random.Generator, optional
         Monte-Carlo only: passed to :func:`numpy.random.default_rng`.  The output
         depends only on the seed (sticks are drawn as one stream of 4 uniforms
@@ -673,6 +693,7 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
     lo, hi = _check_length_px(func, length_px)
     check_choice(func, "method", method, METHODS)
     check_positive(func, "n_sticks", n_sticks)
+    check_choice(func, "border", border, BORDERS)
     if method == "montecarlo":
         try:
             seed = np.random.default_rng(seed)
@@ -680,9 +701,17 @@ def stick_filter(mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, s
             raise ParameterError(f"{func}: seed={seed!r} is not a valid seed ({exc})") from None
     if not m.any():
         return np.zeros(m.shape, dtype=bool)
+    pad = 0
+    if border == "extend":
+        pad = math.ceil(hi) + 1
+        m = np.pad(m, pad, mode="edge")
     if method == "grid":
-        return _grid(m, lo, hi)
-    return _montecarlo(m, lo, hi, float(n_sticks), seed)
+        out = _grid(m, lo, hi)
+    else:
+        out = _montecarlo(m, lo, hi, float(n_sticks), seed)
+    if pad:
+        out = out[pad:-pad, pad:-pad]
+    return np.ascontiguousarray(out)
 
 
 def _grid_reference(mask, length_px=(25.0, 30.0)) -> np.ndarray:
