@@ -282,8 +282,8 @@ def test_params_match_function_keywords():
 
 # ------------------------------------------------------------------ laws (hypothesis)
 
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as hst  # noqa: E402
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 
 
 @settings(max_examples=25, deadline=None)

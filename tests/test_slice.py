@@ -51,7 +51,7 @@ def max_radial_error(loop, radius):
 
 @pytest.fixture(scope="module")
 def synthetic():
-    kw = dict(voxel_size_um=(4.0, 0.8, 0.8), seed=0)
+    kw = {"voxel_size_um": (4.0, 0.8, 0.8), "seed": 0}
     out = {}
     for geom, shape in [("straight", (24, 160, 160)), ("banana", (24, 200, 200))]:
         st = make_synthetic_stack(geom, shape=shape, **kw)
@@ -94,7 +94,7 @@ def test_annulus_with_dim_patches_comes_through_whole(dtype):
 def test_annulus_contours_exact_on_clean_image():
     """Without dim patches or specks, and with sticks short enough not to cut into the
     lumen, the loops lie within 0.5 px of the true circles."""
-    img, wall = annulus_image(dim_patches=False, specks=False)
+    img, _wall = annulus_image(dim_patches=False, specks=False)
     res = reconstruct_slice(img, sticks=StickParams(length_px=(6.0, 8.0)), seed=0)
     basal, apical = res.loops
     assert (basal.kind, apical.kind) == ("basal", "apical")
@@ -165,13 +165,13 @@ def test_synthetic_corner_dropped_tube_kept(synthetic, geom):
 
 
 def test_synthetic_banana_two_lumen_loops_near_tips(synthetic):
-    st, pre, sel = synthetic["banana"]
+    st, _pre, sel = synthetic["banana"]
     found = []
     for z in range(st.shape[0]):
         labels, n = ndi.label(st.lumen_mask[z])
         sizes = np.bincount(labels.ravel())[1:]
         if n == 2 and sizes.min() >= 1000:
-            lumen, loops = finish_slice(sel[z])
+            _lumen, loops = finish_slice(sel[z])
             found.append(sum(lp.kind == "apical" for lp in loops))
     assert found and all(k == 2 for k in found), found
 
@@ -179,7 +179,7 @@ def test_synthetic_banana_two_lumen_loops_near_tips(synthetic):
 def test_synthetic_straight_lumen_leaving_border_is_apical(synthetic):
     """The straight tube's lumen reaches the image border; where the wall was
     reconstructed closed against the border, the lumen is classified apical."""
-    st, pre, sel = synthetic["straight"]
+    st, _pre, sel = synthetic["straight"]
     ok = 0
     checked = 0
     for z in range(st.shape[0]):

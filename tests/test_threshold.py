@@ -28,7 +28,7 @@ def two_level_image(dtype, shape=(64, 64)):
 
 @pytest.fixture(scope="module")
 def stacks():
-    kw = dict(voxel_size_um=(4.0, 0.8, 0.8), seed=0)
+    kw = {"voxel_size_um": (4.0, 0.8, 0.8), "seed": 0}
     return {
         "straight": make_synthetic_stack("straight", shape=(24, 160, 160), **kw),
         "banana": make_synthetic_stack("banana", shape=(24, 200, 200), **kw),

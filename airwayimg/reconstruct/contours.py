@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pandas as pd
 from scipy import ndimage as ndi
@@ -35,12 +36,12 @@ from ..errors import ParameterError
 from .types import Loop
 
 __all__ = [
+    "CONTOUR_COLUMNS",
     "ContourParams",
-    "indicator_field",
     "classify_lumen",
     "find_loops",
+    "indicator_field",
     "loops_frame",
-    "CONTOUR_COLUMNS",
 ]
 
 #: Column order of ``contours.csv`` (DESIGN.md contract; ``on_border`` appended).
@@ -112,7 +113,10 @@ def indicator_field(mask, *, sigma_px: float = 1.0) -> np.ndarray:
     Returns
     -------
     field : ndarray of float32, same shape as ``mask``
-        ``scipy.ndimage.gaussian_filter(mask, sigma, mode='nearest')``, values in [0, 1].
+        The Gaussian blur of the mask with replicated edges, values in [0, 1]: equal
+        (to float32 rounding, ~1e-7) to ``scipy.ndimage.gaussian_filter(mask, sigma,
+        mode='nearest')`` (in-plane for a stack); computed slice by slice with
+        OpenCV's ``GaussianBlur`` (kernel radius ``round(4 sigma)``), which is faster.
 
     Raises
     ------
@@ -133,8 +137,20 @@ def indicator_field(mask, *, sigma_px: float = 1.0) -> np.ndarray:
     s = float(sigma_px)
     if s == 0:
         return field
-    sigma = (s, s) if arr.ndim == 2 else (0.0, s, s)
-    return ndi.gaussian_filter(field, sigma, mode="nearest")
+    planes = field[None] if field.ndim == 2 else field
+    for k in range(planes.shape[0]):
+        planes[k] = _blur(planes[k], s)
+    return field
+
+
+def _blur(plane, sigma):
+    """Gaussian blur of one float32 plane, replicated edges (scipy mode='nearest')."""
+    radius = int(4.0 * sigma + 0.5)
+    if min(plane.shape) < 2:
+        return ndi.gaussian_filter(plane, sigma, mode="nearest")
+    k = 2 * radius + 1
+    return cv2.GaussianBlur(plane, (k, k), sigma, sigmaY=sigma,
+                            borderType=cv2.BORDER_REPLICATE)
 
 
 def _border_ring(labels):
@@ -166,10 +182,12 @@ def _max_cyclic_runs(ring, n_labels):
 
 
 def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
+    tissue = np.ascontiguousarray(tissue, dtype=bool)
     m, n = tissue.shape
-    structure = ndi.generate_binary_structure(2, connectivity)
-    labels, n_labels = ndi.label(~tissue, structure=structure)
-    lumen_labels = np.zeros(n_labels + 1, dtype=bool)
+    n_labels, labels = cv2.connectedComponents(
+        (~tissue).view(np.uint8), connectivity=4 if connectivity == 1 else 8, ltype=cv2.CV_32S
+    )
+    n_labels -= 1  # label 0 is the tissue
     if n_labels == 0:
         return np.zeros_like(tissue)
     ring = _border_ring(labels)
@@ -180,7 +198,9 @@ def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
     corners = np.zeros(n_labels + 1, dtype=bool)
     corners[[labels[0, 0], labels[0, -1], labels[-1, 0], labels[-1, -1]]] = True
     # contact with tissue: background pixels with a tissue 4-neighbour
-    grown = ndi.binary_dilation(tissue, structure=ndi.generate_binary_structure(2, 1))
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    grown = cv2.dilate(tissue.view(np.uint8), cross, borderType=cv2.BORDER_CONSTANT,
+                       borderValue=0).view(bool)
     tissue_contact = np.bincount(labels[grown & ~tissue], minlength=n_labels + 1)
     limit = float(min(m, n)) if max_border_run_px is None else float(max_border_run_px)
     ids = np.arange(n_labels + 1)
@@ -264,12 +284,21 @@ def _signed_area(points_rc):
 def _outer_loops(mask, sigma_px, min_area, kind):
     """Outer boundaries (islands of True) of ``mask`` as CCW loops, zero-padded."""
     m, n = mask.shape
-    if not mask.any():
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
         return []
-    field = np.pad(indicator_field(mask, sigma_px=sigma_px), 1, mode="constant")
+    cols = np.flatnonzero(mask.any(axis=0))
+    # Work on the bounding box plus a margin wider than the blur kernel: outside it the
+    # field is exactly 0, so cropping changes no value (and saves time).
+    margin = int(4.0 * float(sigma_px) + 0.5) + 2
+    r0, r1 = max(rows[0] - margin, 0), min(rows[-1] + margin + 1, m)
+    c0, c1 = max(cols[0] - margin, 0), min(cols[-1] + margin + 1, n)
+    field = indicator_field(mask[r0:r1, c0:c1], sigma_px=sigma_px)
+    field = np.pad(field, 1, mode="constant")
+    offset = np.array([r0 - 1.0, c0 - 1.0])
     loops = []
     for c in find_contours(field, 0.5, positive_orientation="high"):
-        pts = c[:-1] - 1.0 if np.allclose(c[0], c[-1]) else c - 1.0
+        pts = (c[:-1] if np.allclose(c[0], c[-1]) else c) + offset
         if len(pts) < 3:
             continue
         area = _signed_area(pts)

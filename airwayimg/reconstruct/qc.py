@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from ..errors import ParameterError
 from .types import SliceResult
 
-__all__ = ["stage_panels_figure", "APICAL_COLOUR", "BASAL_COLOUR"]
+__all__ = ["APICAL_COLOUR", "BASAL_COLOUR", "stage_panels_figure"]
 
 #: Colours of the loops (method text: inner boundaries orange, outer blue).
 APICAL_COLOUR = "tab:orange"

@@ -29,7 +29,7 @@ from skimage.draw import line
 from .._validate import check_ndim
 from ..errors import ParameterError
 
-__all__ = ["SelectionParams", "select_objects", "march_paths", "march_hits", "default_start_points"]
+__all__ = ["SelectionParams", "default_start_points", "march_hits", "march_paths", "select_objects"]
 
 
 def _check_points(func, name, points, shape):

@@ -25,7 +25,7 @@ from .threshold import ThresholdParams, threshold_mask
 from .threshold import threshold_value as _threshold_value
 from .types import SliceResult
 
-__all__ = ["Preprocessed", "preprocess_slice", "finish_slice", "reconstruct_slice"]
+__all__ = ["Preprocessed", "finish_slice", "preprocess_slice", "reconstruct_slice"]
 
 
 class Preprocessed(NamedTuple):

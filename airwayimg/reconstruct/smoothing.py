@@ -45,7 +45,7 @@ import numpy as np
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 
-__all__ = ["SmoothingParams", "smooth_mask", "SMOOTHING_METHODS"]
+__all__ = ["SMOOTHING_METHODS", "SmoothingParams", "smooth_mask"]
 
 #: Choices of ``method``.
 SMOOTHING_METHODS = ("mbo", "mbo-plain", "none")

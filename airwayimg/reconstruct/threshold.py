@@ -53,7 +53,7 @@ from skimage import filters
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 
-__all__ = ["ThresholdParams", "threshold_value", "threshold_mask", "despeckle", "THRESHOLD_METHODS"]
+__all__ = ["THRESHOLD_METHODS", "ThresholdParams", "despeckle", "threshold_mask", "threshold_value"]
 
 _METHODS = {
     "otsu": filters.threshold_otsu,
