@@ -132,11 +132,13 @@ class MinWidthResult:
     iterations : int
         Refinement iterations run by :func:`compute_axis` (0 for 'minwidth').
     converged : bool
-        True when the last iteration moved the axis less than ``tolerance_um``; False
+        True when the last iteration moved the axis (apart from one lumen radius at
+        each end, which the end rules re-place) less than ``tolerance_um`` and its
+        ends less than half a voxel; False
         when it stopped at ``max_iterations`` or because the move stagnated (a
         voxel-scale limit cycle, typically a tip centre flipping by ~0.1 voxel).
     final_move_um : float
-        Largest station displacement of the last iteration, um (NaN for 'minwidth').
+        Largest displacement of the last iteration, um (NaN for 'minwidth').
     """
 
     hull_xy_um: np.ndarray
@@ -436,6 +438,27 @@ def _smooth(p, sigma_um, spacing):
     return out[r:r + len(p)]
 
 
+def _interior_move(q, p, end_um):
+    """Largest distance between polylines q and p: away from the ends, and overall.
+
+    The ends (``end_um`` of arc at each) are re-placed by the end rules every
+    iteration (face or tip centre) and may flip by a fraction of a voxel; the
+    iteration has converged when the rest of the axis stops moving and the ends move
+    less than half a voxel.
+    """
+
+    def inner(a):
+        s = _arclength(a)
+        if len(a) < 3 or s[-1] <= 3.0 * end_um:
+            return a
+        return a[(s >= end_um) & (s <= s[-1] - end_um)]
+
+    inside = max(float(_dist_to_polyline(inner(q), p).max()),
+                 float(_dist_to_polyline(inner(p), q).max()))
+    overall = max(float(_dist_to_polyline(q, p).max()), float(_dist_to_polyline(p, q).max()))
+    return inside, overall
+
+
 def _dist_to_polyline(q, p):
     """Distance of each point of q (M, 3) to the polyline p (K, 3)."""
     q = np.asarray(q, float)
@@ -499,7 +522,8 @@ def _plane_basis(t):
 
 @dataclass
 class _Sections:
-    status: np.ndarray      # 0 ok, 1 cut by box, 2 empty, 3 touches grid edge
+    status: np.ndarray      # 0 ok, 1 cut by box, 2 empty, 3 touches grid edge,
+                            # 4 cut by box but centred by a circle fit
     centroid: np.ndarray    # (K, 3)
     area: np.ndarray        # (K,) um^2 (NaN unless ok)
     perimeter: np.ndarray   # (K,)
@@ -511,7 +535,7 @@ _IN_PLANE[1] = True  # 8-connectivity inside each station's plane, none across s
 
 
 def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
-                    want_perimeter=False, smooth_um=0.0):
+                    want_perimeter=False, smooth_um=0.0, fit_radius_um=None):
     """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``.
 
     Every station's plane is sampled on a square grid (trilinear interpolation); the
@@ -519,6 +543,11 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     ``search_um``) is its cross-section. Its centroid and area are weighted by the
     interpolated indicator over the component and its one-sample rim, so they vary
     continuously with the station (no voxel-step jitter).
+
+    A section cut by the stack's box has a biased centroid. With ``fit_radius_um``
+    (the expected lumen radius), its centre is instead taken from a least-squares
+    circle through the intact part of its boundary (status 4) when the fitted radius
+    is within 20 % of the expected one and the arc spans at least 170 degrees.
     """
     k = len(stations)
     status = np.full(k, 2, int)
@@ -569,6 +598,12 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     status[found] = 0
     status[found & edge] = 3
     status[found & cut] = 1
+    if fit_radius_um is not None:
+        for i in np.flatnonzero(status == 1):
+            c = _fit_cut_circle(vals[i], ring[i], inbox[i], g, fit_radius_um, step_um)
+            if c is not None:
+                status[i] = 4
+                cen[i] = stations[i] + c[0] * u[i] + c[1] * v[i]
     ok = status == 0
     area[ok] = wsum[ok] * step_um * step_um
     if want_perimeter and ok.any():
@@ -600,6 +635,35 @@ def _measure(fld, stations, tangents, *, half_um, step_um, search_um, smooth_um,
         for name in ("status", "centroid", "area", "perimeter", "n_samples"):
             getattr(sec, name)[redo] = getattr(sub, name)
     return sec
+
+
+def _fit_cut_circle(vals, ring, inbox, g, radius_um, step_um):
+    """Centre (u, v) of a circle fitted to the in-box boundary of a cut section, or None."""
+    from skimage.measure import find_contours
+
+    f = np.where(ring & inbox, vals, 0.0)
+    near_box = ndimage.binary_dilation(~inbox, iterations=2)
+    pts = []
+    for c in find_contours(f, 0.5):
+        ij = np.clip(np.rint(c).astype(int), 0, len(g) - 1)
+        keep = ~near_box[ij[:, 0], ij[:, 1]]
+        pts.append(c[keep])
+    if not pts:
+        return None
+    p = np.concatenate(pts) * step_um + g[0]
+    if len(p) < 8:
+        return None
+    a = np.column_stack([2 * p[:, 0], 2 * p[:, 1], np.ones(len(p))])
+    sol, *_ = np.linalg.lstsq(a, (p * p).sum(1), rcond=None)
+    cu, cv = sol[0], sol[1]
+    r2 = sol[2] + cu * cu + cv * cv
+    if r2 <= 0 or abs(np.sqrt(r2) - radius_um) > 0.2 * radius_um:
+        return None
+    ang = np.sort(np.arctan2(p[:, 1] - cv, p[:, 0] - cu))
+    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
+    if 2 * np.pi - gaps.max() < np.radians(170.0):
+        return None
+    return np.array([cu, cv])
 
 
 def _perimeter(grid, step_um, sigma):
@@ -646,20 +710,24 @@ class _TipEDT:
         self.voxel = np.asarray(voxel, float)
         self.boxes = []  # (lo, hi, edt)
 
-    def sample(self, xyz, around_xyz, radius_um):
-        """EDT (um) at (N, 3) points, using a box of ``radius_um`` around ``around_xyz``."""
+    def sample(self, xyz, seg_a, seg_b, margin_um):
+        """EDT (um) at (N, 3) points, computed in the box around segment a-b + margin.
+
+        Values up to ``margin_um`` are exact for points on the segment (their nearest
+        background voxel lies inside the box).
+        """
         shape = np.array(self.lumen.shape)
-        c_idx = np.asarray(around_xyz, float)[::-1] / self.voxel
-        half = np.ceil(radius_um / self.voxel).astype(int) + 2
-        lo = np.clip(np.floor(c_idx).astype(int) - half, 0, shape)
-        hi = np.clip(np.ceil(c_idx).astype(int) + half + 1, 0, shape)
+        ends = np.array([seg_a, seg_b], float)[:, ::-1] / self.voxel
+        half = np.ceil(margin_um / self.voxel).astype(int) + 2
+        lo = np.clip(np.floor(ends.min(0)).astype(int) - half, 0, shape)
+        hi = np.clip(np.ceil(ends.max(0)).astype(int) + half + 1, 0, shape)
         for blo, bhi, edt in self.boxes:
             if np.all(blo <= lo) and np.all(bhi >= hi):
                 break
         else:
             # grow the box a little so that later iterations (the pole moving by a
             # voxel or two) reuse it
-            grow = np.ceil(0.1 * radius_um / self.voxel).astype(int) + 1
+            grow = np.ceil(0.1 * margin_um / self.voxel).astype(int) + 1
             blo, bhi = np.clip(lo - grow, 0, shape), np.clip(hi + grow, 0, shape)
             crop = self.lumen[blo[0]:bhi[0], blo[1]:bhi[1], blo[2]:bhi[2]]
             edt = ndimage.distance_transform_edt(crop, sampling=self.voxel)
@@ -681,6 +749,8 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     ray = e + s[:, None] * t
     val = fld.sample(fld.index(ray))
     outside = np.flatnonzero(val < 0.5)
+    pts, radii = ok_r
+    margin = 1.5 * r_lumen + 2 * step
     if len(outside) == 0:
         # the lumen reaches the stack's face: run straight to it
         ext = e + np.arange(1, int(np.floor(d_box / spacing)) + 1)[:, None] * spacing * t
@@ -694,19 +764,19 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
         s_pole = s[j - 1] + (v0 - 0.5) / max(v0 - v1, 1e-12) * (s[j] - s[j - 1])
     pole = e + s_pole * t
     # largest sphere on the end ray that touches the pole and fits the lumen
-    box_r = 3.3 * r_lumen + 2 * step
+    reach = 2.2 * r_lumen
+    seg = (pole, pole - reach * t)
     sc = np.arange(0.0, 2.0 * r_lumen, 0.25 * step)
     cand = pole - sc[:, None] * t
-    dist_edt = edt.sample(cand, pole, box_r)
+    dist_edt = edt.sample(cand, *seg, margin)
     # calibrate the voxel-centre bias of the EDT (distance to the nearest background
     # voxel centre, about half a voxel more than to the boundary) on the measured
     # cross-sections 1.5-2.2 radii behind the pole, where the tube is cylindrical
     corr = 0.5 * step
-    pts, radii = ok_r
     near = np.linalg.norm(pts - pole, axis=1)
-    use = (near >= 1.5 * r_lumen) & (near <= 2.2 * r_lumen) & np.isfinite(radii)
+    use = (near >= 1.5 * r_lumen) & (near <= reach) & np.isfinite(radii)
     if use.any():
-        bias = edt.sample(pts[use], pole, box_r) - radii[use]
+        bias = edt.sample(pts[use], *seg, margin) - radii[use]
         corr = float(np.median(bias))
     g = dist_edt - corr - sc
     fits = g >= 0
@@ -723,7 +793,11 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     else:
         s_c = min(r_lumen, s_pole) if not fits.any() else sc[-1]
     centre = pole - s_c * t
-    # trim the polyline back to the centre's projection, or extend to it
+    return _trim_or_extend(q, e, t, centre, spacing)
+
+
+def _trim_or_extend(q, e, t, centre, spacing):
+    """End the polyline q (last point e, end tangent t) at ``centre``."""
     ahead = float((centre - e) @ t)
     if ahead >= 0:
         ext = e + np.arange(1, int(np.floor(ahead / spacing)) + 1)[:, None] * spacing * t
@@ -893,31 +967,33 @@ def compute_axis(
             st = _resample(p, spacing_um)
             tg = _tangents(st)
             sec = _cross_sections(f_lumen, st, tg, half_um=2.0 * r_lumen + 2 * it_step,
-                                  step_um=it_step, search_um=r_lumen)
-            # tiny sections near a tip's pole are too noisy to place a station
-            ok = (sec.status == 0) & (sec.area >= np.pi * (0.5 * r_lumen) ** 2)
+                                  step_um=it_step, search_um=r_lumen, fit_radius_um=r_lumen)
+            # tiny sections near a tip's pole are too noisy to place a station; sections
+            # cut by the box place one only through their circle fit
+            ok = ((sec.status == 0) & (sec.area >= np.pi * (0.5 * r_lumen) ** 2)
+                  | (sec.status == 4))
             iterations = it + 1
             if ok.sum() < 2:
                 break
             q = _smooth(sec.centroid[ok], smoothing_um, spacing_um)
             radii = np.sqrt(sec.area[ok] / np.pi)
-            r_lumen = max(float(np.median(radii)), 2 * step)
+            r_lumen = max(float(np.nanmedian(radii)), 2 * step)
             cal = (q, radii)
             kw = {"spacing": spacing_um, "r_lumen": r_lumen, "step": step}
             q = _close_end(q, cal, f_lumen, edt, box, **kw)
             q = _close_end(q[::-1], cal, f_lumen, edt, box, **kw)[::-1]
             q = _dedupe(q)
-            move = max(float(_dist_to_polyline(q, p).max()), float(_dist_to_polyline(p, q).max()))
+            move, end_move = _interior_move(q, p, r_lumen)
             p = q
             if progress is not None:
                 progress(it + 1, max_iterations)
             final_move = move
-            if move < tolerance_um:
+            if move < tolerance_um and end_move < max(tolerance_um, 0.5 * step):
                 converged = True
                 break
             # voxel-scale limit cycles (a tip centre flipping by ~0.1 voxel): stop when
             # a sub-voxel move has not shrunk below 0.9 x its best for 3 iterations
-            if move < 0.9 * best_move or move > step:
+            if move < 0.9 * best_move or end_move > step:
                 best_move, stale = move, 0
             else:
                 stale += 1
