@@ -21,7 +21,7 @@ from airwayimg.model.history import TIMESERIES_COLUMNS
 from airwayimg.model.params import ModelParams
 from airwayimg.model.run import COMPARISON_COLUMNS, compare_modes, final_cells_mesh, run_model
 
-SMALL = dict(length_um=60.0, height_um=50.0, n_cells=30)
+SMALL = dict(length_um=60.0, height_um=50.0, n_cells=30, jitter=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +121,7 @@ def test_without_divisions_the_solver_reaches_equilibrium():
     aspect relaxes with a time constant of several hundred steps)."""
     from airwayimg.model.forces import total_force
 
-    p = ModelParams(**SMALL, division_rate=0.0, jitter=0.2, seed=2)
+    p = ModelParams(**{**SMALL, "jitter": 0.2}, division_rate=0.0, seed=2)
     r = run_model(p, steps=400)
     h = r.timeseries.H_um.to_numpy()
     length = r.timeseries.L_um.to_numpy()

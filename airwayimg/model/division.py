@@ -31,12 +31,12 @@ from .params import MODES, ModelParams
 
 __all__ = [
     "DIVISION_COLUMNS",
-    "fold_to_axis",
-    "division_angles",
-    "draw_division_count",
-    "divide_cells",
-    "divisions_frame",
     "cell_shapes",
+    "divide_cells",
+    "division_angles",
+    "divisions_frame",
+    "draw_division_count",
+    "fold_to_axis",
 ]
 
 #: Columns of ``divisions.csv``, in order.

@@ -11,7 +11,7 @@ import numpy as np
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
-__all__ = ["tissue_figure", "timeseries_figure"]
+__all__ = ["timeseries_figure", "tissue_figure"]
 
 
 def tissue_figure(result, *, cmap: str = "viridis", qmax: float | None = None) -> Figure:

@@ -42,17 +42,17 @@ from .generation import Tissue
 from .params import ModelParams
 
 __all__ = [
-    "pressure",
-    "bulk_edge_force",
-    "config_edge_force",
-    "contact_edge_force",
-    "edges_to_cells",
-    "bulk_force",
-    "config_force",
-    "external_force",
-    "contact_force",
-    "total_force",
     "FORCES",
+    "bulk_edge_force",
+    "bulk_force",
+    "config_edge_force",
+    "config_force",
+    "contact_edge_force",
+    "contact_force",
+    "edges_to_cells",
+    "external_force",
+    "pressure",
+    "total_force",
 ]
 
 

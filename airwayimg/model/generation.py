@@ -34,11 +34,11 @@ from .params import ModelParams
 
 __all__ = [
     "Tissue",
-    "lattice_tissue",
-    "relaxed_tissue",
-    "initial_tissue",
     "geometry_dimensions",
+    "initial_tissue",
+    "lattice_tissue",
     "params_from_geometry",
+    "relaxed_tissue",
     "tissue_from_geometry",
 ]
 
@@ -129,7 +129,7 @@ class Tissue:
         hi = max(self.L_max + h, float(x.max()) + 0.5 * h)
         return (lo, hi)
 
-    def with_centers(self, centers, *, height_um=None) -> "Tissue":
+    def with_centers(self, centers, *, height_um=None) -> Tissue:
         """A copy with new centres (y wrapped into ``[0, H)``) and optionally a new H."""
         h = self.height_um if height_um is None else float(height_um)
         c = np.array(centers, dtype=float)

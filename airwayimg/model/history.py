@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .division import DIVISION_COLUMNS, divisions_frame
+from .division import divisions_frame
 from .generation import Tissue
 
 __all__ = ["TIMESERIES_COLUMNS", "History", "timeseries_row"]

@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 from .._validate import check_choice, check_positive, check_range
 from ..errors import ParameterError
 
-__all__ = ["ModelParams", "MODES", "H_RULES", "TESSELLATIONS"]
+__all__ = ["H_RULES", "MODES", "TESSELLATIONS", "ModelParams"]
 
 #: Division-angle rules: ``oriented`` (the method) and ``random`` (the control).
 MODES = ("oriented", "random")
@@ -99,7 +99,10 @@ class ModelParams:
         direction, um; None means a quarter of ``b_um`` (1.175 um by default).
     jitter : float
         Random displacement of the initial lattice sites, as a fraction of the lattice
-        spacing (default 0.05; in [0, 0.5)).
+        spacing (default 0.3; in [0, 0.49]).  A disordered start: on the regular lattice
+        every cell has ``q`` about 1.47, just below ``q0``, so almost no division would be
+        a fixed spindle; with 0.3 about 40 % of the cells are elongated, as in a tissue
+        that has grown by divisions.
     seed : int or None
         Seed of every random draw (initial jitter, division events, angles).
     tessellation : {'affine', 'curve'}
@@ -107,9 +110,12 @@ class ModelParams:
         :func:`airwayimg.model.tessellation.tessellate`: ``affine`` (default), the
         ellipse norm, an exact point Voronoi after the rescale ``x -> x b / a``
         (straight edges; the affine-hexagonal lattice is then an exact rest state with
-        every edge force zero; 8.6 ms for 400 cells, 0.2 s for 10,000); ``curve``, the
-        signed distance to the ellipse curves (curved edges, about 2.5x slower; at the
-        lattice the configuration force vanishes per cell but not per edge).
+        every edge force zero; 7 ms for 400 cells, 0.14 s for 10,000); ``curve``, the
+        signed distance to the ellipse curves (curved edges; 15 ms for 400 cells,
+        0.37 s for 10,000).  ``curve`` matches the brute-force nearest-curve map better
+        (on a tissue grown by fast divisions, worst cell IoU 0.94 against 0.90 for
+        ``affine``), but the lattice is then not an exact rest state (the ghost columns
+        feel a residual force of about 0.3 % of a typical contact force).
 
     Raises
     ------
@@ -141,7 +147,7 @@ class ModelParams:
     height_um: float = 180.0
     n_cells: int = 360
     daughter_offset_um: float | None = None
-    jitter: float = 0.05
+    jitter: float = 0.3
     seed: int | None = 0
     tessellation: str = "affine"
 

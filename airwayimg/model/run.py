@@ -32,8 +32,14 @@ from .history import History
 from .params import MODES, ModelParams
 from .solver import advance, check_time_step, tessellate_tissue
 
-__all__ = ["ModelResult", "run_model", "compare_modes", "COMPARISON_COLUMNS",
-           "final_cells_mesh", "cells_frame"]
+__all__ = [
+    "COMPARISON_COLUMNS",
+    "ModelResult",
+    "cells_frame",
+    "compare_modes",
+    "final_cells_mesh",
+    "run_model",
+]
 
 #: Columns of ``comparison.csv`` (one row per division mode).
 COMPARISON_COLUMNS = ("mode", "steps", "n_divisions", "n_cells_final", "L_over_H_initial",
@@ -174,7 +180,7 @@ def _summary(params, ts, div, dt_max, max_disp) -> dict:
         "L_over_H_ratio": float(last["L_over_H"] / first["L_over_H"]),
         "L_ratio": float(last["L_um"] / first["L_um"]),
         "H_ratio": float(last["H_um"] / first["H_um"]),
-        "n_divisions": int(len(div)),
+        "n_divisions": len(div),
         "fraction_fixed_spindle": float(div["elongated"].mean()) if len(div) else float("nan"),
         "mean_division_to_axis_deg": (float(div["division_to_axis_deg"].mean()) if len(div)
                                       else float("nan")),

@@ -49,11 +49,11 @@ from .tessellation import tessellate
 
 __all__ = [
     "StepInfo",
-    "tessellate_tissue",
-    "height_change",
     "advance",
-    "stability_limit",
     "check_time_step",
+    "height_change",
+    "stability_limit",
+    "tessellate_tissue",
 ]
 
 
