@@ -138,7 +138,8 @@ def _run_angles(args) -> int:
 # ---------------------------------------------------------------------------- model
 def _add_model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)")
-    p.add_argument("--steps", type=int, default=None, help="number of time steps")
+    p.add_argument("--steps", type=int, default=None,
+                   help="number of time steps (default 1000: about 10 s for 360 cells)")
     p.add_argument("--mode", choices=["oriented", "random"], default="oriented",
                    help="division-angle rule (random is the control)")
     p.add_argument("--stretch", type=float, default=None, help="external longitudinal force on each ghost column")
