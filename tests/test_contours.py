@@ -126,6 +126,21 @@ def test_bands_leaving_through_two_borders():
     assert kinds == ["basal", "apical"]
 
 
+def test_z_bridge_repairs_a_slice_with_an_open_wall():
+    ring = annulus((100, 100), (50, 50), 25, 40)
+    stack = np.stack([ring, ring.copy(), ring])
+    stack[1, 45:55, 60:100] = False  # a gap through the wall of the middle slice
+    per_slice = classify_lumen(stack, z_bridge=False)
+    assert per_slice[0].any() and not per_slice[1].any()
+    bridged = classify_lumen(stack)
+    expected = per_slice[0] & ~stack[1]
+    np.testing.assert_array_equal(bridged[1], expected)
+    np.testing.assert_array_equal(bridged[0], per_slice[0])
+    assert not (bridged & stack).any()
+    for z in range(3):  # 3-D input == slice by slice without the bridge
+        np.testing.assert_array_equal(per_slice[z], classify_lumen(stack[z]))
+
+
 def test_exterior_with_corner_is_not_lumen():
     tissue = np.zeros((100, 100), bool)
     tissue[40:60, 20:80] = True  # solid block, no lumen

@@ -8,7 +8,7 @@ from matplotlib.figure import Figure
 from scipy import ndimage as ndi
 
 from airwayimg.errors import ParameterError
-from airwayimg.reconstruct.contours import ContourParams
+from airwayimg.reconstruct.contours import ContourParams, classify_lumen, find_loops
 from airwayimg.reconstruct.qc import stage_panels_figure
 from airwayimg.reconstruct.selection import march_paths, select_objects
 from airwayimg.reconstruct.slice import finish_slice, preprocess_slice, reconstruct_slice
@@ -149,7 +149,7 @@ def test_threshold_value_override_and_helpers():
 @pytest.mark.parametrize("geom", ["straight", "banana"])
 def test_synthetic_corner_dropped_tube_kept(synthetic, geom):
     """Stages 1-3 per slice and the 3-D selection, against the truth masks
-    (measured: wall kept 0.99 / 0.98, corner 0, IoU with the wall 0.90 / 0.84)."""
+    (measured: wall kept 0.996 / 0.98, corner 0, IoU with the wall 0.88 / 0.84)."""
     st, pre, sel = synthetic[geom]
     wall, corner = st.wall_mask, st.corner_mask
     assert corner.sum() > 1000
@@ -192,9 +192,17 @@ def test_synthetic_straight_lumen_leaving_border_is_apical(synthetic):
         if apical and (lumen & truth).sum() / (lumen | truth).sum() > 0.8:
             ok += 1
             assert any(lp.on_border.any() for lp in apical)
-    # measured: 5 of 6 such slices, lumen IoU 0.97; in the middle slice a dark cell at
+    # measured: 5 of 6 such slices, lumen IoU 0.96-0.97; in the middle slice a dark cell at
     # the border opens the lumen onto the exterior (a documented failure of the 2-D rule)
     assert checked >= 5 and ok >= checked - 1
+    # the stack form bridges that slice from its neighbours: every such slice has lumen
+    lumen3 = classify_lumen(sel)
+    for z in range(st.shape[0]):
+        truth = st.lumen_mask[z]
+        if truth.sum() >= 5000:
+            assert (lumen3[z] & truth).sum() / (lumen3[z] | truth).sum() > 0.8, z
+            loops = find_loops(sel[z], lumen3[z])
+            assert any(lp.kind == "apical" and lp.on_border.any() for lp in loops)
 
 
 # ------------------------------------------------------------------ QC figure

@@ -215,6 +215,7 @@ def classify_lumen(
     *,
     max_border_run_px: float | None = None,
     connectivity: int = 1,
+    z_bridge: bool = True,
 ) -> np.ndarray:
     """Classify background pixels as lumen (enclosed by, or between, tissue).
 
@@ -229,6 +230,12 @@ def classify_lumen(
        leaving the field of view: it reaches the border through short openings and is
        otherwise walled by tissue;
     3. every other component is **exterior**.
+
+    For a (Z, M, N) stack each slice is classified alone, then (``z_bridge``, default)
+    a background pixel that is lumen in both neighbouring slices becomes lumen too. This
+    repairs a slice in which one gap in the wall (e.g. a dim cell where the wall meets
+    the image border) joins the lumen to the exterior: on the synthetic straight tube,
+    the middle slice went from no lumen to the lumen found in its neighbours.
 
     Known failure cases: a lumen reaching the border through an image corner, or
     through an opening longer than ``max_border_run_px``, is called exterior; a bay of
@@ -248,6 +255,9 @@ def classify_lumen(
     connectivity : {1, 2}, optional
         Connectivity of background components (1: 4-neighbour, the dual of
         8-connected tissue).
+    z_bridge : bool, optional
+        Stack only: also call lumen the background pixels that are lumen in the slices
+        above and below (one pass; default True).
 
     Returns
     -------
@@ -272,7 +282,11 @@ def classify_lumen(
     check_choice(func, "connectivity", connectivity, (1, 2))
     if arr.ndim == 2:
         return _classify_lumen_2d(arr, max_border_run_px, connectivity)
-    return np.stack([_classify_lumen_2d(s, max_border_run_px, connectivity) for s in arr])
+    lumen = np.stack([_classify_lumen_2d(s, max_border_run_px, connectivity) for s in arr])
+    if z_bridge and arr.shape[0] >= 3:
+        between = lumen[:-2] & lumen[2:] & ~arr[1:-1]
+        lumen[1:-1] |= between
+    return lumen
 
 
 def _signed_area(points_rc):
