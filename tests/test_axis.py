@@ -152,7 +152,7 @@ def capsule(p0, p1, **kw):
     return Tube(dist, p0 + s[:, None] * ab, caps=(p0, p1), **kw)
 
 
-def banana(span_deg=135.0, tilt_deg=25.0, rc=90.0, **kw):
+def banana(span_deg=135.0, tilt_deg=25.0, rc=90.0, shift=(0.0, 0.0, 0.0), **kw):
     """Torus section of arc radius rc in a plane tilted about y, hemispherical caps."""
     shape, voxel = kw.get("shape", SHAPE), kw.get("voxel", VOXEL)
     hi = _box_hi(shape, voxel)
@@ -163,7 +163,7 @@ def banana(span_deg=135.0, tilt_deg=25.0, rc=90.0, **kw):
     nrm = np.cross(e1, e2)
     phi = np.linspace(-h, h, int(rc * 2 * h / 0.25) + 2)
     arc0 = rc * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
-    centre = 0.5 * hi - 0.5 * (arc0.max(0) + arc0.min(0))
+    centre = 0.5 * hi - 0.5 * (arc0.max(0) + arc0.min(0)) + np.asarray(shift, float)
     line = centre + arc0
 
     def dist(x, y, z):
@@ -373,6 +373,20 @@ def test_banana_ends_at_cap_centres(banana_tube, banana_axes):
     assert d[0].argmin() != d[1].argmin()
     # not at the pole: the pole is one lumen radius beyond the centre
     assert err < 0.5 * R_LUMEN
+
+
+def test_banana_leaving_through_a_face():
+    """One end leaves the stack through the y face (runs to it), the other is a tip."""
+    tube = banana(shift=(0.0, 150.0, 0.0))
+    y_face = (SHAPE[1] - 1) * VOXEL[1]
+    assert tube.caps[1][1] > y_face  # the (unclipped) centre line leaves the box
+    axis, _ = tube.axis()
+    mean, mx, cover = errors(axis, tube)
+    assert mean <= 1.0 and mx <= 3.0 and cover <= 3.0, (mean, mx, cover)
+    ends = axis.points_um[[0, -1]]
+    at_face = int(np.argmax(ends[:, 1]))
+    assert ends[at_face, 1] == pytest.approx(y_face, abs=1e-6)
+    assert np.linalg.norm(ends[1 - at_face] - tube.caps[0]) <= 2.0
 
 
 def test_refined_tilted_tube(tilted):
