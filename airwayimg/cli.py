@@ -55,8 +55,76 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _process_params(args):
+    """ReconstructionParams from the defaults and the stage flags that were given."""
+    from dataclasses import replace
+
+    from .reconstruct.pipeline import ReconstructionParams
+
+    p = ReconstructionParams()
+    th = {}
+    if args.threshold_method is not None:
+        th["method"] = args.threshold_method
+    if args.threshold_scope is not None:
+        th["scope"] = args.threshold_scope
+    st = {}
+    if args.stick_method is not None:
+        st["method"] = args.stick_method
+    if args.n_sticks is not None:
+        st["n_sticks"] = float(args.n_sticks)
+    if args.stick_length is not None:
+        st["length_px"] = tuple(args.stick_length)
+    ax = {}
+    if args.axis_method is not None:
+        ax["method"] = args.axis_method
+    if args.axis_spacing is not None:
+        ax["spacing_um"] = float(args.axis_spacing)
+    return replace(
+        p,
+        threshold=replace(p.threshold, **th),
+        sticks=replace(p.sticks, **st),
+        axis=replace(p.axis, **ax),
+    )
+
+
 def _run_process(args) -> int:
-    _not_built("process")
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .process import process_stack
+
+    params = _process_params(args)
+    bar = ProgressBar(f"process {Path(args.input).name}", quiet=args.quiet)
+    res = process_stack(
+        args.input,
+        out_dir=args.out,
+        export=args.export,
+        voxel_size_um=args.voxel_size,
+        channel=args.channel,
+        params=params,
+        seed=args.seed,
+        workers=args.workers,
+        qc_dir=args.qc,
+        qc_slices=args.qc_slices,
+        progress=bar,
+    )
+    if not args.quiet:
+        g = res.geometry
+        print(f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
+              f"lumen radius {_fmt(g['lumen_radius_um'])} um, wall {_fmt(g['wall_thickness_um'])} um, "
+              f"lumen volume {g['lumen_volume_um3']:.0f} um^3")
+        for note in res.notes:
+            print(f"note: {note}")
+        for name, path in res.files.items():
+            if isinstance(path, list):
+                print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
+            else:
+                print(f"wrote {name}: {path}")
+    return 0
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
 
 
 # ---------------------------------------------------------------------------- angles

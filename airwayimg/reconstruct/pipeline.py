@@ -19,6 +19,7 @@ from .._validate import check_choice, check_positive
 from ..errors import NoLumenError, NoTissueError, ParameterError, StackReadError
 from .axis import AxisParams, compute_axis
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
+from .lumen import LumenParams, restore_lumen
 from .selection import SelectionParams, select_objects
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams, stick_filter
@@ -45,6 +46,7 @@ class ReconstructionParams:
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
     selection: SelectionParams = field(default_factory=SelectionParams)
     contours: ContourParams = field(default_factory=ContourParams)
+    lumen: LumenParams = field(default_factory=LumenParams)
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
     axis: AxisParams = field(default_factory=AxisParams)
     selection_scope: str = "stack"
@@ -255,9 +257,15 @@ def reconstruct_stack(
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
     if tp.scope == "stack":
-        values = np.full(n_z, threshold_value(arr, method=tp.method) * tp.scale, dtype=float)
+        value = threshold_value(arr, method=tp.method, despeckle_px=tp.despeckle_px)
+        values = np.full(n_z, value * tp.scale, dtype=float)
     else:
-        values = np.array([threshold_value(arr[z], method=tp.method) * tp.scale for z in range(n_z)])
+        values = np.array(
+            [
+                threshold_value(arr[z], method=tp.method, despeckle_px=tp.despeckle_px) * tp.scale
+                for z in range(n_z)
+            ]
+        )
 
     seeds = slice_seeds(seed, n_z)
     total = 2 * n_z
@@ -269,7 +277,9 @@ def reconstruct_stack(
             progress(done[0], total)
 
     def stages_1_to_3(z):
-        thr = threshold_mask(arr[z], method=tp.method, scope="slice", scale=1.0, value=values[z])
+        thr = threshold_mask(
+            arr[z], method=tp.method, value=values[z], despeckle_px=tp.despeckle_px
+        )
         sticks = stick_filter(thr, **asdict(params.sticks), seed=seeds[z])
         smooth = smooth_mask(sticks, **asdict(params.smoothing))
         return thr, sticks, smooth
@@ -301,20 +311,31 @@ def reconstruct_stack(
                 stage = "marching selection"
             raise NoTissueError(f"no tube found: stage '{stage}' left no tissue in any slice")
 
-        # Stage 5: lumen classification and contours, slice by slice.
-        cp = asdict(params.contours)
+        # Stage 5: lumen classification (per slice, bridged across neighbouring
+        # slices), restoration of the lumen the sticks filled (3-D), then sub-pixel
+        # contours (per slice).
+        cp = params.contours
+        lumen = classify_lumen(
+            tissue, max_border_run_px=cp.max_border_run_px, connectivity=cp.connectivity
+        )
+        lumen = restore_lumen(
+            lumen, thresholded=thresholded, sticks=sticks, **asdict(params.lumen)
+        )
+        tissue &= ~lumen
 
-        def stage_5(z):
-            lum = classify_lumen(tissue[z], **_lumen_kwargs(cp))
-            loops = find_loops(tissue[z], lum, **_loop_kwargs(cp))
-            return lum, loops
-
-        lumen_list, loops_by_slice = [], []
-        for lum, loops in pool.map(stage_5, range(n_z)):
-            lumen_list.append(lum)
-            loops_by_slice.append(loops)
+        def stage_5_loops(z):
+            loops = find_loops(
+                tissue[z],
+                lumen[z],
+                sigma_px=cp.sigma_px,
+                min_loop_area_px=cp.min_loop_area_px,
+                max_border_run_px=cp.max_border_run_px,
+                connectivity=cp.connectivity,
+            )
             tick()
-    lumen = np.stack(lumen_list)
+            return loops
+
+        loops_by_slice = list(pool.map(stage_5_loops, range(n_z)))
     if not any(lp.kind == "apical" for s in loops_by_slice for lp in s):
         raise NoLumenError(
             "no lumen: stage 'contours' found tissue but no apical (lumen) contour in any slice"
@@ -342,17 +363,3 @@ def reconstruct_stack(
         parameters=params.to_dict(),
         seed=0 if seed is None else int(seed),
     )
-
-
-def _lumen_kwargs(cp: dict) -> dict:
-    import inspect
-
-    names = inspect.signature(classify_lumen).parameters
-    return {k: v for k, v in cp.items() if k in names}
-
-
-def _loop_kwargs(cp: dict) -> dict:
-    import inspect
-
-    names = inspect.signature(find_loops).parameters
-    return {k: v for k, v in cp.items() if k in names}
