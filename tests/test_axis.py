@@ -428,6 +428,21 @@ def test_minwidth_method_contract(straight):
     assert np.nanmedian(axis.lumen_radius_um) == pytest.approx(R_LUMEN, rel=0.03)
 
 
+def test_spurious_lumen_elsewhere_is_ignored(banana_tube, banana_axes):
+    """A lumen-like hole in unrelated tissue (and its loops) does not move the axis."""
+    (ref, _), _ = banana_axes
+    lumen, outer = banana_tube.lumen.copy(), banana_tube.outer.copy()
+    zz, yy, xx = np.ogrid[:SHAPE[0], :SHAPE[1], :SHAPE[2]]
+    d2 = (yy - 20) ** 2 + (xx - 235) ** 2
+    ring = (d2 < 121) & (zz > 3) & (zz < 17)
+    assert not (ring & banana_tube.outer).any()  # unrelated tissue, apart from the tube
+    lumen |= (d2 < 36) & (zz > 5) & (zz < 15)
+    outer |= ring
+    axis, mw = compute_axis(loops_from_lumen(lumen), lumen, outer, voxel_size_um=VOXEL)
+    assert mw.n_ignored_lumen_components == 1 and mw.n_ignored_loops == 9
+    np.testing.assert_allclose(axis.points_um, ref.points_um, atol=1e-9)
+
+
 # ----------------------------------------------------------------------------- invariances
 
 

@@ -131,6 +131,9 @@ class MinWidthResult:
         Index of each axis point's cutting line.
     iterations : int
         Refinement iterations run by :func:`compute_axis` (0 for 'minwidth').
+    n_ignored_lumen_components, n_ignored_loops : int
+        Lumen components other than the largest one, and apical loops not on the
+        largest one, that :func:`compute_axis` ignored.
     converged : bool
         True when the last iteration moved the axis (apart from one lumen radius at
         each end, which the end rules re-place) less than ``tolerance_um`` and its
@@ -153,6 +156,8 @@ class MinWidthResult:
     n_points: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     cut_index: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     iterations: int = 0
+    n_ignored_lumen_components: int = 0
+    n_ignored_loops: int = 0
     converged: bool = False
     final_move_um: float = float("nan")
 
@@ -811,6 +816,45 @@ def _trim_or_extend(q, e, t, centre, spacing):
 # --------------------------------------------------------------------------- main
 
 
+def _main_component(loops_by_slice, lumen, outer):
+    """Keep the largest 6-connected lumen component, its outer component and its loops."""
+    lab, n = ndimage.label(lumen)
+    if n <= 1:
+        return lumen, outer, loops_by_slice, 0, 0
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    main = lab == int(np.argmax(sizes))
+    del lab
+    lab_o, n_o = ndimage.label(outer | main)
+    if n_o > 1:
+        keep = np.unique(lab_o[main])
+        outer_main = np.isin(lab_o, keep[keep > 0])
+    else:
+        outer_main = outer | main
+    del lab_o
+    # loops: most vertices within 2 px (in-plane) of the main lumen
+    near = ndimage.binary_dilation(main, structure=_IN_PLANE, iterations=2)
+    m_y, m_x = lumen.shape[1] - 1, lumen.shape[2] - 1
+    kept, dropped = [], 0
+    for z, lps in enumerate(loops_by_slice):
+        row = []
+        for lp in lps:
+            if lp.kind != "apical":
+                continue
+            rc = np.rint(np.asarray(lp.points_rc, float)).astype(int)
+            r = np.clip(rc[:, 0], 0, m_y)
+            c = np.clip(rc[:, 1], 0, m_x)
+            if len(rc) and near[z, r, c].mean() >= 0.5:
+                row.append(lp)
+            else:
+                dropped += 1
+        kept.append(row)
+    if not any(kept):  # loops inconsistent with the mask: keep them all
+        return main, outer_main, loops_by_slice, n - 1, 0
+    return main, outer_main, kept, n - 1, dropped
+
+
+
 def compute_axis(
     apical_loops_by_slice,
     lumen,
@@ -932,7 +976,11 @@ def compute_axis(
     spacing_um, smoothing_um = float(spacing_um), float(smoothing_um)
     tolerance_um, max_iterations = float(tolerance_um), int(max_iterations)
 
-    mw = minwidth_axis(apical_loops_by_slice, voxel_size_um=voxel, spacing_um=spacing_um)
+    # the tube's lumen is the largest connected lumen component; other components
+    # (holes in unrelated tissue) and their apical loops would drag the axis off
+    lumen, outer, loops, n_comp, n_loops = _main_component(apical_loops_by_slice, lumen, outer)
+    mw = minwidth_axis(loops, voxel_size_um=voxel, spacing_um=spacing_um)
+    mw.n_ignored_lumen_components, mw.n_ignored_loops = n_comp, n_loops
     if len(mw.points_um) == 0:
         raise NoLumenError("no lumen: compute_axis found no cutting line meeting two apical "
                            "contour points (no apical contour in any slice?)")
