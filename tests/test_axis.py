@@ -478,6 +478,23 @@ def test_axis_same_for_transposed_stack(small_capsule):
     np.testing.assert_allclose(got.points_um, ref.points_um[:, [1, 0, 2]], atol=1e-6)
 
 
+def test_axis_same_for_stack_rotated_90_degrees(small_capsule):
+    tube = small_capsule
+    ref, _ = tube.axis()
+    lumen = np.ascontiguousarray(np.rot90(tube.lumen, 1, axes=(1, 2)))
+    outer = np.ascontiguousarray(np.rot90(tube.outer, 1, axes=(1, 2)))
+    got, _ = compute_axis(loops_from_lumen(lumen), lumen, outer, voxel_size_um=tube.voxel)
+    # new[z, i, j] = old[z, j, W - 1 - i]: x' = y, y' = (W - 1) dx - x
+    w = (tube.lumen.shape[2] - 1) * VOXEL[2]
+    expect = np.column_stack([ref.points_um[:, 1], w - ref.points_um[:, 0],
+                              ref.points_um[:, 2]])
+    if np.linalg.norm(got.points_um[0] - expect[0]) > np.linalg.norm(got.points_um[0]
+                                                                     - expect[-1]):
+        expect = expect[::-1]  # the sign convention may reverse the order
+    assert got.points_um.shape == expect.shape
+    np.testing.assert_allclose(got.points_um, expect, atol=1e-6)
+
+
 def test_deterministic(small_capsule):
     a, _ = small_capsule.axis()
     b, _ = small_capsule.axis()

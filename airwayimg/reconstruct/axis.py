@@ -1139,7 +1139,8 @@ def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
     ax.set_xlabel("x (um)")
     ax.set_ylabel("y (um)")
     ax.set_title(f"minimal width {minwidth.width_um:.1f} um, "
-                 f"direction ({minwidth.direction[0]:.2f}, {minwidth.direction[1]:.2f})")
+                 f"direction ({round(float(minwidth.direction[0]), 2) + 0.0:.2f}, "
+                 f"{round(float(minwidth.direction[1]), 2) + 0.0:.2f})")
     if len(pts) or axis is not None:
         ax.legend(loc="best", fontsize=8)
     return fig
