@@ -11,22 +11,39 @@ Two methods:
 
 ``'refined'`` (default; beyond the text)
     Start from the minimal-width axis, resample it every ``spacing_um`` of arc length,
-    cut the lumen with the plane perpendicular to the local tangent at each station,
-    move the station to the centroid of its cross-section, smooth lightly, and iterate
-    until the axis moves less than ``tolerance_um``. One global cutting direction is
-    exact only for a straight tube: on a strongly bent ("banana") tube the
-    minimal-width axis errs by several um near the tips, the refined one by < 1 um.
+    cut the lumen with the plane perpendicular to the local tangent at each station
+    (trilinear samples on a square grid, step ~ the smallest voxel size), move the
+    station to the indicator-weighted centroid of its cross-section, smooth lightly,
+    and iterate until the axis (away from its ends) moves less than ``tolerance_um``
+    and its ends less than half a voxel. One global cutting direction is exact only
+    for a straight tube: on a strongly bent ("banana") tube the minimal-width axis
+    errs by several um near the tips, the refined one by < 1 um. A cross-section cut
+    by the stack's box has a biased centroid; its station is placed by a circle fit
+    to the intact part of its boundary instead (when that part spans >= 170 degrees),
+    or dropped.
 
-Ends (both methods measure, only ``'refined'`` places ends): where the tube leaves the
-stack the axis runs straight along its end tangent to the stack's face; at a closed
-bud tip it ends at the centre of the largest sphere that fits the tip and touches its
-pole (for a hemispherical cap of radius R, R back from the pole), found with an
-anisotropic Euclidean distance transform of the lumen.
+Ends (only ``'refined'`` places ends; 'minwidth' keeps the method text's points):
+where the tube leaves the stack the axis runs straight along its end tangent to the
+stack's face; at a closed bud tip it ends at the centre of the largest sphere that
+fits the tip and touches its pole (for a hemispherical cap of radius R, R back from
+the pole), found with an anisotropic Euclidean distance transform of the lumen
+(``scipy.ndimage.distance_transform_edt(..., sampling=voxel_size_um)``) whose
+half-voxel bias is calibrated on the measured cross-sections.
 
 Per-station measurements come from the same perpendicular cross-sections: the
 lumen (outer) radius is ``sqrt(area / pi)`` of the lumen (outer = tissue | lumen)
-cross-section, the circumferences are the perimeters of its 0.5-level contour. A
-cross-section that the stack's box cuts gets NaN measurements.
+cross-section (area = indicator-weighted sample count), the apical (basal)
+circumference is its perimeter, measured as the total variation of the lightly
+smoothed section indicator (coarea formula: the mean length of its level lines). A
+cross-section cut by the stack's box gets NaN measurements.
+
+Only the largest connected lumen component is used (with the outer component
+around it and the apical loops on it): lumen-like holes in unrelated tissue would
+otherwise pull the minimal-width hull and the axis away from the tube.
+
+Known limits: one tube (no branches); a closed tip whose cap is itself cut by a
+stack face is taken for a tube leaving the stack (the axis then overshoots the cap
+centre towards the face by up to about one lumen radius).
 """
 
 from __future__ import annotations
@@ -671,18 +688,6 @@ def _fit_cut_circle(vals, ring, inbox, g, radius_um, step_um):
     return np.array([cu, cv])
 
 
-def _perimeter(grid, step_um, sigma):
-    """Length of the longest 0.5-level contour of a (lightly smoothed) section grid."""
-    from skimage.measure import find_contours
-
-    g = ndimage.gaussian_filter(grid, sigma, mode="constant") if sigma > 0 else grid
-    best = 0.0
-    for c in find_contours(np.pad(g, 1), 0.5):
-        seg = np.linalg.norm(np.diff(c, axis=0), axis=1).sum()
-        best = max(best, float(seg))
-    return best * step_um if best > 0 else np.nan
-
-
 # --------------------------------------------------------------------------- ends
 
 
@@ -889,7 +894,10 @@ def compute_axis(
     max_iterations : int, optional
         Maximum number of refinement iterations.
     tolerance_um : float, optional
-        Convergence: largest station displacement between iterations, um.
+        Convergence: largest displacement of the axis between iterations, um (away
+        from the ends; the ends must also move less than half a voxel). A sub-voxel
+        limit cycle that stops improving for 3 iterations also ends the iteration
+        (``minwidth.converged`` is then False).
     progress : callable(done, total), optional
         Called after each refinement iteration.
 
@@ -903,8 +911,9 @@ def compute_axis(
         ``sqrt(area / pi)`` of the perpendicular cross-section; circumferences = its
         perimeter. NaN where the cross-section is cut by the stack's box or not found.
     minwidth : MinWidthResult
-        The minimal-width diagnostics (its ``iterations`` field holds the number of
-        refinement iterations run, 0 for 'minwidth').
+        The minimal-width diagnostics, plus ``iterations``, ``converged`` and
+        ``final_move_um`` of the refinement and the number of ignored lumen
+        components / apical loops (see the module docstring).
 
     Raises
     ------
