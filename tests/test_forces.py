@@ -13,6 +13,7 @@ from airwayimg.model.solver import (
     advance,
     check_time_step,
     height_change,
+    rigid_ghost_columns,
     stability_limit,
     tessellate_tissue,
 )
@@ -169,7 +170,9 @@ def test_euler_step_moves_by_mu_dt_force(jittered):
     t, tess = jittered
     p = replace(PARAMS, h_rate=0.0, dt=0.3, mobility_mu=2.0)
     new, info = advance(t, tess, p)
-    f = F.total_force(t, tess, p)
+    f = rigid_ghost_columns(t, F.total_force(t, tess, p))
+    for side in (-1, 1):  # each ghost column moves as a rigid body
+        assert np.ptp(f[t.ghost_side == side], axis=0).max() == 0.0
     expected = t.centers + 0.6 * f
     expected[:, 1] = np.mod(expected[:, 1], t.height_um)
     d = new.centers - expected

@@ -4,7 +4,8 @@ Motion
 ------
 ``x_i' = mu * F_i`` with ``F_i`` the sum of the forces of :mod:`.forces`, integrated
 by explicit Euler: ``x_i(t + dt) = x_i(t) + mu dt F_i(t)``.  Ghost cells move too
-(free boundary in x); y wraps modulo H.
+(free boundary in x), each ghost column as one rigid body (every ghost of a column gets
+the column's mean force, :func:`rigid_ghost_columns`); y wraps modulo H.
 
 Stability
 ---------
@@ -50,6 +51,7 @@ from .tessellation import tessellate
 __all__ = [
     "StepInfo",
     "advance",
+    "rigid_ghost_columns",
     "check_time_step",
     "height_change",
     "stability_limit",
@@ -144,6 +146,7 @@ def advance(tissue: Tissue, tess, params: ModelParams) -> tuple[Tissue, StepInfo
     """
     f_edge = contact_edge_force(tess, params)
     force = edges_to_cells(tess, f_edge, tissue.n) + external_force(tissue, tess, params)
+    force = rigid_ghost_columns(tissue, force)
     disp = params.mobility_mu * params.dt * force
     centers = tissue.centers + disp
     dh, s_abs = height_change(tissue, tess, f_edge, params)
@@ -163,9 +166,26 @@ def advance(tissue: Tissue, tess, params: ModelParams) -> tuple[Tissue, StepInfo
     return tissue.with_centers(centers, height_um=h_new), info
 
 
+def rigid_ghost_columns(tissue: Tissue, force) -> np.ndarray:
+    """Give every ghost of a column the column's mean force.
+
+    Each ghost column then moves as one rigid, straight barrier (the method text's
+    "two vertical barriers") with the drag of its ``m`` cells: it translates in x (so
+    L follows the tissue) and slides along y, but its cells keep their spacing.
+    Without it a ghost column can open and let a real cell slip through.  A column's
+    total force is unchanged, so the forces still sum to zero over the tissue.
+    """
+    out = np.array(force, dtype=float)
+    for s in (-1, 1):
+        m = tissue.ghost_side == s
+        out[m] = out[m].mean(axis=0)
+    return out
+
+
 def _contact(tissue: Tissue, params: ModelParams) -> np.ndarray:
     tess = tessellate_tissue(tissue, params)
-    return edges_to_cells(tess, contact_edge_force(tess, params), tissue.n)
+    return rigid_ghost_columns(tissue, edges_to_cells(tess, contact_edge_force(tess, params),
+                                                      tissue.n))
 
 
 @lru_cache(maxsize=32)
