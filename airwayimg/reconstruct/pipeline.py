@@ -321,6 +321,12 @@ def reconstruct_stack(
         lumen = restore_lumen(
             lumen, thresholded=thresholded, sticks=sticks, **asdict(params.lumen)
         )
+        if params.lumen.restore:
+            # the restored boundary follows the raw threshold edge: give it the same
+            # gradient flow as the tissue (stage 3), slice by slice
+            lumen = np.stack(
+                list(pool.map(lambda z: smooth_mask(lumen[z], **asdict(params.smoothing)), range(n_z)))
+            )
         tissue &= ~lumen
 
         def stage_5_loops(z):
