@@ -87,6 +87,9 @@ def test_run_outputs_shape(small_run):
     assert (r.divisions["q"] >= 1).all()
     np.testing.assert_array_equal(r.divisions["elongated"], r.divisions["q"] > 1.53)
     assert len(r.q) == r.tissue.n and len(r.tessellation.polygons) == r.tissue.n
+    t = r.tissue  # every real cell between the two ghost columns
+    x = t.centers[~t.is_ghost, 0]
+    assert x.min() > t.L_min and x.max() < t.L_max
     s = r.summary
     assert s["parameters"]["seed"] == 5 and s["steps"] == 40
     assert s["n_divisions"] == len(r.divisions)

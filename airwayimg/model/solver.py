@@ -5,7 +5,10 @@ Motion
 ``x_i' = mu * F_i`` with ``F_i`` the sum of the forces of :mod:`.forces`, integrated
 by explicit Euler: ``x_i(t + dt) = x_i(t) + mu dt F_i(t)``.  Ghost cells move too
 (free boundary in x), each ghost column as one rigid body (every ghost of a column gets
-the column's mean force, :func:`rigid_ghost_columns`); y wraps modulo H.
+the column's mean force, :func:`rigid_ghost_columns`); y wraps modulo H.  The ghost
+columns are also hard walls: a real centre that would pass one is put back a tenth of a
+ghost width inside it (the soft contact forces alone let a squeezed cell slip between
+two ghosts now and then).
 
 Stability
 ---------
@@ -148,7 +151,8 @@ def advance(tissue: Tissue, tess, params: ModelParams) -> tuple[Tissue, StepInfo
     force = edges_to_cells(tess, f_edge, tissue.n) + external_force(tissue, tess, params)
     force = rigid_ghost_columns(tissue, force)
     disp = params.mobility_mu * params.dt * force
-    centers = tissue.centers + disp
+    centers = _keep_inside(tissue, tissue.centers + disp)
+    disp = centers - tissue.centers
     dh, s_abs = height_change(tissue, tess, f_edge, params)
     h_old = tissue.height_um
     h_new = h_old + dh
@@ -164,6 +168,21 @@ def advance(tissue: Tissue, tess, params: ModelParams) -> tuple[Tissue, StepInfo
         sum_abs_Fy=s_abs,
     )
     return tissue.with_centers(centers, height_um=h_new), info
+
+
+def _keep_inside(tissue: Tissue, centers: np.ndarray) -> np.ndarray:
+    """Hard walls: no real centre may pass a ghost column (clamped to a tenth of a ghost
+    width inside it).  The ghost columns bound the tissue; the soft contact forces alone
+    let a squeezed cell slip between two ghosts now and then."""
+    g = tissue.ghost_side
+    lo = centers[g < 0, 0].mean() + 0.1 * tissue.ghost_width_um
+    hi = centers[g > 0, 0].mean() - 0.1 * tissue.ghost_width_um
+    real = g == 0
+    x = centers[real, 0]
+    if np.any(x < lo) or np.any(x > hi):
+        centers = centers.copy()
+        centers[real, 0] = np.clip(x, lo, hi)
+    return centers
 
 
 def rigid_ghost_columns(tissue: Tissue, force) -> np.ndarray:
