@@ -309,11 +309,24 @@ def _run_model(args) -> int:
 def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="a 'process' output folder")
     p.add_argument("-o", "--output", metavar="HTML", help="report file (default DIR/report.html)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--no-3d", action="store_true",
+                   help="skip the pyvista 3-D rendering of the surfaces")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no listing")
 
 
 def _run_report(args) -> int:
-    _not_built("report")
+    from ._progress import ProgressBar
+    from .report import build_report
+
+    bar = ProgressBar("report", quiet=args.quiet)
+    res = build_report(args.dir, output=args.output, render_3d=not args.no_3d, progress=bar)
+    if not args.quiet:
+        print(f"report: {res.html_path} ({len(res.figure_paths)} figures in "
+              f"{res.html_path.with_name(res.html_path.stem + '_figures')})")
+        for sid, msgs in res.absent.items():
+            for msg in msgs:
+                print(f"  {sid}: {msg}")
+    return 0
 
 
 # ---------------------------------------------------------------------------- synth
