@@ -45,9 +45,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import QhullError, Voronoi
+from numba import njit, prange
+from scipy.spatial import Delaunay, QhullError
 
-from .._validate import check_positive
+from .._validate import check_choice, check_positive
 from ..errors import ParameterError
 from .geometry import ellipse_signed_distance
 
@@ -92,6 +93,15 @@ class Tessellation:
     on_x_bound : (n,) ndarray of bool
         Cells whose polygon touches ``xmin`` or ``xmax`` (for those the fan and
         sector sums over listed edges miss the boundary part).
+    method : str
+        The distance used, 'curve' or 'affine' (see :func:`tessellate`).
+    edge_arc_length : (E,) ndarray of float
+        Length of each edge along its polyline, um (``>= edge_length``, equal for
+        straight edges).
+    stats : dict
+        Diagnostics of the 'curve' solves: ``vertex_fallbacks`` (vertices left at the
+        affine position), ``sample_fallbacks`` (edge points left on the chord),
+        ``collapsed_edges`` (ring edges whose curved ends crossed, collapsed to a point).
     """
 
     polygons: list
@@ -108,6 +118,9 @@ class Tessellation:
     height_um: float = float("nan")
     x_bounds_um: tuple = (float("nan"), float("nan"))
     on_x_bound: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    method: str = "curve"
+    edge_arc_length: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    stats: dict = field(default_factory=dict)
 
     @property
     def n_cells(self) -> int:
@@ -164,24 +177,328 @@ def _validate(centers, height_um, a_um, b_um, x_bounds_um):
     return c, height_um, a_um, b_um, xb
 
 
+# ---------------------------------------------------------------------------
+# Numba kernels: signed distance to an ellipse curve and the curved-diagram solves
+# ---------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _sd(px, py, a, b):
+    """Signed distance of (px, py) (relative to the centre) to the x-aligned ellipse curve.
+
+    Returns (d, gx, gy): d < 0 inside, and the gradient of d (outward unit normal
+    of the curve at the closest point).  Eberly's reduction to the first quadrant
+    with a safeguarded Newton root of his function G(s).
+    """
+    if a >= b:
+        e0, e1, u, v = a, b, px, py
+    else:
+        e0, e1, u, v = b, a, py, px
+    y0, y1 = abs(u), abs(v)
+    if y1 > 0.0:
+        if y0 > 0.0:
+            z0, z1 = y0 / e0, y1 / e1
+            g = z0 * z0 + z1 * z1 - 1.0
+            r0 = (e0 / e1) * (e0 / e1)
+            n0 = r0 * z0
+            # G(lo) >= 0 (either term alone reaches 1 there), G(hi) <= 0; G is convex
+            # and decreasing, so Newton from lo climbs monotonically to the root.
+            lo = max(z1 - 1.0, n0 - r0)
+            hi = 0.0 if g < 0.0 else np.sqrt(n0 * n0 + z1 * z1) - 1.0
+            s = lo
+            for _ in range(100):
+                ra = n0 / (s + r0)
+                rb = z1 / (s + 1.0)
+                gs = ra * ra + rb * rb - 1.0
+                if gs > 0.0:
+                    lo = s
+                elif gs < 0.0:
+                    hi = s
+                else:
+                    break
+                if hi - lo <= 1e-15 * (1.0 + abs(s)):
+                    break
+                dg = -2.0 * (ra * ra / (s + r0) + rb * rb / (s + 1.0))
+                sn = s - gs / dg
+                if abs(sn - s) <= 4e-16 * (1.0 + abs(s)):
+                    break
+                if not (lo < sn < hi):
+                    sn = 0.5 * (lo + hi)
+                s = sn
+            x0 = r0 * y0 / (s + r0)
+            x1 = y1 / (s + 1.0)
+        else:
+            x0, x1 = 0.0, e1
+    else:
+        numer0 = e0 * y0
+        denom0 = e0 * e0 - e1 * e1
+        if numer0 < denom0:
+            xde0 = numer0 / denom0
+            x0 = e0 * xde0
+            x1 = e1 * np.sqrt(max(0.0, 1.0 - xde0 * xde0))
+        else:
+            x0, x1 = e0, 0.0
+    dx, dy = y0 - x0, y1 - x1
+    d = np.sqrt(dx * dx + dy * dy)
+    if (y0 / e0) ** 2 + (y1 / e1) ** 2 < 1.0:
+        d = -d
+    nx, ny = x0 / (e0 * e0), x1 / (e1 * e1)
+    nn = np.sqrt(nx * nx + ny * ny)
+    nx, ny = nx / nn, ny / nn
+    if u < 0.0:
+        nx = -nx
+    if v < 0.0:
+        ny = -ny
+    if a >= b:
+        return d, nx, ny
+    return d, ny, nx
+
+
+@njit(cache=True)
+def _sd_many(P, a, b):  # pragma: no cover - compiled
+    out = np.empty(P.shape[0])
+    for k in range(P.shape[0]):
+        out[k] = _sd(P[k, 0], P[k, 1], a, b)[0]
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _solve_vertices(P, simp, todo, V0, rlim, a, b, tol):  # pragma: no cover - compiled
+    """Newton solve of D_i = D_j = D_k for the triangles ``todo``; start at ``V0``.
+
+    Returns refined vertices (copy of V0 with the solved rows) and a flag per row
+    (1 solved, 0 kept the start point because Newton failed or went too far).
+    """
+    V = V0.copy()
+    ok = np.ones(V0.shape[0], dtype=np.int8)
+    for kk in prange(todo.shape[0]):
+        t = todo[kk]
+        i, j, k = simp[t, 0], simp[t, 1], simp[t, 2]
+        x, y = V0[t, 0], V0[t, 1]
+        good = False
+        for _ in range(30):
+            di, gix, giy = _sd(x - P[i, 0], y - P[i, 1], a, b)
+            dj, gjx, gjy = _sd(x - P[j, 0], y - P[j, 1], a, b)
+            dk, gkx, gky = _sd(x - P[k, 0], y - P[k, 1], a, b)
+            f1, f2 = di - dj, di - dk
+            if abs(f1) <= tol and abs(f2) <= tol:
+                good = True
+                break
+            j11, j12 = gix - gjx, giy - gjy
+            j21, j22 = gix - gkx, giy - gky
+            det = j11 * j22 - j12 * j21
+            if det == 0.0:
+                break
+            dx = (j22 * f1 - j12 * f2) / det
+            dy = (-j21 * f1 + j11 * f2) / det
+            x -= dx
+            y -= dy
+        if good and (x - V0[t, 0]) ** 2 + (y - V0[t, 1]) ** 2 <= rlim[t] * rlim[t]:
+            V[t, 0], V[t, 1] = x, y
+        else:
+            ok[t] = 0
+    return V, ok
+
+
+@njit(cache=True, parallel=True)
+def _solve_samples(P, ep, eq, A, B, m, a, b, tol):  # pragma: no cover - compiled
+    """Points of the bisector D_p = D_q on m rays from centre p between its rays to A and B.
+
+    The rays pass through m evenly spaced points of the chord AB; on each ray
+    r -> c_p + r u the root of
+    f(r) = D_p - D_q is bracketed (f(0) < 0 since the centre is the deepest point of
+    its own ellipse) and found by safeguarded Newton.  Returns (R, m, 2) points and
+    the number of rays without a bracket (point left on the chord).
+    """
+    R = ep.shape[0]
+    out = np.empty((R, m, 2))
+    nbad = 0
+    for e in prange(R):
+        p, q = ep[e], eq[e]
+        cx, cy = P[p, 0], P[p, 1]
+        ax, ay = A[e, 0] - cx, A[e, 1] - cy
+        bx, by = B[e, 0] - cx, B[e, 1] - cy
+        tx, ty = bx - ax, by - ay
+        for k in range(m):
+            f = (k + 1.0) / (m + 1.0)
+            wx, wy = ax + f * tx, ay + f * ty
+            out[e, k, 0], out[e, k, 1] = cx + wx, cy + wy
+            rc = np.sqrt(wx * wx + wy * wy)
+            if not rc > 0.0:
+                nbad += 1
+                continue
+            ux, uy = wx / rc, wy / rc
+            # Safeguarded Newton from the chord point; f(0) < 0 brackets from below.
+            lo, hi = 0.0, np.inf
+            r = rc
+            good = False
+            for _ in range(60):
+                x, y = cx + r * ux, cy + r * uy
+                dp, gpx, gpy = _sd(x - P[p, 0], y - P[p, 1], a, b)
+                dq, gqx, gqy = _sd(x - P[q, 0], y - P[q, 1], a, b)
+                fv = dp - dq
+                if fv > 0.0:
+                    hi = r
+                elif fv < 0.0:
+                    lo = r
+                if abs(fv) <= tol:
+                    good = True
+                    break
+                df = (gpx - gqx) * ux + (gpy - gqy) * uy
+                rn = r - fv / df if df > 0.0 else -1.0
+                if not (lo < rn < hi):
+                    rn = 0.5 * (lo + hi) if hi < np.inf else 1.5 * r + 1e-3 * rc
+                if abs(rn - r) <= 1e-13 * rc:
+                    good = True
+                    break
+                r = rn
+            if good and r < 8.0 * rc:
+                out[e, k, 0], out[e, k, 1] = cx + r * ux, cy + r * uy
+            else:
+                nbad += 1
+    return out, nbad
+
+
+@njit(cache=True)
+def _orient(Ps, i, j, k):  # pragma: no cover - compiled
+    return (Ps[j, 0] - Ps[i, 0]) * (Ps[k, 1] - Ps[i, 1]) - (Ps[j, 1] - Ps[i, 1]) * (
+        Ps[k, 0] - Ps[i, 0]
+    )
+
+
+@njit(cache=True)
+def _solve_one(P, i, j, k, x, y, a, b, tol):  # pragma: no cover - compiled
+    """Newton solve of D_i = D_j = D_k from (x, y); returns (x, y, converged)."""
+    for _ in range(30):
+        di, gix, giy = _sd(x - P[i, 0], y - P[i, 1], a, b)
+        dj, gjx, gjy = _sd(x - P[j, 0], y - P[j, 1], a, b)
+        dk, gkx, gky = _sd(x - P[k, 0], y - P[k, 1], a, b)
+        f1, f2 = di - dj, di - dk
+        if abs(f1) <= tol and abs(f2) <= tol:
+            return x, y, True
+        j11, j12 = gix - gjx, giy - gjy
+        j21, j22 = gix - gkx, giy - gky
+        det = j11 * j22 - j12 * j21
+        if det == 0.0:
+            return x, y, False
+        x -= (j22 * f1 - j12 * f2) / det
+        y -= (-j21 * f1 + j11 * f2) / det
+    return x, y, False
+
+
+@njit(cache=True)
+def _flip_to_curve(P, Ps, simp, nbr, V, ok, sx, a, b, tol, max_pass):  # pragma: no cover
+    """Lawson flips until every triangle's triple point is nearest to its own three cells.
+
+    For the triangle t = (a0, e1, e2) and its neighbour u = (s, e2, e1) across the edge
+    (e1, e2): when ellipse s is nearer to t's triple point than a0, e1, e2 are, the
+    curved diagram has the edge (a0, s) instead of (e1, e2): flip (if the quad is
+    convex in the rescaled frame) and re-solve both triple points.  ``simp`` (CCW),
+    ``nbr``, ``V`` and ``ok`` are updated in place; returns the number of flips.
+    """
+    T = simp.shape[0]
+    dirty = np.ones(T, dtype=np.bool_)
+    flips = 0
+    for _ in range(max_pass):
+        changed = 0
+        nxt = np.zeros(T, dtype=np.bool_)
+        for t in range(T):
+            if not dirty[t] or ok[t] == 0:
+                continue
+            for kk in range(3):
+                u = nbr[t, kk]
+                if u < 0 or ok[u] == 0:
+                    continue
+                a0 = simp[t, kk]
+                e1 = simp[t, (kk + 1) % 3]
+                e2 = simp[t, (kk + 2) % 3]
+                mu = 0
+                for m in range(3):
+                    if simp[u, m] != e1 and simp[u, m] != e2:
+                        mu = m
+                s_ = simp[u, mu]
+                x, y = V[t, 0], V[t, 1]
+                d0 = _sd(x - P[a0, 0], y - P[a0, 1], a, b)[0]
+                ds = _sd(x - P[s_, 0], y - P[s_, 1], a, b)[0]
+                if ds >= d0 - tol:
+                    continue
+                if _orient(Ps, a0, e1, s_) <= 0.0 or _orient(Ps, a0, s_, e2) <= 0.0:
+                    continue
+                n_t_e1 = nbr[t, (kk + 1) % 3]
+                n_t_e2 = nbr[t, (kk + 2) % 3]
+                n_u_e2 = nbr[u, (mu + 1) % 3]
+                n_u_e1 = nbr[u, (mu + 2) % 3]
+                simp[t, 0], simp[t, 1], simp[t, 2] = a0, e1, s_
+                nbr[t, 0], nbr[t, 1], nbr[t, 2] = n_u_e2, u, n_t_e2
+                simp[u, 0], simp[u, 1], simp[u, 2] = a0, s_, e2
+                nbr[u, 0], nbr[u, 1], nbr[u, 2] = n_u_e1, n_t_e1, t
+                if n_u_e2 >= 0:
+                    for m in range(3):
+                        if nbr[n_u_e2, m] == u:
+                            nbr[n_u_e2, m] = t
+                if n_t_e1 >= 0:
+                    for m in range(3):
+                        if nbr[n_t_e1, m] == t:
+                            nbr[n_t_e1, m] = u
+                for tt in (t, u):
+                    i, j, k = simp[tt, 0], simp[tt, 1], simp[tt, 2]
+                    # Start from the affine circumcentre (rescaled frame -> um).
+                    bx, by = Ps[j, 0] - Ps[i, 0], Ps[j, 1] - Ps[i, 1]
+                    cx, cy = Ps[k, 0] - Ps[i, 0], Ps[k, 1] - Ps[i, 1]
+                    dd = 2.0 * (bx * cy - by * cx)
+                    b2, c2 = bx * bx + by * by, cx * cx + cy * cy
+                    x0 = (Ps[i, 0] + (cy * b2 - by * c2) / dd) / sx
+                    y0 = Ps[i, 1] + (bx * c2 - cx * b2) / dd
+                    xs, ys, good = _solve_one(P, i, j, k, x0, y0, a, b, tol)
+                    r2 = (x0 - P[i, 0]) ** 2 + (y0 - P[i, 1]) ** 2
+                    if good and (xs - x0) ** 2 + (ys - y0) ** 2 <= r2:
+                        V[tt, 0], V[tt, 1] = xs, ys
+                        ok[tt] = 1
+                    else:
+                        V[tt, 0], V[tt, 1] = x0, y0
+                        ok[tt] = 0
+                    nxt[tt] = True
+                    for m in range(3):
+                        if nbr[tt, m] >= 0:
+                            nxt[nbr[tt, m]] = True
+                flips += 1
+                changed += 1
+                break
+        dirty = nxt
+        if changed == 0:
+            break
+    return flips
+
+
+# ---------------------------------------------------------------------------
+# Point sets, triangulation
+# ---------------------------------------------------------------------------
+
+
 def _augment(cs, height, xb_s, wy, wx):
     """Centres (scaled) plus periodic copies in bands of width wy and mirrors in bands of wx.
 
-    Returns points (N, 2), owner (N,) original id or -1 for mirrors.
+    Returns points (N, 2) and owner (N,): the original cell id of each point, or -1
+    for a mirror image, and shift (N,): the periodic copy index k of each point
+    (y = y_original + k height; mirrors keep their source's k).
     """
     n = cs.shape[0]
     pts = [cs]
     own = [np.arange(n)]
+    sh = [np.zeros(n, dtype=np.int64)]
     kmax = int(np.ceil(wy / height))
     for k in range(1, kmax + 1):
         up = cs[:, 1] + k * height < height + wy
         dn = cs[:, 1] - k * height >= -wy
         pts.append(cs[up] + [0.0, k * height])
         own.append(np.flatnonzero(up))
+        sh.append(np.full(own[-1].size, k, dtype=np.int64))
         pts.append(cs[dn] - [0.0, k * height])
         own.append(np.flatnonzero(dn))
+        sh.append(np.full(own[-1].size, -k, dtype=np.int64))
     p = np.concatenate(pts)
     o = np.concatenate(own)
+    k = np.concatenate(sh)
     lo = p[:, 0] < xb_s[0] + wx
     hi = p[:, 0] > xb_s[1] - wx
     ml = p[lo].copy()
@@ -190,10 +507,106 @@ def _augment(cs, height, xb_s, wy, wx):
     mh[:, 0] = 2.0 * xb_s[1] - mh[:, 0]
     p = np.concatenate([p, ml, mh])
     o = np.concatenate([o, np.full(ml.shape[0] + mh.shape[0], -1)])
-    return p, o
+    k = np.concatenate([k, k[lo], k[hi]])
+    return p, o, k
 
 
-def tessellate(centers, *, height_um, a_um=6.9, b_um=4.7, x_bounds_um=None) -> Tessellation:
+def _circumcentres(p, simp):
+    a, b, c = p[simp[:, 0]], p[simp[:, 1]], p[simp[:, 2]]
+    bx, by = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    cx, cy = c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
+    d = 2.0 * (bx * cy - by * cx)
+    b2, c2 = bx * bx + by * by, cx * cx + cy * cy
+    ux = (cy * b2 - by * c2) / d
+    uy = (bx * c2 - cx * b2) / d
+    return np.column_stack([a[:, 0] + ux, a[:, 1] + uy])
+
+
+def _triangulate(cs, n, height, xb_s):
+    """Delaunay of the augmented set, widening the bands until every cell is complete."""
+    spacing = np.sqrt(height * (xb_s[1] - xb_s[0]) / n)
+    wy = min(3.0 * spacing, height)
+    wx = 3.0 * spacing
+    for _ in range(12):
+        pts, own, shift = _augment(cs, height, xb_s, wy, wx)
+        try:
+            tri = Delaunay(pts, qhull_options="Qbb Qc Qz Q12 Qt")
+        except QhullError as exc:
+            raise ParameterError(
+                f"tessellate: the centres are degenerate for a Voronoi diagram ({exc})"
+            ) from None
+        simp = tri.simplices.astype(np.intp)
+        nbr = tri.neighbors.astype(np.intp)
+        if tri.coplanar.size:
+            raise ParameterError("tessellate: centers has coincident or degenerate cells")
+        cc = _circumcentres(pts, simp)
+        # Radius of each original cell (max distance to its vertices) and hull test.
+        corner_pt = simp.ravel()
+        corner_t = np.repeat(np.arange(simp.shape[0]), 3)
+        m = corner_pt < n
+        d = np.hypot(*(cc[corner_t[m]] - pts[corner_pt[m]]).T)
+        rmax = np.zeros(n)
+        np.maximum.at(rmax, corner_pt[m], d)
+        hull_orig = np.any(tri.convex_hull < n)
+        # Margin 2.5 (2 suffices for the point diagram; the curved one moves a little).
+        reach = 2.5 * rmax
+        y, x = cs[:, 1], cs[:, 0]
+        complete = (
+            not hull_orig
+            and np.all(y - reach >= -wy)
+            and np.all(y + reach <= height + wy)
+            and np.all(x - reach >= xb_s[0] - wx)
+            and np.all(x + reach <= xb_s[1] + wx)
+        )
+        if complete:
+            return pts, own, shift, simp, nbr, cc
+        if hull_orig:
+            wy, wx = 2.0 * wy, 2.0 * wx
+        else:
+            need_y = float(np.max(np.concatenate([reach - y, y + reach - height])))
+            need_x = float(np.max(np.concatenate([reach - x + xb_s[0], x + reach - xb_s[1]])))
+            wy = max(1.25 * need_y, wy)
+            wx = max(1.25 * need_x, wx)
+    raise ParameterError("tessellate: could not close the periodic cells")  # pragma: no cover
+
+
+def _rings(simp, pts_s, n):
+    """Ring of triangles around every original cell (ids < n), in CCW order.
+
+    Sorted by the angle of the triangle centroids around the cell (the fan wedges
+    are disjoint, so this is the cyclic order).  Returns, per ring edge, the cell
+    rc, its triangle ta, the next triangle tb, and the point rq across the edge.
+    """
+    corner_pt = simp.ravel()
+    corner_t = np.repeat(np.arange(simp.shape[0]), 3)
+    m = corner_pt < n
+    rc, rt = corner_pt[m], corner_t[m]
+    cen = (pts_s[simp[rt, 0]] + pts_s[simp[rt, 1]] + pts_s[simp[rt, 2]]) / 3.0
+    d = cen - pts_s[rc]
+    order = np.lexsort((np.arctan2(d[:, 1], d[:, 0]), rc))
+    rc, rt = rc[order], rt[order]
+    counts = np.bincount(rc, minlength=n)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    nxt = np.arange(rc.size) + 1
+    nxt[starts + counts - 1] = starts
+    ta, tb = rt, rt[nxt]
+    # Neighbour across the ring edge (ta -> tb): the common vertex other than the cell.
+    sa, sb = simp[ta], simp[tb]
+    common = (sa[:, :, None] == sb[:, None, :]).any(axis=2) & (sa != rc[:, None])
+    rq = sa[np.arange(sa.shape[0]), np.argmax(common, axis=1)]
+    return rc, rt, ta, tb, rq
+
+
+def tessellate(
+    centers,
+    *,
+    height_um,
+    a_um=6.9,
+    b_um=4.7,
+    x_bounds_um=None,
+    method="curve",
+    edge_points=4,
+) -> Tessellation:
     """Voronoi tessellation generated by equal x-aligned ellipses, periodic in y.
 
     Parameters
@@ -209,6 +622,14 @@ def tessellate(centers, *, height_um, a_um=6.9, b_um=4.7, x_bounds_um=None) -> T
         ``(xmin, xmax)`` in um: the outer sides of the first and last cells
         (the ghost columns) are clipped there.  Default: min/max centre x -/+ ``a_um``.
         Every centre must lie strictly inside.
+    method : {'curve', 'affine'}
+        'curve' (default): nearest ellipse by signed distance to the ellipse curves,
+        with curved edges (see the module docstring).  'affine': nearest ellipse in
+        the ellipse norm, an exact point Voronoi after the rescale ``x -> x b / a``
+        (straight edges, faster, less faithful).
+    edge_points : int
+        'curve' only: points placed on each curved edge between its two vertices
+        (>= 0; 0 keeps straight edges between the exact vertices).
 
     Returns
     -------
@@ -219,15 +640,14 @@ def tessellate(centers, *, height_um, a_um=6.9, b_um=4.7, x_bounds_um=None) -> T
     ------
     ParameterError
         On a wrong shape, fewer than 3 centres, non-finite values, ``height_um``,
-        ``a_um`` or ``b_um`` not > 0, bad ``x_bounds_um``, coincident centres or a
-        degenerate configuration.
+        ``a_um`` or ``b_um`` not > 0, bad ``x_bounds_um``, ``method`` or
+        ``edge_points``, coincident centres or a degenerate configuration.
 
     Notes
     -----
-    Distance: the ellipse norm ``sqrt((dx/a)^2 + (dy/b)^2)`` (see the module
-    docstring); the tessellation is an exact point Voronoi after the affine rescale
-    ``x -> x b / a``, computed by Qhull.  Cost is one Voronoi of ``n`` centres plus a
-    seam band and the mirrored bound columns, O(n log n).
+    Cost: one Delaunay triangulation (Qhull) of the ``n`` rescaled centres plus a
+    seam band and the mirrored bound columns, O(n log n); 'curve' adds O(n) Newton
+    solves (compiled with numba; the first call in a process compiles or loads them).
 
     Examples
     --------
@@ -238,125 +658,163 @@ def tessellate(centers, *, height_um, a_um=6.9, b_um=4.7, x_bounds_um=None) -> T
     >>> np.allclose(t.areas, 100.0), round(float(t.areas.sum()), 6)
     (True, 1200.0)
     """
+    check_choice("tessellate", "method", method, ("curve", "affine"))
+    if int(edge_points) != edge_points or edge_points < 0:
+        raise ParameterError(
+            f"tessellate: edge_points must be an integer >= 0, got {edge_points!r}"
+        )
     c, height, a, b, xb = _validate(centers, height_um, a_um, b_um, x_bounds_um)
     n = c.shape[0]
     s = b / a  # x scale that turns the ellipses into circles of radius b
     cs = c * [s, 1.0]
     xb_s = (xb[0] * s, xb[1] * s)
-    spacing = np.sqrt(height * (xb_s[1] - xb_s[0]) / n)
-    wy = min(3.0 * spacing, height)
-    wx = 3.0 * spacing
-    for _ in range(12):
-        pts, own = _augment(cs, height, xb_s, wy, wx)
-        try:
-            vor = Voronoi(pts)
-        except QhullError as exc:  # pragma: no cover - degenerate input
-            raise ParameterError(
-                f"tessellate: the centres are degenerate for a Voronoi diagram ({exc})"
-            ) from None
-        ok, rmax = _cells_complete(vor, cs, n, height, xb_s, wy, wx)
-        if ok:
-            break
-        wy *= 2.0
-        wx *= 2.0
-    else:  # pragma: no cover - would need a cell larger than the strip many times over
-        raise ParameterError("tessellate: could not close the periodic cells")
-    return _build(vor, pts, own, n, c, s, a, b, height, xb)
-
-
-def _cells_complete(vor, cs, n, height, xb_s, wy, wx):
-    """True when every original cell is bounded and has all its possible neighbours."""
-    reg = vor.point_region[:n]
-    verts = vor.vertices
-    rmax = np.zeros(n)
-    for k in range(n):
-        r = vor.regions[reg[k]]
-        if len(r) == 0 or -1 in r:
-            return False, None
-        d = verts[r] - cs[k]
-        rmax[k] = np.sqrt(np.max(np.einsum("ij,ij->i", d, d)))
-    reach = 2.0 * rmax * (1.0 + 1e-9)
-    y, x = cs[:, 1], cs[:, 0]
-    ok = (
-        np.all(y - reach >= -wy)
-        and np.all(y + reach <= height + wy)
-        and np.all(x - reach >= xb_s[0] - wx)
-        and np.all(x + reach <= xb_s[1] + wx)
-    )
-    return bool(ok), rmax
-
-
-def _build(vor, pts, own, n, c, s, a, b, height, xb):
+    pts_s, own, shift, simp, nbr, cc_s = _triangulate(cs, n, height, xb_s)
     unscale = np.array([1.0 / s, 1.0])
-    P = pts * unscale  # generator positions in um (copies keep their shifted y)
-    V = vor.vertices * unscale
-    rp = vor.ridge_points
-    rv = np.asarray(vor.ridge_vertices, dtype=np.intp)
-    is_orig = np.zeros(len(pts), dtype=bool)
-    is_orig[:n] = True
+    P = pts_s * unscale  # generator positions in um (copies keep their shifted y)
+    V = cc_s * unscale  # affine vertices in um
 
-    # Polygons and areas from every ridge touching an original cell (incl. bound ridges).
-    sides = []
-    for col in (0, 1):
-        m = is_orig[rp[:, col]]
-        sides.append((rp[m, col], rv[m]))
-    cell = np.concatenate([sides[0][0], sides[1][0]])
-    rverts = np.concatenate([sides[0][1], sides[1][1]])
-    v0, v1 = V[rverts[:, 0]], V[rverts[:, 1]]
-    cc = c[cell]
-    fan = 0.5 * np.abs(_cross(v0 - cc, v1 - cc))
-    areas = np.bincount(cell, weights=fan, minlength=n)
-
-    cv = np.concatenate([cell, cell])
-    vv = np.concatenate([rverts[:, 0], rverts[:, 1]])
-    key = np.unique(cv.astype(np.int64) * len(V) + vv)
-    kc = key // len(V)
-    kv = key % len(V)
-    d = V[kv] - c[kc]
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    order = np.lexsort((ang, kc))
-    kc, kv = kc[order], kv[order]
-    counts = np.bincount(kc, minlength=n)
-    polygons = np.split(V[kv], np.cumsum(counts)[:-1])
-
-    xr = np.array([xb[0], xb[1]])
-    vx = V[kv, 0]
-    tol = 1e-9 * max(1.0, float(np.max(np.abs(xr))))
-    touch = (np.abs(vx - xr[0]) <= tol) | (np.abs(vx - xr[1]) <= tol)
-    on_x_bound = np.bincount(kc[touch], minlength=n) > 0
-
-    # Shared edges: both generators are cells (no mirror), not the same cell, listed
-    # once: keep the copy of each ridge whose lower-id cell is an original point.
-    op, oq = own[rp[:, 0]], own[rp[:, 1]]
-    m = (op >= 0) & (oq >= 0) & (op != oq)
-    lo_is_p = op < oq
-    lo_pt = np.where(lo_is_p, rp[:, 0], rp[:, 1])
-    hi_pt = np.where(lo_is_p, rp[:, 1], rp[:, 0])
-    m &= is_orig[lo_pt]
-    lo_pt, hi_pt, erv = lo_pt[m], hi_pt[m], rv[m]
-    p0, p1 = V[erv[:, 0]], V[erv[:, 1]]
-    t = p1 - p0
-    length = np.hypot(t[:, 0], t[:, 1])
-    keep = length > 1e-12 * max(1.0, height)
-    lo_pt, hi_pt, p0, p1, t, length = (
-        lo_pt[keep], hi_pt[keep], p0[keep], p1[keep], t[keep], length[keep]
+    stats = {"vertex_fallbacks": 0, "sample_fallbacks": 0, "collapsed_edges": 0,
+             "unmatched_edges": 0, "flips": 0}
+    tol = 1e-12 * max(a, b)
+    if method == "curve":
+        # Orient every triangle CCW (rescaled frame), solve all triple points, then
+        # flip to the topology of the curved diagram.
+        e01 = pts_s[simp[:, 1]] - pts_s[simp[:, 0]]
+        e02 = pts_s[simp[:, 2]] - pts_s[simp[:, 0]]
+        neg = _cross(e01, e02) < 0
+        simp[neg] = simp[neg][:, [0, 2, 1]]
+        nbr[neg] = nbr[neg][:, [0, 2, 1]]
+        rlim = np.hypot(*(V - P[simp[:, 0]]).T)
+        V, ok = _solve_vertices(P, simp, np.arange(simp.shape[0]), V, rlim, a, b, tol)
+        stats["flips"] = int(_flip_to_curve(P, pts_s, simp, nbr, V, ok, s, a, b, tol, 50))
+    rc, rt, ta, tb, rq = _rings(simp, pts_s, n)
+    mirror_edge = own[rq] < 0
+    if method == "curve":
+        stats["vertex_fallbacks"] = int(np.count_nonzero(ok[np.unique(rt)] == 0))
+        # Safety net: a ring edge whose refined ends still cross is collapsed to a point.
+        for _ in range(3):
+            va, vb = V[ta] - P[rc], V[tb] - P[rc]
+            bad = _cross(va, vb) < -1e-12 * max(a, b) ** 2
+            if not np.any(bad):
+                break
+            stats["collapsed_edges"] += int(np.count_nonzero(bad))
+            mid = 0.5 * (V[ta[bad]] + V[tb[bad]])
+            V[ta[bad]] = mid
+            V[tb[bad]] = mid
+    A, B = V[ta].copy(), V[tb].copy()
+    # Each shared edge appears in the rings of both its cells (one of them possibly a
+    # periodic copy).  The canonical instance is the ring edge of the lower-id cell;
+    # the other instance reuses its vertices and edge points (reversed, shifted), so
+    # both polygons share exactly the same polyline.
+    op, oq = own[rc], own[rq]
+    valid = (oq >= 0) & (op != oq)
+    canon = valid & (op < oq)
+    other = valid & (op > oq)
+    sq = shift[rq]
+    span = 2 * int(np.max(np.abs(shift))) + 3
+    key_c = (op[canon] * n + oq[canon]) * span + sq[canon] + span // 2
+    key_o = (oq[other] * n + op[other]) * span - sq[other] + span // 2
+    ic = np.flatnonzero(canon)
+    io = np.flatnonzero(other)
+    srt = np.argsort(key_c)
+    pos = np.clip(np.searchsorted(key_c[srt], key_o), 0, max(0, key_c.size - 1))
+    matched = key_c.size > 0
+    if matched:
+        hit = key_c[srt][pos] == key_o
+    else:
+        hit = np.zeros(io.size, dtype=bool)
+    partner = np.full(rc.size, -1, dtype=np.intp)
+    partner[io[hit]] = ic[srt][pos[hit]]
+    lost = io[~hit]
+    stats["unmatched_edges"] = int(
+        np.count_nonzero(np.hypot(*(B[lost] - A[lost]).T) > 1e-9 * max(a, b))
     )
-    ci, cj = P[lo_pt], P[hi_pt]
-    nrm = np.column_stack([t[:, 1], -t[:, 0]]) / length[:, None]
+    mo = io[hit]
+    mc = partner[mo]
+    off = P[rc[mo]] - P[rq[mc]]
+    A[mo] = B[mc] + off
+    B[mo] = A[mc] + off
+    chord = B - A
+    clen = np.hypot(chord[:, 0], chord[:, 1])
+    zero = clen <= 1e-9 * max(a, b)
+    k = int(edge_points) if method == "curve" else 0
+    curved = (k > 0) & valid & ~zero
+    if k > 0:
+        # Edges between strongly overlapping ellipses (a centre inside the other
+        # ellipse, e.g. two daughters) bend sharply: three times the points there.
+        dc = (P[rq] - P[rc]) / [a, b]
+        close = curved & (np.hypot(dc[:, 0], dc[:, 1]) < 1.0)
+        kk = 3 * k if np.any(close) else k
+        samples = np.repeat(B[:, None, :], kk, axis=1)  # unused slots repeat B
+        for sel, m_ in ((curved & ~close, k), (close, kk)):
+            solve = np.flatnonzero(sel & (partner < 0))
+            if solve.size == 0:
+                continue
+            smp, nbad = _solve_samples(P, rc[solve], rq[solve], A[solve], B[solve], m_, a, b, tol)
+            stats["sample_fallbacks"] += int(nbad)
+            samples[solve, :m_] = smp
+        samples[mo] = samples[mc][:, ::-1, :] + off[:, None, :]
+    else:
+        samples = np.zeros((rc.size, 0, 2))
+    # Polyline of every ring edge: A, samples..., B; fan areas from the cell centre.
+    line = np.concatenate([A[:, None, :], samples, B[:, None, :]], axis=1)  # (R, kk+2, 2)
+    keep = np.ones(line.shape[:2], dtype=bool)
+    keep[:, 1:-1] = curved[:, None]
+    rel = line - P[rc][:, None, :]
+    seg_cross = rel[:, :-1, 0] * rel[:, 1:, 1] - rel[:, :-1, 1] * rel[:, 1:, 0]
+    fan_i = 0.5 * seg_cross.sum(axis=1)  # signed, CCW around the cell
+    areas = np.bincount(rc, weights=fan_i, minlength=n)
+
+    # Polygons: per ring edge its start vertex and (if curved) its samples.
+    pv = line[:, :-1, :]
+    pk = keep[:, :-1]
+    flat = pv[pk]
+    owner = np.repeat(rc, pk.sum(axis=1))
+    # Drop vertices that coincide with the previous one of the same polygon.
+    if flat.shape[0] > 1:
+        dup = np.zeros(flat.shape[0], dtype=bool)
+        dd = np.hypot(*(flat[1:] - flat[:-1]).T)
+        dup[1:] = (dd <= 1e-9 * max(a, b)) & (owner[1:] == owner[:-1])
+        flat, owner = flat[~dup], owner[~dup]
+        # ... and a last vertex equal to its polygon's first one.
+        cnt = np.bincount(owner, minlength=n)
+        first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        last = first + cnt - 1
+        ok_last = cnt > 1
+        wrap = np.hypot(*(flat[last[ok_last]] - flat[first[ok_last]]).T) <= 1e-9 * max(a, b)
+        drop = np.zeros(flat.shape[0], dtype=bool)
+        drop[last[ok_last][wrap]] = True
+        flat, owner = flat[~drop], owner[~drop]
+    pc = np.bincount(owner, minlength=n)
+    if np.any(pc < 3):
+        raise ParameterError("tessellate: a cell has a degenerate polygon (coincident centres?)")
+    polygons = np.split(flat, np.cumsum(pc)[:-1])
+    on_x_bound = np.bincount(rc[mirror_edge], minlength=n) > 0
+
+    # Shared edges, each once: the ring edge of the lower-id cell (an original point)
+    # towards a non-mirror point of another cell.
+    e = canon & ~zero
+    ci, cj = P[rc[e]], P[rq[e]]
+    ln = line[e]
+    ch, L = chord[e], clen[e]
+    nrm = np.column_stack([ch[:, 1], -ch[:, 0]]) / L[:, None]
     flip = np.einsum("ij,ij->i", nrm, cj - ci) < 0
     nrm[flip] *= -1.0
-    ei, ej = own[lo_pt], own[hi_pt]
-    dA_i = 0.5 * np.abs(_cross(p0 - ci, p1 - ci))
-    dA_j = 0.5 * np.abs(_cross(p0 - cj, p1 - cj))
-    As_i = _sector(a, b, p0 - ci, p1 - ci)
-    As_j = _sector(a, b, p0 - cj, p1 - cj)
+    relj = ln - cj[:, None, :]
+    dA_j = -0.5 * (relj[:, :-1, 0] * relj[:, 1:, 1] - relj[:, :-1, 1] * relj[:, 1:, 0]).sum(axis=1)
+    dA_i = fan_i[e]
+    seg = np.diff(ln, axis=1)
+    arc = np.hypot(seg[..., 0], seg[..., 1]).sum(axis=1)
+    As_i = _sector(a, b, A[e] - ci, B[e] - ci)
+    As_j = _sector(a, b, A[e] - cj, B[e] - cj)
+    ei, ej = op[e], oq[e]
     order = np.lexsort((ej, ei))
     return Tessellation(
         polygons=polygons,
         areas=areas,
         edge_i=ei[order].astype(np.intp),
         edge_j=ej[order].astype(np.intp),
-        edge_length=length[order],
+        edge_length=L[order],
         edge_normal=nrm[order],
         edge_dA_i=dA_i[order],
         edge_dA_j=dA_j[order],
@@ -366,6 +824,9 @@ def _build(vor, pts, own, n, c, s, a, b, height, xb):
         height_um=height,
         x_bounds_um=(float(xb[0]), float(xb[1])),
         on_x_bound=on_x_bound,
+        method=method,
+        edge_arc_length=arc[order],
+        stats=stats,
     )
 
 
