@@ -10,6 +10,9 @@ from __future__ import annotations
 import contextlib
 import io as _io
 import json
+import os
+import stat
+import warnings
 from pathlib import Path
 
 import meshio
@@ -111,6 +114,16 @@ def test_base_run_files(base):
     assert not [f for f in files if ".tmp" in f]
 
 
+def test_output_files_readable_like_normal_files(base):
+    """Outputs get the permissions of an ordinary new file (0666 & ~umask), not mkstemp's 0600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    expected = 0o666 & ~umask
+    for f in ("contours.csv", "axis.csv", "geometry.json", "tube.vtu"):
+        mode = stat.S_IMODE((base["out"] / f).stat().st_mode)
+        assert mode == expected, f"{f}: mode {mode:o}, expected {expected:o}"
+
+
 def test_quiet_success_prints_nothing(base):
     assert base["stderr"] == ""
     assert base["stdout"] == ""
@@ -141,7 +154,8 @@ def test_axis_csv(base):
     assert np.all(np.diff(df["s_um"]) > 0)
     np.testing.assert_allclose(np.linalg.norm(df[["tx", "ty", "tz"]], axis=1), 1.0, atol=1e-5)
     seg = np.linalg.norm(np.diff(df[["x_um", "y_um", "z_um"]].to_numpy(), axis=0), axis=1)
-    np.testing.assert_allclose(df["s_um"].iloc[1:], np.cumsum(seg), atol=1e-3)
+    # axis.csv keeps 6 significant digits, so allow for the rounding of x, y, z and s
+    np.testing.assert_allclose(df["s_um"].iloc[1:], np.cumsum(seg), atol=5e-3)
     g = _read_geometry(base["out"])
     assert g["axis_length_um"] == pytest.approx(df["s_um"].iloc[-1], abs=1e-3)
 
@@ -170,7 +184,11 @@ def test_mesh_reads_back(run, base, ext):
     assert r["rc"] == 0, r["stderr"]
     path = r["out"] / f"tube{ext}"
     assert path.is_file()
-    mesh = meshio.read(path)
+    with warnings.catch_warnings():
+        # meshio's STL reader first tries binary and multiplies a uint32 read from the
+        # ASCII text: numpy 2 warns on that overflow before meshio falls back to ASCII
+        warnings.filterwarnings("ignore", "overflow encountered", RuntimeWarning, "meshio")
+        mesh = meshio.read(path)
     pts = np.asarray(mesh.points, float)
     assert np.isfinite(pts).all()
     hi = np.array([(SHAPE[2] - 1) * VOXEL[2], (SHAPE[1] - 1) * VOXEL[1], (SHAPE[0] - 1) * VOXEL[0]])
