@@ -76,7 +76,7 @@ def test_polyline_distance_helper():
 
 
 def test_reconstruction_type(case):
-    name, stack, rec = case
+    _name, stack, rec = case
     assert isinstance(rec, Reconstruction)
     assert rec.tissue.shape == stack.shape
     assert rec.voxel_size_um == tuple(float(v) for v in stack.voxel_size_um)
@@ -104,7 +104,7 @@ def test_truth_line_near_axis(case):
 
 
 def test_axis_length(case):
-    name, stack, rec = case
+    _name, stack, rec = case
     g = rec.geometry()
     assert g["axis_length_um"] == pytest.approx(rec.axis.length_um)
     # a too-long axis (running off the tube) or a too-short one (stopping early)
