@@ -53,6 +53,7 @@ import os
 import subprocess
 import sys
 import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,15 +66,15 @@ from .errors import AirwayImgError, ParameterError
 __all__ = [
     "SECTION_IDS",
     "SECTION_TITLES",
-    "ReportFigure",
-    "Section",
     "Report",
+    "ReportFigure",
     "ReportResult",
-    "collect_report",
-    "report_html",
+    "Section",
     "build_report",
+    "collect_report",
     "division_angles_figure",
     "profile_figure",
+    "report_html",
     "timeseries_csv_figure",
 ]
 
@@ -276,10 +277,22 @@ def _finite(a) -> np.ndarray:
 def _stats_rows(name, a):
     a = _finite(a)
     if a.size == 0:
-        return {"quantity": name, "n": 0, "median": "n/a", "mean": "n/a", "min": "n/a",
-                "max": "n/a"}
-    return {"quantity": name, "n": int(a.size), "median": _num(np.median(a)),
-            "mean": _num(a.mean()), "min": _num(a.min()), "max": _num(a.max())}
+        return {
+            "quantity": name,
+            "n": 0,
+            "median": "n/a",
+            "mean": "n/a",
+            "min": "n/a",
+            "max": "n/a",
+        }
+    return {
+        "quantity": name,
+        "n": int(a.size),
+        "median": _num(np.median(a)),
+        "mean": _num(a.mean()),
+        "min": _num(a.min()),
+        "max": _num(a.max()),
+    }
 
 
 # ----------------------------------------------------------------------------- figures
@@ -311,15 +324,23 @@ def profile_figure(axis_frame):
     df = axis_frame
     s = pd.to_numeric(df["s_um"], errors="coerce").to_numpy(float)
     r_in = pd.to_numeric(df["lumen_radius_um"], errors="coerce").to_numpy(float)
-    r_out = (pd.to_numeric(df["outer_radius_um"], errors="coerce").to_numpy(float)
-             if "outer_radius_um" in df else np.full(len(df), np.nan))
-    wall = (pd.to_numeric(df["wall_thickness_um"], errors="coerce").to_numpy(float)
-            if "wall_thickness_um" in df else r_out - r_in)
+    r_out = (
+        pd.to_numeric(df["outer_radius_um"], errors="coerce").to_numpy(float)
+        if "outer_radius_um" in df
+        else np.full(len(df), np.nan)
+    )
+    wall = (
+        pd.to_numeric(df["wall_thickness_um"], errors="coerce").to_numpy(float)
+        if "wall_thickness_um" in df
+        else r_out - r_in
+    )
     fig = Figure(figsize=(7.5, 5.5), layout="constrained")
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    for ax, y, colour, label in ((ax1, r_in, "tab:orange", "lumen radius"),
-                                 (ax1, r_out, "tab:blue", "outer radius"),
-                                 (ax2, wall, "tab:green", "wall thickness")):
+    for ax, y, colour, label in (
+        (ax1, r_in, "tab:orange", "lumen radius"),
+        (ax1, r_out, "tab:blue", "outer radius"),
+        (ax2, wall, "tab:green", "wall thickness"),
+    ):
         ok = np.isfinite(y) & np.isfinite(s)
         if not ok.any():
             continue
@@ -362,10 +383,18 @@ def timeseries_csv_figure(timeseries, *, q0: float = 1.53, label: str | None = N
     fig = Figure(figsize=(7.5, 5.5), layout="constrained")
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     step = pd.to_numeric(ts["step"], errors="coerce").to_numpy(float)
-    ax1.plot(step, pd.to_numeric(ts["L_over_H"], errors="coerce"), color="tab:purple",
-             label=label or "model")
-    ax2.plot(step, pd.to_numeric(ts["fraction_elongated"], errors="coerce"), color="tab:red",
-             label=label or "model")
+    ax1.plot(
+        step,
+        pd.to_numeric(ts["L_over_H"], errors="coerce"),
+        color="tab:purple",
+        label=label or "model",
+    )
+    ax2.plot(
+        step,
+        pd.to_numeric(ts["fraction_elongated"], errors="coerce"),
+        color="tab:red",
+        label=label or "model",
+    )
     ax1.set_ylabel("L / H")
     ax2.set_ylabel(f"fraction elongated (q > {q0:g})")
     ax2.set_xlabel("time step")
@@ -425,10 +454,22 @@ def division_angles_figure(measured, modelled, *, bins_deg=DIVISION_BINS_DEG):
         frac = _bin_fractions(a, edges)
         if a.size == 0:
             continue
-        ax.bar(centres + (i - (k - 1) / 2) * bw, frac, width=bw, color=colours[i % len(colours)],
-               edgecolor="white", label=f"{lbl} (n={a.size})")
-    ax.plot(edges, np.full(len(edges), 1.0 / (len(edges) - 1)), color="#c44e52", ls="--", lw=1.5,
-            label="uniform (random in-plane orientation)")
+        ax.bar(
+            centres + (i - (k - 1) / 2) * bw,
+            frac,
+            width=bw,
+            color=colours[i % len(colours)],
+            edgecolor="white",
+            label=f"{lbl} (n={a.size})",
+        )
+    ax.plot(
+        edges,
+        np.full(len(edges), 1.0 / (len(edges) - 1)),
+        color="#c44e52",
+        ls="--",
+        lw=1.5,
+        label="uniform (random in-plane orientation)",
+    )
     ax.set_xlim(edges[0], edges[-1])
     ax.set_xticks(edges)
     ax.set_xlabel("angle to the tube axis (deg)")
@@ -466,8 +507,8 @@ def _render_scene(spec: dict):
 
         vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
         vtkObject.GlobalWarningDisplayOff()
-    except Exception:  # pragma: no cover - older VTK
-        pass
+    except (ImportError, AttributeError):  # pragma: no cover - older VTK: keep its messages
+        vtkLogger = None
     pv.OFF_SCREEN = True
     actors = []  # (dataset, kwargs)
     if spec.get("mesh"):
@@ -478,15 +519,18 @@ def _render_scene(spec: dict):
             if block.type != "triangle":
                 continue
             tri.append(block.data)
-            lab.append(np.asarray(surf[i]).ravel() if surf is not None
-                       else np.zeros(len(block.data), int))
+            lab.append(
+                np.asarray(surf[i]).ravel() if surf is not None else np.zeros(len(block.data), int)
+            )
         if not tri:
             raise RuntimeError(f"{spec['mesh']} holds no triangles")
         tri, lab = np.concatenate(tri), np.concatenate(lab)
         pts = np.asarray(m.points, float)[:, :3]
-        for value, kw in ((1, dict(color="#e8743b", opacity=0.55)),
-                          (2, dict(color="#4c72b0", opacity=0.25)),
-                          (0, dict(color="#bbbbbb", opacity=1.0))):
+        for value, kw in (
+            (1, {"color": "#e8743b", "opacity": 0.55}),
+            (2, {"color": "#4c72b0", "opacity": 0.25}),
+            (0, {"color": "#bbbbbb", "opacity": 1.0}),
+        ):
             sel = tri[lab == value]
             if len(sel):
                 faces = np.column_stack([np.full(len(sel), 3), sel]).ravel()
@@ -505,15 +549,23 @@ def _render_scene(spec: dict):
                 lines.extend([len(idx)] + idx)
                 n0 += len(xyz)
             if pts:
-                poly = pv.PolyData(np.vstack(pts))
-                poly.lines = np.asarray(lines)
-                actors.append((poly, dict(color=colour, line_width=1.5)))
+                poly = pv.PolyData(np.vstack(pts), lines=np.asarray(lines))
+                actors.append(
+                    (
+                        poly,
+                        {
+                            "color": colour,
+                            "line_width": 1.0,
+                            "opacity": 0.8 if kind == "apical" else 0.3,
+                        },
+                    )
+                )
     ax = pd.read_csv(spec["axis"])
     apts = ax[["x_um", "y_um", "z_um"]].to_numpy(float)
     if len(apts) >= 2:
         span = float(np.ptp(apts, axis=0).max()) if len(apts) else 1.0
         line = pv.lines_from_points(apts).tube(radius=max(0.006 * span, 0.5))
-        actors.append((line, dict(color="black")))
+        actors.append((line, {"color": "black"}))
     w, h = spec.get("window_size", (900, 700))
     images = []
     for view in ("iso", "xy"):
@@ -547,9 +599,18 @@ def _render_main():
 def _render_surfaces(spec: dict, timeout_s: float):
     """Run :func:`_render_scene` in a child process; (images, None) or (None, reason)."""
     env = dict(os.environ, PYVISTA_OFF_SCREEN="true")
+    # the child must import this very package, installed or not
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
     try:
-        proc = subprocess.run([sys.executable, "-c", _RENDER_CHILD], input=json.dumps(spec).encode(),
-                              capture_output=True, timeout=timeout_s, env=env, check=False)
+        proc = subprocess.run(
+            [sys.executable, "-c", _RENDER_CHILD],
+            input=json.dumps(spec).encode(),
+            capture_output=True,
+            timeout=timeout_s,
+            env=env,
+            check=False,
+        )
     except subprocess.TimeoutExpired:
         return None, f"the pyvista rendering did not finish within {timeout_s:g} s"
     except OSError as exc:
@@ -561,7 +622,7 @@ def _render_surfaces(spec: dict, timeout_s: float):
     try:
         with np.load(_stdio.BytesIO(proc.stdout)) as z:
             images = [z[k] for k in sorted(z.files, key=lambda s: int(s.split("_")[-1]))]
-    except Exception as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         return None, f"the pyvista rendering returned no image ({exc})"
     return images, None
 
@@ -579,8 +640,9 @@ def _section_input(d, geometry, files):
         ("stack shape z, y, x (voxels)", shape),
     ]
     if vox is not None and shape is not None and len(vox) == 3 and len(shape) == 3:
-        rows.append(("stack extent z, y, x (um)",
-                     [float(n) * float(v) for n, v in zip(shape, vox)]))
+        rows.append(
+            ("stack extent z, y, x (um)", [float(n) * float(v) for n, v in zip(shape, vox)])
+        )
     rows += [
         ("airwayimg version of the process run", geometry.get("version", "n/a")),
         ("airwayimg version of this report", __version__),
@@ -594,11 +656,20 @@ def _section_input(d, geometry, files):
     s.tables.append(("Input", _kv(rows)))
     params = _flatten("", geometry.get("parameters", {}), [])
     if params:
-        s.tables.append(("Parameters of every stage (geometry.json)",
-                         pd.DataFrame([(k, _num(v, 6)) for k, v in params],
-                                      columns=["parameter", "value"])))
-    s.tables.append(("Files found", pd.DataFrame(
-        [(k, "yes" if v else "no") for k, v in files.items()], columns=["file", "present"])))
+        s.tables.append(
+            (
+                "Parameters of every stage (geometry.json)",
+                pd.DataFrame([(k, _num(v, 6)) for k, v in params], columns=["parameter", "value"]),
+            )
+        )
+    s.tables.append(
+        (
+            "Files found",
+            pd.DataFrame(
+                [(k, "yes" if v else "no") for k, v in files.items()], columns=["file", "present"]
+            ),
+        )
+    )
     return s
 
 
@@ -620,21 +691,36 @@ def _section_stages(d, geometry):
     th, st, sm = par.get("threshold", {}), par.get("sticks", {}), par.get("smoothing", {})
     rows = [
         ("threshold method / scope", f"{th.get('method', 'n/a')} / {th.get('scope', 'n/a')}"),
-        ("threshold value, median (min-max)",
-         f"{np.median(tv):.4g} ({tv.min():.4g}-{tv.max():.4g})" if tv.size else "n/a"),
+        (
+            "threshold value, median (min-max)",
+            f"{np.median(tv):.4g} ({tv.min():.4g}-{tv.max():.4g})" if tv.size else "n/a",
+        ),
         ("stick method, length (px)", f"{st.get('method', 'n/a')}, {_num(st.get('length_px'))}"),
-        ("smoothing", f"{sm.get('method', 'n/a')}, time {_num(sm.get('time_px2'))} px^2, "
-                      f"{_num(sm.get('n_steps'))} steps"),
-        ("slices / with tissue / with lumen",
-         f"{geometry.get('n_slices', 'n/a')} / {geometry.get('n_slices_with_tissue', 'n/a')} / "
-         f"{geometry.get('n_slices_with_lumen', 'n/a')}"),
-        ("apical / basal loops", f"{geometry.get('n_apical_loops', 'n/a')} / "
-                                 f"{geometry.get('n_basal_loops', 'n/a')}"),
+        (
+            "smoothing",
+            (
+                f"{sm.get('method', 'n/a')}, time {_num(sm.get('time_px2'))} px^2, "
+                f"{_num(sm.get('n_steps'))} steps"
+            ),
+        ),
+        (
+            "slices / with tissue / with lumen",
+            (
+                f"{geometry.get('n_slices', 'n/a')} / {geometry.get('n_slices_with_tissue', 'n/a')} / "
+                f"{geometry.get('n_slices_with_lumen', 'n/a')}"
+            ),
+        ),
+        (
+            "apical / basal loops",
+            (f"{geometry.get('n_apical_loops', 'n/a')} / {geometry.get('n_basal_loops', 'n/a')}"),
+        ),
     ]
     s.tables.append(("Stages", _kv(rows)))
     if not qc:
-        s.absent.append(f"absent: the QC panels qc_slice_NNN.png (re-run `airwayimg process "
-                        f"{geometry.get('input', 'INPUT')} --out {d} --qc {d / 'qc'}` to add them)")
+        s.absent.append(
+            f"absent: the QC panels qc_slice_NNN.png (re-run `airwayimg process "
+            f"{geometry.get('input', 'INPUT')} --out {d} --qc {d / 'qc'}` to add them)"
+        )
         return s
     for p in qc:
         try:
@@ -645,9 +731,15 @@ def _section_stages(d, geometry):
         if not data.startswith(b"\x89PNG"):
             s.absent.append(f"unavailable: {p.name} is not a PNG image")
             continue
-        s.figures.append(ReportFigure(p.name, data, f"{p.stem.replace('qc_slice_', 'slice ')}: raw, "
-                                 "threshold, sticks, smoothed, selected (marching start points "
-                                 "red), contours (apical orange, basal blue)"))
+        s.figures.append(
+            ReportFigure(
+                p.name,
+                data,
+                f"{p.stem.replace('qc_slice_', 'slice ')}: raw, "
+                "threshold, sticks, smoothed, selected (marching start points "
+                "red), contours (apical orange, basal blue)",
+            )
+        )
     return s
 
 
@@ -661,41 +753,61 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
     ]
     mesh = _locate(d, geometry.get("outputs", {}).get("mesh"))
     contours = d / "contours.csv"
-    rows.append(("rendered from", mesh.name if mesh is not None else
-                 ("contours.csv (polylines)" if contours.is_file() else "nothing")))
+    rows.append(
+        (
+            "rendered from",
+            mesh.name
+            if mesh is not None
+            else ("contours.csv (polylines)" if contours.is_file() else "nothing"),
+        )
+    )
     s.tables.append(("Surfaces", _kv(rows)))
     if mesh is None:
-        s.absent.append(f"absent: the mesh (re-run `airwayimg process ... --out {d} --export "
-                        f"{d / 'mesh.vtu'}` to add it); the contours are drawn as polylines instead"
-                        if contours.is_file() else
-                        f"absent: the mesh and contours.csv (re-run `airwayimg process ... --out "
-                        f"{d} --export {d / 'mesh.vtu'}` to add them)")
+        s.absent.append(
+            f"absent: the mesh (re-run `airwayimg process ... --out {d} --export "
+            f"{d / 'mesh.vtu'}` to add it); the contours are drawn as polylines instead"
+            if contours.is_file()
+            else f"absent: the mesh and contours.csv (re-run `airwayimg process ... --out "
+            f"{d} --export {d / 'mesh.vtu'}` to add them)"
+        )
         if not contours.is_file():
             return s
     if not render_3d:
         s.absent.append("unavailable: 3-D rendering switched off (render_3d=False)")
         return s
-    spec = {"mesh": str(mesh) if mesh is not None else None, "contours": str(contours),
-            "axis": str(d / "axis.csv"), "window_size": [900, 700]}
+    spec = {
+        "mesh": str(mesh) if mesh is not None else None,
+        "contours": str(contours),
+        "axis": str(d / "axis.csv"),
+        "window_size": [900, 700],
+    }
     images, reason = _render_surfaces(spec, timeout_s)
     if images is None:
         s.absent.append(f"unavailable: {reason}")
         return s
     what = "surfaces" if mesh is not None else "stacked contours"
-    for img, view, name in zip(images, ("oblique view", "view along z (image orientation)"),
-                               ("surfaces_3d.png", "surfaces_top.png")):
-        fig = _compose_image(img, f"{what}: apical orange, basal blue (translucent), "
-                                  f"axis black - {view}")
-        s.figures.append(ReportFigure(name, _fig_png(fig, dpi=100),
-                                 f"3-D rendering (pyvista, off-screen) of the {what} and the "
-                                 f"central axis, {view}."))
+    for img, view, name in zip(
+        images,
+        ("oblique view", "view along z (image orientation)"),
+        ("surfaces_3d.png", "surfaces_top.png"),
+    ):
+        fig = _compose_image(
+            img, f"{what}: apical orange, basal blue (translucent), axis black - {view}"
+        )
+        s.figures.append(
+            ReportFigure(
+                name,
+                _fig_png(fig, dpi=100),
+                f"3-D rendering (pyvista, off-screen) of the {what} and the central axis, {view}.",
+            )
+        )
     return s
 
 
 def _loops_from_contours(cont, vox, n_slices):
     from .reconstruct.types import Loop
 
-    dz, dy, dx = (float(v) for v in vox)
+    _dz, dy, dx = (float(v) for v in vox)
     df = cont[cont["kind"].astype(str).str.strip().str.lower() == "apical"]
     if "point_index" in df.columns:
         df = df.sort_values(["z_index", "loop_id", "point_index"], kind="stable")
@@ -728,8 +840,10 @@ def _section_axis(d, geometry, axis):
     cpath = d / "contours.csv"
     if not cpath.is_file():
         s.tables.append(("Axis", _kv(rows)))
-        s.absent.append(f"absent: contours.csv (re-run `airwayimg process ... --out {d}` to add "
-                        "it); the minimal-width figure needs the apical contours")
+        s.absent.append(
+            f"absent: contours.csv (re-run `airwayimg process ... --out {d}` to add "
+            "it); the minimal-width figure needs the apical contours"
+        )
         return s
     cont, reason = _read_csv(cpath, ("z_index", "loop_id", "kind", "x_um", "y_um"))
     if cont is None:
@@ -753,11 +867,16 @@ def _section_axis(d, geometry, axis):
     ]
     s.tables.append(("Axis", _kv(rows)))
     fig = axis_figure(mw, loops_xy_um(loops, vox), axis=axis)
-    s.figures.append(ReportFigure("axis.png", _fig_png(fig),
-                             "Projected apical contours (blue), the two parallel lines of "
-                             "minimal separation (black), the cutting lines perpendicular to "
-                             "them (dashed), the minimal-width axis points (pink asterisks) and "
-                             f"the {axis.method} axis of axis.csv (green)."))
+    s.figures.append(
+        ReportFigure(
+            "axis.png",
+            _fig_png(fig),
+            "Projected apical contours (blue), the two parallel lines of "
+            "minimal separation (black), the cutting lines perpendicular to "
+            "them (dashed), the minimal-width axis points (pink asterisks) and "
+            f"the {axis.method} axis of axis.csv (green).",
+        )
+    )
     return s
 
 
@@ -767,20 +886,32 @@ def _section_profile(d, axis_frame):
     if "lumen_radius_um" not in df.columns:
         s.absent.append("unavailable: axis.csv lacks lumen_radius_um")
         return s
-    wall = (df["wall_thickness_um"] if "wall_thickness_um" in df
-            else df["outer_radius_um"] - df["lumen_radius_um"] if "outer_radius_um" in df else [])
+    wall = (
+        df["wall_thickness_um"]
+        if "wall_thickness_um" in df
+        else df["outer_radius_um"] - df["lumen_radius_um"]
+        if "outer_radius_um" in df
+        else []
+    )
     rows = [_stats_rows("lumen radius (um)", df["lumen_radius_um"])]
     if "outer_radius_um" in df:
         rows.append(_stats_rows("outer radius (um)", df["outer_radius_um"]))
     rows.append(_stats_rows("wall thickness (um)", wall))
-    for c, lbl in (("apical_circumference_um", "apical circumference (um)"),
-                   ("basal_circumference_um", "basal circumference (um)")):
+    for c, lbl in (
+        ("apical_circumference_um", "apical circumference (um)"),
+        ("basal_circumference_um", "basal circumference (um)"),
+    ):
         if c in df:
             rows.append(_stats_rows(lbl, df[c]))
     s.tables.append(("Along the axis (per station)", pd.DataFrame(rows)))
-    s.figures.append(ReportFigure("profile.png", _fig_png(profile_figure(df)),
-                             "Lumen (orange) and outer (blue) radius and wall thickness (green) "
-                             "against the arc length s along the axis; dashed: medians."))
+    s.figures.append(
+        ReportFigure(
+            "profile.png",
+            _fig_png(profile_figure(df)),
+            "Lumen (orange) and outer (blue) radius and wall thickness (green) "
+            "against the arc length s along the axis; dashed: medians.",
+        )
+    )
     return s
 
 
@@ -801,41 +932,67 @@ def _section_angles(d):
         s.absent.append(reason)
         return s, None
     summary = sp.angle_summary(angles)
-    s.notes.append(f"{len(angles)} spindles. Null = isotropic spindle direction: cos(angle to "
-                   "axis), in-plane angle / 90 and sin(tilt) are U(0, 1); "
-                   f"test: {summary['test']}. The three tests use the same spindles, so they are "
-                   "not independent.")
+    s.notes.append(
+        f"{len(angles)} spindles. Null = isotropic spindle direction: cos(angle to "
+        "axis), in-plane angle / 90 and sin(tilt) are U(0, 1); "
+        f"test: {summary['test']}. The three tests use the same spindles, so they are "
+        "not independent."
+    )
     tab = sp.summary_frame(summary)
-    keep = ["angle", "n", "mean_deg", "median_deg", "null_mean_deg", "frac_0_30", "frac_30_60",
-            "frac_60_90", "statistic", "p_value"]
+    keep = [
+        "angle",
+        "n",
+        "mean_deg",
+        "median_deg",
+        "null_mean_deg",
+        "frac_0_30",
+        "frac_30_60",
+        "frac_60_90",
+        "statistic",
+        "p_value",
+    ]
     tab = tab[keep].rename(columns={"statistic": "KS statistic", "p_value": "p-value"})
-    tab.insert(1, "test", [summary["angles"][a]["test"].replace("one-sample Kolmogorov-Smirnov",
-                                                                "KS") for a in tab["angle"]])
-    s.tables.append(("Summary and test against random orientation",
-                     tab.map(_num)))
+    tab.insert(
+        1,
+        "test",
+        [
+            summary["angles"][a]["test"].replace("one-sample Kolmogorov-Smirnov", "KS")
+            for a in tab["angle"]
+        ],
+    )
+    s.tables.append(("Summary and test against random orientation", tab.map(_num)))
     extra = []
-    for c, lbl in (("outside_wall", "spindles outside the wall"),
-                   ("beyond_axis_end", "spindles beyond an axis end")):
+    for c, lbl in (
+        ("outside_wall", "spindles outside the wall"),
+        ("beyond_axis_end", "spindles beyond an axis end"),
+    ):
         if c in angles:
             extra.append((lbl, int(angles[c].astype(str).str.lower().eq("true").sum())))
     if extra:
         s.tables.append(("Flags", _kv(extra)))
     fig = sp.angle_histogram_figure(angles, summary=summary)
-    s.figures.append(ReportFigure("angles.png", _fig_png(fig),
-                             "Histograms (density per degree) of the angle to the local axis, "
-                             "the in-plane angle and the apical-basal tilt; red: density of a "
-                             "randomly oriented spindle; KS p-values in the titles."))
+    s.figures.append(
+        ReportFigure(
+            "angles.png",
+            _fig_png(fig),
+            "Histograms (density per degree) of the angle to the local axis, "
+            "the in-plane angle and the apical-basal tilt; red: density of a "
+            "randomly oriented spindle; KS p-values in the titles.",
+        )
+    )
     return s, angles
 
 
 def _section_model(d, angles):
     s = Section("model", SECTION_TITLES["model"])
     md = d / "model"
-    hint = (f"run `airwayimg model --geometry {d / 'geometry.json'} --out {md}` to add it")
+    hint = f"run `airwayimg model --geometry {d / 'geometry.json'} --out {md}` to add it"
     if not md.is_dir():
         s.absent.append(f"absent: the model folder {md.name}/ ({hint})")
         return s
-    summary, _ = _read_json(md / "summary.json") if (md / "summary.json").is_file() else (None, None)
+    summary, _ = (
+        _read_json(md / "summary.json") if (md / "summary.json").is_file() else (None, None)
+    )
     params = (summary or {}).get("parameters", {})
     q0 = float(params.get("q0", 1.53))
     ts = None
@@ -873,12 +1030,17 @@ def _section_model(d, angles):
             ("mean division angle to the axis (deg)", summary.get("mean_division_to_axis_deg")),
         ]
     elif ts is not None and len(ts):
-        rows += [("steps", int(ts["step"].iloc[-1])),
-                 ("L/H initial -> final", f"{_num(ts['L_over_H'].iloc[0])} -> "
-                                          f"{_num(ts['L_over_H'].iloc[-1])}")]
+        rows += [
+            ("steps", int(ts["step"].iloc[-1])),
+            (
+                "L/H initial -> final",
+                (f"{_num(ts['L_over_H'].iloc[0])} -> {_num(ts['L_over_H'].iloc[-1])}"),
+            ),
+        ]
         if "n_cells" in ts:
-            rows.append(("cells initial -> final", f"{ts['n_cells'].iloc[0]} -> "
-                                                   f"{ts['n_cells'].iloc[-1]}"))
+            rows.append(
+                ("cells initial -> final", (f"{ts['n_cells'].iloc[0]} -> {ts['n_cells'].iloc[-1]}"))
+            )
         rows.append(("fraction elongated final", ts["fraction_elongated"].iloc[-1]))
     if rows:
         s.tables.append(("Model run", _kv(rows)))
@@ -888,16 +1050,26 @@ def _section_model(d, angles):
             s.tables.append(("Oriented vs random division (comparison.csv)", comp.map(_num)))
     if ts is not None:
         fig = timeseries_csv_figure(ts, q0=q0, label=params.get("mode"))
-        s.figures.append(ReportFigure("model_timeseries.png", _fig_png(fig),
-                                 "Model time series (timeseries.csv): tube elongation L/H and "
-                                 f"the fraction of elongated cells (q > {q0:g}) against the step."))
+        s.figures.append(
+            ReportFigure(
+                "model_timeseries.png",
+                _fig_png(fig),
+                "Model time series (timeseries.csv): tube elongation L/H and "
+                f"the fraction of elongated cells (q > {q0:g}) against the step.",
+            )
+        )
     tissue = md / "tissue_final.png"
     if tissue.is_file():
         data = tissue.read_bytes()
         if data.startswith(b"\x89PNG"):
-            s.figures.append(ReportFigure("model_tissue_final.png", data,
-                                     "Final tissue of the model (its own tissue_final.png): "
-                                     "cells coloured by aspect ratio q, ghost columns grey."))
+            s.figures.append(
+                ReportFigure(
+                    "model_tissue_final.png",
+                    data,
+                    "Final tissue of the model (its own tissue_final.png): "
+                    "cells coloured by aspect ratio q, ghost columns grey.",
+                )
+            )
         else:
             s.absent.append("unavailable: model/tissue_final.png is not a PNG image")
     else:
@@ -908,29 +1080,41 @@ def _section_model(d, angles):
             measured["measured: in-plane angle"] = angles["in_plane_angle_deg"]
             measured["measured: angle to axis (3-D)"] = angles["angle_to_axis_deg"]
         else:
-            s.absent.append(f"absent: angles.csv for the measured side of the comparison "
-                            f"({_angles_hint(d)})")
+            s.absent.append(
+                f"absent: angles.csv for the measured side of the comparison ({_angles_hint(d)})"
+            )
         model_a = div["division_to_axis_deg"]
-        s.figures.append(ReportFigure("division_angles.png",
-                                 _fig_png(division_angles_figure(measured, model_a)),
-                                 "Measured spindle angles vs modelled division angles to the "
-                                 "axis in the same 10-degree bins. The in-plane angle (in the "
-                                 "epithelial plane spanned by the axis tangent and the "
-                                 "circumferential direction) is what the unfolded-sheet model "
-                                 "predicts; the 3-D angle to the axis also includes the "
-                                 "apical-basal tilt."))
+        s.figures.append(
+            ReportFigure(
+                "division_angles.png",
+                _fig_png(division_angles_figure(measured, model_a)),
+                "Measured spindle angles vs modelled division angles to the "
+                "axis in the same 10-degree bins. The in-plane angle (in the "
+                "epithelial plane spanned by the axis tangent and the "
+                "circumferential direction) is what the unfolded-sheet model "
+                "predicts; the 3-D angle to the axis also includes the "
+                "apical-basal tilt.",
+            )
+        )
         rows = []
         edges = DIVISION_BINS_DEG
         for lbl, a in [*measured.items(), ("model: division to axis", model_a)]:
             a = _finite(a)
             fr = _bin_fractions(a, np.array([0.0, 30.0, 60.0, 90.0]))
-            rows.append({"sample": lbl, "n": int(a.size),
-                         "mean_deg": _num(a.mean()) if a.size else "n/a",
-                         "median_deg": _num(np.median(a)) if a.size else "n/a",
-                         "frac_0_30": _num(fr[0]), "frac_30_60": _num(fr[1]),
-                         "frac_60_90": _num(fr[2])})
-        s.tables.append((f"Division angles (bins {edges[1] - edges[0]:g} deg, 0-90)",
-                         pd.DataFrame(rows)))
+            rows.append(
+                {
+                    "sample": lbl,
+                    "n": int(a.size),
+                    "mean_deg": _num(a.mean()) if a.size else "n/a",
+                    "median_deg": _num(np.median(a)) if a.size else "n/a",
+                    "frac_0_30": _num(fr[0]),
+                    "frac_30_60": _num(fr[1]),
+                    "frac_60_90": _num(fr[2]),
+                }
+            )
+        s.tables.append(
+            (f"Division angles (bins {edges[1] - edges[0]:g} deg, 0-90)", pd.DataFrame(rows))
+        )
         m_in, m_mod = _finite(measured.get("measured: in-plane angle", [])), _finite(model_a)
         if m_in.size and m_mod.size:
             from scipy import stats
@@ -938,17 +1122,21 @@ def _section_model(d, angles):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 res = stats.ks_2samp(m_in, m_mod)
-            s.tables.append(("Measured in-plane vs modelled (two-sample KS, scipy.stats.ks_2samp)",
-                             _kv([("KS statistic", float(res.statistic)),
-                                  ("p-value", float(res.pvalue))])))
+            s.tables.append(
+                (
+                    "Measured in-plane vs modelled (two-sample KS, scipy.stats.ks_2samp)",
+                    _kv([("KS statistic", float(res.statistic)), ("p-value", float(res.pvalue))]),
+                )
+            )
         if not len(model_a):
             s.notes.append("The model run had no divisions.")
     return s
 
 
 # ----------------------------------------------------------------------------- assemble
-def collect_report(process_dir, *, render_3d: bool = True, render_timeout_s: float = 300.0,
-                   progress=None) -> Report:
+def collect_report(
+    process_dir, *, render_3d: bool = True, render_timeout_s: float = 300.0, progress=None
+) -> Report:
     """Build every section (tables and PNG figures) of the report of a folder; writes nothing.
 
     Parameters
@@ -1048,8 +1236,9 @@ def _table_html(df: pd.DataFrame) -> str:
 def _inline_code(text: str) -> str:
     """Escape ``text``; spans between backticks become <code>."""
     parts = str(text).split("`")
-    return "".join(f"<code>{html.escape(p)}</code>" if i % 2 else html.escape(p)
-                   for i, p in enumerate(parts))
+    return "".join(
+        f"<code>{html.escape(p)}</code>" if i % 2 else html.escape(p) for i, p in enumerate(parts)
+    )
 
 
 def _status(s: Section) -> str:
@@ -1070,18 +1259,25 @@ def report_html(report: Report) -> str:
         :data:`SECTION_IDS`; images only as ``data:image/png;base64,`` sources.
     """
     d = report.process_dir
-    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-           f"<title>airwayimg report: {html.escape(d.name or str(d))}</title>",
-           f"<style>{_CSS}</style></head><body>",
-           f"<h1>airwayimg report: {html.escape(d.name or str(d))}</h1>",
-           f"<p>Built by airwayimg {html.escape(__version__)} from the files of the folder "
-           f"<code>{html.escape(str(d))}</code>. Coordinates in um: x = column x dx, "
-           "y = row x dy, z = slice x dz (the centre of the first voxel is the origin).</p>",
-           "<nav><ul>"]
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>airwayimg report: {html.escape(d.name or str(d))}</title>",
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>airwayimg report: {html.escape(d.name or str(d))}</h1>",
+        (
+            f"<p>Built by airwayimg {html.escape(__version__)} from the files of the folder "
+            f"<code>{html.escape(str(d))}</code>. Coordinates in um: x = column x dx, "
+            "y = row x dy, z = slice x dz (the centre of the first voxel is the origin).</p>"
+        ),
+        "<nav><ul>",
+    ]
     for s in report.sections:
         st = _status(s)
-        out.append(f'<li><a href="#{s.id}">{html.escape(s.title)}</a> '
-                   f'<span class="status-{st}">({st})</span></li>')
+        out.append(
+            f'<li><a href="#{s.id}">{html.escape(s.title)}</a> '
+            f'<span class="status-{st}">({st})</span></li>'
+        )
     out.append("</ul></nav>")
     for s in report.sections:
         out.append(f'<section id="{s.id}"><h2>{html.escape(s.title)}</h2>')
@@ -1094,17 +1290,25 @@ def report_html(report: Report) -> str:
             out.append(_table_html(df))
         for f in s.figures:
             b64 = base64.b64encode(f.png).decode("ascii")
-            out.append(f'<figure><img alt="{html.escape(f.name)}" '
-                       f'src="data:image/png;base64,{b64}">'
-                       f"<figcaption>{html.escape(f.caption)} "
-                       f"(<code>{html.escape(f.name)}</code>)</figcaption></figure>")
+            out.append(
+                f'<figure><img alt="{html.escape(f.name)}" '
+                f'src="data:image/png;base64,{b64}">'
+                f"<figcaption>{html.escape(f.caption)} "
+                f"(<code>{html.escape(f.name)}</code>)</figcaption></figure>"
+            )
         out.append("</section>")
     out.append("</body></html>")
     return "\n".join(out) + "\n"
 
 
-def build_report(process_dir, *, output=None, render_3d: bool = True,
-                 render_timeout_s: float = 300.0, progress=None) -> ReportResult:
+def build_report(
+    process_dir,
+    *,
+    output=None,
+    render_3d: bool = True,
+    render_timeout_s: float = 300.0,
+    progress=None,
+) -> ReportResult:
     """Write the HTML report of a process folder and its figures as PNGs beside it.
 
     Parameters
@@ -1146,8 +1350,9 @@ def build_report(process_dir, *, output=None, render_3d: bool = True,
         raise ParameterError(f"report: output {out} must end in .html or .htm")
     if out.is_dir():
         raise ParameterError(f"report: output {out} is a folder; give an .html file name")
-    report = collect_report(d, render_3d=render_3d, render_timeout_s=render_timeout_s,
-                            progress=progress)
+    report = collect_report(
+        d, render_3d=render_3d, render_timeout_s=render_timeout_s, progress=progress
+    )
     text = report_html(report)
     fig_dir = out.with_name(out.stem + "_figures")
     paths = {}
