@@ -18,9 +18,8 @@ Two methods:
     and its ends less than half a voxel. One global cutting direction is exact only
     for a straight tube: on a strongly bent ("banana") tube the minimal-width axis
     errs by several um near the tips, the refined one by < 1 um. A cross-section cut
-    by the stack's box has a biased centroid; its station is placed by a circle fit
-    to the intact part of its boundary instead (when that part spans >= 170 degrees),
-    or dropped.
+    by the stack's box has a biased centroid and is not used: near a face the axis is
+    extrapolated along its end tangent.
 
 Ends (only ``'refined'`` places ends; 'minwidth' keeps the method text's points):
 where the tube leaves the stack the axis runs straight along its end tangent to the
@@ -43,7 +42,11 @@ otherwise pull the minimal-width hull and the axis away from the tube.
 
 Known limits: one tube (no branches); a closed tip whose cap is itself cut by a
 stack face is taken for a tube leaving the stack (the axis then overshoots the cap
-centre towards the face by up to about one lumen radius).
+centre towards the face by up to about one lumen radius); a bent tube that runs
+along a face, cut by it over a long stretch, is extrapolated straight over that
+stretch (errors of several um). (A circle fit to the intact part of cut sections
+fixed the latter on perfect masks but amplified the segmentation errors of the
+face slices on pipeline masks, so it is not used.)
 """
 
 from __future__ import annotations
@@ -86,8 +89,11 @@ class AxisParams:
         the tube, while a 300 um tube still has only ~150 stations (cheap).
     smoothing_um : float
         Gaussian sigma (arc length, um) of the light smoothing applied to the refined
-        stations after each iteration (>= 0, 0 = none). The default 2 um removes
-        voxel-scale jitter and shifts a bend of radius 60 um by only ~0.03 um.
+        stations after each iteration (>= 0, 0 = none). The default 4 um (about a
+        quarter of a lumen radius) damps the station jitter that rough segmented
+        surfaces cause (without it the refinement of pipeline masks keeps moving by
+        ~0.5 um and does not converge), while it pulls a bend of radius R_c inwards by
+        only ~sigma^2 / (2 R_c), 0.09 um for R_c = 90 um.
     max_iterations : int
         Maximum number of refinement iterations (>= 1).
     tolerance_um : float
@@ -96,7 +102,7 @@ class AxisParams:
 
     method: str = "refined"
     spacing_um: float = 2.0
-    smoothing_um: float = 2.0
+    smoothing_um: float = 4.0
     max_iterations: int = 20
     tolerance_um: float = 0.05
 
@@ -544,8 +550,7 @@ def _plane_basis(t):
 
 @dataclass
 class _Sections:
-    status: np.ndarray      # 0 ok, 1 cut by box, 2 empty, 3 touches grid edge,
-                            # 4 cut by box but centred by a circle fit
+    status: np.ndarray      # 0 ok, 1 cut by box, 2 empty, 3 touches grid edge
     centroid: np.ndarray    # (K, 3)
     area: np.ndarray        # (K,) um^2 (NaN unless ok)
     perimeter: np.ndarray   # (K,)
@@ -557,7 +562,7 @@ _IN_PLANE[1] = True  # 8-connectivity inside each station's plane, none across s
 
 
 def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
-                    want_perimeter=False, smooth_um=0.0, fit_radius_um=None):
+                    want_perimeter=False, smooth_um=0.0):
     """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``.
 
     Every station's plane is sampled on a square grid (trilinear interpolation); the
@@ -566,10 +571,8 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     interpolated indicator over the component and its one-sample rim, so they vary
     continuously with the station (no voxel-step jitter).
 
-    A section cut by the stack's box has a biased centroid. With ``fit_radius_um``
-    (the expected lumen radius), its centre is instead taken from a least-squares
-    circle through the intact part of its boundary (status 4) when the fitted radius
-    is within 20 % of the expected one and the arc spans at least 170 degrees.
+    A section cut by the stack's box (status 1) has a biased centroid: the
+    refinement does not use it.
     """
     k = len(stations)
     status = np.full(k, 2, int)
@@ -620,12 +623,6 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     status[found] = 0
     status[found & edge] = 3
     status[found & cut] = 1
-    if fit_radius_um is not None:
-        for i in np.flatnonzero(status == 1):
-            c = _fit_cut_circle(vals[i], ring[i], inbox[i], g, fit_radius_um, step_um)
-            if c is not None:
-                status[i] = 4
-                cen[i] = stations[i] + c[0] * u[i] + c[1] * v[i]
     ok = status == 0
     area[ok] = wsum[ok] * step_um * step_um
     if want_perimeter and ok.any():
@@ -657,35 +654,6 @@ def _measure(fld, stations, tangents, *, half_um, step_um, search_um, smooth_um,
         for name in ("status", "centroid", "area", "perimeter", "n_samples"):
             getattr(sec, name)[redo] = getattr(sub, name)
     return sec
-
-
-def _fit_cut_circle(vals, ring, inbox, g, radius_um, step_um):
-    """Centre (u, v) of a circle fitted to the in-box boundary of a cut section, or None."""
-    from skimage.measure import find_contours
-
-    f = np.where(ring & inbox, vals, 0.0)
-    near_box = ndimage.binary_dilation(~inbox, iterations=2)
-    pts = []
-    for c in find_contours(f, 0.5):
-        ij = np.clip(np.rint(c).astype(int), 0, len(g) - 1)
-        keep = ~near_box[ij[:, 0], ij[:, 1]]
-        pts.append(c[keep])
-    if not pts:
-        return None
-    p = np.concatenate(pts) * step_um + g[0]
-    if len(p) < 8:
-        return None
-    a = np.column_stack([2 * p[:, 0], 2 * p[:, 1], np.ones(len(p))])
-    sol, *_ = np.linalg.lstsq(a, (p * p).sum(1), rcond=None)
-    cu, cv = sol[0], sol[1]
-    r2 = sol[2] + cu * cu + cv * cv
-    if r2 <= 0 or abs(np.sqrt(r2) - radius_um) > 0.2 * radius_um:
-        return None
-    ang = np.sort(np.arctan2(p[:, 1] - cv, p[:, 0] - cu))
-    gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
-    if 2 * np.pi - gaps.max() < np.radians(170.0):
-        return None
-    return np.array([cu, cv])
 
 
 # --------------------------------------------------------------------------- ends
@@ -868,7 +836,7 @@ def compute_axis(
     voxel_size_um,
     method: str = "refined",
     spacing_um: float = 2.0,
-    smoothing_um: float = 2.0,
+    smoothing_um: float = 4.0,
     max_iterations: int = 20,
     tolerance_um: float = 0.05,
     progress=None,
@@ -1024,11 +992,10 @@ def compute_axis(
             st = _resample(p, spacing_um)
             tg = _tangents(st)
             sec = _cross_sections(f_lumen, st, tg, half_um=2.0 * r_lumen + 2 * it_step,
-                                  step_um=it_step, search_um=r_lumen, fit_radius_um=r_lumen)
+                                  step_um=it_step, search_um=r_lumen)
             # tiny sections near a tip's pole are too noisy to place a station; sections
-            # cut by the box place one only through their circle fit
-            ok = ((sec.status == 0) & (sec.area >= np.pi * (0.5 * r_lumen) ** 2)
-                  | (sec.status == 4))
+            # cut by the box are biased (the ends are extrapolated to the face instead)
+            ok = (sec.status == 0) & (sec.area >= np.pi * (0.5 * r_lumen) ** 2)
             iterations = it + 1
             if ok.sum() < 2:
                 break
