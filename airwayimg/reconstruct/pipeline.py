@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -23,11 +24,43 @@ from .lumen import LumenParams, restore_lumen
 from .selection import SelectionParams, select_objects
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams, stick_filter
-from .surfaces import SurfaceParams, lumen_volume_um3, surface_from_masks
+from .surfaces import SurfaceParams, lumen_volume_um3, slice_areas_um2, surface_from_masks
 from .threshold import ThresholdParams, threshold_mask, threshold_value
 from .types import Axis
 
-__all__ = ["ReconstructionParams", "Reconstruction", "reconstruct_stack", "slice_seeds"]
+__all__ = [
+    "ReconstructionParams",
+    "Reconstruction",
+    "PackedMasks",
+    "reconstruct_stack",
+    "slice_seeds",
+]
+
+
+class PackedMasks:
+    """A (Z, Y, X) boolean stack stored bit-packed (1/8 of the memory).
+
+    Indexing with a slice number returns that slice as a (Y, X) bool array;
+    ``np.asarray(packed)`` unpacks the whole stack.
+    """
+
+    def __init__(self, masks: np.ndarray):
+        masks = np.asarray(masks, dtype=bool)
+        self.shape = masks.shape
+        self._bits = np.packbits(masks, axis=-1)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, z) -> np.ndarray:
+        return np.unpackbits(self._bits[z], axis=-1, count=self.shape[-1]).astype(bool)
+
+    def __array__(self, dtype=None, copy=None):
+        out = np.unpackbits(self._bits, axis=-1, count=self.shape[-1]).astype(bool)
+        return out if dtype is None else out.astype(dtype)
+
+    def any(self) -> bool:
+        return bool(self._bits.any())
 
 
 @dataclass(frozen=True)
@@ -79,8 +112,10 @@ class Reconstruction:
         (dz, dy, dx) in um.
     threshold_values : (Z,) ndarray of float
         Intensity threshold applied to each slice.
-    thresholded, sticks, smoothed, tissue, lumen : (Z, Y, X) ndarray of bool
-        Stage masks; ``tissue`` is the selected epithelium, ``lumen`` the classified lumen.
+    thresholded, sticks, smoothed : PackedMasks
+        Stage 1-3 masks, bit-packed (index by slice, or ``np.asarray`` for the stack).
+    tissue, lumen : (Z, Y, X) ndarray of bool
+        The selected epithelium and the classified (restored) lumen.
     loops_by_slice : list of list of Loop
         Classified contours of each slice.
     apical, basal : TriSurface
@@ -95,9 +130,9 @@ class Reconstruction:
 
     voxel_size_um: tuple
     threshold_values: np.ndarray
-    thresholded: np.ndarray
-    sticks: np.ndarray
-    smoothed: np.ndarray
+    thresholded: PackedMasks
+    sticks: PackedMasks
+    smoothed: PackedMasks
     tissue: np.ndarray
     lumen: np.ndarray
     loops_by_slice: list
@@ -107,6 +142,16 @@ class Reconstruction:
     minwidth: Any
     parameters: dict
     seed: int = 0
+
+    @cached_property
+    def lumen_areas_um2(self) -> np.ndarray:
+        """Sub-pixel lumen area of each slice (inside the apical contours), um^2."""
+        return _slice_areas(self.lumen, self.voxel_size_um)
+
+    @cached_property
+    def outer_areas_um2(self) -> np.ndarray:
+        """Sub-pixel area inside the basal contours of each slice, um^2."""
+        return _slice_areas(self.outer, self.voxel_size_um)
 
     @property
     def outer(self) -> np.ndarray:
@@ -141,8 +186,8 @@ class Reconstruction:
         apical_c = stat(ax.apical_circumference_um)
         basal_c = stat(ax.basal_circumference_um)
         mid_c = stat(0.5 * (ax.apical_circumference_um + ax.basal_circumference_um))
-        lumen_vol = float(lumen_volume_um3(self.lumen, spacing_um=self.voxel_size_um))
-        outer_vol = float(lumen_volume_um3(self.outer, spacing_um=self.voxel_size_um))
+        lumen_vol = lumen_volume_um3(self.lumen_areas_um2, spacing_um=self.voxel_size_um)
+        outer_vol = lumen_volume_um3(self.outer_areas_um2, spacing_um=self.voxel_size_um)
         direction = getattr(self.minwidth, "direction", None)
         return {
             "voxel_size_um": [float(dz), float(dy), float(dx)],
@@ -176,6 +221,13 @@ class Reconstruction:
             "seed": int(self.seed),
             "parameters": self.parameters,
         }
+
+
+def _slice_areas(mask, voxel_size_um) -> np.ndarray:
+    # one slice at a time: the indicator field of a whole stack is 4x its mask
+    return np.array(
+        [slice_areas_um2(mask[z : z + 1], spacing_um=voxel_size_um)[0] for z in range(len(mask))]
+    )
 
 
 def _maybe_float(v):
@@ -328,6 +380,10 @@ def reconstruct_stack(
                 list(pool.map(lambda z: smooth_mask(lumen[z], **asdict(params.smoothing)), range(n_z)))
             )
         tissue &= ~lumen
+        # keep stages 1-3 only bit-packed from here on (QC panels and the report)
+        thresholded, smoothed = PackedMasks(thresholded), PackedMasks(smoothed)
+        sticks_packed = PackedMasks(sticks)
+        del sticks
 
         def stage_5_loops(z):
             loops = find_loops(
@@ -357,7 +413,7 @@ def reconstruct_stack(
         voxel_size_um=voxel_size_um,
         threshold_values=values,
         thresholded=thresholded,
-        sticks=sticks,
+        sticks=sticks_packed,
         smoothed=smoothed,
         tissue=tissue,
         lumen=lumen,
