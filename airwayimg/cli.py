@@ -418,7 +418,31 @@ def _add_demo_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_demo(args) -> int:
-    _not_built("demo")
+    from pathlib import Path
+
+    from .demo import DEMO_FILES, SAMPLE_SYNTH_ARGS, demo_commands, find_sample
+
+    out = Path(args.out)
+    sample = find_sample()
+    if sample is None:
+        # not run from a clone: rebuild the bundled sample (same command, same bytes)
+        sample = out / "sample_synthetic"
+        print(f"demo: sample_synthetic/ not found here; generating it into {sample}")
+        rc = main(["synth", "--out", str(sample), *SAMPLE_SYNTH_ARGS, "--quiet"])
+        if rc:
+            return rc
+    print(f"demo: running every command on {sample / 'stack.tif'}")
+    for argv in demo_commands(out, sample, quiet=args.quiet):
+        print("demo: airwayimg " + " ".join(argv))
+        rc = main(argv)
+        if rc:
+            print(f"demo: 'airwayimg {argv[0]}' failed (exit {rc})", file=sys.stderr)
+            return rc
+    print(f"\ndemo: results are in {out.resolve()}")
+    for name, what in DEMO_FILES:
+        print(f"  {name:<30} {what}")
+    print(f"open the report: {(out / 'process' / 'report.html').resolve()}")
+    return 0
 
 
 _COMMANDS = {
@@ -460,9 +484,10 @@ def main(argv=None) -> int:
     except AirwayImgError as exc:
         print(f"airwayimg {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        name = getattr(exc, "filename", None) or ""
-        print(f"airwayimg {args.command}: error: {name}: {exc.strerror or exc}", file=sys.stderr)
+    except OSError as exc:
+        name = getattr(exc, "filename", None)
+        where = f"{name}: " if name else ""
+        print(f"airwayimg {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("airwayimg: interrupted", file=sys.stderr)

@@ -71,6 +71,7 @@ def atomic_path(path, *, suffix: str | None = None):
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
     os.close(fd)
     tmp = Path(tmp)
+    _default_mode(tmp)
     try:
         yield tmp
         os.replace(tmp, path)
@@ -78,6 +79,20 @@ def atomic_path(path, *, suffix: str | None = None):
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def _read_umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+_UMASK = _read_umask()  # read once: os.umask is process-wide, not safe to toggle in threads
+
+
+def _default_mode(path: Path) -> None:
+    """Give a temporary file the permissions of a normally created one (mkstemp uses 0600)."""
+    os.chmod(path, 0o666 & ~_UMASK)
 
 
 def _json_default(obj):
@@ -180,6 +195,7 @@ class OutputBatch:
             prefix=f".{final.stem}.", suffix=f".tmp{final.suffix}", dir=final.parent
         )
         os.close(fd)
+        _default_mode(Path(tmp))
         self._pending.append((Path(tmp), final))
         return Path(tmp)
 
