@@ -25,7 +25,7 @@ from .selection import SelectionParams, select_objects
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams, stick_filter
 from .surfaces import SurfaceParams, lumen_volume_um3, slice_areas_um2, surface_from_masks
-from .threshold import ThresholdParams, threshold_mask, threshold_value
+from .threshold import ThresholdParams, slice_threshold_values, threshold_mask
 from .types import Axis
 
 __all__ = [
@@ -308,16 +308,14 @@ def reconstruct_stack(
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
-    if tp.scope == "stack":
-        value = threshold_value(arr, method=tp.method, despeckle_px=tp.despeckle_px)
-        values = np.full(n_z, value * tp.scale, dtype=float)
-    else:
-        values = np.array(
-            [
-                threshold_value(arr[z], method=tp.method, despeckle_px=tp.despeckle_px) * tp.scale
-                for z in range(n_z)
-            ]
-        )
+    values = slice_threshold_values(
+        arr,
+        method=tp.method,
+        scope=tp.scope,
+        scale=tp.scale,
+        despeckle_px=tp.despeckle_px,
+        floor_fraction=tp.floor_fraction,
+    )
 
     seeds = slice_seeds(seed, n_z)
     total = 2 * n_z

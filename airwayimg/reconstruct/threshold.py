@@ -50,10 +50,17 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage import filters
 
-from .._validate import check_choice, check_ndim, check_positive
+from .._validate import check_choice, check_ndim, check_positive, check_range
 from ..errors import ParameterError
 
-__all__ = ["THRESHOLD_METHODS", "ThresholdParams", "despeckle", "threshold_mask", "threshold_value"]
+__all__ = [
+    "THRESHOLD_METHODS",
+    "ThresholdParams",
+    "despeckle",
+    "slice_threshold_values",
+    "threshold_mask",
+    "threshold_value",
+]
 
 _METHODS = {
     "otsu": filters.threshold_otsu,
@@ -159,18 +166,25 @@ class ThresholdParams:
         Size of the in-plane median filter applied before thresholding (odd; 0 or 1
         = off). Removes single-pixel speckle, which the stick filter would otherwise
         tie to nearby tissue with fans of sticks.
+    floor_fraction : float
+        Per-slice scope only: no slice's threshold may fall below this fraction of the
+        whole-stack threshold (0 = no floor). A slice holding no tissue otherwise gets
+        a threshold inside its noise, lets the noise through, and the 3-D selection
+        can join unrelated objects to the tube through it.
     """
 
     method: str = "li"
     scope: str = "slice"
     scale: float = 1.0
     despeckle_px: int = 3
+    floor_fraction: float = 0.5
 
     def __post_init__(self):
         _check_method("ThresholdParams", self.method)
         check_choice("ThresholdParams", "scope", self.scope, _SCOPES)
         check_positive("ThresholdParams", "scale", self.scale)
         _check_despeckle("ThresholdParams", self.despeckle_px)
+        check_range("ThresholdParams", "floor_fraction", self.floor_fraction, 0.0, 1.0)
 
 
 def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
@@ -293,6 +307,51 @@ def threshold_mask(
     for z in range(arr.shape[0]):
         out[z] = _apply(arr[z], method, float(scale))
     return out
+
+
+def slice_threshold_values(
+    stack, *, method="li", scope="slice", scale=1.0, despeckle_px: int = 3, floor_fraction=0.5
+) -> np.ndarray:
+    """The threshold applied to each slice of a stack, intensity units.
+
+    Parameters
+    ----------
+    stack : (Z, M, N) ndarray
+        Grey-scale stack.
+    method, scope, scale, despeckle_px, floor_fraction
+        As :class:`ThresholdParams`.
+
+    Returns
+    -------
+    (Z,) ndarray of float
+        ``scope='stack'``: the stack threshold times ``scale`` for every slice;
+        ``scope='slice'``: ``max(slice threshold, floor_fraction * stack threshold)``
+        times ``scale`` (a constant slice gets the floor).
+
+    Examples
+    --------
+    >>> st = np.zeros((2, 4, 4), np.uint8); st[0, :2] = 200; st[1, 0, 0] = 4
+    >>> slice_threshold_values(st, method="mean", despeckle_px=0).round(2).tolist()
+    [100.0, 25.06]
+    """
+    func = "slice_threshold_values"
+    arr = check_ndim(func, "stack", stack, 3)
+    _check_method(func, method)
+    check_choice(func, "scope", scope, _SCOPES)
+    check_positive(func, "scale", scale)
+    check_range(func, "floor_fraction", floor_fraction, 0.0, 1.0)
+    whole = threshold_value(arr, method=method, despeckle_px=despeckle_px)
+    if scope == "stack":
+        return np.full(arr.shape[0], whole * float(scale))
+    floor = float(floor_fraction) * whole
+    values = np.empty(arr.shape[0])
+    for z in range(arr.shape[0]):
+        sl = arr[z]
+        if np.max(sl) > np.min(sl):
+            values[z] = max(threshold_value(sl, method=method, despeckle_px=despeckle_px), floor)
+        else:
+            values[z] = max(float(np.max(sl)), floor)
+    return values * float(scale)
 
 
 def _apply(arr, method, scale):
