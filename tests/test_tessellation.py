@@ -196,6 +196,23 @@ def test_affine_is_worse_on_compressed_tissue():
     assert curve.min() >= 0.95 > affine.min()
 
 
+def test_irregular_points_stay_consistent():
+    """Uniform random centres (near-coincident triples): a consistent tiling either way.
+
+    The curved diagram may fall back to the affine one here (recorded in stats).
+    """
+    rng = np.random.default_rng(3)
+    c = np.column_stack([rng.uniform(1, 89, 80), rng.uniform(0, 90, 80)])
+    t = tessellate(c, height_um=90.0, x_bounds_um=(0.0, 90.0))
+    assert t.areas.sum() == pytest.approx(90.0 * 90.0, rel=1e-9)
+    assert np.all(t.areas > 0)
+    assert t.method in ("curve", "affine")
+    assert (t.method == "affine") == (t.stats.get("fallback") == "affine")
+    inn = interior(t)
+    np.testing.assert_allclose(per_cell(t, t.edge_dA_i, t.edge_dA_j)[inn], t.areas[inn],
+                               rtol=1e-9)
+
+
 def test_nearest_ellipse_labels_simple():
     c = np.array([[0.0, 0.0], [20.0, 0.0], [10.0, 10.0]])
     p = np.array([[1.0, 0.0], [19.0, 1.0], [10.0, 9.0], [10.0, 25.0]])
