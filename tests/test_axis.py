@@ -48,9 +48,15 @@ class Tube:
     """Analytic truth: masks from a distance field to a centre curve, dense truth line."""
 
     def __init__(self, dist, line, shape=SHAPE, voxel=VOXEL, r=R_LUMEN, wall=WALL,
-                 caps=()):
+                 caps=(), rough_um=0.0, seed=0):
         x, y, z = _grid(shape, voxel)
         d = dist(x, y, z)
+        if rough_um > 0:  # rough, segmentation-like surfaces: a smooth random field
+            from scipy.ndimage import gaussian_filter
+
+            rng = np.random.default_rng(seed)
+            n = gaussian_filter(rng.standard_normal(shape), 1.5)
+            d = d + n * (rough_um / n.std())
         self.lumen = d < r
         self.outer = d < r + wall
         self.voxel = voxel
@@ -153,6 +159,7 @@ def capsule(p0, p1, **kw):
 
 
 def banana(span_deg=135.0, tilt_deg=25.0, rc=90.0, shift=(0.0, 0.0, 0.0), **kw):
+    """Arc of radius rc spanning span_deg, tilted about y, with hemispherical caps."""
     """Torus section of arc radius rc in a plane tilted about y, hemispherical caps."""
     shape, voxel = kw.get("shape", SHAPE), kw.get("voxel", VOXEL)
     hi = _box_hi(shape, voxel)
@@ -387,6 +394,20 @@ def test_banana_leaving_through_a_face():
     at_face = int(np.argmax(ends[:, 1]))
     assert ends[at_face, 1] == pytest.approx(y_face, abs=1e-6)
     assert np.linalg.norm(ends[1 - at_face] - tube.caps[0]) <= 2.0
+
+
+def test_rough_surfaces_converge():
+    """Segmentation-like rough masks (0.8 um rms): the refinement still converges."""
+    tube = banana(rough_um=0.8, seed=3)
+    calls = []
+    axis, mw = tube.axis(progress=lambda done, total: calls.append((done, total)))
+    mean, mx, cover = errors(axis, tube)
+    print(f"rough banana refined mean {mean:.3f} max {mx:.3f} cover {cover:.3f} "
+          f"iterations {mw.iterations} converged {mw.converged}")
+    assert mean <= 1.0 and mx <= 3.0 and cover <= 3.0
+    assert mw.converged and mw.iterations < 20
+    assert calls == [(i + 1, 20) for i in range(mw.iterations)]
+    assert np.nanmedian(axis.lumen_radius_um) == pytest.approx(R_LUMEN, rel=0.03)
 
 
 def test_refined_tilted_tube(tilted):

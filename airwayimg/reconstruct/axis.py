@@ -26,8 +26,13 @@ where the tube leaves the stack the axis runs straight along its end tangent to 
 stack's face; at a closed bud tip it ends at the centre of the largest sphere that
 fits the tip and touches its pole (for a hemispherical cap of radius R, R back from
 the pole), found with an anisotropic Euclidean distance transform of the lumen
-(``scipy.ndimage.distance_transform_edt(..., sampling=voxel_size_um)``) whose
-half-voxel bias is calibrated on the measured cross-sections.
+(``scipy.ndimage.distance_transform_edt(..., sampling=voxel_size_um)``, its bias
+calibrated on the measured cross-sections: the farthest point c from the pole on
+the end ray with EDT(c) >= |pole - c|), averaged with the centre implied by the
+shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). On
+perfect masks either alone is within ~0.6 um; on rough (0.8 um rms) masks the EDT
+alone erred up to 3.9 um and the sections alone up to 1.3 um, on pipeline masks
+(caps flattened by the segmentation) 2.1 and 2.9 um; the average up to 2.2 / 2.5 um.
 
 Per-station measurements come from the same perpendicular cross-sections: the
 lumen (outer) radius is ``sqrt(area / pi)`` of the lumen (outer = tissue | lumen)
@@ -530,6 +535,11 @@ class _Field:
         return np.all((idx >= lo) & (idx <= hi), axis=0)
 
     def sample(self, idx):
+        """Trilinear samples; points outside the stack take the value at its face
+        (callers mask them with :meth:`inbox`), so round-off at a face is harmless."""
+        lo = (-self.lo)[:, None]
+        hi = (self.shape - 1 - self.lo)[:, None]
+        idx = np.clip(idx, lo, hi)
         return ndimage.map_coordinates(self.data, idx, order=1, mode="constant", cval=0.0,
                                        prefilter=False)
 
@@ -747,30 +757,47 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     sc = np.arange(0.0, 2.0 * r_lumen, 0.25 * step)
     cand = pole - sc[:, None] * t
     dist_edt = edt.sample(cand, *seg, margin)
-    # calibrate the voxel-centre bias of the EDT (distance to the nearest background
-    # voxel centre, about half a voxel more than to the boundary) on the measured
-    # cross-sections 1.5-2.2 radii behind the pole, where the tube is cylindrical
-    corr = 0.5 * step
+    # calibrate the bias of the interpolated EDT (voxel-centre distances, trilinear
+    # interpolation under-estimates near the axis) against the measured radii of the
+    # cross-sections 1.5-2.2 radii behind the pole, where the tube is cylindrical; the
+    # spread of that bias (rough surfaces) is the tolerance of the fit test
+    corr, tol = 0.5 * step, 0.25 * step
     near = np.linalg.norm(pts - pole, axis=1)
     use = (near >= 1.5 * r_lumen) & (near <= reach) & np.isfinite(radii)
     if use.any():
         bias = edt.sample(pts[use], *seg, margin) - radii[use]
         corr = float(np.median(bias))
+        if use.sum() >= 3:
+            tol = max(tol, 2.0 * 1.4826 * float(np.median(np.abs(bias - corr))))
+    # behind the cap centre g = -(distance behind it); in the cap g ~ 0 (+- roughness):
+    # the centre is the farthest point from the pole with g >= -tol, moved by tol
     g = dist_edt - corr - sc
-    fits = g >= 0
-    if fits.any() and not fits.all():
-        # end of the first run of fitting spheres, walking back from the pole
-        f0 = int(np.argmax(fits))
-        rest = np.flatnonzero(~fits[f0:])
-        jj = f0 + int(rest[0]) - 1 if len(rest) else len(sc) - 1
-        if jj + 1 < len(sc):
-            g0, g1 = g[jj], g[jj + 1]
-            s_c = sc[jj] + g0 / max(g0 - g1, 1e-12) * (sc[jj + 1] - sc[jj])
-        else:
-            s_c = sc[jj]
+    fits = np.flatnonzero(g >= -tol)
+    if len(fits) and fits[-1] + 1 < len(sc):
+        jj = int(fits[-1])
+        g0, g1 = g[jj] + tol, g[jj + 1] + tol
+        s_c = sc[jj] + g0 / max(g0 - g1, 1e-12) * (sc[jj + 1] - sc[jj]) - tol
+    elif len(fits):
+        s_c = sc[-1]  # an elongated tip: the sphere fits 2 radii back
     else:
-        s_c = min(r_lumen, s_pole) if not fits.any() else sc[-1]
-    centre = pole - s_c * t
+        s_c = min(r_lumen, s_pole)
+    s_centre = s_pole - s_c
+    # the same centre from the shrinking cross-sections of the cap: a section a past
+    # the centre of a spherical cap has radius sqrt(R^2 - a^2). Areas are integrals,
+    # robust to rough surfaces where the EDT (a minimum) is not; the EDT is better
+    # where a segmentation flattens the cap. The two estimates are averaged.
+    r_ref = float(np.median(radii[use])) if use.any() else r_lumen
+    probe = np.arange(-r_lumen, s_pole, max(step, 0.05 * r_lumen))
+    if len(probe) >= 3:
+        sec = _cross_sections(fld, e + probe[:, None] * t, np.tile(t, (len(probe), 1)),
+                              half_um=1.6 * r_lumen + 2 * step, step_um=step,
+                              search_um=0.5 * r_lumen)
+        r = np.sqrt(sec.area / np.pi)
+        cap = (sec.status == 0) & (r > 0.4 * r_ref) & (r < 0.92 * r_ref)
+        if cap.sum() >= 3:
+            s_area = float(np.median(probe[cap] - np.sqrt(r_ref ** 2 - r[cap] ** 2)))
+            s_centre = 0.5 * (s_centre + s_area)
+    centre = e + s_centre * t
     return _trim_or_extend(q, e, t, centre, spacing)
 
 
