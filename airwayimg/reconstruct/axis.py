@@ -32,7 +32,7 @@ the end ray with EDT(c) >= |pole - c|), averaged with the centre implied by the
 shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). On
 perfect masks either alone is within ~0.6 um; on rough (0.8 um rms) masks the EDT
 alone erred up to 3.9 um and the sections alone up to 1.3 um, on pipeline masks
-(caps flattened by the segmentation) 2.1 and 2.9 um; the average up to 2.2 / 2.5 um.
+(caps flattened by the segmentation) 2.1 and 2.9 um; the average up to 1.6 / 2.5 um.
 
 Per-station measurements come from the same perpendicular cross-sections: the
 lumen (outer) radius is ``sqrt(area / pi)`` of the lumen (outer = tissue | lumen)
@@ -46,8 +46,8 @@ around it and the apical loops on it): lumen-like holes in unrelated tissue woul
 otherwise pull the minimal-width hull and the axis away from the tube.
 
 Known limits: one tube (no branches); a closed tip whose cap is itself cut by a
-stack face is taken for a tube leaving the stack (the axis then overshoots the cap
-centre towards the face by up to about one lumen radius); a bent tube that runs
+stack face may be taken for a tube leaving the stack (errors of a few um near that
+end, 4.8 um in our test with R = 14 um); a bent tube that runs
 along a face, cut by it over a long stretch, is extrapolated straight over that
 stretch (errors of several um). (A circle fit to the intact part of cut sections
 fixed the latter on perfect masks but amplified the segmentation errors of the
