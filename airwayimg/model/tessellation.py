@@ -265,8 +265,7 @@ def _sd_many(P, a, b):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True, parallel=True)
-def _solve_vertices(P, simp, todo, V0, rlim, a, b, tol):  # pragma: no cover - compiled
+def _solve_vertices_py(P, simp, todo, V0, rlim, a, b, tol):  # pragma: no cover - compiled
     """Newton solve of D_i = D_j = D_k for the triangles ``todo``; start at ``V0``.
 
     Returns refined vertices (copy of V0 with the solved rows) and a flag per row
@@ -303,8 +302,7 @@ def _solve_vertices(P, simp, todo, V0, rlim, a, b, tol):  # pragma: no cover - c
     return V, ok
 
 
-@njit(cache=True, parallel=True)
-def _solve_samples(P, ep, eq, A, B, m, a, b, tol):  # pragma: no cover - compiled
+def _solve_samples_py(P, ep, eq, A, B, m, a, b, tol):  # pragma: no cover - compiled
     """Points of the bisector D_p = D_q on m rays from centre p between its rays to A and B.
 
     The rays pass through m evenly spaced points of the chord AB; on each ray
@@ -362,6 +360,25 @@ def _solve_samples(P, ep, eq, A, B, m, a, b, tol):  # pragma: no cover - compile
     return out, nbad
 
 
+# Serial and threaded builds of the two solve loops (threads only pay off for big
+# tissues; on a busy machine they cost milliseconds to start).
+_solve_vertices_serial = njit(cache=True)(_solve_vertices_py)
+_solve_vertices_threaded = njit(cache=True, parallel=True)(_solve_vertices_py)
+_solve_samples_serial = njit(cache=True)(_solve_samples_py)
+_solve_samples_threaded = njit(cache=True, parallel=True)(_solve_samples_py)
+_THREADED_MIN = 20000  # work items above which the threaded build is used
+
+
+def _solve_vertices(P, simp, todo, V0, rlim, a, b, tol):
+    f = _solve_vertices_threaded if todo.shape[0] > _THREADED_MIN else _solve_vertices_serial
+    return f(P, simp, todo, V0, rlim, a, b, tol)
+
+
+def _solve_samples(P, ep, eq, A, B, m, a, b, tol):
+    f = _solve_samples_threaded if ep.shape[0] * m > 3 * _THREADED_MIN else _solve_samples_serial
+    return f(P, ep, eq, A, B, m, a, b, tol)
+
+
 @njit(cache=True)
 def _orient(Ps, i, j, k):  # pragma: no cover - compiled
     return (Ps[j, 0] - Ps[i, 0]) * (Ps[k, 1] - Ps[i, 1]) - (Ps[j, 1] - Ps[i, 1]) * (
@@ -410,7 +427,7 @@ def _flip_to_curve(P, Ps, simp, nbr, V, ok, sx, a, b, tol, max_pass):  # pragma:
                 continue
             for kk in range(3):
                 u = nbr[t, kk]
-                if u < 0 or ok[u] == 0:
+                if u < 0:
                     continue
                 a0 = simp[t, kk]
                 e1 = simp[t, (kk + 1) % 3]
@@ -710,7 +727,11 @@ def _tessellate(c, height, a, b, xb, method, edge_points):
         simp[neg] = simp[neg][:, [0, 2, 1]]
         nbr[neg] = nbr[neg][:, [0, 2, 1]]
         rlim = np.hypot(*(V - P[simp[:, 0]]).T)
-        V, ok = _solve_vertices(P, simp, np.arange(simp.shape[0]), V, rlim, a, b, tol)
+        need = np.flatnonzero(np.any(simp < n, axis=1))  # triangles at an original cell
+        V, ok = _solve_vertices(P, simp, need, V, rlim, a, b, tol)
+        done = np.zeros(simp.shape[0], dtype=bool)
+        done[need] = True
+        ok[~done] = 0  # not solved (never part of an original cell's ring unless flipped)
         stats["flips"] = int(_flip_to_curve(P, pts_s, simp, nbr, V, ok, s, a, b, tol, 50))
     rc, rt, ta, tb, rq = _rings(simp, pts_s, n)
     mirror_edge = own[rq] < 0
