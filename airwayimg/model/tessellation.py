@@ -5,34 +5,66 @@ semi-axes ``a`` (along the longitudinal axis x) and ``b`` (along the circumferen
 all with the same shape and orientation.  The region of cell ``i`` is the set of
 points nearer to ellipse ``i`` than to any other ellipse.
 
-Distance and algorithm
-----------------------
-"Nearer to an ellipse" is measured with the ellipse's own norm,
-``d_i(p) = sqrt(((x - x_i) / a)^2 + ((y - y_i) / b)^2)`` (``d_i < 1`` inside ellipse
-``i``, ``= 1`` on its curve).  Because all ellipses are translates of one another, the
-affine map ``(x, y) -> (x b / a, y)`` turns them into equal circles of radius ``b`` and
-this distance into the Euclidean one, so the tessellation is the image of an ordinary
-point Voronoi diagram of the rescaled centres (one ``scipy.spatial.Voronoi`` call).
-Its edges are straight segments through the midpoint of two neighbours along their
-conjugate direction; for two overlapping ellipses the edge passes exactly through
-the two points where their curves cross.
+Distance
+--------
+Default (``method='curve'``): the signed Euclidean distance from a point to the
+ellipse CURVE, ``D_i(p)`` (negative inside, ``-b`` at the centre); the region of
+cell ``i`` is ``{p : D_i(p) <= D_j(p) for all j}``.  A point inside several
+overlapping ellipses therefore goes to the one it lies deepest in (an unsigned
+distance would hand the inner half of every overlap lens to the wrong cell).  For
+two overlapping ellipses the edge runs through the two points where their curves
+cross.  Edges are curves: nearly straight between neighbours of a lattice, strongly
+bent (Z-shaped) between two daughters a few um apart.
 
-This is checked against a brute-force map that assigns each point of a fine grid to
-the ellipse with the smallest signed Euclidean distance to its curve (negative
-inside, so a point inside several ellipses goes to the one it is deepest in), see
-``tests/test_tessellation.py`` and ``benchmarks/bench_tessellation.py``: in realistic
-tissues every cell's polygon overlaps its brute-force region with an intersection over
-union of at least 0.95.
+Option (``method='affine'``): the ellipse norm ``sqrt((dx/a)^2 + (dy/b)^2)``.  All
+ellipses are translates of one another, so the rescale ``x -> x b / a`` makes this an
+ordinary point Voronoi diagram with straight edges.  It is fast but does not pass the
+accuracy check below in compressed, stretched, strongly jittered or freshly divided
+tissues (per-cell IoU down to ~0.85), so it is not the default.
+
+Algorithm ('curve')
+-------------------
+1. Delaunay triangulation (Qhull) of the rescaled centres, with the periodic and
+   mirror copies below: the affine diagram, a close first guess of the topology.
+2. Each triangle's triple point ``D_i = D_j = D_k`` by Newton's method from the
+   affine vertex (distances and their gradients, the outward normal at the nearest
+   curve point, by Eberly's reduction with a safeguarded Newton root; numba).
+3. Lawson flips: where a neighbouring ellipse is nearer to a triple point than the
+   triangle's own three, the edge is flipped and both triple points re-solved, until
+   every triple point is locally empty (the topology of the curved diagram).
+4. Each edge gets ``edge_points`` points of the bisector ``D_i = D_j`` (three times as
+   many between strongly overlapping ellipses, a centre inside the other's
+   ellipse), on rays from cell i's centre through evenly spaced points of the chord
+   (a bracketed 1-D root on each ray).  Both cells use the same polyline, so the
+   polygons tile the strip exactly.
+5. A consistency check (no folded cell, areas summing to the strip); if it fails
+   (seen only for near-coincident triples in uniform-random point sets) this call
+   returns the affine diagram and records ``stats['fallback'] = 'affine'``.
+
+Edge quantities: ``edge_length`` and ``edge_normal`` are those of the chord between
+the two triple points, so ``l n`` is exactly the integral of the unit normal along
+the curved edge (the force of a uniform pressure on it); ``edge_arc_length`` is the
+polyline length; ``edge_dA`` are fan areas over the polyline (summing to the cell
+area); ``edge_Asec`` are ellipse sectors between the rays to the edge's two ends
+(summing to ``pi a b``).
+
+Accuracy check: a brute-force map assigns each point of a fine grid to the ellipse
+with the smallest signed distance (:func:`nearest_ellipse_labels`, numpy Eberly
+bisection with a certified candidate search); :func:`tessellation_iou` compares it
+with the polygons.  Measured per-cell IoU (grid 0.2-0.25 um): >= 0.97 for jittered,
+compressed (x0.7), stretched (x1.5), sparse and 30 %-divided tissues (median
+>= 0.995); see ``tests/test_tessellation.py`` and ``benchmarks/bench_tessellation.py``.
 
 Boundaries
 ----------
 y is periodic with period ``height_um``: copies of the centres in a band beyond each
-seam (shifted by +-H) are added, the band being widened until every cell provably
-has all its neighbours (each centre within twice its cell's radius is present).
+seam (shifted by +-H) are added, the band being widened until every cell has all
+its possible neighbours (every centre within 2.5 times its cell's radius).
 x is free: the outer side of the ghost columns is clipped at ``x_bounds_um`` exactly,
-by adding the mirror images of the centres near each bound (a point Voronoi with
-mirrored generators clips every cell at the mirror line, and the rescale keeps
-vertical mirror lines).  Polygons are given unwrapped around their own centre.
+by adding the mirror images of the centres near each bound: the signed distance to
+a convex, x-symmetric ellipse grows with ``|x - x_i|``, so inside the strip every
+mirror ellipse is farther than its original and beyond the bound nearer, and the
+mirror line is the edge.  Polygons are given unwrapped around their own centre.
 
 References
 ----------
@@ -53,8 +85,6 @@ from ..errors import ParameterError
 from .geometry import ellipse_signed_distance
 
 __all__ = ["Tessellation", "tessellate", "nearest_ellipse_labels", "tessellation_iou"]
-
-_EMPTY_F = np.zeros(0)
 
 
 @dataclass
