@@ -10,7 +10,7 @@ measurements. Every parameter used is recorded in :attr:`Reconstruction.paramete
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -72,6 +72,22 @@ class ReconstructionParams:
     selection_scope : {'stack', 'slice'}
         'stack' (default) keeps the 3-D connected components hit by the marching paths in
         any slice; 'slice' applies the method text's 2-D selection to each slice alone.
+    reference_pixel_um : float or None
+        The pixel size, um, at which the pixel-valued parameters hold (stick length,
+        lumen-restoration radius, smoothing time, smallest loop). The method text gives
+        its stick length in pixels of 512 x 512 two-photon slices; we take those as
+        0.8 um pixels (the usual in-plane voxel of these stacks) and scale lengths by
+        ``reference_pixel_um / pixel size`` (areas and times by its square), so the
+        sticks keep their physical length (20-24 um: longer than a dim cell, shorter
+        than the lumen) on any voxel size. None uses the values as given, in pixels.
+        :meth:`scaled_to` gives the values applied; ``geometry.json`` records both.
+    adapt_sticks : bool
+        Sticks longer than the lumen is wide fill most of its cross-section, and the
+        lumen restoration cannot bring it back (a thin airway, or coarse pixels). When
+        True (default), a first pass measures the lumen radius; if the longest stick
+        exceeds ``STICK_TO_LUMEN_DIAMETER`` (0.8) of the lumen diameter, every stage
+        runs again with the stick lengths scaled down to that limit. The first-pass
+        radius and the scale are recorded (``stick_adaptation``).
     """
 
     threshold: ThresholdParams = field(default_factory=ThresholdParams)
@@ -83,9 +99,35 @@ class ReconstructionParams:
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
     axis: AxisParams = field(default_factory=AxisParams)
     selection_scope: str = "stack"
+    reference_pixel_um: float | None = 0.8
+    adapt_sticks: bool = True
 
     def __post_init__(self):
         check_choice("ReconstructionParams", "selection_scope", self.selection_scope, ("stack", "slice"))
+        if self.reference_pixel_um is not None:
+            check_positive("ReconstructionParams", "reference_pixel_um", self.reference_pixel_um)
+
+    def pixel_scale(self, voxel_size_um) -> float:
+        """Factor applied to pixel lengths for a stack of this voxel size (1 when off)."""
+        if self.reference_pixel_um is None:
+            return 1.0
+        pixel_um = float(np.sqrt(float(voxel_size_um[1]) * float(voxel_size_um[2])))
+        f = float(self.reference_pixel_um) / pixel_um
+        return 1.0 if abs(f - 1.0) < 0.01 else f
+
+    def scaled_to(self, voxel_size_um) -> "ReconstructionParams":
+        """These parameters with pixel lengths scaled to ``voxel_size_um`` (dz, dy, dx)."""
+        f = self.pixel_scale(voxel_size_um)
+        if f == 1.0:
+            return self
+        lo, hi = self.sticks.length_px
+        return replace(
+            self,
+            sticks=replace(self.sticks, length_px=(max(2.0, lo * f), max(2.0, hi * f))),
+            lumen=replace(self.lumen, radius_px=max(1, int(round(self.lumen.radius_px * f)))),
+            smoothing=replace(self.smoothing, time_px2=self.smoothing.time_px2 * f * f),
+            contours=replace(self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f),
+        )
 
     def to_dict(self) -> dict:
         """Plain JSON-able dict of every parameter (as written to geometry.json)."""
@@ -299,12 +341,65 @@ def reconstruct_stack(
     voxel_size_um = tuple(float(v) for v in voxel_size_um)
     if int(workers) < 1:
         raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
-    n_z = arr.shape[0]
     lo, hi = (float(x) for x in (np.min(arr), np.max(arr)))
     if not hi > lo:
         raise NoTissueError(
             f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
         )
+    applied = params.scaled_to(voxel_size_um)
+    passes = 2 if params.adapt_sticks else 1
+    rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, _pass_progress(progress, 0, passes))
+    adaptation = {"first_pass_lumen_radius_um": None, "stick_scale": 1.0}
+    if params.adapt_sticks:
+        radius = rec.axis.lumen_radius_um
+        radius = radius[np.isfinite(radius)]
+        pixel_um = float(np.sqrt(voxel_size_um[1] * voxel_size_um[2]))
+        if radius.size:
+            r_um = float(np.median(radius))
+            adaptation["first_pass_lumen_radius_um"] = r_um
+            longest_um = applied.sticks.length_px[1] * pixel_um
+            limit_um = STICK_TO_LUMEN_DIAMETER * 2.0 * r_um
+            if longest_um > limit_um:
+                f = limit_um / longest_um
+                lo_px, hi_px = applied.sticks.length_px
+                applied = replace(
+                    applied,
+                    sticks=replace(applied.sticks, length_px=(max(2.0, lo_px * f), max(2.0, hi_px * f))),
+                )
+                adaptation["stick_scale"] = f
+                rec = _reconstruct_once(
+                    arr, voxel_size_um, applied, seed, workers, _pass_progress(progress, 1, passes)
+                )
+        if progress is not None:
+            progress(1, 1)
+    rec.parameters = {
+        **params.to_dict(),
+        "pixel_scale": params.pixel_scale(voxel_size_um),
+        "stick_adaptation": adaptation,
+        "applied": applied.to_dict(),
+    }
+    rec.seed = 0 if seed is None else int(seed)
+    return rec
+
+
+#: Sticks may be at most this fraction of the lumen diameter (see ``adapt_sticks``).
+STICK_TO_LUMEN_DIAMETER = 0.8
+
+
+def _pass_progress(progress, k, passes):
+    """Progress of pass ``k`` of ``passes``, as one bar."""
+    if progress is None:
+        return None
+
+    def report(done, total):
+        progress(k * total + done, passes * total)
+
+    return report
+
+
+def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Reconstruction:
+    """One run of every stage with ``params`` as given (already scaled)."""
+    n_z = arr.shape[0]
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
