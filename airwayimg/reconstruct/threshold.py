@@ -244,7 +244,14 @@ def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
 
 
 def threshold_mask(
-    image, *, method="li", scope="slice", scale=1.0, value=None, despeckle_px: int = 3
+    image,
+    *,
+    method="li",
+    scope="slice",
+    scale=1.0,
+    value=None,
+    despeckle_px: int = 3,
+    floor_fraction: float = 0.5,
 ) -> np.ndarray:
     """Binary mask of the pixels brighter than a threshold.
 
@@ -267,6 +274,9 @@ def threshold_mask(
         Side of the in-plane median filter applied first (default 3; 0 = none). It
         removes single-pixel speckle that the stick filter would otherwise tie to
         nearby tissue by fans of sticks (see the module docstring).
+    floor_fraction : float, optional
+        3-D stack with ``scope='slice'``: no slice threshold below this fraction of the
+        stack threshold (see :func:`slice_threshold_values`).
 
     Returns
     -------
@@ -303,10 +313,10 @@ def threshold_mask(
         return arr > t
     if arr.ndim == 2 or scope == "stack":
         return _apply(arr, method, float(scale))
-    out = np.empty(arr.shape, dtype=bool)
-    for z in range(arr.shape[0]):
-        out[z] = _apply(arr[z], method, float(scale))
-    return out
+    values = slice_threshold_values(
+        arr, method=method, scale=scale, despeckle_px=0, floor_fraction=floor_fraction
+    )
+    return arr > values[:, None, None]
 
 
 def slice_threshold_values(
@@ -326,13 +336,13 @@ def slice_threshold_values(
     (Z,) ndarray of float
         ``scope='stack'``: the stack threshold times ``scale`` for every slice;
         ``scope='slice'``: ``max(slice threshold, floor_fraction * stack threshold)``
-        times ``scale`` (a constant slice gets the floor).
+        times ``scale``; ``inf`` for a constant slice (nothing passes).
 
     Examples
     --------
-    >>> st = np.zeros((2, 4, 4), np.uint8); st[0, :2] = 200; st[1, 0, 0] = 4
+    >>> st = np.zeros((3, 4, 4), np.uint8); st[0, :2] = 200; st[1, 0, 0] = 4
     >>> slice_threshold_values(st, method="mean", despeckle_px=0).round(2).tolist()
-    [100.0, 25.06]
+    [100.0, 16.71, inf]
     """
     func = "slice_threshold_values"
     arr = check_ndim(func, "stack", stack, 3)
@@ -340,17 +350,17 @@ def slice_threshold_values(
     check_choice(func, "scope", scope, _SCOPES)
     check_positive(func, "scale", scale)
     check_range(func, "floor_fraction", floor_fraction, 0.0, 1.0)
+    if not np.max(arr) > np.min(arr):
+        return np.full(arr.shape[0], np.inf)  # nothing passes in a constant stack
     whole = threshold_value(arr, method=method, despeckle_px=despeckle_px)
     if scope == "stack":
         return np.full(arr.shape[0], whole * float(scale))
     floor = float(floor_fraction) * whole
-    values = np.empty(arr.shape[0])
+    values = np.full(arr.shape[0], np.inf)  # a constant slice lets nothing through
     for z in range(arr.shape[0]):
         sl = arr[z]
         if np.max(sl) > np.min(sl):
             values[z] = max(threshold_value(sl, method=method, despeckle_px=despeckle_px), floor)
-        else:
-            values[z] = max(float(np.max(sl)), floor)
     return values * float(scale)
 
 
