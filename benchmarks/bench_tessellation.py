@@ -70,7 +70,7 @@ def speed(sizes):
         import numba
 
         threads = numba.get_num_threads()
-    except Exception:  # pragma: no cover
+    except (ImportError, AttributeError):  # pragma: no cover
         threads = "?"
     print(f"cpu count {os.cpu_count()}, numba threads {threads}, "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -79,9 +79,10 @@ def speed(sizes):
         c, h, xb = tissue(n)
         rep = 7 if len(c) < 1000 else (5 if len(c) < 20000 else 2)
         for method in ("curve", "affine"):
-            med, best = time_it(
-                lambda: tessellate(c, height_um=h, x_bounds_um=xb, method=method), rep
-            )
+            def run(c=c, h=h, xb=xb, method=method):
+                return tessellate(c, height_um=h, x_bounds_um=xb, method=method)
+
+            med, best = time_it(run, rep)
             t = tessellate(c, height_um=h, x_bounds_um=xb, method=method)
             st = {k: v for k, v in t.stats.items() if v}
             print(f"{len(c):8d} {method:>7} {med * 1e3:10.1f} {best * 1e3:8.1f} "

@@ -24,20 +24,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import ParameterError
 from .._validate import check_positive
+from ..errors import ParameterError
 
 __all__ = [
+    "ellipse_parametric_angle",
+    "ellipse_polygon",
+    "ellipse_sector_area",
+    "ellipse_signed_distance",
+    "moment_tensor",
     "polygon_area",
     "polygon_centroid",
     "second_moment",
-    "moment_tensor",
     "shape_descriptors",
     "shape_descriptors_batch",
-    "ellipse_sector_area",
-    "ellipse_parametric_angle",
-    "ellipse_polygon",
-    "ellipse_signed_distance",
 ]
 
 

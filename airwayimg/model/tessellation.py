@@ -84,7 +84,7 @@ from .._validate import check_choice, check_positive
 from ..errors import ParameterError
 from .geometry import ellipse_signed_distance
 
-__all__ = ["Tessellation", "tessellate", "nearest_ellipse_labels", "tessellation_iou"]
+__all__ = ["Tessellation", "nearest_ellipse_labels", "tessellate", "tessellation_iou"]
 
 
 @dataclass
@@ -524,8 +524,7 @@ def _flip_to_curve(P, Ps, simp, nbr, V, ok, sx, a, b, tol, max_pass):  # pragma:
 def _max_at(idx, val, n):  # pragma: no cover - compiled
     out = np.zeros(n)
     for k in range(idx.shape[0]):
-        if val[k] > out[idx[k]]:
-            out[idx[k]] = val[k]
+        out[idx[k]] = max(out[idx[k]], val[k])
     return out
 
 
