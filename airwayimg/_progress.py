@@ -33,15 +33,35 @@ class ProgressBar:
         self._t0 = time.perf_counter()
         self._last = -1.0
         self._closed = False
+        isatty = getattr(self.stream, "isatty", None)
+        self._tty = bool(isatty and isatty())
+        self._next_quarter = 0
+        self._done = -1
 
     def __call__(self, done: int, total: int) -> None:
-        if self.quiet or self._closed:
+        if self.quiet:
+            return
+        if done < self._done:  # a new pass (e.g. a second reconstruction): a new bar
+            self._closed, self._last, self._next_quarter = False, -1.0, 0
+            self._t0 = time.perf_counter()
+        self._done = done
+        if self._closed:
             return
         now = time.perf_counter()
+        frac = 0.0 if total <= 0 else min(1.0, done / total)
+        if not self._tty:
+            # a log file: one line at each quarter instead of a redrawn bar
+            if frac * 4 < self._next_quarter and done < total:
+                return
+            self._next_quarter = int(frac * 4) + 1
+            self.stream.write(f"{self.label}: {done}/{total} ({100 * frac:.0f}%) "
+                              f"{now - self._t0:.1f}s\n")
+            self._closed = done >= total
+            self.stream.flush()
+            return
         if done < total and now - self._last < 0.1:
             return
         self._last = now
-        frac = 0.0 if total <= 0 else min(1.0, done / total)
         n = int(round(frac * self.width))
         bar = "#" * n + "-" * (self.width - n)
         elapsed = now - self._t0

@@ -26,6 +26,7 @@ DEMO_FILES = [
     ("process/qc/", "per-stage panels of three slices (raw ... contours)"),
     ("process/angles.csv", "each spindle's angle to the axis, in-plane angle and tilt"),
     ("process/angles_summary.json", "angle statistics and the tests against random orientation"),
+    ("process/angles.png", "angle histograms with the random-orientation null"),
     ("process/model/", "tissue model run on the measured geometry (time series, divisions, final cells)"),
     ("process/report.html", "everything above in one self-contained HTML report"),
 ]

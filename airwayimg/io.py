@@ -158,6 +158,8 @@ def write_mesh(mesh, path, *, tmp_path=None) -> Path:
     fmt = MESH_FORMATS[ext]
     # XDMF keeps its arrays inline (XML) so the file is self-contained and needs no h5py.
     kwargs = {"data_format": "XML"} if fmt == "xdmf" else {}
+    if fmt == "stl":
+        kwargs = {"binary": True}  # ~5x smaller than ASCII, and reads back without warnings
     if tmp_path is not None:
         meshio.write(tmp_path, mesh, file_format=fmt, **kwargs)
         return path

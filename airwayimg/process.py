@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .errors import AirwayImgError
 from .io import OutputBatch, read_stack, write_csv, write_json, write_mesh, write_png
 from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
@@ -112,14 +113,17 @@ def process_stack(
 
         check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
     stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
-    rec = reconstruct_stack(
-        stack.data,
-        voxel_size_um=stack.voxel_size_um,
-        params=params,
-        seed=seed,
-        workers=workers,
-        progress=progress,
-    )
+    try:
+        rec = reconstruct_stack(
+            stack.data,
+            voxel_size_um=stack.voxel_size_um,
+            params=params,
+            seed=seed,
+            workers=workers,
+            progress=progress,
+        )
+    except AirwayImgError as exc:
+        raise type(exc)(f"{input_path}: {exc}") from None
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
     geometry = rec.geometry()
     geometry = {

@@ -233,7 +233,7 @@ def test_workers_2_same_as_1_and_progress_bar(run, base):
     for name in ("contours.csv", "axis.csv"):
         assert _bytes(r["out"], name) == _bytes(base["out"], name), name
     err = r["stderr"]
-    assert "process stack.tif" in err and "#" in err and f"{2 * SHAPE[0]}/{2 * SHAPE[0]}" in err
+    assert "process stack.tif" in err and f"{2 * SHAPE[0]}/{2 * SHAPE[0]}" in err
     assert "axis:" in r["stdout"] and "wrote" in r["stdout"]
 
 

@@ -347,8 +347,7 @@ def reconstruct_stack(
             f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
         )
     applied = params.scaled_to(voxel_size_um)
-    passes = 2 if params.adapt_sticks else 1
-    rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, _pass_progress(progress, 0, passes))
+    rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
     adaptation = {"first_pass_lumen_radius_um": None, "stick_scale": 1.0}
     if params.adapt_sticks:
         radius = rec.axis.lumen_radius_um
@@ -367,11 +366,8 @@ def reconstruct_stack(
                     sticks=replace(applied.sticks, length_px=(max(2.0, lo_px * f), max(2.0, hi_px * f))),
                 )
                 adaptation["stick_scale"] = f
-                rec = _reconstruct_once(
-                    arr, voxel_size_um, applied, seed, workers, _pass_progress(progress, 1, passes)
-                )
-        if progress is not None:
-            progress(1, 1)
+                # a second pass: the progress callback sees a new run from 0
+                rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
     rec.parameters = {
         **params.to_dict(),
         "pixel_scale": params.pixel_scale(voxel_size_um),
@@ -384,17 +380,6 @@ def reconstruct_stack(
 
 #: Sticks may be at most this fraction of the lumen diameter (see ``adapt_sticks``).
 STICK_TO_LUMEN_DIAMETER = 0.8
-
-
-def _pass_progress(progress, k, passes):
-    """Progress of pass ``k`` of ``passes``, as one bar."""
-    if progress is None:
-        return None
-
-    def report(done, total):
-        progress(k * total + done, passes * total)
-
-    return report
 
 
 def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Reconstruction:
