@@ -130,7 +130,10 @@ def test_signed_distance_against_dense_curve():
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(1)
+    near_axis = 10.0 ** rng.uniform(-16, -3, 200)  # ill-conditioned next to an axis
     p = np.concatenate([rng.uniform(-15, 15, (800, 2)),
+                        np.column_stack([rng.uniform(-8, 8, 200), near_axis]),
+                        np.column_stack([near_axis, rng.uniform(-8, 8, 200)]),
                         [[0, 0], [3, 0], [7, 0], [0, 2], [0, 9], [-2.5, 0]]])
     t = np.linspace(0, 2 * np.pi, 100001)
     for a, b in [(A, B), (B, A), (3.0, 3.0)]:
@@ -140,6 +143,12 @@ def test_signed_distance_against_dense_curve():
         ref = np.where(inside, -d, d)
         np.testing.assert_allclose(ellipse_signed_distance(p, a, b), ref, atol=3e-4)
     np.testing.assert_allclose(ellipse_signed_distance([[0, 0]], A, B), [-B])
+    # The compiled kernel used by the tessellation agrees with the numpy reference.
+    from airwayimg.model.tessellation import _sd_many
+
+    for a, b in [(A, B), (B, A)]:
+        np.testing.assert_allclose(_sd_many(p, a, b), ellipse_signed_distance(p, a, b),
+                                   atol=1e-9)
 
 
 @pytest.mark.parametrize(

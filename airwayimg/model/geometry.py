@@ -489,6 +489,10 @@ def ellipse_signed_distance(points, a: float, b: float, *, n_iter: int = 80) -> 
     else:
         e0, e1 = float(b), float(a)
         y0, y1 = np.abs(p[:, 1]), np.abs(p[:, 0])
+    # Within 1e-9 of an axis the general root sits closer to its pole than double
+    # precision resolves: snap to the axis (changes the distance by < 1e-9 b).
+    y0 = np.where(y0 < 1e-9 * e0, 0.0, y0)
+    y1 = np.where(y1 < 1e-9 * e1, 0.0, y1)
     inside = (y0 / e0) ** 2 + (y1 / e1) ** 2 < 1.0
     dist = np.empty(p.shape[0])
 

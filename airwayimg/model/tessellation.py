@@ -228,6 +228,12 @@ def _sd(px, py, a, b):
     else:
         e0, e1, u, v = b, a, py, px
     y0, y1 = abs(u), abs(v)
+    # Within 1e-9 of an axis the general root sits closer to its pole than double
+    # precision resolves: snap to the axis (changes the distance by < 1e-9 b).
+    if y1 < 1e-9 * e1:
+        y1 = 0.0
+    if y0 < 1e-9 * e0:
+        y0 = 0.0
     if y1 > 0.0:
         if y0 > 0.0:
             z0, z1 = y0 / e0, y1 / e1
@@ -253,7 +259,10 @@ def _sd(px, py, a, b):
                     break
                 dg = -2.0 * (ra * ra / (s + r0) + rb * rb / (s + 1.0))
                 sn = s - gs / dg
-                if abs(sn - s) <= 4e-16 * (1.0 + abs(s)):
+                if abs(sn - s) <= 1e-10 * (s + 1.0):  # scale: distance to the pole
+                    # Quadratic convergence: this last step leaves an error ~1e-20.
+                    if lo < sn < hi:
+                        s = sn
                     break
                 if not (lo < sn < hi):
                     sn = 0.5 * (lo + hi)
@@ -825,7 +834,9 @@ def _tessellate(c, height, a, b, xb, method, edge_points):
             solve = np.flatnonzero(sel & (partner < 0))
             if solve.size == 0:
                 continue
-            smp, nbad = _solve_samples(P, rc[solve], rq[solve], A[solve], B[solve], m_, a, b, tol)
+            smp, nbad = _solve_samples(
+                P, rc[solve], rq[solve], A[solve], B[solve], m_, a, b, 1e3 * tol
+            )
             stats["sample_fallbacks"] += int(nbad)
             samples[solve, :m_] = smp
         samples[mo] = samples[mc][:, ::-1, :] + off[:, None, :]
