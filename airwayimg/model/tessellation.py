@@ -823,32 +823,51 @@ def _tessellate(c, height, a, b, xb, method, edge_points):
     zero = clen <= 1e-9 * max(a, b)
     k = int(edge_points) if method == "curve" else 0
     curved = (k > 0) & valid & ~zero
-    if k > 0:
-        # Edges between strongly overlapping ellipses (a centre inside the other
-        # ellipse, e.g. two daughters) bend sharply: three times the points there.
-        dc = (P[rq] - P[rc]) / [a, b]
-        close = curved & (np.hypot(dc[:, 0], dc[:, 1]) < 1.0)
-        kk = 3 * k if np.any(close) else k
-        samples = np.repeat(B[:, None, :], kk, axis=1)  # unused slots repeat B
-        for sel, m_ in ((curved & ~close, k), (close, kk)):
-            solve = np.flatnonzero(sel & (partner < 0))
-            if solve.size == 0:
-                continue
-            smp, nbad = _solve_samples(
-                P, rc[solve], rq[solve], A[solve], B[solve], m_, a, b, 1e3 * tol
-            )
-            stats["sample_fallbacks"] += int(nbad)
-            samples[solve, :m_] = smp
-        samples[mo] = samples[mc][:, ::-1, :] + off[:, None, :]
-    else:
-        samples = np.zeros((rc.size, 0, 2))
-    # Polyline of every ring edge: A, samples..., B; fan areas from the cell centre.
-    line = np.concatenate([A[:, None, :], samples, B[:, None, :]], axis=1)  # (R, kk+2, 2)
-    keep = np.ones(line.shape[:2], dtype=bool)
-    keep[:, 1:-1] = curved[:, None]
-    rel = line - P[rc][:, None, :]
-    seg_cross = rel[:, :-1, 0] * rel[:, 1:, 1] - rel[:, :-1, 1] * rel[:, 1:, 0]
-    fan_i = 0.5 * seg_cross.sum(axis=1)  # signed, CCW around the cell
+    # Edges between strongly overlapping ellipses (a centre inside the other ellipse,
+    # e.g. two daughters) bend sharply: three times the points there.
+    dc = (P[rq] - P[rc]) / [a, b]
+    close = curved & (np.hypot(dc[:, 0], dc[:, 1]) < 1.0)
+    m_e = np.where(close, 3 * k, np.where(curved, k, 0))  # points per ring edge
+    s_off = np.concatenate([[0], np.cumsum(m_e)])  # ring edge e owns S[s_off[e]:s_off[e+1]]
+    S = np.empty((int(s_off[-1]), 2))
+    for m_ in (k, 3 * k):
+        solve = np.flatnonzero((m_e == m_) & (partner < 0)) if m_ > 0 else np.zeros(0, int)
+        if solve.size == 0:
+            continue
+        smp, nbad = _solve_samples(
+            P, rc[solve], rq[solve], A[solve], B[solve], m_, a, b, 1e3 * tol
+        )
+        stats["sample_fallbacks"] += int(nbad)
+        S[(s_off[solve][:, None] + np.arange(m_)).ravel()] = smp.reshape(-1, 2)
+    # The other instance of each edge: the canonical points reversed and shifted.
+    mm = m_e[mo]
+    if mm.sum():
+        jj = np.arange(int(mm.sum())) - np.repeat(np.cumsum(mm) - mm, mm)  # 0..m-1 per edge
+        dst = np.repeat(s_off[mo], mm) + jj
+        src = np.repeat(s_off[mc] + m_e[mc] - 1, mm) - jj
+        S[dst] = S[src] + np.repeat(off, mm, axis=0)
+
+    # Polygon points in ring order: per ring edge its start vertex A then its points.
+    R = rc.size
+    cnt = 1 + m_e
+    pos_a = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    flat = np.empty((int(cnt.sum()), 2))
+    flat[pos_a] = A
+    if S.shape[0]:
+        edge_of_s = np.repeat(np.arange(R), m_e)
+        flat[np.arange(S.shape[0]) + edge_of_s + 1] = S
+    edge_of = np.repeat(np.arange(R), cnt)  # ring edge of every polygon point
+    owner = rc[edge_of]
+    # Successor of every point along its cell's ring (cyclic within the cell).
+    succ = np.arange(flat.shape[0]) + 1
+    cell_cnt = np.bincount(owner, minlength=n)
+    cell_first = np.concatenate([[0], np.cumsum(cell_cnt)[:-1]])
+    succ[cell_first + cell_cnt - 1] = cell_first
+    nxt_pt = flat[succ]
+    ctr = P[rc][edge_of]
+    u0, u1 = flat - ctr, nxt_pt - ctr
+    fan_i = 0.5 * np.bincount(edge_of, weights=u0[:, 0] * u1[:, 1] - u0[:, 1] * u1[:, 0],
+                              minlength=R)  # signed fan of each ring edge, CCW
     areas = np.bincount(rc, weights=fan_i, minlength=n)
     if method == "curve":
         strip = height * (xb[1] - xb[0])
@@ -856,46 +875,35 @@ def _tessellate(c, height, a, b, xb, method, edge_points):
         if folded or abs(areas.sum() - strip) > 1e-9 * strip:
             return None
 
-    # Polygons: per ring edge its start vertex and (if curved) its samples.
-    pv = line[:, :-1, :]
-    pk = keep[:, :-1]
-    flat = pv[pk]
-    owner = np.repeat(rc, pk.sum(axis=1))
-    # Drop vertices that coincide with the previous one of the same polygon.
-    if flat.shape[0] > 1:
-        dup = np.zeros(flat.shape[0], dtype=bool)
-        dd = np.hypot(*(flat[1:] - flat[:-1]).T)
-        dup[1:] = (dd <= 1e-9 * max(a, b)) & (owner[1:] == owner[:-1])
-        flat, owner = flat[~dup], owner[~dup]
-        # ... and a last vertex equal to its polygon's first one.
-        cnt = np.bincount(owner, minlength=n)
-        first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-        last = first + cnt - 1
-        ok_last = cnt > 1
-        wrap = np.hypot(*(flat[last[ok_last]] - flat[first[ok_last]]).T) <= 1e-9 * max(a, b)
-        drop = np.zeros(flat.shape[0], dtype=bool)
-        drop[last[ok_last][wrap]] = True
-        flat, owner = flat[~drop], owner[~drop]
-    pc = np.bincount(owner, minlength=n)
+    # Polygons: drop the start vertex of zero-length ring edges (it repeats the next).
+    keep_pt = np.ones(flat.shape[0], dtype=bool)
+    keep_pt[pos_a[zero]] = False
+    pc = np.bincount(owner[keep_pt], minlength=n)
     if np.any(pc < 3):
         raise ParameterError("tessellate: a cell has a degenerate polygon (coincident centres?)")
-    polygons = np.split(flat, np.cumsum(pc)[:-1])
+    polygons = np.split(flat[keep_pt], np.cumsum(pc)[:-1])
     on_x_bound = np.bincount(rc[mirror_edge], minlength=n) > 0
 
     # Shared edges, each once: the ring edge of the lower-id cell (an original point)
     # towards a non-mirror point of another cell.
     e = canon & ~zero
     ci, cj = P[rc[e]], P[rq[e]]
-    ln = line[e]
     ch, L = chord[e], clen[e]
     nrm = np.column_stack([ch[:, 1], -ch[:, 0]]) / L[:, None]
     flip = np.einsum("ij,ij->i", nrm, cj - ci) < 0
     nrm[flip] *= -1.0
-    relj = ln - cj[:, None, :]
-    dA_j = -0.5 * (relj[:, :-1, 0] * relj[:, 1:, 1] - relj[:, :-1, 1] * relj[:, 1:, 0]).sum(axis=1)
+    # Fan from c_j and arc length over the same polyline (points of the edges in e).
+    in_e = e[edge_of]
+    cjp = P[rq][edge_of[in_e]]
+    w0, w1 = flat[in_e] - cjp, nxt_pt[in_e] - cjp
+    eidx = np.cumsum(e) - 1  # ring edge -> row in the edge list
+    rows = eidx[edge_of[in_e]]
+    ne = int(e.sum())
+    dA_j = -0.5 * np.bincount(rows, weights=w0[:, 0] * w1[:, 1] - w0[:, 1] * w1[:, 0],
+                              minlength=ne)
+    seglen = np.hypot(*(nxt_pt[in_e] - flat[in_e]).T)
+    arc = np.bincount(rows, weights=seglen, minlength=ne)
     dA_i = fan_i[e]
-    seg = np.diff(ln, axis=1)
-    arc = np.hypot(seg[..., 0], seg[..., 1]).sum(axis=1)
     As_i = _sector(a, b, A[e] - ci, B[e] - ci)
     As_j = _sector(a, b, A[e] - cj, B[e] - cj)
     ei, ej = op[e], oq[e]
