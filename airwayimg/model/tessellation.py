@@ -315,25 +315,7 @@ def _solve_vertices_py(P, simp, todo, V0, rlim, a, b, tol):  # pragma: no cover 
     for kk in prange(todo.shape[0]):
         t = todo[kk]
         i, j, k = simp[t, 0], simp[t, 1], simp[t, 2]
-        x, y = V0[t, 0], V0[t, 1]
-        good = False
-        for _ in range(30):
-            di, gix, giy = _sd(x - P[i, 0], y - P[i, 1], a, b)
-            dj, gjx, gjy = _sd(x - P[j, 0], y - P[j, 1], a, b)
-            dk, gkx, gky = _sd(x - P[k, 0], y - P[k, 1], a, b)
-            f1, f2 = di - dj, di - dk
-            if abs(f1) <= tol and abs(f2) <= tol:
-                good = True
-                break
-            j11, j12 = gix - gjx, giy - gjy
-            j21, j22 = gix - gkx, giy - gky
-            det = j11 * j22 - j12 * j21
-            if det == 0.0:
-                break
-            dx = (j22 * f1 - j12 * f2) / det
-            dy = (-j21 * f1 + j11 * f2) / det
-            x -= dx
-            y -= dy
+        x, y, good = _solve_one(P, i, j, k, V0[t, 0], V0[t, 1], a, b, tol)
         if good and (x - V0[t, 0]) ** 2 + (y - V0[t, 1]) ** 2 <= rlim[t] * rlim[t]:
             V[t, 0], V[t, 1] = x, y
         else:
@@ -426,22 +408,39 @@ def _orient(Ps, i, j, k):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _residual(P, i, j, k, x, y, a, b):  # pragma: no cover - compiled
+    di, gix, giy = _sd(x - P[i, 0], y - P[i, 1], a, b)
+    dj, gjx, gjy = _sd(x - P[j, 0], y - P[j, 1], a, b)
+    dk, gkx, gky = _sd(x - P[k, 0], y - P[k, 1], a, b)
+    return di - dj, di - dk, gix - gjx, giy - gjy, gix - gkx, giy - gky
+
+
+@njit(cache=True)
 def _solve_one(P, i, j, k, x, y, a, b, tol):  # pragma: no cover - compiled
-    """Newton solve of D_i = D_j = D_k from (x, y); returns (x, y, converged)."""
-    for _ in range(30):
-        di, gix, giy = _sd(x - P[i, 0], y - P[i, 1], a, b)
-        dj, gjx, gjy = _sd(x - P[j, 0], y - P[j, 1], a, b)
-        dk, gkx, gky = _sd(x - P[k, 0], y - P[k, 1], a, b)
-        f1, f2 = di - dj, di - dk
+    """Damped Newton solve of D_i = D_j = D_k from (x, y); returns (x, y, converged).
+
+    A full step is taken when it lowers |F|, else it is halved (up to 20 times), so
+    poor starts (near-coincident centres) still converge.
+    """
+    f1, f2, j11, j12, j21, j22 = _residual(P, i, j, k, x, y, a, b)
+    for _ in range(60):
         if abs(f1) <= tol and abs(f2) <= tol:
             return x, y, True
-        j11, j12 = gix - gjx, giy - gjy
-        j21, j22 = gix - gkx, giy - gky
         det = j11 * j22 - j12 * j21
         if det == 0.0:
             return x, y, False
-        x -= (j22 * f1 - j12 * f2) / det
-        y -= (-j21 * f1 + j11 * f2) / det
+        dx = (j22 * f1 - j12 * f2) / det
+        dy = (-j21 * f1 + j11 * f2) / det
+        r0 = f1 * f1 + f2 * f2
+        lam = 1.0
+        for _ in range(20):
+            xn, yn = x - lam * dx, y - lam * dy
+            g1, g2, k11, k12, k21, k22 = _residual(P, i, j, k, xn, yn, a, b)
+            if g1 * g1 + g2 * g2 < r0:
+                break
+            lam *= 0.5
+        x, y = xn, yn
+        f1, f2, j11, j12, j21, j22 = g1, g2, k11, k12, k21, k22
     return x, y, False
 
 
@@ -510,7 +509,7 @@ def _flip_to_curve(P, Ps, simp, nbr, V, ok, sx, a, b, tol, max_pass):  # pragma:
                     y0 = Ps[i, 1] + (bx * c2 - cx * b2) / dd
                     xs, ys, good = _solve_one(P, i, j, k, x0, y0, a, b, tol)
                     r2 = (x0 - P[i, 0]) ** 2 + (y0 - P[i, 1]) ** 2
-                    if good and (xs - x0) ** 2 + (ys - y0) ** 2 <= r2:
+                    if good and (xs - x0) ** 2 + (ys - y0) ** 2 <= 9.0 * r2:
                         V[tt, 0], V[tt, 1] = xs, ys
                         ok[tt] = 1
                     else:
@@ -764,7 +763,7 @@ def _tessellate(c, height, a, b, xb, method, edge_points):
         neg = _cross(e01, e02) < 0
         simp[neg] = simp[neg][:, [0, 2, 1]]
         nbr[neg] = nbr[neg][:, [0, 2, 1]]
-        rlim = np.hypot(*(V - P[simp[:, 0]]).T)
+        rlim = 3.0 * np.hypot(*(V - P[simp[:, 0]]).T)  # accept triple points within 3 circumradii
         need = np.flatnonzero(np.any(simp < n, axis=1))  # triangles at an original cell
         V, ok = _solve_vertices(P, simp, need, V, rlim, a, b, tol)
         done = np.zeros(simp.shape[0], dtype=bool)
