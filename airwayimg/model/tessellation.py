@@ -38,8 +38,11 @@ Algorithm ('curve')
    (a bracketed 1-D root on each ray).  Both cells use the same polyline, so the
    polygons tile the strip exactly.
 5. A consistency check (no folded cell, areas summing to the strip); if it fails
-   (seen only for near-coincident triples in uniform-random point sets) this call
-   returns the affine diagram and records ``stats['fallback'] = 'affine'``.
+   this call returns the affine diagram and records ``stats['fallback'] = 'affine'``
+   (and ``method='affine'``).  Seen for near-coincident triples the flips cannot
+   untangle: uniform-random point sets, or a tissue where half the cells divided and
+   a third of the daughters divided again without relaxing (19 of 20 seeds); never
+   in 20 jittered tissues with 10 % fresh divisions.
 
 Edge quantities: ``edge_length`` and ``edge_normal`` are those of the chord between
 the two triple points, so ``l n`` is exactly the integral of the unit normal along
