@@ -337,3 +337,21 @@ def test_loops_move_with_the_tissue(dr, dc):
                                    atol=1e-9)
         np.testing.assert_allclose(np.sort(lb.points_rc[:, 1]), np.sort(la.points_rc[:, 1]) + dc,
                                    atol=1e-9)
+
+
+def test_leak_through_a_narrow_wall_gap_is_closed():
+    # a horizontal tube cut lengthwise: two walls, lumen between, all reaching the borders;
+    # the upper wall has a 4-px gap (a dim cell) 30 px from the left border
+    tissue = np.zeros((80, 120), bool)
+    tissue[20:28, :] = True    # upper wall
+    tissue[20:28, 30:34] = False  # the gap
+    tissue[48:56, :] = True    # lower wall
+    lumen_true = np.zeros_like(tissue)
+    lumen_true[28:48, :] = True
+    plain = classify_lumen(tissue, leak_radius_px=0)
+    assert not plain[28:48, 20:100].any()  # the leak makes it all exterior
+    closed = classify_lumen(tissue)
+    assert closed[28:48].all()
+    assert not closed[:20].any() and not closed[56:].any()  # the exterior stays exterior
+    with pytest.raises(ParameterError, match="leak_radius_px"):
+        classify_lumen(tissue, leak_radius_px=-1)

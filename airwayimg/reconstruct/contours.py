@@ -65,12 +65,16 @@ class ContourParams:
     connectivity : {1, 2}
         Pixel connectivity of background components (1 = 4-neighbour, the dual of
         8-connected tissue).
+    leak_radius_px : int
+        Narrow gaps in a wall (< 2 x this, pixels) do not join the lumen to the
+        exterior (see :func:`classify_lumen`); 0 = off.
     """
 
     sigma_px: float = 1.0
     min_loop_area_px: float = 20.0
     max_border_run_px: float | None = None
     connectivity: int = 1
+    leak_radius_px: int = 3
 
     def __post_init__(self):
         _check_contour_args(
@@ -80,6 +84,7 @@ class ContourParams:
             self.max_border_run_px,
             self.connectivity,
         )
+        _check_leak_radius("ContourParams", self.leak_radius_px)
 
 
 def _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, connectivity):
@@ -210,12 +215,41 @@ def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
     return lumen_labels[labels]
 
 
+def _check_leak_radius(func, leak_radius_px):
+    if isinstance(leak_radius_px, bool) or int(leak_radius_px) != leak_radius_px or leak_radius_px < 0:
+        raise ParameterError(
+            f"{func}: leak_radius_px must be an integer >= 0, got {leak_radius_px!r}"
+        )
+
+
+def _classify_with_leaks(tissue, max_border_run_px, connectivity, leak_radius_px):
+    """Rule 1-3 on the slice, plus the same rules after cutting narrow necks (2-D)."""
+    lumen = _classify_lumen_2d(tissue, max_border_run_px, connectivity)
+    r = int(leak_radius_px)
+    if r == 0 or tissue.all():
+        return lumen
+    back = (~tissue).view(np.uint8)
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    # the slice edge is replicated: counting outside as not-background would also cut
+    # gaps that run along the border and turn exterior strips there into "holes"
+    opened = cv2.morphologyEx(back, cv2.MORPH_OPEN, disk, borderType=cv2.BORDER_REPLICATE)
+    found = _classify_lumen_2d(~opened.astype(bool), max_border_run_px, connectivity)
+    if not found.any():
+        return lumen
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    grown = found.view(np.uint8)
+    for _ in range(r):  # geodesic growth back into the necks' sides, within the background
+        grown = cv2.dilate(grown, cross) & back
+    return lumen | grown.astype(bool)
+
+
 def classify_lumen(
     tissue,
     *,
     max_border_run_px: float | None = None,
     connectivity: int = 1,
     z_bridge: bool = True,
+    leak_radius_px: int = 3,
 ) -> np.ndarray:
     """Classify background pixels as lumen (enclosed by, or between, tissue).
 
@@ -258,6 +292,14 @@ def classify_lumen(
     z_bridge : bool, optional
         Stack only: also call lumen the background pixels that are lumen in the slices
         above and below (one pass; default True).
+    leak_radius_px : int, optional
+        Close leaks: a wall broken by a gap narrower than ``2 * leak_radius_px`` (a dim
+        cell where the wall meets the image border, say) joins the lumen to the
+        exterior, and rule 2 then calls it all exterior. The rules are applied a second
+        time to the background opened by a disk of this radius (which cuts such necks),
+        and what that finds is grown back by the same radius within the background and
+        added. 0 turns it off (default 3). A gap lying right at the image border is not
+        cut (the slice edge is replicated).
 
     Returns
     -------
@@ -280,9 +322,12 @@ def classify_lumen(
     if max_border_run_px is not None:
         check_positive(func, "max_border_run_px", max_border_run_px)
     check_choice(func, "connectivity", connectivity, (1, 2))
+    _check_leak_radius(func, leak_radius_px)
     if arr.ndim == 2:
-        return _classify_lumen_2d(arr, max_border_run_px, connectivity)
-    lumen = np.stack([_classify_lumen_2d(s, max_border_run_px, connectivity) for s in arr])
+        return _classify_with_leaks(arr, max_border_run_px, connectivity, leak_radius_px)
+    lumen = np.stack(
+        [_classify_with_leaks(s, max_border_run_px, connectivity, leak_radius_px) for s in arr]
+    )
     if z_bridge and arr.shape[0] >= 3:
         between = lumen[:-2] & lumen[2:] & ~arr[1:-1]
         lumen[1:-1] |= between
@@ -346,6 +391,7 @@ def find_loops(
     min_loop_area_px: float = 20.0,
     max_border_run_px: float | None = None,
     connectivity: int = 1,
+    leak_radius_px: int = 3,
 ) -> list:
     """Find the classified sub-pixel contour loops of one slice.
 
@@ -365,7 +411,7 @@ def find_loops(
         Sigma of the indicator field, pixels (default 1).
     min_loop_area_px : float, optional
         Loops enclosing less area (pixels^2) are dropped (default 20).
-    max_border_run_px, connectivity : optional
+    max_border_run_px, connectivity, leak_radius_px : optional
         Passed to :func:`classify_lumen` when ``lumen`` is None.
 
     Returns
@@ -392,7 +438,8 @@ def find_loops(
     arr = _as_mask(func, "tissue", tissue, 2)
     _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, connectivity)
     if lumen is None:
-        lum = _classify_lumen_2d(arr, max_border_run_px, connectivity)
+        _check_leak_radius(func, leak_radius_px)
+        lum = _classify_with_leaks(arr, max_border_run_px, connectivity, leak_radius_px)
     else:
         lum = _as_mask(func, "lumen", lumen, 2)
         if lum.shape != arr.shape:

@@ -446,7 +446,10 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # contours (per slice).
         cp = params.contours
         lumen = classify_lumen(
-            tissue, max_border_run_px=cp.max_border_run_px, connectivity=cp.connectivity
+            tissue,
+            max_border_run_px=cp.max_border_run_px,
+            connectivity=cp.connectivity,
+            leak_radius_px=cp.leak_radius_px,
         )
         lumen = restore_lumen(
             lumen, thresholded=thresholded, sticks=sticks, **asdict(params.lumen)
@@ -471,6 +474,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
                 min_loop_area_px=cp.min_loop_area_px,
                 max_border_run_px=cp.max_border_run_px,
                 connectivity=cp.connectivity,
+                leak_radius_px=cp.leak_radius_px,
             )
             tick()
             return loops
