@@ -29,7 +29,7 @@ from scipy import ndimage as ndi
 from .._validate import check_ndim, check_positive
 from ..errors import ParameterError
 
-__all__ = ["LumenParams", "wide_background", "restore_lumen"]
+__all__ = ["LumenParams", "wide_background", "restore_lumen", "smooth_volume_preserving"]
 
 
 @dataclass(frozen=True)
@@ -45,14 +45,33 @@ class LumenParams:
         Must exceed half the width of the dim gaps the stick filter should bridge.
     steps : int
         Largest number of voxel steps the lumen may grow.
+    smooth_sigma_um : tuple of 3 float
+        (z, y, x) Gaussian sigma, um, of the volume-preserving 3-D smoothing step that
+        follows the growth (0 in every axis = none): the restored boundary follows the
+        raw threshold edge and jitters from slice to slice, which inflates the apical
+        area (about +3.5 % on the synthetic tubes; +2 % after smoothing).
     """
 
     restore: bool = True
     radius_px: int = 7
     steps: int = 4
+    smooth_sigma_um: tuple = (2.0, 1.6, 1.6)
 
     def __post_init__(self):
         _check(self.radius_px, self.steps)
+        _check_sigma(self.smooth_sigma_um)
+        object.__setattr__(self, "smooth_sigma_um", tuple(float(v) for v in self.smooth_sigma_um))
+
+
+def _check_sigma(sigma_um):
+    try:
+        vals = [float(v) for v in sigma_um]
+    except (TypeError, ValueError):
+        vals = []
+    if len(vals) != 3 or not all(np.isfinite(v) and v >= 0 for v in vals):
+        raise ParameterError(
+            f"restore_lumen: smooth_sigma_um must be 3 numbers >= 0 (z, y, x), got {sigma_um!r}"
+        )
 
 
 def _check(radius_px, steps):
@@ -98,8 +117,40 @@ def wide_background(thresholded, sticks, *, radius_px: int = 7) -> np.ndarray:
     return out[0] if np.ndim(thresholded) == 2 else out
 
 
+def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
+    """One volume-preserving threshold-dynamics step in 3-D (mean-curvature flow).
+
+    The mask is blurred with a Gaussian of ``sigma_vox`` (z, y, x voxels) and
+    re-thresholded at the level that keeps its voxel count, inside the bounding box
+    of the mask plus 3 sigma (so memory stays small).
+    """
+    m = np.asarray(mask, dtype=bool)
+    k = int(m.sum())
+    if k == 0 or not any(sigma_vox):
+        return m.copy()
+    idx = np.nonzero(m)
+    margin = [int(np.ceil(3 * s)) + 1 for s in sigma_vox]
+    lo = [max(0, int(i.min()) - g) for i, g in zip(idx, margin)]
+    hi = [min(n, int(i.max()) + g + 1) for i, g, n in zip(idx, margin, m.shape)]
+    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    u = ndi.gaussian_filter(m[box].astype(np.float32), sigma=sigma_vox, mode="nearest")
+    flat = u.ravel()
+    level = np.partition(flat, flat.size - k)[flat.size - k]
+    out = np.zeros_like(m)
+    out[box] = u >= level
+    return out
+
+
 def restore_lumen(
-    lumen, *, thresholded, sticks, restore: bool = True, radius_px: int = 7, steps: int = 4
+    lumen,
+    *,
+    thresholded,
+    sticks,
+    restore: bool = True,
+    radius_px: int = 7,
+    steps: int = 4,
+    smooth_sigma_um=(2.0, 1.6, 1.6),
+    voxel_size_um=None,
 ) -> np.ndarray:
     """Grow the stick-filter lumen back into the wide background the sticks filled.
 
@@ -115,6 +166,11 @@ def restore_lumen(
         Disk radius of :func:`wide_background`, px.
     steps : int
         Largest growth, in voxel steps (6-connected in 3-D).
+    smooth_sigma_um : tuple of 3 float
+        (z, y, x) sigma, um, of :func:`smooth_volume_preserving` applied to the grown
+        3-D lumen (needs ``voxel_size_um``; skipped for 2-D input).
+    voxel_size_um : tuple of 3 float, optional
+        (dz, dy, dx) in um.
 
     Returns
     -------
@@ -137,6 +193,11 @@ def restore_lumen(
     _check(radius_px, steps)
     if not restore or steps == 0 or not lum.any():
         return lum.copy()
+    _check_sigma(smooth_sigma_um)
     wide = wide_background(thresholded, sticks, radius_px=radius_px)
     structure = ndi.generate_binary_structure(lum.ndim, 1)
-    return ndi.binary_dilation(lum, structure=structure, iterations=int(steps), mask=wide | lum)
+    grown = ndi.binary_dilation(lum, structure=structure, iterations=int(steps), mask=wide | lum)
+    if lum.ndim == 3 and voxel_size_um is not None:
+        sigma_vox = tuple(float(s) / float(v) for s, v in zip(smooth_sigma_um, voxel_size_um))
+        grown = smooth_volume_preserving(grown, sigma_vox=sigma_vox)
+    return grown

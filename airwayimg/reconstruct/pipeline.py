@@ -452,7 +452,11 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             leak_radius_px=cp.leak_radius_px,
         )
         lumen = restore_lumen(
-            lumen, thresholded=thresholded, sticks=sticks, **asdict(params.lumen)
+            lumen,
+            thresholded=thresholded,
+            sticks=sticks,
+            voxel_size_um=voxel_size_um,
+            **asdict(params.lumen),
         )
         if params.lumen.restore:
             # the restored boundary follows the raw threshold edge: give it the same

@@ -1,0 +1,91 @@
+"""Lumen restoration (airwayimg.reconstruct.lumen) against constructed masks."""
+
+import numpy as np
+import pytest
+
+from airwayimg.errors import ParameterError
+from airwayimg.reconstruct.lumen import (
+    LumenParams,
+    restore_lumen,
+    smooth_volume_preserving,
+    wide_background,
+)
+from airwayimg.reconstruct.sticks import stick_filter
+
+
+def _strip_stack(width_px=16, n=5):
+    """Two walls with a lumen strip between them, in n slices; sticks fill the strip."""
+    t = np.zeros((n, 100, 140), bool)
+    t[:, 30:42, :] = True
+    t[:, 42 + width_px : 54 + width_px, :] = True
+    sticks = np.stack([stick_filter(s) for s in t])
+    return t, sticks
+
+
+def test_sticks_fill_a_narrow_lumen_and_restoration_brings_it_back():
+    t, sticks = _strip_stack(width_px=16)
+    truth = np.zeros_like(t)
+    truth[:, 42:58, :] = True
+    assert sticks[:, 42:58, 20:120].all()  # the stick filter bridged the 16-px lumen
+    seed = np.zeros_like(t)
+    seed[0] = truth[0]  # one slice kept its lumen
+    out = restore_lumen(seed, thresholded=t, sticks=sticks, steps=4, smooth_sigma_um=(0, 0, 0))
+    assert np.array_equal(out, truth)  # the other 4 slices are reached within 4 z-steps
+
+
+def test_growth_is_bounded_by_steps():
+    t, sticks = _strip_stack(width_px=16, n=8)
+    seed = np.zeros_like(t)
+    seed[0, 42:58, :] = True
+    out = restore_lumen(seed, thresholded=t, sticks=sticks, steps=3, smooth_sigma_um=(0, 0, 0))
+    assert out[:4, 42:58].all() and not out[4:].any()
+
+
+def test_dim_gap_narrower_than_the_disk_stays_bridged():
+    # a wall with a dim cell 10 px wide: not wide background for radius 7
+    t = np.zeros((1, 80, 120), bool)
+    t[0, 30:42, :] = True
+    t[0, 30:42, 50:60] = False
+    sticks = stick_filter(t[0])[None]
+    assert sticks[0, 30:42, 50:60].all()
+    wide = wide_background(t, sticks, radius_px=7)
+    # only the gap's outer rows, touched by disks in the open background, are wide
+    assert not wide[0, 32:40, 50:60].any()
+    lumen = np.zeros_like(t)
+    lumen[0, 42:80, :] = True  # the lumen below the wall
+    out = restore_lumen(lumen, thresholded=t, sticks=sticks)
+    assert not out[0, 32:40, 50:60].any()  # the dim cell is not taken into the lumen
+    assert not out[0, :30].any()  # and the lumen does not leak through it
+
+
+def test_smoothing_preserves_volume_and_reduces_roughness():
+    rng = np.random.default_rng(0)
+    z, y, x = np.mgrid[0:20, 0:60, 0:60]
+    r = np.hypot(y - 30, x - 30)
+    rough = r < 15 + rng.normal(0, 1.0, r.shape)
+    out = smooth_volume_preserving(rough, sigma_vox=(1.0, 2.0, 2.0))
+    assert abs(int(out.sum()) - int(rough.sum())) <= 0.002 * rough.sum()
+    # fewer boundary faces: a smoother surface
+    def faces(m):
+        return sum(int(np.count_nonzero(np.diff(m.astype(np.int8), axis=a))) for a in (1, 2))
+    assert faces(out) < 0.8 * faces(rough)
+
+
+def test_restore_off_and_2d_input():
+    t, sticks = _strip_stack(n=1)
+    lum = np.zeros(t.shape[1:], bool)
+    lum[45:50, :] = True
+    assert np.array_equal(restore_lumen(lum, thresholded=t[0], sticks=sticks[0], restore=False), lum)
+    out = restore_lumen(lum, thresholded=t[0], sticks=sticks[0], steps=20)
+    assert out[42:58].all()
+
+
+def test_bad_parameters():
+    with pytest.raises(ParameterError, match="radius_px"):
+        LumenParams(radius_px=0)
+    with pytest.raises(ParameterError, match="steps"):
+        LumenParams(steps=-1)
+    with pytest.raises(ParameterError, match="smooth_sigma_um"):
+        LumenParams(smooth_sigma_um=(1, 2))
+    with pytest.raises(ParameterError, match="lumen"):
+        restore_lumen(np.zeros(5, bool), thresholded=np.zeros(5, bool), sticks=np.zeros(5, bool))
