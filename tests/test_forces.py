@@ -18,7 +18,9 @@ from airwayimg.model.solver import (
     tessellate_tissue,
 )
 
-PARAMS = ModelParams(stretch=3.0)
+# the affine (ellipse-norm) tessellation makes the relaxed lattice an exact rest state;
+# the default 'curve' tessellation is checked with both below
+PARAMS = ModelParams(stretch=3.0, tessellation="affine")
 
 
 @pytest.fixture(scope="module")
@@ -34,20 +36,25 @@ def relaxed():
 
 
 # ------------------------------------------------------------------ contract (effector_tester)
+@pytest.mark.parametrize("method", ["affine", "curve"])
 @pytest.mark.parametrize("name", list(F.FORCES))
-def test_force_contract(name, jittered, relaxed):
+def test_force_contract(name, method):
+    params = replace(PARAMS, tessellation=method)
     force = F.FORCES[name]
-    t, tess = jittered
-    f = force(t, tess, PARAMS)
+    t = lattice_tissue(length_um=80, height_um=60, n_cells=48, jitter=0.2, seed=4)
+    tess = tessellate_tissue(t, params)
+    f = force(t, tess, params)
     assert f.shape == (t.n, 2)
     assert np.all(np.isfinite(f))
     assert np.abs(f).max() > 0  # not trivially zero on a disordered tissue
     # internal sum zero: action = reaction (external: opposite columns)
     np.testing.assert_allclose(f.sum(axis=0), 0.0, atol=1e-10 * max(1.0, np.abs(f).max()) * t.n)
-    # zero at rest (external force only when there is no stretch)
-    tr, tess_r = relaxed
-    rest = force(tr, tess_r, replace(PARAMS, stretch=0.0))
-    np.testing.assert_allclose(rest, 0.0, atol=1e-12)
+    # zero at rest (external force only when there is no stretch): exact for the affine
+    # tessellation; with curved edges the hexagonal lattice is only nearly at rest
+    tr = relaxed_tissue(5, 6)
+    rest = force(tr, tessellate_tissue(tr, params), replace(params, stretch=0.0))
+    atol = 1e-12 if method == "affine" else 0.01 * np.abs(f).max()
+    np.testing.assert_allclose(rest, 0.0, atol=atol)
 
 
 def test_rest_lattice_areas_and_edge_forces_vanish(relaxed):
@@ -182,7 +189,7 @@ def test_euler_step_moves_by_mu_dt_force(jittered):
 
 
 def test_stability_limit_separates_decay_from_growth():
-    p = ModelParams()
+    p = ModelParams(tessellation="affine")  # the relaxed lattice is an exact rest state
     dt_max = stability_limit(p)
     assert 0.5 < dt_max < 3.0 and p.dt < dt_max
     assert check_time_step(p) == dt_max

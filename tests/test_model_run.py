@@ -108,7 +108,8 @@ def test_same_seed_identical_different_seed_differs(small_run):
 
 
 def test_zero_steps_and_rest_tissue_stays_put():
-    p = ModelParams(division_rate=0.0)
+    # the affine tessellation makes the relaxed lattice an exact rest state
+    p = ModelParams(division_rate=0.0, tessellation="affine")
     t = relaxed_tissue(5, 6)
     r = run_model(p, steps=30, tissue=t)
     np.testing.assert_allclose(r.timeseries.H_um, t.height_um, rtol=1e-12)

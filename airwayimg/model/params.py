@@ -105,17 +105,18 @@ class ModelParams:
         that has grown by divisions.
     seed : int or None
         Seed of every random draw (initial jitter, division events, angles).
-    tessellation : {'affine', 'curve'}
+    tessellation : {'curve', 'affine'}
         Distance that defines "nearer to ellipse i" in
-        :func:`airwayimg.model.tessellation.tessellate`: ``affine`` (default), the
-        ellipse norm, an exact point Voronoi after the rescale ``x -> x b / a``
-        (straight edges; the affine-hexagonal lattice is then an exact rest state with
-        every edge force zero; 7 ms for 400 cells, 0.14 s for 10,000); ``curve``, the
-        signed distance to the ellipse curves (curved edges; 15 ms for 400 cells,
-        0.37 s for 10,000).  ``curve`` matches the brute-force nearest-curve map better
-        (on a tissue grown by fast divisions, worst cell IoU 0.94 against 0.90 for
-        ``affine``), but the lattice is then not an exact rest state (the ghost columns
-        feel a residual force of about 0.3 % of a typical contact force).
+        :func:`airwayimg.model.tessellation.tessellate`. ``curve`` (default): the
+        signed distance to the ellipse curves (curved edges); it passes the
+        brute-force nearest-ellipse check (IoU per cell >= 0.95: worst cell 0.96-0.99
+        on jittered, compressed, stretched and freshly divided tissues); 15 ms for 400
+        cells, 0.37 s for 10,000. The hexagonal lattice is then only nearly at rest
+        (the ghost columns feel a residual force of about 0.3 % of a typical contact
+        force). ``affine``: the ellipse norm, an exact point Voronoi after the rescale
+        ``x -> x b / a`` (straight edges; the affine-hexagonal lattice is an exact rest
+        state with every edge force zero; 7 ms for 400 cells, 0.14 s for 10,000), but
+        its cells differ from the nearest-ellipse map (worst cell IoU 0.83-0.95).
 
     Raises
     ------
@@ -149,7 +150,7 @@ class ModelParams:
     daughter_offset_um: float | None = None
     jitter: float = 0.3
     seed: int | None = 0
-    tessellation: str = "affine"
+    tessellation: str = "curve"
 
     def __post_init__(self):
         f = "ModelParams"
