@@ -49,13 +49,13 @@ class LumenParams:
         (z, y, x) Gaussian sigma, um, of the volume-preserving 3-D smoothing step that
         follows the growth (0 in every axis = none): the restored boundary follows the
         raw threshold edge and jitters from slice to slice, which inflates the apical
-        area (about +3.5 % on the synthetic tubes; +2 % after smoothing).
+        area (straight tube +2.8 %, +2.6 % after smoothing; banana +2.4 %, +2.1 %).
     """
 
     restore: bool = True
     radius_px: int = 7
     steps: int = 4
-    smooth_sigma_um: tuple = (2.0, 1.6, 1.6)
+    smooth_sigma_um: tuple = (1.5, 0.8, 0.8)
 
     def __post_init__(self):
         _check(self.radius_px, self.steps)
@@ -134,10 +134,11 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
     hi = [min(n, int(i.max()) + g + 1) for i, g, n in zip(idx, margin, m.shape)]
     box = tuple(slice(a, b) for a, b in zip(lo, hi))
     u = ndi.gaussian_filter(m[box].astype(np.float32), sigma=sigma_vox, mode="nearest")
-    flat = u.ravel()
-    level = np.partition(flat, flat.size - k)[flat.size - k]
+    # exactly the k largest values (ties at the level would otherwise add whole bands)
+    keep = np.zeros(u.size, dtype=bool)
+    keep[np.argpartition(u.ravel(), u.size - k)[u.size - k :]] = True
     out = np.zeros_like(m)
-    out[box] = u >= level
+    out[box] = keep.reshape(u.shape)
     return out
 
 
@@ -149,7 +150,7 @@ def restore_lumen(
     restore: bool = True,
     radius_px: int = 7,
     steps: int = 4,
-    smooth_sigma_um=(2.0, 1.6, 1.6),
+    smooth_sigma_um=(1.5, 0.8, 0.8),
     voxel_size_um=None,
 ) -> np.ndarray:
     """Grow the stick-filter lumen back into the wide background the sticks filled.
