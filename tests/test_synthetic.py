@@ -5,6 +5,7 @@ import pytest
 from scipy import ndimage as ndi
 
 from airwayimg.errors import ParameterError
+from airwayimg.io import read_stack
 from airwayimg.synthetic import (
     SPINDLE_POLE_COLUMNS,
     SPINDLE_TRUTH_COLUMNS,
@@ -307,7 +308,7 @@ def test_cli_synth_bad_input_no_partial_output(tmp_path, capsys):
 
 
 def test_bundled_sample_reproduces(tmp_path):
-    """The command in sample_synthetic/README.md regenerates the bundled files byte for byte."""
+    """The command in sample_synthetic/README.md regenerates the bundled files."""
     import re
     from pathlib import Path
 
@@ -319,7 +320,18 @@ def test_bundled_sample_reproduces(tmp_path):
     i = cmd.index("--out")
     cmd[i + 1] = str(tmp_path / "s")
     assert main([*cmd[1:], "--quiet"]) == 0
-    for name in ("stack.tif", "truth_lumen.tif", "truth_wall.tif", "truth.json",
-                 "truth_axis.csv", "spindles.csv", "spindles_truth.csv"):
-        assert (tmp_path / "s" / name).read_bytes() == (sample / name).read_bytes(), name
+    import tifffile
+
+    # TIFFs: the same pixels and voxel metadata (the compressed bytes depend on which
+    # zlib tifffile finds: imagecodecs' or Python's)
+    for name in ("stack.tif", "truth_lumen.tif", "truth_wall.tif"):
+        new, old = read_stack(tmp_path / "s" / name), read_stack(sample / name)
+        same = np.array_equal(np.asarray(new.data), np.asarray(old.data))
+        assert same and new.data.dtype == old.data.dtype, name
+        assert new.voxel_size_um == old.voxel_size_um, name
+        with tifffile.TiffFile(sample / name) as tf:
+            assert tf.pages[0].compression != 1, f"{name} should be compressed"
+    for name in ("truth.json", "truth_axis.csv", "spindles.csv", "spindles_truth.csv"):
+        same = (tmp_path / "s" / name).read_bytes() == (sample / name).read_bytes()
+        assert same, name  # a bool: no byte-by-byte diff of large files on failure
     assert sum(p.stat().st_size for p in sample.iterdir()) < 5e6
