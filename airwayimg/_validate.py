@@ -11,7 +11,14 @@ import numpy as np
 
 from .errors import ParameterError
 
-__all__ = ["check_ndim", "check_choice", "check_positive", "check_range", "check_nonempty"]
+__all__ = [
+    "check_ndim",
+    "check_choice",
+    "check_positive",
+    "check_range",
+    "check_nonempty",
+    "check_spacing",
+]
 
 
 def check_ndim(func: str, name: str, array, ndim: int | Iterable[int]) -> np.ndarray:
@@ -68,3 +75,22 @@ def check_range(func: str, name: str, value, low=None, high=None) -> None:
         lo = "-inf" if low is None else low
         hi = "inf" if high is None else high
         raise ParameterError(f"{func}: {name} must lie in [{lo}, {hi}], got {value!r}")
+
+
+def check_spacing(func: str, name: str, value) -> tuple:
+    """Return ``value`` as 3 floats (dz, dy, dx), um, after checking they are positive.
+
+    Raises
+    ------
+    ParameterError
+        ``"<func>: <name> must be 3 positive numbers (dz, dy, dx) in um, got ..."``.
+    """
+    try:
+        sp = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        sp = ()
+    if len(sp) != 3 or not all(np.isfinite(v) and v > 0 for v in sp):
+        raise ParameterError(
+            f"{func}: {name} must be 3 positive numbers (dz, dy, dx) in um, got {value!r}"
+        )
+    return sp

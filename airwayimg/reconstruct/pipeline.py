@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validate import check_choice, check_positive
+from .._validate import check_choice, check_positive, check_spacing
 from ..errors import NoLumenError, NoTissueError, ParameterError, StackReadError
 from .axis import AxisParams, compute_axis
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
@@ -334,11 +334,7 @@ def reconstruct_stack(
     """
     params = ReconstructionParams() if params is None else params
     arr = _check_stack(data)
-    if len(voxel_size_um) != 3:
-        raise ParameterError(f"reconstruct_stack: voxel_size_um must be 3 numbers, got {voxel_size_um!r}")
-    for v in voxel_size_um:
-        check_positive("reconstruct_stack", "voxel_size_um", v)
-    voxel_size_um = tuple(float(v) for v in voxel_size_um)
+    voxel_size_um = check_spacing("reconstruct_stack", "voxel_size_um", voxel_size_um)
     if int(workers) < 1:
         raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
     lo, hi = (float(x) for x in (np.min(arr), np.max(arr)))

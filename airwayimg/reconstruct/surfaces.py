@@ -54,7 +54,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .._validate import check_choice, check_ndim, check_nonempty, check_positive
+from .._validate import check_choice, check_ndim, check_nonempty, check_positive, check_spacing
 from ..errors import ParameterError
 
 __all__ = [
@@ -108,17 +108,7 @@ def _check_params(func, sigma_px, step_size):
 
 
 def _check_spacing(func, spacing_um) -> tuple[float, float, float]:
-    try:
-        sp = tuple(float(s) for s in spacing_um)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            f"{func}: spacing_um must be 3 positive numbers (dz, dy, dx) in um, got {spacing_um!r}"
-        ) from None
-    if len(sp) != 3 or not all(np.isfinite(s) and s > 0 for s in sp):
-        raise ParameterError(
-            f"{func}: spacing_um must be 3 positive numbers (dz, dy, dx) in um, got {spacing_um!r}"
-        )
-    return sp
+    return check_spacing(func, "spacing_um", spacing_um)
 
 
 # ----------------------------------------------------------------------------- the surface
