@@ -627,3 +627,102 @@ def test_axis_figure(banana_tube, banana_axes):
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     assert buf.getvalue()[:4] == b"\x89PNG"
+
+
+# ----------------------------------------------------------------------------- no fold-back
+
+
+def _min_tangent_dot(axis):
+    t = axis.tangents
+    return float((t[1:] * t[:-1]).sum(1).min())
+
+
+def _tip_errors(points, truth):
+    """Distance of each axis end to the nearest truth end point, um."""
+    ends = truth[[0, -1]]
+    return [float(np.linalg.norm(ends - p, axis=1).min()) for p in points[[0, -1]]]
+
+
+def test_oblique_centroids_behind_the_tip_are_dropped():
+    """Centroids whose nearest points on the stations go backwards (an oblique cut near
+    a tip meeting the tube farther back) are dropped: the rest keep their order."""
+    from airwayimg.reconstruct.axis import _ordered_along
+
+    st = np.column_stack([np.arange(0.0, 40.0, 2.0), np.zeros(20), np.zeros(20)])
+    cen = st + [0.0, 0.3, 0.0]
+    cen[-3:] = [[31.0, 0.5, -8.0], [28.0, 0.5, -12.0], [25.0, 0.5, -14.0]]  # the hook
+    keep = _ordered_along(cen, st)
+    # the longest run in order: stations 0-15 and one of 16 / 17 (tie), no 18, 19
+    assert len(keep) == 17 and keep[:16].tolist() == list(range(16))
+    assert keep[16] in (16, 17)
+    assert _ordered_along(st, st).tolist() == list(range(20))
+
+
+def test_is_simple_rejects_reversal_and_revisit():
+    from airwayimg.reconstruct.axis import _is_simple
+
+    x = np.arange(0.0, 100.0, 2.0)
+    line = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    phi = np.linspace(0, np.pi, 100)
+    arc = np.column_stack([40 * np.cos(phi), 40 * np.sin(phi), np.zeros_like(phi)])
+    assert _is_simple(line, 2.0, 14.0) and _is_simple(arc, 2.0, 14.0)
+    back = np.vstack([line, line[-2::-1] + [0.0, 0.0, 5.0]])  # runs back 5 um apart
+    assert not _is_simple(back, 2.0, 14.0)
+    hook = np.vstack([line, line[-1] + [[-1.0, 1.0, 0.0]]])  # a single reversed step
+    assert not _is_simple(hook, 2.0, 14.0)
+
+
+def test_end_extension_does_not_run_back_along_the_axis():
+    """An end whose tangent points back into the tube is not extended through it."""
+    from airwayimg.reconstruct.axis import _box_um, _close_end, _Field, _TipEDT
+
+    p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
+    tube = capsule(p0, p1)
+    shape = tube.lumen.shape
+    fld = _Field(tube.lumen, VOXEL, (0, 0, 0), shape, shape)
+    box = _box_um(shape, VOXEL)
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    s = np.arange(0.0, 150.0, 2.0)
+    q = p0 + 20 * t + s[:, None] * t
+    # a hook at the end: the last 10 um turn back (as oblique tip sections produced)
+    hook = q[-1] + 2.0 * np.arange(1, 6)[:, None] * (-t + [0.0, 0.0, -0.3])
+    q = np.vstack([q, hook])
+    radii = np.full(len(q), R_LUMEN)
+    out = _close_end(q, (q, radii), fld, _TipEDT(tube.lumen, VOXEL), box, spacing=2.0,
+                     r_lumen=R_LUMEN, step=min(VOXEL))
+    # not extended back through the lumen towards p0 (the old behaviour appended
+    # dozens of stations running back along the body, ~100 um)
+    assert len(out) <= len(q) + 2
+    if len(out) > len(q):
+        assert polyline_distance(out[len(q):], q[:-10]).min() >= R_LUMEN
+    # a regular end is still closed at the cap centre
+    good = _close_end(q[:-5], (q[:-5], radii[:-5]), fld, _TipEDT(tube.lumen, VOXEL), box,
+                      spacing=2.0, r_lumen=R_LUMEN, step=min(VOXEL))
+    assert np.linalg.norm(good[-1] - p1) <= 0.5 * R_LUMEN  # one pass of the end rule
+
+
+def test_pipeline_banana_axis_does_not_fold_back():
+    """Regression (brief J): on pipeline masks of a banana (caps flattened by the
+    segmentation) the tilted end stations of the minimal-width axis cut the tube
+    obliquely behind the tip; their centroids hooked back, the end extension ran back
+    along the tube, and after 20 unconverged iterations the axis was a 407 um U-turn
+    starting and ending at the same tip (truth 271 um)."""
+    from airwayimg.reconstruct.pipeline import reconstruct_stack
+    from airwayimg.synthetic import axis_truth_distance, make_synthetic_stack
+
+    s = make_synthetic_stack(geometry="banana", shape=(48, 512, 512), noise=0,
+                             noise_model="poisson", background=0.01, photons=30, seed=0)
+    rec = reconstruct_stack(s.image, voxel_size_um=s.voxel_size_um, workers=2)
+    axis, mw = rec.axis, rec.minwidth
+    e = axis_truth_distance(axis.points_um, s)
+    tips = _tip_errors(axis.points_um, s.axis_points_um)
+    print(f"pipeline banana: mean {e.mean():.2f} max {e.max():.2f} length "
+          f"{axis.length_um:.1f} (truth {s.axis_length_um:.1f}) tips {tips} "
+          f"iterations {mw.iterations} converged {mw.converged}")
+    assert _min_tangent_dot(axis) > 0.9
+    ends = axis.points_um[[0, -1]]
+    assert np.linalg.norm(ends[0] - ends[1]) > 0.8 * np.linalg.norm(
+        s.axis_points_um[0] - s.axis_points_um[-1])
+    assert axis.length_um == pytest.approx(s.axis_length_um, rel=0.04)
+    assert e.mean() <= 1.0 and e.max() <= 3.0 and max(tips) <= 4.0
+    assert mw.converged

@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from .._validate import check_choice, check_positive, check_range
 from ..errors import NoLumenError, ParameterError
@@ -509,6 +509,82 @@ def _dist_to_polyline(q, p):
     return out
 
 
+def _project_arclength(q, p):
+    """Arc length along the polyline p (K, 3) of the nearest point of p to each q (M, 3)."""
+    q = np.asarray(q, float)
+    if len(p) < 2:
+        return np.zeros(len(q))
+    s = _arclength(p)
+    a, b = p[:-1], p[1:]
+    ab = b - a
+    ll = np.maximum((ab * ab).sum(1), 1e-30)
+    out = np.empty(len(q))
+    for start in range(0, len(q), 256):
+        qq = q[start:start + 256, None, :]
+        lam = np.clip(((qq - a) * ab).sum(-1) / ll, 0.0, 1.0)
+        d = np.linalg.norm(qq - (a + lam[..., None] * ab), axis=-1)
+        k = np.argmin(d, axis=1)
+        rows = np.arange(len(k))
+        out[start:start + 256] = s[k] + lam[rows, k] * np.sqrt(ll[k])
+    return out
+
+
+def _increasing_subsequence(v):
+    """Indices of a longest strictly increasing subsequence of v (deterministic)."""
+    v = np.asarray(v, float)
+    tails, tail_idx = [], []
+    prev = np.full(len(v), -1)
+    for i, x in enumerate(v):
+        j = int(np.searchsorted(tails, x, side="left"))
+        if j == len(tails):
+            tails.append(x)
+            tail_idx.append(i)
+        else:
+            tails[j] = x
+            tail_idx[j] = i
+        prev[i] = tail_idx[j - 1] if j > 0 else -1
+    out = []
+    i = tail_idx[-1] if tail_idx else -1
+    while i >= 0:
+        out.append(i)
+        i = prev[i]
+    return np.array(out[::-1], dtype=int)
+
+
+def _ordered_along(cen, st):
+    """Indices of the centroids ``cen`` that keep their order along the stations ``st``.
+
+    A plane cut obliquely near a closed tip (or across a bend) can meet the tube
+    farther back than its station: its centroid then lies behind earlier ones and
+    the polyline through the centroids would fold back. Only the longest run of
+    centroids whose nearest points on ``st`` advance strictly is kept.
+    """
+    if len(cen) < 2:
+        return np.arange(len(cen))
+    return _increasing_subsequence(_project_arclength(cen, st))
+
+
+def _is_simple(p, spacing, r_lumen):
+    """True if the polyline p is a plausible tube axis: a simple curve ordered along it.
+
+    Resampled every ``spacing``, no step may turn by 90 degrees or more (no reversal
+    of the tangent), and no two stations more than ``2 r_lumen`` apart along the
+    curve may be closer than ``r_lumen`` in space (the lumens of the two stretches
+    would overlap: the curve revisits the same place).
+    """
+    st = _resample(p, spacing)
+    if len(st) < 3:
+        return True
+    seg = np.diff(st, axis=0)
+    if np.any((seg[1:] * seg[:-1]).sum(1) <= 0):
+        return False
+    pairs = cKDTree(st).query_pairs(r_lumen, output_type="ndarray")
+    if len(pairs) == 0:
+        return True
+    s = _arclength(st)
+    return not bool(np.any(np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 2.0 * r_lumen))
+
+
 # --------------------------------------------------------------------------- sampling
 
 
@@ -737,6 +813,15 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     ray = e + s[:, None] * t
     val = fld.sample(fld.index(ray))
     outside = np.flatnonzero(val < 0.5)
+    # the extension must go outward: a ray that runs back through the lumen along
+    # the axis's own body (a reversed end tangent, e.g. after a hook at the end)
+    # would fold the axis back; then the end is left where it is this iteration
+    sq = _arclength(q)
+    body = q[sq <= sq[-1] - (back + 2.0 * r_lumen)]
+    if len(body) >= 1:
+        run = ray[: (outside[0] + 1) if len(outside) else len(ray)]
+        if np.any(_dist_to_polyline(run, body) < r_lumen):
+            return q
     pts, radii = ok_r
     margin = 1.5 * r_lumen + 2 * step
     if len(outside) == 0:
@@ -1015,6 +1100,10 @@ def compute_axis(
     if method == "refined":
         p = _dedupe(pts0)
         best_move, stale = np.inf, 0
+        # iterates that are simple curves ordered along the tube, with their move;
+        # the start (minimal-width axis) is the fallback of last resort
+        valid = [(np.inf, float("nan"), p)]
+        last_valid = False
         for it in range(max_iterations):
             st = _resample(p, spacing_um)
             tg = _tangents(st)
@@ -1026,8 +1115,15 @@ def compute_axis(
             iterations = it + 1
             if ok.sum() < 2:
                 break
-            q = _smooth(sec.centroid[ok], smoothing_um, spacing_um)
+            cen = sec.centroid[ok]
             radii = np.sqrt(sec.area[ok] / np.pi)
+            # centroids out of order along the stations (an oblique cut meeting the
+            # tube farther back) would fold the axis back on itself: drop them
+            keep = _ordered_along(cen, st)
+            if len(keep) < 2:
+                break
+            cen, radii = cen[keep], radii[keep]
+            q = _smooth(cen, smoothing_um, spacing_um)
             r_lumen = max(float(np.nanmedian(radii)), 2 * step)
             cal = (q, radii)
             kw = {"spacing": spacing_um, "r_lumen": r_lumen, "step": step}
@@ -1036,11 +1132,14 @@ def compute_axis(
             q = _dedupe(q)
             move, end_move = _interior_move(q, p, r_lumen)
             p = q
+            last_valid = _is_simple(p, spacing_um, r_lumen)
+            if last_valid:
+                valid.append((move, end_move, p))
             if progress is not None:
                 progress(it + 1, max_iterations)
             final_move = move
             if move < tolerance_um and end_move < max(tolerance_um, 0.5 * step):
-                converged = True
+                converged = last_valid
                 break
             # voxel-scale limit cycles (a tip centre flipping by ~0.1 voxel): stop when
             # a sub-voxel move has not shrunk below 0.9 x its best for 3 iterations
@@ -1050,6 +1149,11 @@ def compute_axis(
                 stale += 1
                 if stale >= 3:
                     break
+        if not converged and not last_valid:
+            # never return a folded or self-overlapping axis: take the valid iterate
+            # closest to a fixed point (the start if none was valid)
+            final_move, _, p = min(valid[1:], key=lambda v: v[0]) if len(valid) > 1 \
+                else valid[0]
         stations = _resample(p, spacing_um)
         tangents = _tangents(stations)
     else:
