@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -27,6 +26,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+
+# VmHWM of /proc/self/status is the peak RSS of this process image; ru_maxrss is not
+# (Linux carries it over exec from the forking parent, here the benchmark itself)
+_CHILD = (
+    "import sys\n"
+    "from airwayimg.cli import main\n"
+    "rc = main(sys.argv[1:])\n"
+    "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')][0]\n"
+    "print('peak_rss_kb', hwm.split()[1], file=sys.stderr)\n"
+    "sys.exit(rc)\n"
+)
 
 
 def _axis_errors(points_um, stack):
@@ -89,16 +100,16 @@ def main():
             tif = Path(tmp) / "stack.tif"
             write_stack_tiff(tif, stack.image, voxel_size_um=stack.voxel_size_um)
             out = Path(tmp) / "out"
-            cmd = [sys.executable, "-m", "airwayimg", "process", str(tif), "--out", str(out),
+            # the child reports its own peak RSS
+            cmd = [sys.executable, "-c", _CHILD, "process", str(tif), "--out", str(out),
                    "--export", str(out / "mesh.vtu"), "--workers", str(args.workers), "--quiet"]
             # warm the numba cache once so the timing is of the work, not of compilation
             if not rows:
                 subprocess.run(cmd, check=True, capture_output=True)
-            before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
             t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True)
+            done = subprocess.run(cmd, check=True, capture_output=True, text=True)
             wall = time.perf_counter() - t0
-            peak_mb = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024
+            peak_mb = float(done.stderr.strip().splitlines()[-1].split()[-1]) / 1024
             geometry = json.loads((out / "geometry.json").read_text())
 
         stack_mb = stack.image.nbytes / 2**20

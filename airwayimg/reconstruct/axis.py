@@ -62,7 +62,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from .._validate import check_choice, check_positive, check_range
+from .._validate import check_choice, check_positive, check_range, check_spacing
 from ..errors import NoLumenError, ParameterError
 from .types import Axis
 
@@ -1043,16 +1043,7 @@ def compute_axis(
         raise ParameterError(
             f"{func}: lumen and outer must have the same shape, got {lumen.shape} and "
             f"{outer.shape}")
-    try:
-        voxel = tuple(float(v) for v in voxel_size_um)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            f"{func}: voxel_size_um must be 3 numbers (dz, dy, dx), got {voxel_size_um!r}"
-        ) from None
-    if len(voxel) != 3 or not all(np.isfinite(v) and v > 0 for v in voxel):
-        raise ParameterError(
-            f"{func}: voxel_size_um must be 3 positive numbers (dz, dy, dx), got "
-            f"{voxel_size_um!r}")
+    voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
     if len(apical_loops_by_slice) != lumen.shape[0]:
         raise ParameterError(
             f"{func}: apical_loops_by_slice must have one list per slice "
