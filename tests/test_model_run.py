@@ -246,3 +246,25 @@ def test_compare_modes_rejects_bad_mode():
     with pytest.raises(ParameterError, match="mode"):
         compare_modes(ModelParams(**SMALL), steps=1, modes=("oriented", "diagonal"))
     assert replace(ModelParams(), mode="random").mode == "random"
+
+
+def test_isotropic_compression_relaxes_L_and_H_by_the_same_amount():
+    """Calibration of h_rate (ModelParams docstring): the default tissue, every coordinate
+    and H scaled by 0.95 (all cells about 10 % below A0), no divisions, relaxes back by
+    the same relative amount in L and H.  Measured with the default h_rate = 0.2:
+    100 ln(L/L0) = 6.05, 100 ln(H/H0) = 6.32 (4 % apart); with the former 0.1: 7.64 and
+    4.74 (47 % apart).  Tolerance 12 % of the mean: h_rate 0.1 -> 0.2 moves the split by
+    about 50 %, so this pins h_rate to about +-0.025 around the balance."""
+    from airwayimg.model.solver import advance, tessellate_tissue
+
+    p = ModelParams(division_rate=0.0, seed=1, jitter=0.05)
+    t = initial_tissue(p)
+    s = 0.95
+    t = replace(t, centers=t.centers * s, height_um=t.height_um * s,
+                ghost_width_um=t.ghost_width_um * s)
+    l0, h0 = t.length_um, t.height_um
+    for _ in range(400):
+        t, _ = advance(t, tessellate_tissue(t, p), p)
+    dl, dh = np.log(t.length_um / l0), np.log(t.height_um / h0)
+    assert dl > 0.04 and dh > 0.04  # both expand towards the uncompressed size
+    assert abs(dl - dh) < 0.12 * 0.5 * (dl + dh), (dl, dh)

@@ -85,9 +85,21 @@ class ModelParams:
         the default and ``abs`` an option (stable over a few hundred steps for
         ``h_rate = 0.1``).
     h_rate : float
-        Proportionality constant of the H_max update, dimensionless (default 0.1; >= 0).
+        Proportionality constant of the H_max update, dimensionless (default 0.2; >= 0).
         It sets how fast H follows the stress compared with L, which follows by the
-        (slower, diffusive) motion of the ghost columns.
+        (slower, diffusive) motion of the ghost columns.  Calibration: the two boundaries
+        should answer the same stress with the same strain, so a tissue compressed
+        isotropically (every coordinate and H scaled by 0.95, no divisions, default
+        200 x 180 um tissue, jitter 0.05) should relax back by the same relative amount
+        in L and H.  Measured after 400 steps, ``100 ln(L/L0) / 100 ln(H/H0)``:
+        h_rate 0.1 -> 7.64 / 4.74 (L over-expands, L/H drifts up), 0.2 -> 6.05 / 6.32
+        (equal within 4 %), 0.3 -> 5.24 / 7.10.  The first step alone is not the
+        criterion: H dilates every cell at once while L moves only the ghost columns
+        and the compression behind them relaxes diffusively, so L leads at first and
+        lags later.  The balance depends on the tissue's aspect: measured after 300
+        steps the balanced h_rate is about 0.11 for 60 x 50 um and about 0.045 for
+        277 x 140 um, roughly ``0.26 (H / (L + dx))^2`` with ``dx`` the column spacing;
+        set it explicitly for a tissue far from the default aspect.
     length_um, height_um : float
         Length L covered by the real cells at the start and circumference H, um
         (default 200 x 180).  The ghost columns are centred half a column spacing
@@ -143,7 +155,7 @@ class ModelParams:
     mode: str = "oriented"
     stretch: float = 0.0
     h_rule: str = "signed"
-    h_rate: float = 0.1
+    h_rate: float = 0.2
     length_um: float = 200.0
     height_um: float = 180.0
     n_cells: int = 360
