@@ -99,7 +99,10 @@ class ModelParams:
         lags later.  The balance depends on the tissue's aspect: measured after 300
         steps the balanced h_rate is about 0.11 for 60 x 50 um and about 0.045 for
         277 x 140 um, roughly ``0.26 (H / (L + dx))^2`` with ``dx`` the column spacing;
-        set it explicitly for a tissue far from the default aspect.
+        set it explicitly for a tissue far from the default aspect.  Under sustained
+        growth (default rate, 800 steps, ``benchmarks/bench_model_calib.py``) H still
+        wins: L/H x0.95-0.96 in both modes with 0.2 (x1.02 with 0.1), so the balance for
+        steady growth lies nearer 0.13; oriented - random stays about +0.003 either way.
     length_um, height_um : float
         Length L covered by the real cells at the start and circumference H, um
         (default 200 x 180).  The ghost columns are centred half a column spacing
