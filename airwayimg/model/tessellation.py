@@ -586,8 +586,12 @@ def _circumcentres(p, simp):
     cx, cy = c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
     d = 2.0 * (bx * cy - by * cx)
     b2, c2 = bx * bx + by * by, cx * cx + cy * cy
-    ux = (cy * b2 - by * c2) / d
-    uy = (bx * c2 - cx * b2) / d
+    # a flat (collinear) triangle, e.g. from mirrored copies of an exact lattice, has its
+    # circumcentre at infinity: start such corners from the triangle's centroid instead
+    flat = np.abs(d) <= 1e-12 * np.maximum(b2 + c2, 1e-300)
+    d = np.where(flat, 1.0, d)
+    ux = np.where(flat, (bx + cx) / 3.0, (cy * b2 - by * c2) / d)
+    uy = np.where(flat, (by + cy) / 3.0, (bx * c2 - cx * b2) / d)
     return np.column_stack([a[:, 0] + ux, a[:, 1] + uy])
 
 
