@@ -23,9 +23,10 @@ from .contours import ContourParams, classify_lumen, find_loops, loops_frame
 from .lumen import LumenParams, restore_lumen
 from .selection import SelectionParams, select_objects
 from .smoothing import SmoothingParams, smooth_mask
-from .sticks import StickParams, stick_filter
+from .slice import preprocess_slice
+from .sticks import StickParams
 from .surfaces import SurfaceParams, lumen_volume_um3, slice_areas_um2, surface_from_masks
-from .threshold import ThresholdParams, slice_threshold_values, threshold_mask
+from .threshold import ThresholdParams, slice_threshold_values
 from .types import Axis
 
 __all__ = [
@@ -403,12 +404,15 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             progress(done[0], total)
 
     def stages_1_to_3(z):
-        thr = threshold_mask(
-            arr[z], method=tp.method, value=values[z], despeckle_px=tp.despeckle_px
+        pre = preprocess_slice(
+            arr[z],
+            threshold=tp,
+            sticks=params.sticks,
+            smoothing=params.smoothing,
+            seed=seeds[z],
+            threshold_value=values[z],
         )
-        sticks = stick_filter(thr, **asdict(params.sticks), seed=seeds[z])
-        smooth = smooth_mask(sticks, **asdict(params.smoothing))
-        return thr, sticks, smooth
+        return pre.threshold, pre.sticks, pre.smoothed
 
     with ThreadPoolExecutor(max_workers=int(workers)) as pool:
         first = []
