@@ -16,14 +16,6 @@ from .errors import AirwayImgError
 __all__ = ["main", "get_arg_parser"]
 
 
-class NotBuiltError(AirwayImgError):
-    """A subcommand listed in --help whose capability is not built yet."""
-
-
-def _not_built(name: str):
-    raise NotBuiltError(f"'airwayimg {name}' is not built yet in version {__version__}")
-
-
 # ---------------------------------------------------------------------------- process
 def _add_process_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="multi-page TIFF / OME-TIFF / ImageJ stack, or a folder of slices")
