@@ -18,6 +18,7 @@ __all__ = [
     "check_range",
     "check_nonempty",
     "check_spacing",
+    "is_grey_dtype",
 ]
 
 
@@ -94,3 +95,10 @@ def check_spacing(func: str, name: str, value) -> tuple:
             f"{func}: {name} must be 3 positive numbers (dz, dy, dx) in um, got {value!r}"
         )
     return sp
+
+
+def is_grey_dtype(dtype, *, allow_bool: bool = True) -> bool:
+    """True for integer and floating dtypes (and bool unless ``allow_bool=False``)."""
+    dt = np.dtype(dtype)
+    numeric = np.issubdtype(dt, np.integer) or np.issubdtype(dt, np.floating)
+    return bool(numeric or (allow_bool and dt == bool))

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validate import check_choice, check_positive, check_spacing
+from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype
 from ..errors import NoLumenError, NoTissueError, ParameterError, StackReadError
 from .axis import AxisParams, compute_axis
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
@@ -289,8 +289,7 @@ def _check_stack(data) -> np.ndarray:
         raise StackReadError(f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {arr.shape}")
     if arr.shape[0] < 2:
         raise StackReadError(f"reconstruct_stack: a stack needs at least 2 slices, got {arr.shape[0]}")
-    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
-            or arr.dtype == bool):
+    if not is_grey_dtype(arr.dtype):
         raise StackReadError(f"reconstruct_stack: unsupported pixel type {arr.dtype}")
     return arr
 

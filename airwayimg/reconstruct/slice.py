@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._validate import check_ndim
+from .._validate import check_ndim, is_grey_dtype
 from ..errors import ParameterError
 from .contours import ContourParams, classify_lumen, find_loops
 from .selection import SelectionParams, select_objects
@@ -46,8 +46,7 @@ def _check_type(func, name, value, cls):
 
 def _check_slice(func, image):
     arr = check_ndim(func, "image", image, 2)
-    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
-            or arr.dtype == bool):
+    if not is_grey_dtype(arr.dtype):
         raise ParameterError(f"{func}: image must be numeric, got dtype {arr.dtype}")
     return arr
 

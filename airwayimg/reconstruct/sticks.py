@@ -46,7 +46,7 @@ from functools import lru_cache
 import numba
 import numpy as np
 
-from .._validate import check_choice, check_ndim, check_positive
+from .._validate import check_choice, check_ndim, check_positive, is_grey_dtype
 from ..errors import ParameterError
 
 __all__ = ["METHODS", "StickParams", "rasterize_stick", "stick_filter", "stick_offsets"]
@@ -481,7 +481,7 @@ def _as_mask(func: str, mask) -> np.ndarray:
     arr = check_ndim(func, "mask", mask, 2)
     if arr.dtype == bool:
         return arr
-    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+    if not is_grey_dtype(arr.dtype, allow_bool=False):
         raise ParameterError(
             f"{func}: mask must be bool or numeric (nonzero is white), got dtype {arr.dtype}"
         )

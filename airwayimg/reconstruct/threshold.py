@@ -50,7 +50,7 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage import filters
 
-from .._validate import check_choice, check_ndim, check_positive, check_range
+from .._validate import check_choice, check_ndim, check_positive, check_range, is_grey_dtype
 from ..errors import ParameterError
 
 __all__ = [
@@ -144,8 +144,7 @@ def despeckle(image, *, despeckle_px: int = 3) -> np.ndarray:
 
 def _check_image(func, image):
     arr = check_ndim(func, "image", image, (2, 3))
-    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)
-            or arr.dtype == bool):
+    if not is_grey_dtype(arr.dtype):
         raise ParameterError(f"{func}: image must be numeric, got dtype {arr.dtype}")
     return arr
 
