@@ -101,4 +101,4 @@ def is_grey_dtype(dtype, *, allow_bool: bool = True) -> bool:
     """True for integer and floating dtypes (and bool unless ``allow_bool=False``)."""
     dt = np.dtype(dtype)
     numeric = np.issubdtype(dt, np.integer) or np.issubdtype(dt, np.floating)
-    return bool(numeric or (allow_bool and dt == bool))
+    return bool(numeric or (allow_bool and dt == np.dtype(bool)))

@@ -19,29 +19,76 @@ __all__ = ["main", "get_arg_parser"]
 # ---------------------------------------------------------------------------- process
 def _add_process_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="multi-page TIFF / OME-TIFF / ImageJ stack, or a folder of slices")
-    p.add_argument("--out", metavar="DIR", help="output folder (default: <input>_airwayimg beside the input)")
-    p.add_argument("--export", metavar="MESH", help="mesh file to write; format from the extension "
-                   "(.vtu .vtk .stl .ply .obj .xdmf)")
-    p.add_argument("--voxel-size", nargs=3, type=float, metavar=("Z", "Y", "X"),
-                   help="voxel size in um, overrides the file's metadata")
+    p.add_argument(
+        "--out", metavar="DIR", help="output folder (default: <input>_airwayimg beside the input)"
+    )
+    p.add_argument(
+        "--export",
+        metavar="MESH",
+        help="mesh file to write; format from the extension (.vtu .vtk .stl .ply .obj .xdmf)",
+    )
+    p.add_argument(
+        "--voxel-size",
+        nargs=3,
+        type=float,
+        metavar=("Z", "Y", "X"),
+        help="voxel size in um, overrides the file's metadata",
+    )
     p.add_argument("--channel", type=int, help="channel index of a multi-channel stack")
-    p.add_argument("--qc", metavar="DIR", help="write per-stage QC panels (PNG) for a few slices here")
-    p.add_argument("--qc-slices", type=int, nargs="+", metavar="Z",
-                   help="slice indices for --qc (default: three spread through the stack)")
-    p.add_argument("--threshold-method", default=None,
-                   help="otsu, li, triangle, ... or a number (fixed intensity)")
-    p.add_argument("--threshold-scope", choices=["slice", "stack"], default=None,
-                   help="threshold computed per slice or once for the stack")
-    p.add_argument("--stick-method", choices=["grid", "montecarlo"], default=None,
-                   help="deterministic grid of all sticks (default) or the seeded Monte-Carlo form")
-    p.add_argument("--n-sticks", type=float, default=None,
-                   help="Monte-Carlo sticks per 512x512 slice (scaled by slice area; default 1e7)")
-    p.add_argument("--stick-length", nargs=2, type=float, metavar=("MIN", "MAX"), default=None,
-                   help="stick length range in pixels (default 25 30)")
-    p.add_argument("--axis-method", choices=["refined", "minwidth"], default=None,
-                   help="central-axis method (default refined)")
-    p.add_argument("--axis-spacing", type=float, default=None, metavar="UM",
-                   help="spacing of the axis stations in um")
+    p.add_argument(
+        "--qc", metavar="DIR", help="write per-stage QC panels (PNG) for a few slices here"
+    )
+    p.add_argument(
+        "--qc-slices",
+        type=int,
+        nargs="+",
+        metavar="Z",
+        help="slice indices for --qc (default: three spread through the stack)",
+    )
+    p.add_argument(
+        "--threshold-method",
+        default=None,
+        help="otsu, li, triangle, ... or a number (fixed intensity)",
+    )
+    p.add_argument(
+        "--threshold-scope",
+        choices=["slice", "stack"],
+        default=None,
+        help="threshold computed per slice or once for the stack",
+    )
+    p.add_argument(
+        "--stick-method",
+        choices=["grid", "montecarlo"],
+        default=None,
+        help="deterministic grid of all sticks (default) or the seeded Monte-Carlo form",
+    )
+    p.add_argument(
+        "--n-sticks",
+        type=float,
+        default=None,
+        help="Monte-Carlo sticks per 512x512 slice (scaled by slice area; default 1e7)",
+    )
+    p.add_argument(
+        "--stick-length",
+        nargs=2,
+        type=float,
+        metavar=("MIN", "MAX"),
+        default=None,
+        help="stick length range in pixels (default 25 30)",
+    )
+    p.add_argument(
+        "--axis-method",
+        choices=["refined", "minwidth"],
+        default=None,
+        help="central-axis method (default refined)",
+    )
+    p.add_argument(
+        "--axis-spacing",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="spacing of the axis stations in um",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
     p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -102,9 +149,12 @@ def _run_process(args) -> int:
     )
     if not args.quiet:
         g = res.geometry
-        print(f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
-              f"lumen radius {_fmt(g['lumen_radius_um'])} um, wall {_fmt(g['wall_thickness_um'])} um, "
-              f"lumen volume {g['lumen_volume_um3']:.0f} um^3")
+        print(
+            f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
+            f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
+            f"wall {_fmt(g['wall_thickness_um'])} um, "
+            f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+        )
         for note in res.notes:
             print(f"note: {note}")
         for name, path in res.files.items():
@@ -121,16 +171,33 @@ def _fmt(v) -> str:
 
 # ---------------------------------------------------------------------------- angles
 def _add_angles_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("process_dir", metavar="PROCESS_DIR", help="output folder of 'airwayimg process'")
-    p.add_argument("spindles", metavar="SPINDLES", help="CSV of spindle poles (poles, Fiji or napari)")
-    p.add_argument("--units", choices=["px", "um"], default="um", help="units of the pole coordinates")
-    p.add_argument("--format", choices=["auto", "poles", "fiji", "napari"], default="auto",
-                   help="spindle file layout (default: detected from the header)")
-    p.add_argument("-o", "--output", metavar="CSV",
-                   help="output table (default PROCESS_DIR/angles.csv); the summary "
-                   "<stem>_summary.json is written beside it")
-    p.add_argument("--plot", metavar="PNG",
-                   help="write histograms of the three angles with the random-orientation density")
+    p.add_argument(
+        "process_dir", metavar="PROCESS_DIR", help="output folder of 'airwayimg process'"
+    )
+    p.add_argument(
+        "spindles", metavar="SPINDLES", help="CSV of spindle poles (poles, Fiji or napari)"
+    )
+    p.add_argument(
+        "--units", choices=["px", "um"], default="um", help="units of the pole coordinates"
+    )
+    p.add_argument(
+        "--format",
+        choices=["auto", "poles", "fiji", "napari"],
+        default="auto",
+        help="spindle file layout (default: detected from the header)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="CSV",
+        help="output table (default PROCESS_DIR/angles.csv); the summary "
+        "<stem>_summary.json is written beside it",
+    )
+    p.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="write histograms of the three angles with the random-orientation density",
+    )
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
 
 
@@ -158,8 +225,9 @@ def _run_angles(args) -> int:
     src = Path(args.spindles).resolve()
     targets = [out, summary_path] + ([Path(args.plot)] if args.plot else [])
     if any(t.resolve() == src for t in targets):
-        raise ParameterError(f"angles: an output path is the spindle file {args.spindles}; "
-                             "pick another -o/--plot")
+        raise ParameterError(
+            f"angles: an output path is the spindle file {args.spindles}; pick another -o/--plot"
+        )
     if args.plot and Path(args.plot).suffix.lower() != ".png":
         raise ParameterError(f"angles: --plot {args.plot} must end in .png")
     axis, geometry, contours = sp.read_process_dir(pdir)
@@ -188,31 +256,62 @@ def _run_angles(args) -> int:
         if fig is not None:
             write_png(fig, batch.path(args.plot))
     if not args.quiet:
-        table_txt = sp.summary_frame(summary).to_string(index=False, float_format=lambda v: f"{v:.3g}")
+        table_txt = sp.summary_frame(summary).to_string(
+            index=False, float_format=lambda v: f"{v:.3g}"
+        )
         print(f"{len(angles)} spindles -> {out}")
         print(table_txt)
-        print(f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)")
+        print(
+            f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
+        )
     return 0
 
 
 # ---------------------------------------------------------------------------- model
 def _add_model_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)")
-    p.add_argument("--steps", type=int, default=None,
-                   help="number of time steps (default 1000: about 10 s for 360 cells)")
-    p.add_argument("--mode", choices=["oriented", "random"], default="oriented",
-                   help="division-angle rule (random is the control)")
-    p.add_argument("--stretch", type=float, default=None, help="external longitudinal force on each ghost column")
+    p.add_argument(
+        "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="number of time steps (default 1000: about 10 s for 360 cells)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=["oriented", "random"],
+        default="oriented",
+        help="division-angle rule (random is the control)",
+    )
+    p.add_argument(
+        "--stretch",
+        type=float,
+        default=None,
+        help="external longitudinal force on each ghost column",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", metavar="DIR", default="airwayimg_model", help="output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--compare", action="store_true",
-                   help="also run the other division mode with the same seed and write "
-                   "comparison.csv (oriented vs random tube elongation L/H)")
-    p.add_argument("--division-rate", type=float, default=None, metavar="RATE",
-                   help="mean division events per time step over the tissue (default 0.1)")
-    p.add_argument("--h-rule", choices=["signed", "abs"], default=None,
-                   help="H_max update: signed (default) or abs (the text's rule)")
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="also run the other division mode with the same seed and write "
+        "comparison.csv (oriented vs random tube elongation L/H)",
+    )
+    p.add_argument(
+        "--division-rate",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="mean division events per time step over the tissue (default 0.1)",
+    )
+    p.add_argument(
+        "--h-rule",
+        choices=["signed", "abs"],
+        default=None,
+        help="H_max update: signed (default) or abs (the text's rule)",
+    )
     p.add_argument("--dt", type=float, default=None, help="time step (default 0.5)")
 
 
@@ -224,8 +323,13 @@ def _model_params(args):
     from .model.params import ModelParams
 
     kw = {"mode": args.mode, "seed": args.seed}
-    for flag, field in (("steps", "steps"), ("stretch", "stretch"), ("dt", "dt"),
-                        ("division_rate", "division_rate"), ("h_rule", "h_rule")):
+    for flag, field in (
+        ("steps", "steps"),
+        ("stretch", "stretch"),
+        ("dt", "dt"),
+        ("division_rate", "division_rate"),
+        ("h_rule", "h_rule"),
+    ):
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)
     params = ModelParams(**kw)
@@ -267,9 +371,12 @@ def _run_model(args) -> int:
     summary["geometry"] = str(args.geometry) if args.geometry else None
     if comparison is not None:
         summary["comparison"] = comparison.to_dict(orient="records")
-    figs = {"tissue_final.png": tissue_figure(result),
-            "timeseries.png": timeseries_figure(result, others=(
-                {control.params.mode: control} if control is not None else None))}
+    figs = {
+        "tissue_final.png": tissue_figure(result),
+        "timeseries.png": timeseries_figure(
+            result, others=({control.params.mode: control} if control is not None else None)
+        ),
+    }
     mesh = final_cells_mesh(result)
     with OutputBatch() as batch:
         write_csv(result.divisions, batch.path(out / "divisions.csv"))
@@ -282,17 +389,25 @@ def _run_model(args) -> int:
         write_json(summary, batch.path(out / "summary.json"))
     if not args.quiet:
         f0, f1 = summary["initial"], summary["final"]
-        print(f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
-              f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}")
-        print(f"  L {f0['L_um']:.1f} -> {f1['L_um']:.1f} um, H {f0['H_um']:.1f} -> "
-              f"{f1['H_um']:.1f} um, L/H {f0['L_over_H']:.3f} -> {f1['L_over_H']:.3f} "
-              f"(x{summary['L_over_H_ratio']:.3f})")
-        print(f"  mean q {f1['mean_q']:.3f}, elongated {f1['fraction_elongated']:.1%}, "
-              f"fixed-spindle divisions {summary['fraction_fixed_spindle']:.1%}")
+        print(
+            f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
+            f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}"
+        )
+        print(
+            f"  L {f0['L_um']:.1f} -> {f1['L_um']:.1f} um, H {f0['H_um']:.1f} -> "
+            f"{f1['H_um']:.1f} um, L/H {f0['L_over_H']:.3f} -> {f1['L_over_H']:.3f} "
+            f"(x{summary['L_over_H_ratio']:.3f})"
+        )
+        print(
+            f"  mean q {f1['mean_q']:.3f}, elongated {f1['fraction_elongated']:.1%}, "
+            f"fixed-spindle divisions {summary['fraction_fixed_spindle']:.1%}"
+        )
         if comparison is not None:
             for row in comparison.itertuples():
-                print(f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
-                      f"to the axis {row.mean_division_to_axis_deg:.1f} deg")
+                print(
+                    f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
+                    f"to the axis {row.mean_division_to_axis_deg:.1f} deg"
+                )
         print(f"  outputs in {out}")
     return 0
 
@@ -301,8 +416,9 @@ def _run_model(args) -> int:
 def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="a 'process' output folder")
     p.add_argument("-o", "--output", metavar="HTML", help="report file (default DIR/report.html)")
-    p.add_argument("--no-3d", action="store_true",
-                   help="skip the pyvista 3-D rendering of the surfaces")
+    p.add_argument(
+        "--no-3d", action="store_true", help="skip the pyvista 3-D rendering of the surfaces"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar, no listing")
 
 
@@ -313,8 +429,10 @@ def _run_report(args) -> int:
     bar = ProgressBar("report", quiet=args.quiet)
     res = build_report(args.dir, output=args.output, render_3d=not args.no_3d, progress=bar)
     if not args.quiet:
-        print(f"report: {res.html_path} ({len(res.figure_paths)} figures in "
-              f"{res.html_path.with_name(res.html_path.stem + '_figures')})")
+        print(
+            f"report: {res.html_path} ({len(res.figure_paths)} figures in "
+            f"{res.html_path.with_name(res.html_path.stem + '_figures')})"
+        )
         for sid, msgs in res.absent.items():
             for msg in msgs:
                 print(f"  {sid}: {msg}")
@@ -324,32 +442,80 @@ def _run_report(args) -> int:
 # ---------------------------------------------------------------------------- synth
 def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
-    p.add_argument("--geometry", choices=["straight", "banana", "tilted"], default="banana",
-                   help="tube shape (default banana)")
-    p.add_argument("--shape", nargs=3, type=int, metavar=("Z", "Y", "X"), default=[60, 512, 512],
-                   help="stack shape in voxels (default 60 512 512)")
-    p.add_argument("--voxel-size", nargs=3, type=float, metavar=("Z", "Y", "X"),
-                   default=[2.0, 0.8, 0.8], help="voxel size in um (default 2 0.8 0.8)")
-    p.add_argument("--lumen-radius", type=float, default=16.0, metavar="UM",
-                   help="lumen radius in um (default 16)")
-    p.add_argument("--wall-thickness", type=float, default=12.0, metavar="UM",
-                   help="epithelium thickness in um (default 12)")
-    p.add_argument("--angle", type=float, default=None, metavar="DEG",
-                   help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)")
-    p.add_argument("--noise", type=float, default=0.05,
-                   help="gaussian noise std, fraction of full scale (default 0.05)")
-    p.add_argument("--noise-model", choices=["gaussian", "poisson"], default="gaussian",
-                   help="gaussian: + gaussian noise; poisson: photon shot noise (then + gaussian "
-                   "--noise); default gaussian")
-    p.add_argument("--background", type=float, default=0.08,
-                   help="background level, fraction of full scale (default 0.08)")
-    p.add_argument("--photons", type=float, default=30.0,
-                   help="poisson: photons at full scale (default 30)")
+    p.add_argument(
+        "--geometry",
+        choices=["straight", "banana", "tilted"],
+        default="banana",
+        help="tube shape (default banana)",
+    )
+    p.add_argument(
+        "--shape",
+        nargs=3,
+        type=int,
+        metavar=("Z", "Y", "X"),
+        default=[60, 512, 512],
+        help="stack shape in voxels (default 60 512 512)",
+    )
+    p.add_argument(
+        "--voxel-size",
+        nargs=3,
+        type=float,
+        metavar=("Z", "Y", "X"),
+        default=[2.0, 0.8, 0.8],
+        help="voxel size in um (default 2 0.8 0.8)",
+    )
+    p.add_argument(
+        "--lumen-radius",
+        type=float,
+        default=16.0,
+        metavar="UM",
+        help="lumen radius in um (default 16)",
+    )
+    p.add_argument(
+        "--wall-thickness",
+        type=float,
+        default=12.0,
+        metavar="UM",
+        help="epithelium thickness in um (default 12)",
+    )
+    p.add_argument(
+        "--angle",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.05,
+        help="gaussian noise std, fraction of full scale (default 0.05)",
+    )
+    p.add_argument(
+        "--noise-model",
+        choices=["gaussian", "poisson"],
+        default="gaussian",
+        help="gaussian: + gaussian noise; poisson: photon shot noise (then + gaussian "
+        "--noise); default gaussian",
+    )
+    p.add_argument(
+        "--background",
+        type=float,
+        default=0.08,
+        help="background level, fraction of full scale (default 0.08)",
+    )
+    p.add_argument(
+        "--photons", type=float, default=30.0, help="poisson: photons at full scale (default 30)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
-    p.add_argument("--dtype", choices=["uint8", "uint16", "float32"], default="uint8",
-                   help="stack data type (default uint8)")
+    p.add_argument(
+        "--dtype",
+        choices=["uint8", "uint16", "float32"],
+        default="uint8",
+        help="stack data type (default uint8)",
+    )
     p.add_argument("--quiet", action="store_true", help="do not list the files written")
 
 
@@ -360,34 +526,64 @@ def _run_synth(args) -> int:
     from .synthetic import make_spindles, make_synthetic_stack
 
     stack = make_synthetic_stack(
-        args.geometry, shape=tuple(args.shape), voxel_size_um=tuple(args.voxel_size),
-        lumen_radius_um=args.lumen_radius, wall_thickness_um=args.wall_thickness,
-        angle_deg=args.angle, noise=args.noise, noise_model=args.noise_model,
-        background=args.background, photons=args.photons, seed=args.seed, dtype=args.dtype,
+        args.geometry,
+        shape=tuple(args.shape),
+        voxel_size_um=tuple(args.voxel_size),
+        lumen_radius_um=args.lumen_radius,
+        wall_thickness_um=args.wall_thickness,
+        angle_deg=args.angle,
+        noise=args.noise,
+        noise_model=args.noise_model,
+        background=args.background,
+        photons=args.photons,
+        seed=args.seed,
+        dtype=args.dtype,
     )
     poles, spindle_truth = make_spindles(stack, n=args.n_spindles, seed=args.seed)
     out = Path(args.out)
     truth = stack.truth_dict()
     truth["spindles"] = {"n": int(args.n_spindles), "seed": args.seed}
     truth["command"] = "airwayimg synth " + " ".join(
-        [f"--geometry {args.geometry}", "--shape " + " ".join(map(str, args.shape)),
-         "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
-         f"--lumen-radius {args.lumen_radius:g}", f"--wall-thickness {args.wall_thickness:g}"]
+        [
+            f"--geometry {args.geometry}",
+            "--shape " + " ".join(map(str, args.shape)),
+            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
+            f"--lumen-radius {args.lumen_radius:g}",
+            f"--wall-thickness {args.wall_thickness:g}",
+        ]
         + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
-        + [f"--noise {args.noise:g}", f"--noise-model {args.noise_model}",
-           f"--background {args.background:g}", f"--photons {args.photons:g}",
-           f"--seed {args.seed}", f"--n-spindles {args.n_spindles}",
-           f"--dtype {args.dtype}"] + (["--bmp"] if args.bmp else []))
+        + [
+            f"--noise {args.noise:g}",
+            f"--noise-model {args.noise_model}",
+            f"--background {args.background:g}",
+            f"--photons {args.photons:g}",
+            f"--seed {args.seed}",
+            f"--n-spindles {args.n_spindles}",
+            f"--dtype {args.dtype}",
+        ]
+        + (["--bmp"] if args.bmp else [])
+    )
     vs = stack.voxel_size_um
     written = []
     with io.OutputBatch() as batch:
-        for name, image in (("stack.tif", stack.image), ("truth_lumen.tif", stack.lumen_mask),
-                            ("truth_wall.tif", stack.wall_mask)):
-            io.write_stack_tiff(out / name, image, voxel_size_um=vs, compression="zlib",
-                                tmp_path=batch.path(out / name))
+        for name, image in (
+            ("stack.tif", stack.image),
+            ("truth_lumen.tif", stack.lumen_mask),
+            ("truth_wall.tif", stack.wall_mask),
+        ):
+            io.write_stack_tiff(
+                out / name,
+                image,
+                voxel_size_um=vs,
+                compression="zlib",
+                tmp_path=batch.path(out / name),
+            )
             written.append(out / name)
-        for name, frame in (("truth_axis.csv", stack.axis_frame()), ("spindles.csv", poles),
-                            ("spindles_truth.csv", spindle_truth)):
+        for name, frame in (
+            ("truth_axis.csv", stack.axis_frame()),
+            ("spindles.csv", poles),
+            ("spindles_truth.csv", spindle_truth),
+        ):
             io.write_csv(frame, batch.path(out / name))
             written.append(out / name)
         io.write_json(truth, batch.path(out / "truth.json"))
@@ -396,8 +592,10 @@ def _run_synth(args) -> int:
             io.write_slice_folder(out / "slices", stack.image, fmt="bmp", batch=batch)
             written.append(out / "slices" / f"z0.bmp ... z{stack.shape[0] - 1}.bmp")
     if not args.quiet:
-        print(f"airwayimg synth: {args.geometry} tube, stack {stack.shape} at {vs} um "
-              f"(z, y, x), seed {args.seed}; wrote:")
+        print(
+            f"airwayimg synth: {args.geometry} tube, stack {stack.shape} at {vs} um "
+            f"(z, y, x), seed {args.seed}; wrote:"
+        )
         for p in written:
             print(f"  {p}")
     return 0
@@ -405,7 +603,12 @@ def _run_synth(args) -> int:
 
 # ---------------------------------------------------------------------------- demo
 def _add_demo_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", metavar="DIR", default="airwayimg_demo", help="output folder (default ./airwayimg_demo)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default="airwayimg_demo",
+        help="output folder (default ./airwayimg_demo)",
+    )
     p.add_argument("--quiet", action="store_true")
 
 
@@ -438,8 +641,11 @@ def _run_demo(args) -> int:
 
 
 _COMMANDS = {
-    "process": (_add_process_args, _run_process,
-                "reconstruct the tube, its axis and measurements from a stack"),
+    "process": (
+        _add_process_args,
+        _run_process,
+        "reconstruct the tube, its axis and measurements from a stack",
+    ),
     "angles": (_add_angles_args, _run_angles, "spindle angles to the local tube axis"),
     "model": (_add_model_args, _run_model, "run the cell-based epithelium model"),
     "report": (_add_report_args, _run_report, "one HTML report of a process folder"),

@@ -20,14 +20,20 @@ SAMPLE_SYNTH_ARGS = [
 #: What each demo output is, for the listing the demo prints.
 DEMO_FILES = [
     ("process/contours.csv", "apical and basal contour points of every slice (um)"),
-    ("process/axis.csv", "central-axis stations: arc length, position, tangent, radii, circumferences"),
+    (
+        "process/axis.csv",
+        "central-axis stations: arc length, position, tangent, radii, circumferences",
+    ),
     ("process/geometry.json", "tube measurements and every parameter used"),
     ("process/mesh.vtu", "apical + basal surfaces and the axis, for ParaView / napari / pyvista"),
     ("process/qc/", "per-stage panels of three slices (raw ... contours)"),
     ("process/angles.csv", "each spindle's angle to the axis, in-plane angle and tilt"),
     ("process/angles_summary.json", "angle statistics and the tests against random orientation"),
     ("process/angles.png", "angle histograms with the random-orientation null"),
-    ("process/model/", "tissue model run on the measured geometry (time series, divisions, final cells)"),
+    (
+        "process/model/",
+        "tissue model run on the measured geometry (time series, divisions, final cells)",
+    ),
     ("process/report.html", "everything above in one self-contained HTML report"),
 ]
 

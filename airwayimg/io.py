@@ -291,7 +291,9 @@ def _um_per(unit, path) -> float | None:
     if u in _NO_UNIT:
         return None
     if u not in _UM_PER_UNIT:
-        raise StackReadError(f"{path} gives its voxel size in an unknown unit {unit!r}; {_VOXEL_HINT}")
+        raise StackReadError(
+            f"{path} gives its voxel size in an unknown unit {unit!r}; {_VOXEL_HINT}"
+        )
     return _UM_PER_UNIT[u]
 
 
@@ -300,7 +302,8 @@ def _check_voxel_override(voxel_size_um) -> tuple:
         v = tuple(float(x) for x in voxel_size_um)
     except (TypeError, ValueError):
         raise VoxelSizeError(
-            f"the voxel size must be three numbers Z Y X in um (--voxel-size), got {voxel_size_um!r}"
+            "the voxel size must be three numbers Z Y X in um (--voxel-size), "
+            f"got {voxel_size_um!r}"
         ) from None
     if len(v) != 3 or not all(np.isfinite(x) and x > 0 for x in v):
         raise VoxelSizeError(
@@ -382,7 +385,9 @@ def _to_grey(data, path, axis):
     """Collapse an RGB(A) sample axis: one channel if all equal, else BT.601 luma (warns)."""
     n = data.shape[axis]
     if n not in (3, 4):
-        raise StackReadError(f"{path} has {n} samples per pixel; only grey or RGB(A) images are read")
+        raise StackReadError(
+            f"{path} has {n} samples per pixel; only grey or RGB(A) images are read"
+        )
     rgb = [np.take(data, i, axis=axis) for i in range(3)]
     if np.array_equal(rgb[0], rgb[1]) and np.array_equal(rgb[0], rgb[2]):
         return rgb[0], "rgb-equal-channels"
@@ -390,7 +395,7 @@ def _to_grey(data, path, axis):
         f"{path} is an RGB image; converted to grey as 0.299 R + 0.587 G + 0.114 B",
         stacklevel=3,
     )
-    grey = sum(w * c.astype(np.float32) for w, c in zip(_LUMA, rgb))
+    grey = sum(w * c.astype(np.float32) for w, c in zip(_LUMA, rgb, strict=True))
     if np.issubdtype(data.dtype, np.integer):
         info = np.iinfo(data.dtype)
         grey = np.clip(np.rint(grey), info.min, info.max).astype(data.dtype)
@@ -429,7 +434,8 @@ def _select_axes(data, axes, path, channel):
         c = 0 if channel is None else channel
         if not 0 <= c < n_channels:
             raise StackReadError(
-                f"{path} has {n_channels} channel(s); --channel {channel} is not in 0 to {n_channels - 1}"
+                f"{path} has {n_channels} channel(s); "
+                f"--channel {channel} is not in 0 to {n_channels - 1}"
             )
         data = np.take(data, c, axis=i) if n_channels > 1 else np.take(data, 0, axis=i)
         axes.pop(i)
@@ -495,8 +501,14 @@ def _read_tiff(path, channel):
     if data.ndim != len(axes):
         raise StackReadError(f"{path} has inconsistent axes {axes!r} for shape {data.shape}")
     data, extra = _select_axes(data, axes, path, channel)
-    extra.update({"format": fmt, "memmap": isinstance(data, np.memmap) and mapped, "unit": unit,
-                  "n_series": n_series})
+    extra.update(
+        {
+            "format": fmt,
+            "memmap": isinstance(data, np.memmap) and mapped,
+            "unit": unit,
+            "n_series": n_series,
+        }
+    )
     return data, voxel, src, extra
 
 
@@ -529,14 +541,19 @@ def _read_slice_file(p):
 def _read_folder(folder):
     files = [p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")]
     if not files:
-        raise StackReadError(f"folder {folder} is empty; expected per-slice images (BMP, PNG or TIFF)")
-    files = sorted((p for p in files if p.suffix.lower() in IMAGE_SUFFIXES),
-                   key=lambda p: natural_sort_key(p.name))
+        raise StackReadError(
+            f"folder {folder} is empty; expected per-slice images (BMP, PNG or TIFF)"
+        )
+    files = sorted(
+        (p for p in files if p.suffix.lower() in IMAGE_SUFFIXES),
+        key=lambda p: natural_sort_key(p.name),
+    )
     if not files:
         raise StackReadError(f"folder {folder} holds no images (BMP, PNG or TIFF slices)")
     if len(files) == 1:
         raise StackReadError(
-            f"folder {folder} holds a single 2-D image (1 slice); a Z-stack of at least 2 slices is needed"
+            f"folder {folder} holds a single 2-D image (1 slice); "
+            "a Z-stack of at least 2 slices is needed"
         )
     slices, rules = [], set()
     for p in files:
@@ -544,7 +561,8 @@ def _read_folder(folder):
         if slices and img.shape != slices[0].shape:
             raise StackReadError(
                 f"folder {folder} has slices of different sizes: {files[0].name} is "
-                f"{slices[0].shape[0]}x{slices[0].shape[1]} but {p.name} is {img.shape[0]}x{img.shape[1]}"
+                f"{slices[0].shape[0]}x{slices[0].shape[1]} "
+                f"but {p.name} is {img.shape[0]}x{img.shape[1]}"
             )
         if rule:
             rules.add(rule)
@@ -621,7 +639,9 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     if path.is_dir():
         data, extra = _read_folder(path)
         if channel not in (None, 0):
-            raise StackReadError(f"folder {path} holds grey slices (1 channel); --channel {channel} is not available")
+            raise StackReadError(
+                f"folder {path} holds grey slices (1 channel); --channel {channel} is not available"
+            )
         voxel, src = (None, None, None), None
         where = f"folder {path}"
     else:
@@ -654,8 +674,13 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
             )
         voxel = (float(dz), float(dy), float(dx))
     extra.update({"dtype": str(data.dtype), "shape": [int(v) for v in data.shape]})
-    return Stack(data=data, voxel_size_um=tuple(float(v) for v in voxel), source=src_path,
-                 voxel_size_source=src, metadata=extra)
+    return Stack(
+        data=data,
+        voxel_size_um=tuple(float(v) for v in voxel),
+        source=src_path,
+        voxel_size_source=src,
+        metadata=extra,
+    )
 
 
 def _stack_for_tiff(data, func):

@@ -163,14 +163,16 @@ def process_stack(
                     from .errors import ParameterError
 
                     raise ParameterError(
-                        f"process: --qc-slices {z} is outside the stack's slices 0..{rec.tissue.shape[0] - 1}"
+                        f"process: --qc-slices {z} is outside the stack's slices "
+                        f"0..{rec.tissue.shape[0] - 1}"
                     )
                 fig = stage_panels_figure(slice_result(rec, stack.data, int(z)), title=f"slice {z}")
                 qc_path = Path(qc_dir) / f"qc_slice_{int(z):03d}.png"
                 write_png(fig, batch.path(qc_path))
                 files.setdefault("qc", []).append(qc_path)
-        geometry["outputs"] = {k: ([str(p) for p in v] if isinstance(v, list) else str(v))
-                               for k, v in files.items()}
+        geometry["outputs"] = {
+            k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in files.items()
+        }
         write_json(geometry, batch.path(files["geometry"]))
     result.files = files
     return result

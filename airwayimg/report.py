@@ -641,7 +641,10 @@ def _section_input(d, geometry, files):
     ]
     if vox is not None and shape is not None and len(vox) == 3 and len(shape) == 3:
         rows.append(
-            ("stack extent z, y, x (um)", [float(n) * float(v) for n, v in zip(shape, vox)])
+            (
+                "stack extent z, y, x (um)",
+                [float(n) * float(v) for n, v in zip(shape, vox, strict=True)],
+            )
         )
     rows += [
         ("airwayimg version of the process run", geometry.get("version", "n/a")),
@@ -706,7 +709,8 @@ def _section_stages(d, geometry):
         (
             "slices / with tissue / with lumen",
             (
-                f"{geometry.get('n_slices', 'n/a')} / {geometry.get('n_slices_with_tissue', 'n/a')} / "
+                f"{geometry.get('n_slices', 'n/a')} / "
+                f"{geometry.get('n_slices_with_tissue', 'n/a')} / "
                 f"{geometry.get('n_slices_with_lumen', 'n/a')}"
             ),
         ),
@@ -790,6 +794,7 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
         images,
         ("oblique view", "view along z (image orientation)"),
         ("surfaces_3d.png", "surfaces_top.png"),
+        strict=True,
     ):
         fig = _compose_image(
             img, f"{what}: apical orange, basal blue (translucent), axis black - {view}"
@@ -1206,7 +1211,8 @@ def collect_report(
 _CSS = """
 body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;margin:2em auto;
 padding:0 1em;color:#222;line-height:1.4}
-h1{font-size:1.6em;margin-bottom:.2em}h2{border-bottom:2px solid #ddd;padding-bottom:.2em;margin-top:2em}
+h1{font-size:1.6em;margin-bottom:.2em}
+h2{border-bottom:2px solid #ddd;padding-bottom:.2em;margin-top:2em}
 h3{font-size:1em;margin:1.2em 0 .4em}
 table{border-collapse:collapse;font-size:.85em;margin:.4em 0 1em}
 th,td{border:1px solid #ccc;padding:.2em .6em;text-align:left;vertical-align:top}

@@ -438,7 +438,7 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
             for c in cols
             if c not in used and not _is_index_column(c)
         }
-        pairs_rows = list(zip(first.tolist(), second.tolist()))
+        pairs_rows = list(zip(first.tolist(), second.tolist(), strict=True))
         labels = [
             f"spindle {k + 1} (points on data rows {a + 1} and {b + 1})"
             for k, (a, b) in enumerate(pairs_rows)
@@ -517,7 +517,7 @@ def _hermite_foot(m, P, T, D, L2, j, u, n_iter=8):
         dh = [6 * u2 - 6 * uu, 3 * u2 - 4 * uu + 1, -6 * u2 + 6 * uu, 3 * u2 - 2 * uu]
         ddh = [12 * uu - 6, 6 * uu - 4, -12 * uu + 6, 6 * uu - 2]
         basis = (p0, m0, p1, m1)
-        return [sum(w[:, None] * b for w, b in zip(hh, basis)) for hh in (h, dh, ddh)]
+        return [sum(w[:, None] * b for w, b in zip(hh, basis, strict=True)) for hh in (h, dh, ddh)]
 
     for _ in range(n_iter):  # Newton steps on (c(u) - m) . c'(u) = 0
         c, c1, c2 = curve(u)
@@ -587,7 +587,7 @@ def _project(m, P, T, s, chunk=512):
         better = cand[3] < best[3] - 1e-12
         best = tuple(
             np.where(better.reshape((-1,) + (1,) * (np.ndim(x) - 1)), y, x)
-            for x, y in zip(best, cand)
+            for x, y in zip(best, cand, strict=True)
         )
     u, foot, t, _, j = best
     j = j.astype(int)
@@ -614,7 +614,8 @@ def _loops_by_slice(contours: pd.DataFrame):
     if missing:
         raise ParameterError(
             f"spindle_angles: contours lacks column(s) {', '.join(missing)} "
-            "(expected the contours.csv layout: z_index, z_um, loop_id, kind, point_index, x_um, y_um)"
+            "(expected the contours.csv layout: "
+            "z_index, z_um, loop_id, kind, point_index, x_um, y_um)"
         )
     df = contours
     if "point_index" in df.columns:
@@ -959,7 +960,7 @@ def angle_histogram_figure(angles, *, bin_width_deg=10.0, summary=None, title=No
     grid = np.linspace(0.0, 90.0, 181)
     fig = Figure(figsize=(11, 3.6), layout="constrained")
     axes = fig.subplots(1, 3, sharey=False)
-    for ax, name in zip(axes, ANGLE_NAMES):
+    for ax, name in zip(axes, ANGLE_NAMES, strict=True):
         a = pd.to_numeric(angles[name], errors="coerce").to_numpy(float)
         a = a[np.isfinite(a)]
         if a.size:
@@ -989,7 +990,7 @@ def angle_histogram_figure(angles, *, bin_width_deg=10.0, summary=None, title=No
     handles = [h for ax in axes for h in ax.get_legend_handles_labels()[0]]
     labels_ = [lb for ax in axes for lb in ax.get_legend_handles_labels()[1]]
     seen = {}
-    for h, lb in zip(handles, labels_):
+    for h, lb in zip(handles, labels_, strict=True):
         seen.setdefault(lb, h)
     fig.legend(
         list(seen.values()),

@@ -308,7 +308,7 @@ def _clipped_cylinder(line: _Line, radius, lo, hi, *, n_rho=64, n_theta=4096):
         return np.maximum(s1 - s0, 0.0)
 
     vol = 0.0
-    for r, w in zip(rho, wrho):
+    for r, w in zip(rho, wrho, strict=True):
         vol += w * r * chord(np.full(n_theta, r)).sum() * dtheta
     area = radius * chord(np.full(n_theta, float(radius))).sum() * dtheta
     return float(vol), float(area)
@@ -399,7 +399,8 @@ def _corner_object(shape, spacing, dist, outer_r, gap_um, radius_frac):
     _, yi, xi = np.nonzero(tube)
     tube_xy = np.column_stack([xi * dx, yi * dy])
     best = None
-    # Corners in the order lower-left (as in the text's figure), lower-right, upper-left, upper-right.
+    # Corners in the order lower-left (as in the text's figure), lower-right, upper-left,
+    # upper-right.
     for cx, cy in ((0.0, h), (w, h), (0.0, 0.0), (w, 0.0)):
         ox = -0.05 * w if cx == 0 else 1.05 * w
         oy = -0.05 * h if cy == 0 else 1.05 * h
@@ -634,8 +635,9 @@ def make_synthetic_stack(
         corner, corner_info = np.zeros(shape, bool), {"present": False}
 
     bg = np.float32(background)
-    tex, n_cells, n_dark = _cell_texture(wall | corner, voxel, cell_size_um, dark_cell_fraction,
-                                         bg, rng)
+    tex, n_cells, n_dark = _cell_texture(
+        wall | corner, voxel, cell_size_um, dark_cell_fraction, bg, rng
+    )
     signal = tex
 
     def clear_of_tissue(c):
@@ -643,7 +645,7 @@ def make_synthetic_stack(
         d = float(centreline.distance(np.array(xc), np.array(yc), np.array(zc)))
         if d < outer_r + 4.0:
             return False
-        zi, yi, xi = (min(max(int(round(v)), 0), s - 1) for v, s in zip(c, shape))
+        zi, yi, xi = (min(max(int(round(v)), 0), s - 1) for v, s in zip(c, shape, strict=True))
         r = 6
         return not corner[zi, max(yi - r, 0) : yi + r + 1, max(xi - r, 0) : xi + r + 1].any()
 
@@ -761,8 +763,14 @@ def axis_truth_distance(points_um, stack: SyntheticStack) -> np.ndarray:
     return best
 
 
-def make_spindles(stack: SyntheticStack, *, n: int = 40, seed=0, half_length_um=(4.0, 6.0),
-                  max_tilt_deg: float = 30.0):
+def make_spindles(
+    stack: SyntheticStack,
+    *,
+    n: int = 40,
+    seed=0,
+    half_length_um=(4.0, 6.0),
+    max_tilt_deg: float = 30.0,
+):
     """Place spindles of known orientation in the wall of a synthetic tube.
 
     Each spindle's midpoint lies in the wall at a truth-axis station (s), at a
@@ -838,7 +846,9 @@ def make_spindles(stack: SyntheticStack, *, n: int = 40, seed=0, half_length_um=
     while len(rows) < n:
         tries += 1
         if tries > 200 * max(n, 1):
-            raise ParameterError(f"{fn}: could only place {len(rows)} of {n} spindles inside the stack")
+            raise ParameterError(
+                f"{fn}: could only place {len(rows)} of {n} spindles inside the stack"
+            )
         k = int(rng.choice(ok_station))
         t = tans[k] / np.linalg.norm(tans[k])
         n1, n2 = _orthonormal_frame(t)

@@ -110,10 +110,7 @@ def division_angles(q, long_axis_deg, *, q0: float = 1.53, sigma_deg: float = 15
     # on which cells are elongated (same seed -> comparable runs across modes).
     uniform = rng.uniform(0.0, 180.0, size=q.shape)
     noise = rng.normal(0.0, sigma_deg, size=q.shape) if sigma_deg > 0 else np.zeros(q.shape)
-    if mode == "oriented":
-        ang = np.where(elongated, axis + noise, uniform)
-    else:
-        ang = uniform
+    ang = np.where(elongated, axis + noise, uniform) if mode == "oriented" else uniform
     ang = np.mod(ang, 180.0)
     ang[ang >= 180.0] = 0.0
     return ang, elongated
@@ -179,7 +176,9 @@ def divide_cells(tissue: Tissue, mothers, q, long_axis_deg, params: ModelParams,
             "division_to_axis_deg": float(fold_to_axis(a)),
             "elongated": bool(e),
         }
-        for m, qq, la, a, e in zip(mothers, np.asarray(q, dtype=float), axis, ang, elong)
+        for m, qq, la, a, e in zip(
+            mothers, np.asarray(q, dtype=float), axis, ang, elong, strict=True
+        )
     ]
     return out, records
 
@@ -187,9 +186,17 @@ def divide_cells(tissue: Tissue, mothers, q, long_axis_deg, params: ModelParams,
 def divisions_frame(records) -> pd.DataFrame:
     """The divisions table (columns :data:`DIVISION_COLUMNS`, right dtypes even when empty)."""
     df = pd.DataFrame.from_records(list(records), columns=list(DIVISION_COLUMNS))
-    return df.astype({"step": "int64", "cell_id": "int64", "q": "float64",
-                      "long_axis_deg": "float64", "division_deg": "float64",
-                      "division_to_axis_deg": "float64", "elongated": "bool"})
+    return df.astype(
+        {
+            "step": "int64",
+            "cell_id": "int64",
+            "q": "float64",
+            "long_axis_deg": "float64",
+            "division_deg": "float64",
+            "division_to_axis_deg": "float64",
+            "elongated": "bool",
+        }
+    )
 
 
 def cell_shapes(tess) -> tuple[np.ndarray, np.ndarray]:

@@ -39,13 +39,19 @@ def tissue_figure(result, *, cmap: str = "viridis", qmax: float | None = None) -
     # Periodic in y: draw each polygon and its copies one period up and down.
     h = t.height_um
     shifts = [np.array([0.0, s * h]) for s in (0, -1, 1)]
-    real_polys = [p + d for d in shifts for p, g in zip(polys, ghost) if not g]
+    real_polys = [p + d for d in shifts for p, g in zip(polys, ghost, strict=True) if not g]
     real_q = np.tile(q[~ghost], len(shifts))
     real = PolyCollection(real_polys, array=real_q, cmap=cmap, edgecolors="k", linewidths=0.3)
     real.set_clim(1.0, max(hi, 1.0 + 1e-6))
     ax.add_collection(real)
-    ax.add_collection(PolyCollection([p + d for d in shifts for p, g in zip(polys, ghost) if g],
-                                     facecolors="0.75", edgecolors="k", linewidths=0.3))
+    ax.add_collection(
+        PolyCollection(
+            [p + d for d in shifts for p, g in zip(polys, ghost, strict=True) if g],
+            facecolors="0.75",
+            edgecolors="k",
+            linewidths=0.3,
+        )
+    )
     q0 = result.params.q0
     cb = fig.colorbar(real, ax=ax, shrink=0.85)
     cb.set_label("aspect ratio q")
@@ -57,8 +63,11 @@ def tissue_figure(result, *, cmap: str = "viridis", qmax: float | None = None) -
     ax.set_xlabel("x (um, along the tube axis)")
     ax.set_ylabel("y (um, circumferential, periodic)")
     s = result.summary
-    ax.set_title(f"{result.params.mode} divisions, step {s['steps']}: {t.n_real} cells, "
-                 f"L/H = {s['final']['L_over_H']:.3f} (q0 = {q0:g} in red)", fontsize=9)
+    ax.set_title(
+        f"{result.params.mode} divisions, step {s['steps']}: {t.n_real} cells, "
+        f"L/H = {s['final']['L_over_H']:.3f} (q0 = {q0:g} in red)",
+        fontsize=9,
+    )
     return fig
 
 

@@ -158,7 +158,7 @@ def contact_force(tissue: Tissue, tess, params: ModelParams) -> np.ndarray:
 
 
 def external_force(tissue: Tissue, tess, params: ModelParams) -> np.ndarray:
-    """External longitudinal force: ``+stretch`` on the right ghost column, ``-stretch`` on the left.
+    """External longitudinal force: ``+stretch`` on the right ghost column, ``-stretch`` left.
 
     Each column's total ``stretch`` (F) is spread evenly over its cells, along x.
     ``tess`` is unused (kept for the common force signature).

@@ -323,7 +323,7 @@ def _batch_from_flat(v, starts, counts):
 
 
 def ellipse_parametric_angle(a: float, b: float, phi):
-    """Continuous parametric angle ``T(phi)`` of the point of an x-aligned ellipse at polar angle phi.
+    """Continuous parametric angle ``T(phi)`` of an x-aligned ellipse's point at polar angle phi.
 
     The ellipse point ``(a cos t, b sin t)`` lies on the ray at polar angle ``phi``
     when ``t = atan2(a sin(phi), b cos(phi))``; ``T`` is that ``t`` unwrapped so that

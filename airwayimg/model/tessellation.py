@@ -809,10 +809,7 @@ def _tessellate(c, height, a, b, xb, method, edge_points):
     srt = np.argsort(key_c)
     pos = np.clip(np.searchsorted(key_c[srt], key_o), 0, max(0, key_c.size - 1))
     matched = key_c.size > 0
-    if matched:
-        hit = key_c[srt][pos] == key_o
-    else:
-        hit = np.zeros(io.size, dtype=bool)
+    hit = key_c[srt][pos] == key_o if matched else np.zeros(io.size, dtype=bool)
     partner = np.full(rc.size, -1, dtype=np.intp)
     partner[io[hit]] = ic[srt][pos[hit]]
     lost = io[~hit]

@@ -785,7 +785,7 @@ class _TipEDT:
         half = np.ceil(margin_um / self.voxel).astype(int) + 2
         lo = np.clip(np.floor(ends.min(0)).astype(int) - half, 0, shape)
         hi = np.clip(np.ceil(ends.max(0)).astype(int) + half + 1, 0, shape)
-        for blo, bhi, edt in self.boxes:
+        for blo, bhi, edt in self.boxes:  # noqa: B007 (edt is used after the break)
             if np.all(blo <= lo) and np.all(bhi >= hi):
                 break
         else:
@@ -1169,10 +1169,7 @@ def compute_axis(
                      step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
     r_l = np.sqrt(sec_l.area / np.pi)
     r_o = np.sqrt(sec_o.area / np.pi)
-    if method == "refined":
-        n_points = sec_l.n_samples
-    else:
-        n_points = n_mw
+    n_points = sec_l.n_samples if method == "refined" else n_mw
     axis = Axis(
         points_um=stations,
         tangents=tangents,

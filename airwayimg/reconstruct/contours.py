@@ -216,7 +216,8 @@ def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
 
 
 def _check_leak_radius(func, leak_radius_px):
-    if isinstance(leak_radius_px, bool) or int(leak_radius_px) != leak_radius_px or leak_radius_px < 0:
+    bad = isinstance(leak_radius_px, bool) or int(leak_radius_px) != leak_radius_px
+    if bad or leak_radius_px < 0:
         raise ParameterError(
             f"{func}: leak_radius_px must be an integer >= 0, got {leak_radius_px!r}"
         )
@@ -378,8 +379,13 @@ def _outer_loops(mask, sigma_px, min_area, kind):
         if len(pts) < 3 or abs(_signed_area(pts)) < min_area:
             continue
         loops.append(Loop(points_rc=np.ascontiguousarray(pts), kind=kind, on_border=outside))
-    loops.sort(key=lambda lp: (-lp.area_px, float(lp.points_rc[:, 0].min()),
-                               float(lp.points_rc[:, 1].min())))
+    loops.sort(
+        key=lambda lp: (
+            -lp.area_px,
+            float(lp.points_rc[:, 0].min()),
+            float(lp.points_rc[:, 1].min()),
+        )
+    )
     return loops
 
 
@@ -484,7 +490,9 @@ def loops_frame(loops_by_slice, *, spacing_um) -> pd.DataFrame:
     try:
         sp = [float(v) for v in spacing_um]
     except (TypeError, ValueError):
-        raise ParameterError(f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}") from None
+        raise ParameterError(
+            f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}"
+        ) from None
     if len(sp) != 3:
         raise ParameterError(f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}")
     for v in sp:
@@ -502,8 +510,16 @@ def loops_frame(loops_by_slice, *, spacing_um) -> pd.DataFrame:
             cols["x_um"].append(lp.points_rc[:, 1] * dx)
             cols["y_um"].append(lp.points_rc[:, 0] * dy)
             cols["on_border"].append(np.asarray(lp.on_border, dtype=bool))
-    dtypes = {"z_index": np.int64, "z_um": float, "loop_id": np.int64, "kind": object,
-              "point_index": np.int64, "x_um": float, "y_um": float, "on_border": bool}
+    dtypes = {
+        "z_index": np.int64,
+        "z_um": float,
+        "loop_id": np.int64,
+        "kind": object,
+        "point_index": np.int64,
+        "x_um": float,
+        "y_um": float,
+        "on_border": bool,
+    }
     data = {
         k: (np.concatenate(v) if v else np.empty(0, dtype=dtypes[k])).astype(dtypes[k])
         for k, v in cols.items()

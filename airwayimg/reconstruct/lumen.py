@@ -130,9 +130,9 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
         return m.copy()
     idx = np.nonzero(m)
     margin = [int(np.ceil(3 * s)) + 1 for s in sigma_vox]
-    lo = [max(0, int(i.min()) - g) for i, g in zip(idx, margin)]
-    hi = [min(n, int(i.max()) + g + 1) for i, g, n in zip(idx, margin, m.shape)]
-    box = tuple(slice(a, b) for a, b in zip(lo, hi))
+    lo = [max(0, int(i.min()) - g) for i, g in zip(idx, margin, strict=True)]
+    hi = [min(n, int(i.max()) + g + 1) for i, g, n in zip(idx, margin, m.shape, strict=True)]
+    box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
     u = ndi.gaussian_filter(m[box].astype(np.float32), sigma=sigma_vox, mode="nearest")
     # exactly the k largest values (ties at the level would otherwise add whole bands)
     keep = np.zeros(u.size, dtype=bool)
@@ -199,6 +199,7 @@ def restore_lumen(
     structure = ndi.generate_binary_structure(lum.ndim, 1)
     grown = ndi.binary_dilation(lum, structure=structure, iterations=int(steps), mask=wide | lum)
     if lum.ndim == 3 and voxel_size_um is not None:
-        sigma_vox = tuple(float(s) / float(v) for s, v in zip(smooth_sigma_um, voxel_size_um))
+        pairs = zip(smooth_sigma_um, voxel_size_um, strict=True)
+        sigma_vox = tuple(float(s) / float(v) for s, v in pairs)
         grown = smooth_volume_preserving(grown, sigma_vox=sigma_vox)
     return grown

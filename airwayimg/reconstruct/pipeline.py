@@ -22,8 +22,8 @@ from .axis import AxisParams, compute_axis
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
 from .lumen import LumenParams, restore_lumen
 from .selection import SelectionParams, select_objects
-from .smoothing import SmoothingParams, smooth_mask
 from .slice import preprocess_slice
+from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
 from .surfaces import SurfaceParams, lumen_volume_um3, slice_areas_um2, surface_from_masks
 from .threshold import ThresholdParams, slice_threshold_values
@@ -104,7 +104,9 @@ class ReconstructionParams:
     adapt_sticks: bool = True
 
     def __post_init__(self):
-        check_choice("ReconstructionParams", "selection_scope", self.selection_scope, ("stack", "slice"))
+        check_choice(
+            "ReconstructionParams", "selection_scope", self.selection_scope, ("stack", "slice")
+        )
         if self.reference_pixel_um is not None:
             check_positive("ReconstructionParams", "reference_pixel_um", self.reference_pixel_um)
 
@@ -116,7 +118,7 @@ class ReconstructionParams:
         f = float(self.reference_pixel_um) / pixel_um
         return 1.0 if abs(f - 1.0) < 0.01 else f
 
-    def scaled_to(self, voxel_size_um) -> "ReconstructionParams":
+    def scaled_to(self, voxel_size_um) -> ReconstructionParams:
         """These parameters with pixel lengths scaled to ``voxel_size_um`` (dz, dy, dx)."""
         f = self.pixel_scale(voxel_size_um)
         if f == 1.0:
@@ -127,7 +129,9 @@ class ReconstructionParams:
             sticks=replace(self.sticks, length_px=(max(2.0, lo * f), max(2.0, hi * f))),
             lumen=replace(self.lumen, radius_px=max(1, int(round(self.lumen.radius_px * f)))),
             smoothing=replace(self.smoothing, time_px2=self.smoothing.time_px2 * f * f),
-            contours=replace(self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f),
+            contours=replace(
+                self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f
+            ),
         )
 
     def to_dict(self) -> dict:
@@ -258,7 +262,9 @@ class Reconstruction:
             "n_slices": int(self.tissue.shape[0]),
             "n_slices_with_tissue": int(np.count_nonzero(self.tissue.any(axis=(1, 2)))),
             "n_slices_with_lumen": int(np.count_nonzero(self.lumen.any(axis=(1, 2)))),
-            "n_apical_loops": int(sum(lp.kind == "apical" for s in self.loops_by_slice for lp in s)),
+            "n_apical_loops": int(
+                sum(lp.kind == "apical" for s in self.loops_by_slice for lp in s)
+            ),
             "n_basal_loops": int(sum(lp.kind == "basal" for s in self.loops_by_slice for lp in s)),
             "threshold_values": [float(v) for v in self.threshold_values],
             "seed": int(self.seed),
@@ -286,9 +292,13 @@ def slice_seeds(seed: int | None, n_slices: int) -> list:
 def _check_stack(data) -> np.ndarray:
     arr = np.asarray(data)
     if arr.ndim != 3:
-        raise StackReadError(f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {arr.shape}")
+        raise StackReadError(
+            f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {arr.shape}"
+        )
     if arr.shape[0] < 2:
-        raise StackReadError(f"reconstruct_stack: a stack needs at least 2 slices, got {arr.shape[0]}")
+        raise StackReadError(
+            f"reconstruct_stack: a stack needs at least 2 slices, got {arr.shape[0]}"
+        )
     if not is_grey_dtype(arr.dtype):
         raise StackReadError(f"reconstruct_stack: unsupported pixel type {arr.dtype}")
     return arr
@@ -359,7 +369,9 @@ def reconstruct_stack(
                 lo_px, hi_px = applied.sticks.length_px
                 applied = replace(
                     applied,
-                    sticks=replace(applied.sticks, length_px=(max(2.0, lo_px * f), max(2.0, hi_px * f))),
+                    sticks=replace(
+                        applied.sticks, length_px=(max(2.0, lo_px * f), max(2.0, hi_px * f))
+                    ),
                 )
                 adaptation["stick_scale"] = f
                 # a second pass: the progress callback sees a new run from 0
@@ -461,7 +473,11 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             # the restored boundary follows the raw threshold edge: give it the same
             # gradient flow as the tissue (stage 3), slice by slice
             lumen = np.stack(
-                list(pool.map(lambda z: smooth_mask(lumen[z], **asdict(params.smoothing)), range(n_z)))
+                list(
+                    pool.map(
+                        lambda z: smooth_mask(lumen[z], **asdict(params.smoothing)), range(n_z)
+                    )
+                )
             )
         tissue &= ~lumen
         # keep stages 1-3 only bit-packed from here on (QC panels and the report)

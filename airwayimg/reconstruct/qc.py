@@ -69,7 +69,7 @@ def stage_panels_figure(
     aspect = m / max(n, 1)
     fig = Figure(figsize=(panel_size_in * len(panels), panel_size_in * aspect + 0.6))
     axes = fig.subplots(1, len(panels))
-    for ax, (label, img, cmap) in zip(axes, panels):
+    for ax, (label, img, cmap) in zip(axes, panels, strict=True):
         data = np.asarray(img)
         if data.dtype == bool:
             data = data.astype(np.uint8)

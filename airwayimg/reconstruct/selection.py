@@ -44,7 +44,9 @@ def _check_points(func, name, points, shape):
         raise ParameterError(f"{func}: {name} must be (row, col) pairs, got {points!r}")
     if shape is not None:
         m, n = shape
-        bad = (pts[:, 0] < -0.5) | (pts[:, 0] > m - 0.5) | (pts[:, 1] < -0.5) | (pts[:, 1] > n - 0.5)
+        bad = (
+            (pts[:, 0] < -0.5) | (pts[:, 0] > m - 0.5) | (pts[:, 1] < -0.5) | (pts[:, 1] > n - 0.5)
+        )
         if np.any(bad):
             raise ParameterError(
                 f"{func}: {name} {pts[bad][0].tolist()} lies outside the image of shape {shape}"
@@ -53,8 +55,11 @@ def _check_points(func, name, points, shape):
 
 
 def _check_connectivity(func, connectivity, ndim):
-    if (isinstance(connectivity, bool) or not isinstance(connectivity, (int, np.integer))
-            or not 1 <= connectivity <= ndim):
+    if (
+        isinstance(connectivity, bool)
+        or not isinstance(connectivity, (int, np.integer))
+        or not 1 <= connectivity <= ndim
+    ):
         raise ParameterError(
             f"{func}: connectivity must be an integer in [1, {ndim}], got {connectivity!r}"
         )
@@ -126,10 +131,16 @@ def march_paths(shape, *, start_points_rc=None, target_rc=None) -> list:
         raise ParameterError(f"{func}: shape must be a tuple of ints, got {shape!r}") from None
     if m < 1 or n < 1:
         raise ParameterError(f"{func}: shape must be positive, got {shape!r}")
-    starts = (default_start_points((m, n)) if start_points_rc is None
-              else _check_points(func, "start_points_rc", start_points_rc, (m, n)))
-    target = (np.array([(m - 1) / 2, (n - 1) / 2]) if target_rc is None
-              else _check_points(func, "target_rc", target_rc, (m, n))[0])
+    starts = (
+        default_start_points((m, n))
+        if start_points_rc is None
+        else _check_points(func, "start_points_rc", start_points_rc, (m, n))
+    )
+    target = (
+        np.array([(m - 1) / 2, (n - 1) / 2])
+        if target_rc is None
+        else _check_points(func, "target_rc", target_rc, (m, n))[0]
+    )
     lim = np.array([m - 1, n - 1])
     t = np.clip(np.rint(target).astype(int), 0, lim)
     out = []
@@ -162,7 +173,9 @@ def march_hits(mask, *, start_points_rc=None, target_rc=None) -> list:
     return hits
 
 
-def select_objects(mask, *, start_points_rc=None, target_rc=None, connectivity: int = 2) -> np.ndarray:
+def select_objects(
+    mask, *, start_points_rc=None, target_rc=None, connectivity: int = 2
+) -> np.ndarray:
     """Keep the connected components of a mask hit first by marching paths.
 
     Parameters

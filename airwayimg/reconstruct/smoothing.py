@@ -6,7 +6,8 @@ its perimeter, computed by threshold dynamics (Merriman, Bence & Osher 1992): fo
 
 1. diffuse the indicator: ``u = gaussian_filter(mask, sqrt(2 dt))`` (heat flow for time
    ``dt``), then
-2. re-threshold (the Gaussian is OpenCV's ``GaussianBlur`` with replicated edges): ``mask = u > level``.
+2. re-threshold (the Gaussian is OpenCV's ``GaussianBlur`` with replicated edges):
+   ``mask = u > level``.
 
 With ``method='mbo'`` (default) the level is chosen at every step so that the **area is
 preserved** (volume-preserving MBO, Ruuth & Wetton 2003): the pixels with the
@@ -104,7 +105,9 @@ def _keep_largest(u, count):
     return u >= kth
 
 
-def smooth_mask(mask, *, method: str = "mbo", time_px2: float = 8.0, n_steps: int = 4) -> np.ndarray:
+def smooth_mask(
+    mask, *, method: str = "mbo", time_px2: float = 8.0, n_steps: int = 4
+) -> np.ndarray:
     """Smooth a binary mask by mean-curvature flow (threshold dynamics).
 
     Parameters
@@ -151,7 +154,6 @@ def smooth_mask(mask, *, method: str = "mbo", time_px2: float = 8.0, n_steps: in
     cur = arr
     for _ in range(int(n_steps)):
         # = scipy.ndimage.gaussian_filter(..., mode='nearest'), 5x faster
-        u = cv2.GaussianBlur(cur.astype(np.float32), (0, 0), sigma,
-                             borderType=cv2.BORDER_REPLICATE)
+        u = cv2.GaussianBlur(cur.astype(np.float32), (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
         cur = _keep_largest(u, count) if method == "mbo" else u > 0.5
     return cur

@@ -242,7 +242,7 @@ def _build_tree(paths, terms):
     pixel = [(0, 0)]
     term = [[]]
     parent = [-1]
-    for path, k in zip(paths, terms):
+    for path, k in zip(paths, terms, strict=True):
         node = 0
         for px in path[1:]:
             nxt = children[node].get(px)
@@ -304,7 +304,8 @@ def _grid_program(lo: float, hi: float) -> _GridProgram:
             qr.extend(px[0] for px in edge)
             qc.extend(px[1] for px in edge)
             ptr.append(len(qr))
-    arr = lambda x: np.asarray(x, dtype=np.int64)
+    def arr(x):
+        return np.asarray(x, dtype=np.int64)
     return _GridProgram(
         depth=arr(depth),
         term=arr(term),
@@ -705,10 +706,7 @@ def stick_filter(
     if border == "extend":
         pad = math.ceil(hi) + 1
         m = np.pad(m, pad, mode="edge")
-    if method == "grid":
-        out = _grid(m, lo, hi)
-    else:
-        out = _montecarlo(m, lo, hi, float(n_sticks), seed)
+    out = _grid(m, lo, hi) if method == "grid" else _montecarlo(m, lo, hi, float(n_sticks), seed)
     if pad:
         out = out[pad:-pad, pad:-pad]
     return np.ascontiguousarray(out)

@@ -217,7 +217,7 @@ def _indicator(mask, sigma_px):
 def _crop_box(mask, margin_yx=2):
     """Slices of the bounding box of ``mask`` plus one slice in z and ``margin_yx`` pixels."""
     box = []
-    for ax, m in zip(range(3), (1, margin_yx, margin_yx)):
+    for ax, m in zip(range(3), (1, margin_yx, margin_yx), strict=True):
         other = tuple(a for a in range(3) if a != ax)
         idx = np.flatnonzero(mask.any(axis=other))
         lo = max(int(idx[0]) - m, 0)
@@ -434,10 +434,7 @@ def surface_from_masks(
         return TriSurface.empty()
     if len(faces) == 0:
         return TriSurface.empty()
-    if step_size == 1:
-        verts = _snap_in_plane(verts, field, g)
-    else:
-        verts = verts.astype(np.float64)
+    verts = _snap_in_plane(verts, field, g) if step_size == 1 else verts.astype(np.float64)
     verts_px = verts + offset
     vertices = np.column_stack(
         [verts_px[:, 2] * sp[2], verts_px[:, 1] * sp[1], verts_px[:, 0] * sp[0]]
@@ -623,7 +620,8 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
         tris = np.concatenate(tri_blocks)
         mesh = meshio.Mesh(np.concatenate(points), [("triangle", tris)])
         counts = " + ".join(
-            f"{s.n_faces} {name}" for (s, _), name in zip(surfaces, ("apical", "basal"))
+            f"{s.n_faces} {name}"
+            for (s, _), name in zip(surfaces, ("apical", "basal"), strict=True)
         )
         note = (
             f"{ext} holds only the triangles of both surfaces merged ({counts}); the "
@@ -636,7 +634,7 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
     # (ParaView, pyvista) rejects; 'double' is read everywhere.
     id_dtype = np.float64 if ext == ".vtk" else np.int32
     cells = [("triangle", t) for t in tri_blocks]
-    cell_ids = [np.full(len(t), sid, id_dtype) for t, sid in zip(tri_blocks, ids)]
+    cell_ids = [np.full(len(t), sid, id_dtype) for t, sid in zip(tri_blocks, ids, strict=True)]
     if axis is not None:
         points.append(axis)
         normals.append(np.zeros_like(axis))

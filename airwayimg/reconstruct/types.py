@@ -172,7 +172,7 @@ class Axis:
         )
 
     @classmethod
-    def from_frame(cls, frame, *, method: str = "refined") -> "Axis":
+    def from_frame(cls, frame, *, method: str = "refined") -> Axis:
         """Build an Axis from an ``axis.csv`` DataFrame (extra columns may be absent)."""
         k = len(frame)
         nan = np.full(k, np.nan)
