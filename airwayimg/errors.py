@@ -8,6 +8,7 @@ line turns any of them into one sentence and a non-zero exit.
 __all__ = [
     "AirwayImgError",
     "StackReadError",
+    "ReaderMissingError",
     "VoxelSizeError",
     "NoTissueError",
     "NoLumenError",
@@ -22,6 +23,10 @@ class AirwayImgError(ValueError):
 
 class StackReadError(AirwayImgError):
     """An image stack could not be read (not an image, wrong shape, mixed sizes...)."""
+
+
+class ReaderMissingError(StackReadError):
+    """A microscope file whose optional reader library is not installed."""
 
 
 class VoxelSizeError(AirwayImgError):

@@ -29,7 +29,10 @@ __all__ = [
     "write_mesh",
     "MESH_FORMATS",
     "Stack",
+    "StackReader",
+    "STACK_READERS",
     "read_stack",
+    "open_stack",
     "write_stack_tiff",
     "write_slice_folder",
     "natural_sort_key",
@@ -252,11 +255,22 @@ class Stack:
         ``(dz, dy, dx)`` in um.
     source : str
         The path as given.
-    voxel_size_source : {'ome', 'imagej', 'override', 'tiff-resolution'}
-        Where the voxel size came from.
+    voxel_size_source : {'ome', 'imagej', 'override', 'tiff-resolution', 'ome-zarr', 'czi', \
+'nd2', 'lif', 'imaris-ims'}
+        Where the voxel size came from (for vendor files: their format).
     metadata : dict
         Small JSON-able extras: format, dtype, shape, axes, channel, n_channels,
-        unit, memmap, n_files, rgb_rule...
+        channel_names, unit, memmap, n_files, rgb_rule...
+    frames : (T, Z, Y, X) array-like
+        Every time point of the chosen channel. For vendor files opened with
+        :func:`open_stack` a lazy Dask array (nothing read until computed); for
+        TIFF and folders ``data[None]`` (one frame).
+    frame_interval_min : float or None
+        Time between frames in minutes, from the file's metadata.
+    reader : dict
+        Which reader read the file: ``format``, ``library``, ``library_version``,
+        ``metadata_used`` (the metadata fields and the values read from them).
+        ``process`` records it in ``geometry.json``.
     """
 
     data: np.ndarray
@@ -264,10 +278,22 @@ class Stack:
     source: str
     voxel_size_source: str
     metadata: dict = field(default_factory=dict)
+    frames: object = None
+    frame_interval_min: float | None = None
+    reader: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.frames is None:
+            self.frames = self.data[None]
 
     @property
     def shape(self) -> tuple:
         return tuple(self.data.shape)
+
+    @property
+    def n_frames(self) -> int:
+        """Number of time points (the T axis of :attr:`frames`)."""
+        return int(self.frames.shape[0])
 
 
 def natural_sort_key(name) -> list:
@@ -583,6 +609,185 @@ def _read_folder(folder):
     return data, extra
 
 
+# ---------------------------------------------------------------------------- vendor files
+@dataclass(frozen=True)
+class StackReader:
+    """One entry of :data:`STACK_READERS`: a vendor format and where its reader lives.
+
+    Attributes
+    ----------
+    format : str
+        Short name, recorded in ``geometry.json`` (``'czi'``).
+    label : str
+        What a user calls it (``'Zeiss CZI'``).
+    function : str
+        ``module:function`` of the reader; imported only when a file is opened, so
+        the reader's library is needed only for its own format.
+    extra : str
+        The pip extra that installs the library (``pip install "airwayimg[formats]"``).
+    """
+
+    format: str
+    label: str
+    function: str
+    extra: str = "formats"
+
+    def open(self, path):
+        """Import the reader and open ``path`` (a :class:`~airwayimg.formats._base.VendorImage`)."""
+        import importlib
+
+        module, func = self.function.split(":")
+        return getattr(importlib.import_module(module), func)(path)
+
+
+#: Vendor readers keyed by file suffix (lower case). OME-Zarr is a folder.
+STACK_READERS = {
+    ".zarr": StackReader("ome-zarr", "OME-Zarr", "airwayimg.formats.omezarr:open_ome_zarr"),
+    ".czi": StackReader("czi", "Zeiss CZI", "airwayimg.formats.zeiss:open_czi"),
+    ".nd2": StackReader("nd2", "Nikon ND2", "airwayimg.formats.nikon:open_nd2"),
+    ".lif": StackReader("lif", "Leica LIF", "airwayimg.formats.leica:open_lif"),
+    ".ims": StackReader("imaris-ims", "Imaris IMS", "airwayimg.formats.imaris:open_ims"),
+}
+
+
+def _vendor_reader(path: Path) -> StackReader | None:
+    """The registry entry for ``path`` (by suffix; a zarr group folder is OME-Zarr), or None."""
+    entry = STACK_READERS.get(path.suffix.lower())
+    if entry is not None:
+        return entry
+    if path.is_dir() and ((path / "zarr.json").is_file() or (path / ".zattrs").is_file()):
+        return STACK_READERS[".zarr"]
+    return None
+
+
+def _resolve_voxel(voxel, where, override):
+    """The (dz, dy, dx) voxel size in um and its source, or one sentence saying what is missing."""
+    if override is not None:
+        return override, True
+    dz, dy, dx = voxel
+    if dy is None or dx is None:
+        raise VoxelSizeError(f"{where} has no voxel size metadata; {_VOXEL_HINT}")
+    if dz is None:
+        raise VoxelSizeError(
+            f"{where} gives the pixel size ({dy:.4g} x {dx:.4g} um) but not the z step of its "
+            f"voxel size; {_VOXEL_HINT}"
+        )
+    return (float(dz), float(dy), float(dx)), False
+
+
+def _open_vendor(entry: StackReader, path: Path, src_path, override, channel) -> Stack:
+    """A lazy :class:`Stack` from a vendor file: choose the channel, check the voxel size."""
+    img = entry.open(path)
+    t, n_channels, nz, ny, nx = (int(v) for v in img.frames.shape)
+    if n_channels > 1 and channel is None:
+        raise StackReadError(
+            f"{path} has {n_channels} channels; pass --channel N (0 to {n_channels - 1})"
+        )
+    c = 0 if channel is None else channel
+    if not 0 <= c < n_channels:
+        raise StackReadError(
+            f"{path} has {n_channels} channel(s); --channel {channel} is not in 0 to "
+            f"{n_channels - 1}"
+        )
+    if nz < 2:
+        raise StackReadError(
+            f"{path} is a single 2-D image (1 slice); a Z-stack of at least 2 slices is needed"
+        )
+    if img.voxel_error and override is None:
+        raise VoxelSizeError(img.voxel_error)
+    voxel, overridden = _resolve_voxel(img.voxel_size_um, str(path), override)
+    frames = img.frames[:, c]
+    extra = {
+        "format": entry.format,
+        "axes": "TZYX" if t > 1 else "ZYX",
+        "n_channels": n_channels,
+        "channel": int(c),
+        "channel_names": list(img.channel_names),
+        "n_frames": t,
+        "memmap": False,
+        "lazy": True,
+        "unit": "um",
+        **img.extra,
+        "dtype": str(frames.dtype),
+        "shape": [nz, ny, nx],
+    }
+    return Stack(
+        data=frames[0],
+        voxel_size_um=tuple(float(v) for v in voxel),
+        source=src_path,
+        voxel_size_source="override" if overridden else entry.format,
+        metadata=extra,
+        frames=frames,
+        frame_interval_min=img.frame_interval_min,
+        reader=img.reader,
+    )
+
+
+def _tiff_reader_record(stack: Stack) -> dict:
+    """``Stack.reader`` for a TIFF or a folder: the library and the metadata fields used."""
+    import tifffile
+
+    used = {
+        "ome": "OME-XML Pixels PhysicalSizeX/Y/Z (+ units)",
+        "imagej": "ImageJ spacing (z), X/YResolution (pixels per unit), unit",
+        "tiff-resolution": "X/YResolution with ResolutionUnit (inch or cm)",
+        "override": "none: --voxel-size given",
+        None: "none",
+    }.get(stack.voxel_size_source, stack.voxel_size_source)
+    fmt = stack.metadata.get("format", "tiff")
+    lib = "opencv/tifffile" if fmt == "folder" else "tifffile"
+    return {
+        "format": fmt,
+        "library": lib,
+        "library_version": tifffile.__version__,
+        "metadata_used": {"voxel_size": used},
+    }
+
+
+def open_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
+    """Open a stack without reading its pixels where the format allows (vendor files).
+
+    Like :func:`read_stack`, but a vendor file (OME-Zarr, CZI, ND2, LIF, IMS) comes
+    back lazily: ``data`` is the (Z, Y, X) Dask array of the first frame and
+    ``frames`` the (T, Z, Y, X) Dask array of every frame of the chosen channel;
+    planes are read when computed (``np.asarray(stack.data[z])`` reads one slice).
+    A time series is not refused here. TIFFs and folders are read as by
+    :func:`read_stack` (an uncompressed TIFF is memory-mapped).
+
+    Parameters
+    ----------
+    path, voxel_size_um, channel
+        As :func:`read_stack`.
+
+    Returns
+    -------
+    Stack
+
+    Raises
+    ------
+    ReaderMissingError
+        The format's optional reader is not installed (the message names the extra).
+    StackReadError, VoxelSizeError
+        As :func:`read_stack`.
+    """
+    path_ = Path(path)
+    entry = _vendor_reader(path_) if path_.exists() else None
+    if entry is None:
+        return read_stack(path, voxel_size_um=voxel_size_um, channel=channel)
+    override = None if voxel_size_um is None else _check_voxel_override(voxel_size_um)
+    channel = _check_channel(channel, path_)
+    return _open_vendor(entry, path_, str(path), override, channel)
+
+
+def _check_channel(channel, path):
+    if channel is None:
+        return None
+    try:
+        return int(channel)
+    except (TypeError, ValueError):
+        raise StackReadError(f"{path}: --channel must be an integer, got {channel!r}") from None
+
+
 def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     """Read a Z-stack as (Z, Y, X) with its voxel size in um.
 
@@ -590,7 +795,11 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     ----------
     path : str or Path
         A multi-page TIFF, OME-TIFF or ImageJ hyperstack, or a folder of per-slice
-        BMP/PNG/TIFF images, read in natural order (``z2`` before ``z10``).
+        BMP/PNG/TIFF images, read in natural order (``z2`` before ``z10``); or a
+        microscope file with its optional reader installed (``pip install
+        "airwayimg[formats]"``): OME-Zarr folder (``.zarr``), Zeiss ``.czi``, Nikon
+        ``.nd2``, Leica ``.lif`` (first image), Imaris ``.ims``. The reader is chosen
+        by suffix from :data:`STACK_READERS`.
     voxel_size_um : tuple of 3 float, optional
         ``(dz, dy, dx)`` in um; overrides any metadata.
     channel : int, optional
@@ -601,10 +810,14 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     -------
     Stack
         ``data`` keeps the file's dtype; an uncompressed contiguous TIFF is
-        memory-mapped read-only (``np.memmap``), others are read into memory.
+        memory-mapped read-only (``np.memmap``), others are read into memory
+        (use :func:`open_stack` to keep a vendor file lazy). ``reader`` says which
+        library read the file and which metadata gave the voxel size.
 
     Raises
     ------
+    ReaderMissingError
+        A vendor file whose reader is not installed (the message names the extra).
     StackReadError
         Missing path, not an image, a single 2-D image, an empty folder or one
         without images, slices of different sizes, unreadable metadata, several
@@ -629,13 +842,21 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     src_path = str(path)
     path = Path(path)
     override = None if voxel_size_um is None else _check_voxel_override(voxel_size_um)
-    if channel is not None:
-        try:
-            channel = int(channel)
-        except (TypeError, ValueError):
-            raise StackReadError(f"{path}: --channel must be an integer, got {channel!r}") from None
+    channel = _check_channel(channel, path)
     if not path.exists():
         raise StackReadError(f"{path} does not exist")
+    entry = _vendor_reader(path)
+    if entry is not None:
+        stack = _open_vendor(entry, path, src_path, override, channel)
+        if stack.n_frames > 1:
+            raise StackReadError(
+                f"{path} is a time series of {stack.n_frames} frames (T axis); 'process' reads "
+                "one time point: export one time point as its own stack"
+            )
+        stack.data = np.asarray(stack.data)
+        stack.frames = stack.data[None]
+        stack.metadata["lazy"] = False
+        return stack
     if path.is_dir():
         data, extra = _read_folder(path)
         if channel not in (None, 0):
@@ -661,26 +882,19 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
                 ) from None
             raise
         where = str(path)
-    if override is not None:
-        voxel, src = override, "override"
-    else:
-        dz, dy, dx = voxel
-        if dy is None or dx is None:
-            raise VoxelSizeError(f"{where} has no voxel size metadata; {_VOXEL_HINT}")
-        if dz is None:
-            raise VoxelSizeError(
-                f"{where} gives the pixel size ({dy:.4g} x {dx:.4g} um) but not the z step of its "
-                f"voxel size; {_VOXEL_HINT}"
-            )
-        voxel = (float(dz), float(dy), float(dx))
+    voxel, overridden = _resolve_voxel(voxel, where, override)
+    if overridden:
+        src = "override"
     extra.update({"dtype": str(data.dtype), "shape": [int(v) for v in data.shape]})
-    return Stack(
+    stack = Stack(
         data=data,
         voxel_size_um=tuple(float(v) for v in voxel),
         source=src_path,
         voxel_size_source=src,
         metadata=extra,
     )
+    stack.reader = _tiff_reader_record(stack)
+    return stack
 
 
 def _stack_for_tiff(data, func):

@@ -33,7 +33,7 @@ class ProcessResult:
 def default_output_dir(input_path) -> Path:
     """``<input stem>_airwayimg`` beside the input file or folder."""
     p = Path(input_path)
-    stem = p.name if p.is_dir() else p.name.split(".")[0]
+    stem = p.name if p.is_dir() and p.suffix.lower() != ".zarr" else p.name.split(".")[0]
     return p.parent / f"{stem}_airwayimg"
 
 
@@ -81,7 +81,9 @@ def process_stack(
     Parameters
     ----------
     input_path : str or Path
-        Stack file (TIFF, OME-TIFF, ImageJ hyperstack) or folder of slice images.
+        Stack file (TIFF, OME-TIFF, ImageJ hyperstack), folder of slice images, or a
+        microscope file :func:`~airwayimg.io.read_stack` reads (OME-Zarr, CZI, ND2,
+        LIF, IMS; ``pip install "airwayimg[formats]"``).
     out_dir : str or Path, optional
         Output folder; default :func:`default_output_dir`.
     export : str or Path, optional
@@ -130,6 +132,7 @@ def process_stack(
         "version": __version__,
         "input": str(Path(input_path).resolve()),
         "voxel_size_source": stack.voxel_size_source,
+        "reader": stack.reader,
         **geometry,
     }
     if qc_dir is not None and qc_slices is None:

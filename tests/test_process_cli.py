@@ -214,7 +214,7 @@ def test_bmp_folder_equals_tiff(run, base, inputs):
     g_bmp, g_tif = _read_geometry(r["out"]), _read_geometry(base["out"])
     assert g_bmp["input"] == str(Path(inputs["bmp"]).resolve())
     assert g_bmp["voxel_size_source"] == "override"
-    skip = {"input", "outputs", "voxel_size_source"}
+    skip = {"input", "outputs", "voxel_size_source", "reader"}
     assert {k: v for k, v in g_bmp.items() if k not in skip} == {
         k: v for k, v in g_tif.items() if k not in skip
     }
