@@ -5,6 +5,8 @@ Messages name the function, the parameter, the bad value and what is allowed.
 
 from __future__ import annotations
 
+import functools
+import warnings
 from collections.abc import Iterable
 
 import numpy as np
@@ -18,7 +20,10 @@ __all__ = [
     "check_range",
     "check_nonempty",
     "check_spacing",
+    "as_mask",
     "is_grey_dtype",
+    "renamed_keyword",
+    "resolve_seed",
 ]
 
 
@@ -102,3 +107,98 @@ def is_grey_dtype(dtype, *, allow_bool: bool = True) -> bool:
     dt = np.dtype(dtype)
     numeric = np.issubdtype(dt, np.integer) or np.issubdtype(dt, np.floating)
     return bool(numeric or (allow_bool and dt == np.dtype(bool)))
+
+
+def as_mask(func: str, name: str, mask, ndim: int | Iterable[int], *, copy: bool = False):
+    """Return ``mask`` as a bool array after checking its ndim and dtype.
+
+    Bool arrays pass through (copied when ``copy``); integer and float arrays are
+    accepted with nonzero as True (NaN is an error).
+
+    Raises
+    ------
+    ParameterError
+        Wrong ndim, empty, a dtype that is neither bool nor numeric, or NaN.
+
+    Examples
+    --------
+    >>> as_mask("f", "mask", [[0, 2], [1, 0]], 2).tolist()
+    [[False, True], [True, False]]
+    """
+    arr = check_ndim(func, name, mask, ndim)
+    if arr.dtype == bool:
+        return arr.copy() if copy else arr
+    if not is_grey_dtype(arr.dtype, allow_bool=False):
+        raise ParameterError(
+            f"{func}: {name} must be a boolean mask (or numeric, nonzero = True), "
+            f"got dtype {arr.dtype}"
+        )
+    if np.issubdtype(arr.dtype, np.floating) and np.isnan(arr).any():
+        raise ParameterError(f"{func}: {name} contains NaN; pass a bool mask")
+    return arr != 0
+
+
+def resolve_seed(func: str, seed) -> int:
+    """The seed a run uses: ``seed`` itself, or a fresh one drawn from OS entropy.
+
+    ``seed=None`` asks for a fresh, unrepeatable run; the seed drawn here is what the
+    run then uses and records, so the run can be repeated by passing it back.
+
+    Parameters
+    ----------
+    func : str
+        Name of the calling function (for the error message).
+    seed : int >= 0 or None
+        The requested seed.
+
+    Returns
+    -------
+    int
+        ``seed``, or an integer in ``[0, 2**32)`` drawn with
+        :class:`numpy.random.SeedSequence` from fresh entropy.
+
+    Raises
+    ------
+    ParameterError
+        ``seed`` is not None and not an integer >= 0.
+
+    Examples
+    --------
+    >>> resolve_seed("f", 7)
+    7
+    >>> 0 <= resolve_seed("f", None) < 2**32
+    True
+    """
+    if seed is None:
+        return int(np.random.SeedSequence().generate_state(1)[0])
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ParameterError(f"{func}: seed must be an integer >= 0 or None, got {seed!r}")
+    return int(seed)
+
+
+def renamed_keyword(old: str, new: str):
+    """Decorator: accept the keyword ``old`` as a deprecated alias of ``new``.
+
+    Passing ``old`` warns (``DeprecationWarning``) and is forwarded as ``new``; passing
+    both is a :class:`ParameterError`.
+    """
+
+    def decorate(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            if old in kwargs:
+                if new in kwargs:
+                    raise ParameterError(
+                        f"{fn.__name__}: pass {new} only ({old} is its deprecated name)"
+                    )
+                warnings.warn(
+                    f"{fn.__name__}: the keyword {old} is deprecated, use {new}",
+                    DeprecationWarning,
+                    stacklevel=2,
+                )
+                kwargs[new] = kwargs.pop(old)
+            return fn(*args, **kwargs)
+
+        return wrapper
+
+    return decorate

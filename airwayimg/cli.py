@@ -201,17 +201,6 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
 
 
-def _json_nan_to_null(obj):
-    """NaN floats -> None, so the JSON is strict (undefined statistics become null)."""
-    if isinstance(obj, dict):
-        return {k: _json_nan_to_null(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_nan_to_null(v) for v in obj]
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
-
-
 def _run_angles(args) -> int:
     from pathlib import Path
 
@@ -252,7 +241,7 @@ def _run_angles(args) -> int:
     fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
     with OutputBatch() as batch:
         write_csv(angles, batch.path(out), float_format="%.10g")
-        write_json(_json_nan_to_null({**meta, **summary}), batch.path(summary_path))
+        write_json({**meta, **summary}, batch.path(summary_path))
         if fig is not None:
             write_png(fig, batch.path(args.plot))
     if not args.quiet:

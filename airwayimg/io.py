@@ -23,6 +23,7 @@ __all__ = [
     "atomic_path",
     "write_csv",
     "write_json",
+    "json_value",
     "write_bytes",
     "write_png",
     "OutputBatch",
@@ -95,19 +96,45 @@ def _default_mode(path: Path) -> None:
     os.chmod(path, 0o666 & ~_UMASK)
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
+def json_value(obj):
+    """``obj`` as plain JSON values: the one rule every JSON file of airwayimg follows.
+
+    Dicts, lists and tuples are converted item by item; NumPy scalars and arrays become
+    Python numbers and lists; paths become strings; a float that is NaN or infinite
+    (an undefined statistic) becomes ``None``, written as ``null``, so the file is
+    strict JSON that every parser reads.
+
+    Raises
+    ------
+    TypeError
+        A value JSON cannot hold (e.g. an arbitrary object).
+
+    Examples
+    --------
+    >>> json_value({"a": np.float64("nan"), "b": (np.int64(2), 0.5), "c": np.ones(2)})
+    {'a': None, 'b': [2, 0.5], 'c': [1.0, 1.0]}
+    """
+    if isinstance(obj, dict):
+        return {str(k): json_value(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_value(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return json_value(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"write_json: cannot encode {type(obj).__name__}")
 
 
 def write_json(data: dict, path) -> Path:
-    """Write ``data`` as indented JSON, atomically. NumPy scalars and arrays are converted."""
-    text = json.dumps(data, indent=2, default=_json_default, allow_nan=True)
+    """Write ``data`` as indented strict JSON, atomically (values as :func:`json_value`:
+    NaN and infinities become ``null``)."""
+    text = json.dumps(json_value(data), indent=2, allow_nan=False)
     return write_bytes((text + "\n").encode("utf-8"), path)
 
 

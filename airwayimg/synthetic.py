@@ -33,7 +33,8 @@ object cut by one image corner (a neighbouring lobe) that never touches the
 tube; an optional gaussian blur (the PSF). Everything random comes from one
 ``np.random.default_rng(seed)``.
 
-Coordinates follow DESIGN.md: x_um = col * dx, y_um = row * dy, z_um = slice * dz.
+Coordinates follow ``docs/method.md`` ("Coordinates and units"): x_um = col * dx,
+y_um = row * dy, z_um = slice * dz.
 "Inside the stack" means the box spanned by the pixel centres,
 x in [0, (X-1) dx], y in [0, (Y-1) dy], z in [0, (Z-1) dz].
 """
@@ -44,7 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validate import check_choice, check_positive, check_range
+from ._geometry import polyline_distance, unit_vectors
+from ._validate import check_choice, check_positive, check_range, check_spacing
 from .errors import ParameterError
 
 __all__ = [
@@ -184,16 +186,11 @@ class SyntheticStack:
 
 
 # ---------------------------------------------------------------------------- centre lines
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v)
-
-
 def _orthonormal_frame(t) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors n1, n2 with (t, n1, n2) right-handed orthonormal."""
-    t = _unit(t)
+    t = unit_vectors(t)[0]
     helper = np.array([0.0, 0.0, 1.0]) if abs(t[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    n1 = _unit(np.cross(helper, t))
+    n1 = unit_vectors(np.cross(helper, t))[0]
     n2 = np.cross(t, n1)
     return n1, n2
 
@@ -203,7 +200,7 @@ class _Line:
 
     def __init__(self, p0, t):
         self.p0 = np.asarray(p0, dtype=float)
-        self.t = _unit(t)
+        self.t = unit_vectors(t)[0]
 
     def distance(self, x, y, z):
         """Distance (um) of broadcastable coordinate arrays to the line."""
@@ -226,8 +223,8 @@ class _Arc:
         self.c = np.asarray(centre, dtype=float)
         self.rc = float(radius)
         self.half = float(half_span)
-        self.eu = _unit(eu)
-        self.ev = _unit(ev)
+        self.eu = unit_vectors(eu)[0]
+        self.ev = unit_vectors(ev)[0]
         self.ew = np.cross(self.eu, self.ev)
 
     def point(self, phi):
@@ -572,13 +569,9 @@ def make_synthetic_stack(
     check_choice(fn, "geometry", geometry, GEOMETRIES)
     check_choice(fn, "dtype", dtype, _DTYPES)
     shape = tuple(int(v) for v in shape)
-    voxel = tuple(float(v) for v in voxel_size_um)
+    voxel = check_spacing(fn, "voxel_size_um", voxel_size_um)
     if len(shape) != 3 or min(shape) < 2:
         raise ParameterError(f"{fn}: shape must be 3 integers >= 2 (Z, Y, X), got {shape}")
-    if len(voxel) != 3:
-        raise ParameterError(f"{fn}: voxel_size_um must be 3 numbers (dz, dy, dx), got {voxel}")
-    for v in voxel:
-        check_positive(fn, "voxel_size_um", v)
     check_positive(fn, "lumen_radius_um", lumen_radius_um)
     check_positive(fn, "wall_thickness_um", wall_thickness_um)
     check_positive(fn, "cell_size_um", cell_size_um)
@@ -743,24 +736,10 @@ def axis_truth_distance(points_um, stack: SyntheticStack) -> np.ndarray:
     >>> round(float(axis_truth_distance([p], s)[0]), 6)
     3.0
     """
-    from scipy.spatial import cKDTree
-
     p = np.atleast_2d(np.asarray(points_um, dtype=float))
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"axis_truth_distance: points_um must be (N, 3), got shape {p.shape}")
-    a = stack.axis_points_um
-    if len(p) == 0:
-        return np.zeros(0)
-    _, i = cKDTree(a).query(p, k=1)
-    best = np.full(len(p), np.inf)
-    for j0 in (i - 1, i):
-        j0 = np.clip(j0, 0, len(a) - 2)
-        s0, s1 = a[j0], a[j0 + 1]
-        seg = s1 - s0
-        lam = np.clip(np.einsum("ij,ij->i", p - s0, seg) / np.einsum("ij,ij->i", seg, seg), 0, 1)
-        d = np.linalg.norm(p - (s0 + lam[:, None] * seg), axis=1)
-        best = np.minimum(best, d)
-    return best
+    return polyline_distance(p, stack.axis_points_um)
 
 
 def make_spindles(
@@ -802,8 +781,9 @@ def make_spindles(
         'mutant', alternating: an extra column that downstream tools carry through).
     truth : pandas.DataFrame
         ``spindle_id, angle_to_axis_deg, in_plane_angle_deg, tilt_deg, station_s_um``
-        following DESIGN.md: angle = arccos(|v.t|/|v|), in-plane angle of the
-        projection of v on the (t, e) plane folded to [0, 90], tilt = arcsin(|v.r|/|v|).
+        as in ``docs/method.md`` ("Spindle angles"): angle = arccos(|v.t|/|v|), in-plane
+        angle of the projection of v on the (t, e) plane folded to [0, 90],
+        tilt = arcsin(|v.r|/|v|).
 
     Raises
     ------

@@ -28,6 +28,7 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from airwayimg.reconstruct import sticks
+from airwayimg.testing import grid_stick_filter_reference
 from airwayimg.reconstruct.sticks import stick_filter, stick_offsets
 
 
@@ -113,9 +114,9 @@ def main():
     show("grid (25, 30)", timeit(lambda: stick_filter(mask), repeat=21))
     show("grid, all-white", timeit(lambda: stick_filter(np.ones((512, 512), bool)), repeat=11))
     show("naive OpenCV dilations", timeit(lambda: naive_opencv(mask), repeat=5))
-    show("numpy reference", timeit(lambda: sticks._grid_reference(mask), repeat=3))
+    show("numpy reference", timeit(lambda: grid_stick_filter_reference(mask), repeat=3))
     grid = stick_filter(mask)
-    assert np.array_equal(grid, sticks._grid_reference(mask))
+    assert np.array_equal(grid, grid_stick_filter_reference(mask))
     assert np.array_equal(grid, naive_opencv(mask))
 
     show("Monte-Carlo 1e7", timeit(lambda: stick_filter(mask, method="montecarlo", seed=1),

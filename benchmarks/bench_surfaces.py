@@ -44,10 +44,10 @@ def bench_synthetic():
         sp = st.voxel_size_um
         lumen = st.lumen_mask
         outer = st.lumen_mask | st.wall_mask
-        ta, a = best_of(3, lambda m=lumen, sp=sp: surface_from_masks(m, spacing_um=sp))
-        tb, b = best_of(3, lambda m=outer, sp=sp: surface_from_masks(m, spacing_um=sp))
+        ta, a = best_of(3, lambda m=lumen, sp=sp: surface_from_masks(m, voxel_size_um=sp))
+        tb, b = best_of(3, lambda m=outer, sp=sp: surface_from_masks(m, voxel_size_um=sp))
         area_err = a.area_um2 / st.apical_area_um2 - 1
-        vol_err = lumen_volume_um3(lumen, spacing_um=sp) / st.lumen_volume_um3 - 1
+        vol_err = lumen_volume_um3(lumen, voxel_size_um=sp) / st.lumen_volume_um3 - 1
         print(
             f"{geo:9s} {ta:9.3f} {tb:8.3f} {a.n_faces + b.n_faces:8d} "
             f"{100 * area_err:8.2f}% {100 * vol_err:7.2f}% {a.is_closed!s:>6s}"
@@ -68,7 +68,7 @@ def bench_cylinder():
             y = np.arange(shape[1])[None, :, None] * 0.8
             cz, cy = (shape[0] - 1) * dz / 2 + off, 20.4 + off / 3
             m = np.broadcast_to((z - cz) ** 2 + (y - cy) ** 2 < r * r, shape).copy()
-            ours.append(surface_from_masks(m, spacing_um=sp).area_um2 / truth - 1)
+            ours.append(surface_from_masks(m, voxel_size_um=sp).area_um2 / truth - 1)
             v, f, _, _ = marching_cubes(indicator_field(m), 0.5, spacing=sp, allow_degenerate=False)
             plain.append(mesh_surface_area(v, f) / truth - 1)
         print(

@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-from airwayimg.model.tessellation import tessellate, tessellation_iou
+from airwayimg.model.tessellation import tessellate
+from airwayimg.testing import tessellation_iou
 
 A, B = 6.9, 4.7
 A0 = np.pi * A * B

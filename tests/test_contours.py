@@ -13,6 +13,7 @@ from airwayimg.reconstruct.contours import (
     find_loops,
     indicator_field,
     loops_frame,
+    loops_from_frame,
 )
 from airwayimg.reconstruct.types import Loop
 from airwayimg.synthetic import make_synthetic_stack
@@ -234,7 +235,7 @@ def test_banana_tip_slices_two_apical_loops(banana):
 def test_loops_frame_columns_and_units():
     tissue = annulus((100, 100), (50, 50), 20, 35)
     loops = find_loops(tissue)
-    frame = loops_frame([[], loops, loops[:1]], spacing_um=(2.0, 0.5, 0.25))
+    frame = loops_frame([[], loops, loops[:1]], voxel_size_um=(2.0, 0.5, 0.25))
     assert list(frame.columns) == CONTOUR_COLUMNS
     assert list(frame.columns[:7]) == ["z_index", "z_um", "loop_id", "kind", "point_index",
                                        "x_um", "y_um"]
@@ -249,8 +250,32 @@ def test_loops_frame_columns_and_units():
     assert frame["on_border"].dtype == bool
 
 
+def test_loops_from_frame_inverts_loops_frame(tmp_path):
+    tissue = annulus((100, 100), (50, 99), 20, 35)  # cut by the right border
+    loops = find_loops(tissue)
+    assert any(lp.on_border.any() for lp in loops)
+    by_slice = [[], loops, [], loops[:1]]
+    vox = (2.0, 0.5, 0.25)
+    frame = loops_frame(by_slice, voxel_size_um=vox)
+    for table in (frame, frame.sample(frac=1.0, random_state=0)):  # any row order
+        back = loops_from_frame(table, voxel_size_um=vox, n_slices=6)
+        assert len(back) == 6 and back[4:] == [[], []]
+        for got, want in zip(back, by_slice + [[], []], strict=True):
+            assert [lp.kind for lp in got] == [lp.kind for lp in want]
+            for a, b in zip(got, want, strict=True):
+                np.testing.assert_allclose(a.points_rc, b.points_rc, rtol=1e-12, atol=1e-12)
+                np.testing.assert_array_equal(a.on_border, b.on_border)
+    # through the file: CSV text, on_border read back as text
+    frame.to_csv(tmp_path / "c.csv", index=False)
+    back = loops_from_frame(pd.read_csv(tmp_path / "c.csv", dtype={"on_border": str}),
+                            voxel_size_um=vox)
+    np.testing.assert_array_equal(back[1][0].on_border, loops[0].on_border)
+    with pytest.raises(ParameterError, match="lacks column.s. kind"):
+        loops_from_frame(frame.drop(columns="kind"), voxel_size_um=vox)
+
+
 def test_loops_frame_empty_has_dtypes():
-    frame = loops_frame([[], []], spacing_um=(1, 1, 1))
+    frame = loops_frame([[], []], voxel_size_um=(1, 1, 1))
     assert list(frame.columns) == CONTOUR_COLUMNS and len(frame) == 0
     assert frame["z_index"].dtype == np.int64 and frame["x_um"].dtype == float
     assert pd.api.types.is_object_dtype(frame["kind"])
@@ -276,10 +301,10 @@ def test_bad_inputs():
         classify_lumen(np.zeros((5, 5), bool), max_border_run_px=0)
     with pytest.raises(ParameterError, match="min_loop_area_px"):
         ContourParams(min_loop_area_px=-1)
-    with pytest.raises(ParameterError, match="loops_frame: spacing_um"):
-        loops_frame([], spacing_um=(1, 1))
-    with pytest.raises(ParameterError, match="loops_frame: spacing_um"):
-        loops_frame([], spacing_um=(1, 0, 1))
+    with pytest.raises(ParameterError, match="loops_frame: voxel_size_um"):
+        loops_frame([], voxel_size_um=(1, 1))
+    with pytest.raises(ParameterError, match="loops_frame: voxel_size_um"):
+        loops_frame([], voxel_size_um=(1, 0, 1))
 
 
 def test_params_match_function_keywords():
@@ -355,3 +380,26 @@ def test_leak_through_a_narrow_wall_gap_is_closed():
     assert not closed[:20].any() and not closed[56:].any()  # the exterior stays exterior
     with pytest.raises(ParameterError, match="leak_radius_px"):
         classify_lumen(tissue, leak_radius_px=-1)
+
+
+def test_spacing_um_is_a_deprecated_alias_of_voxel_size_um():
+    from airwayimg.reconstruct.surfaces import lumen_volume_um3
+
+    lp = Loop(np.array([[0.0, 0.0], [0.0, 2.0], [2.0, 2.0]]), "basal", np.zeros(3, bool))
+    new = loops_frame([[lp]], voxel_size_um=(2.0, 0.5, 0.25))
+    with pytest.warns(DeprecationWarning, match="spacing_um is deprecated, use voxel_size_um"):
+        old = loops_frame([[lp]], spacing_um=(2.0, 0.5, 0.25))
+    assert old.equals(new)
+    with pytest.warns(DeprecationWarning):
+        assert lumen_volume_um3(np.ones(3), spacing_um=(2, 1, 1)) == 4.0
+    with pytest.raises(ParameterError, match="pass voxel_size_um only"):
+        loops_frame([], voxel_size_um=(1, 1, 1), spacing_um=(1, 1, 1))
+
+
+def test_masks_with_nan_or_text_are_refused():
+    m = np.zeros((6, 6))
+    m[2, 2] = np.nan
+    with pytest.raises(ParameterError, match="find_loops: tissue contains NaN"):
+        find_loops(m)
+    with pytest.raises(ParameterError, match="classify_lumen: tissue must be a boolean mask"):
+        classify_lumen(np.full((4, 4), "x"))

@@ -1,5 +1,8 @@
 """Tests of the stack readers and TIFF/slice writers of airwayimg.io."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import tifffile
@@ -343,3 +346,17 @@ def test_imagej_fiji_micro_sign_unit(tmp_path):
     s = read_stack(p)
     assert s.voxel_size_um == pytest.approx((3.0, 0.25, 0.5))
     assert s.metadata["n_series"] == 1
+
+
+def test_write_json_is_strict_nan_and_inf_become_null(tmp_path):
+    from airwayimg.io import write_json
+
+    p = write_json({"a": float("nan"), "b": [np.float32(np.inf), 1.5], "c": np.arange(2),
+                    "d": {"e": np.float64(-np.inf), "f": Path("x/y")}}, tmp_path / "s.json")
+    text = p.read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": [0, 1],
+                                "d": {"e": None, "f": "x/y"}}
+    with pytest.raises(TypeError, match="write_json: cannot encode object"):
+        write_json({"x": object()}, tmp_path / "t.json")
+    assert not (tmp_path / "t.json").exists()

@@ -144,10 +144,11 @@ def test_signed_distance_against_dense_curve():
         np.testing.assert_allclose(ellipse_signed_distance(p, a, b), ref, atol=3e-4)
     np.testing.assert_allclose(ellipse_signed_distance([[0, 0]], A, B), [-B])
     # The compiled kernel used by the tessellation agrees with the numpy reference.
-    from airwayimg.model.tessellation import _sd_many
+    from airwayimg.testing import ellipse_signed_distance_compiled
 
     for a, b in [(A, B), (B, A)]:
-        np.testing.assert_allclose(_sd_many(p, a, b), ellipse_signed_distance(p, a, b),
+        np.testing.assert_allclose(ellipse_signed_distance_compiled(p, a, b),
+                                   ellipse_signed_distance(p, a, b),
                                    atol=1e-9)
 
 

@@ -268,3 +268,24 @@ def test_isotropic_compression_relaxes_L_and_H_by_the_same_amount():
     dl, dh = np.log(t.length_um / l0), np.log(t.height_um / h0)
     assert dl > 0.04 and dh > 0.04  # both expand towards the uncompressed size
     assert abs(dl - dh) < 0.12 * 0.5 * (dl + dh), (dl, dh)
+
+
+def _strict_json(path):
+    """Parse as strict JSON: NaN / Infinity are not JSON."""
+    def refuse(token):
+        raise ValueError(f"{path.name}: {token} is not valid JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_cli_model_without_divisions_writes_strict_json(tmp_path):
+    # regression: --division-rate 0 gave undefined means, written as bare NaN
+    geo = tmp_path / "geometry.json"
+    geo.write_text(json.dumps({"axis_length_um": 50.0, "mid_wall_circumference_um": 45.0}))
+    out = tmp_path / "out"
+    rc = main(["model", "--geometry", str(geo), "--steps", "4", "--division-rate", "0",
+               "--out", str(out), "--quiet"])
+    assert rc == 0
+    s = _strict_json(out / "summary.json")
+    undefined = [k for k, v in s.items() if v is None]
+    assert undefined, "with no division some statistics are undefined (null)"

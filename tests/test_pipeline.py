@@ -224,3 +224,42 @@ def test_input_not_modified_and_deterministic():
     np.testing.assert_array_equal(again.tissue, rec.tissue)
     np.testing.assert_array_equal(again.axis.points_um, rec.axis.points_um)
     assert again.contours_frame().equals(rec.contours_frame())
+
+
+def test_seed_none_records_the_seed_it_used():
+    """seed=None draws a fresh seed, uses it and records it: passing it back repeats the run.
+
+    Regression: the run drew fresh entropy but recorded seed 0, whose Monte-Carlo sticks
+    differ.
+    """
+    from airwayimg.reconstruct.pipeline import ReconstructionParams
+    from airwayimg.reconstruct.sticks import StickParams
+
+    stack = make_synthetic_stack("straight", seed=3, shape=(10, 128, 128),
+                                 lumen_radius_um=10.0, wall_thickness_um=8.0)
+    params = ReconstructionParams(sticks=StickParams(method="montecarlo", n_sticks=2e6),
+                                  adapt_sticks=False)
+    fresh = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, params=params,
+                              seed=None)
+    assert isinstance(fresh.seed, int) and fresh.geometry()["seed"] == fresh.seed
+    again = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, params=params,
+                              seed=fresh.seed)
+    np.testing.assert_array_equal(np.asarray(again.sticks), np.asarray(fresh.sticks))
+    zero = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, params=params,
+                             seed=0)
+    if fresh.seed != 0:
+        assert not np.array_equal(np.asarray(zero.sticks), np.asarray(fresh.sticks))
+
+
+def test_bad_arrays_are_parameter_errors():
+    """In-memory arrays are checked like every stage's input (ParameterError); only files
+    that cannot be read raise StackReadError (regression: reconstruct_stack raised
+    StackReadError where reconstruct_slice raises ParameterError for the same fault)."""
+    from airwayimg.errors import ParameterError, StackReadError
+
+    for bad in (np.zeros((8, 8)), np.zeros((1, 8, 8)), np.full((2, 4, 4), "a")):
+        with pytest.raises(ParameterError, match="reconstruct_stack") as info:
+            reconstruct_stack(bad, voxel_size_um=(1, 1, 1))
+        assert not isinstance(info.value, StackReadError)
+    with pytest.raises(ParameterError, match="seed"):
+        reconstruct_stack(np.zeros((2, 4, 4)), voxel_size_um=(1, 1, 1), seed=-1)

@@ -259,3 +259,31 @@ def test_param_fields_match_stage_keywords():
         names = set(inspect.signature(fn).parameters)
         for f in dataclasses.fields(cls):
             assert f.name in names, (cls.__name__, f.name)
+
+
+def _wall_with_a_narrow_gap():
+    """Two walls of a tube cut lengthwise, the upper one broken by a 4-px gap."""
+    tissue = np.zeros((80, 120), bool)
+    tissue[20:28, :] = True
+    tissue[20:28, 30:34] = False
+    tissue[48:56, :] = True
+    return tissue
+
+
+def test_finish_slice_uses_leak_radius():
+    # regression: finish_slice passed only two of ContourParams' lumen fields on, so
+    # leak_radius_px=0 still closed the leak (classify_lumen alone found no lumen)
+    tissue = _wall_with_a_narrow_gap()
+    assert not classify_lumen(tissue, leak_radius_px=0).any()
+    lumen, loops = finish_slice(tissue, contours=ContourParams(leak_radius_px=0))
+    assert not lumen.any()
+    assert [lp.kind for lp in loops] == ["basal"] * len(loops)
+    lumen, loops = finish_slice(tissue, contours=ContourParams())
+    assert lumen[28:48].all() and "apical" in [lp.kind for lp in loops]
+
+
+def test_contour_params_fields_all_reach_a_stage():
+    p = ContourParams(sigma_px=0.5, min_loop_area_px=3.0, max_border_run_px=40.0,
+                      connectivity=2, leak_radius_px=1)
+    passed = {**p.lumen_kwargs(), **p.loop_kwargs()}
+    assert passed == dataclasses.asdict(p)

@@ -13,11 +13,11 @@ from airwayimg.errors import ParameterError
 from airwayimg.reconstruct.sticks import (
     METHODS,
     StickParams,
-    _grid_reference,
     rasterize_stick,
     stick_filter,
     stick_offsets,
 )
+from airwayimg.testing import grid_stick_filter_reference
 
 # --------------------------------------------------------------------------- fixtures
 
@@ -133,10 +133,10 @@ def test_grid_equals_reference_random(seed):
     for length_px in [(25, 30), (2, 3), (6.5, 9)]:
         got = stick_filter(mask, length_px=length_px, border="black")
         assert got.dtype == bool and got.shape == mask.shape
-        assert np.array_equal(got, _grid_reference(mask, length_px)), (shape, length_px)
+        assert np.array_equal(got, grid_stick_filter_reference(mask, length_px)), (shape, length_px)
         # 'extend' is the reference on the edge-padded mask, cropped
         pad = math.ceil(max(length_px)) + 1
-        ref = _grid_reference(np.pad(mask, pad, mode="edge"), length_px)[pad:-pad, pad:-pad]
+        ref = grid_stick_filter_reference(np.pad(mask, pad, mode="edge"), length_px)[pad:-pad, pad:-pad]
         assert np.array_equal(stick_filter(mask, length_px=length_px), ref), (shape, length_px)
 
 
@@ -144,7 +144,7 @@ def test_grid_equals_reference_random(seed):
 def test_grid_equals_reference_shapes(shape):
     rng = np.random.default_rng(7)
     mask = rng.random(shape) < 0.2
-    assert np.array_equal(stick_filter(mask, border="black"), _grid_reference(mask))
+    assert np.array_equal(stick_filter(mask, border="black"), grid_stick_filter_reference(mask))
 
 
 def test_extend_border_keeps_tissue_that_leaves_the_slice():
@@ -272,7 +272,7 @@ def test_all_white_edges(shape):
     mc = stick_filter(mask, method="montecarlo", n_sticks=1e8, seed=0, border="black")
     assert not (mc & ~grid).any()
     assert np.array_equal(
-        stick_filter(mask, length_px=(2, 12), border="black"), _grid_reference(mask, (2, 12))
+        stick_filter(mask, length_px=(2, 12), border="black"), grid_stick_filter_reference(mask, (2, 12))
     )
     assert stick_filter(mask).all()  # extended border: an all-white slice stays white
 

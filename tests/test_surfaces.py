@@ -117,19 +117,19 @@ def _y_tube(shape=(26, 40, 64), spacing=SPACING, r=5.0):
 @pytest.fixture(scope="module")
 def cylinder():
     mask = _cylinder()
-    return mask, surface_from_masks(mask, spacing_um=SPACING)
+    return mask, surface_from_masks(mask, voxel_size_um=SPACING)
 
 
 @pytest.fixture(scope="module")
 def arch():
     mask = _arch()
-    return mask, surface_from_masks(mask, spacing_um=SPACING)
+    return mask, surface_from_masks(mask, voxel_size_um=SPACING)
 
 
 @pytest.fixture(scope="module")
 def ytube():
     mask = _y_tube()
-    return mask, surface_from_masks(mask, spacing_um=SPACING)
+    return mask, surface_from_masks(mask, voxel_size_um=SPACING)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -188,7 +188,7 @@ def test_cylinder_area_volume_normals(cylinder):
     vol_truth = np.pi * CYL_R**2 * length
     assert s.area_um2 == pytest.approx(area_truth, rel=0.03)
     assert abs(s.area_um2 / area_truth - 1) < 0.01  # measured ~0.4 %
-    vol = lumen_volume_um3(mask, spacing_um=SPACING)
+    vol = lumen_volume_um3(mask, voxel_size_um=SPACING)
     assert vol == pytest.approx(vol_truth, rel=0.03)
     # outward normals: along the radial direction in the y-z plane
     radial = s.vertices_um[:, [1, 2]] - np.array(CYL_CENTRE_ZY)[::-1]
@@ -213,7 +213,7 @@ def test_anisotropic_pixels_use_exact_distances():
     spacing = (2.0, 0.8, 0.6)
     shape = (24, 52, 40)
     mask = _cylinder(shape=shape, spacing=spacing)
-    s = surface_from_masks(mask, spacing_um=spacing)
+    s = surface_from_masks(mask, voxel_size_um=spacing)
     truth = 2 * np.pi * CYL_R * (shape[2] - 1) * spacing[2]
     assert s.area_um2 == pytest.approx(truth, rel=0.03)
     assert _max_section_error(mask, s, spacing)[0] < 1e-6
@@ -225,7 +225,7 @@ def test_arch_area_volume_and_closed(arch):
     area_truth, vol_truth = _arch_truth()
     assert not mask[[0, -1]].any() and not mask[:, [0, -1]].any() and not mask[..., [0, -1]].any()
     assert s.area_um2 == pytest.approx(area_truth, rel=0.03)
-    assert lumen_volume_um3(mask, spacing_um=SPACING) == pytest.approx(vol_truth, rel=0.03)
+    assert lumen_volume_um3(mask, voxel_size_um=SPACING) == pytest.approx(vol_truth, rel=0.03)
     # closed (inside the box): every edge shared by exactly two faces
     assert s.is_closed
     # divergence theorem: outward normals give + the enclosed volume
@@ -249,7 +249,7 @@ def test_arch_splits_and_follows_contours(arch):
 def test_arch_cut_by_box_is_open_only_on_the_box():
     # cut off the two tips: the arms leave through the first slice
     mask = _arch()[8:]
-    s = surface_from_masks(mask, spacing_um=SPACING)
+    s = surface_from_masks(mask, voxel_size_um=SPACING)
     assert s.is_manifold and not s.is_closed
     b = s.vertices_um[np.unique(s.boundary_edges)]
     assert np.all(_on_box(b, mask.shape, SPACING))
@@ -269,16 +269,16 @@ def test_synthetic_banana_truth():
         n_spots=0,
         corner_object=False,
     )
-    s = surface_from_masks(st.lumen_mask, spacing_um=st.voxel_size_um)
+    s = surface_from_masks(st.lumen_mask, voxel_size_um=st.voxel_size_um)
     assert s.area_um2 == pytest.approx(st.apical_area_um2, rel=0.03)
-    vol = lumen_volume_um3(st.lumen_mask, spacing_um=st.voxel_size_um)
+    vol = lumen_volume_um3(st.lumen_mask, voxel_size_um=st.voxel_size_um)
     assert vol == pytest.approx(st.lumen_volume_um3, rel=0.03)
     assert s.is_closed
     outer = st.lumen_mask | st.wall_mask
-    basal = surface_from_masks(outer, spacing_um=st.voxel_size_um)
+    basal = surface_from_masks(outer, voxel_size_um=st.voxel_size_um)
     assert basal.is_manifold and basal.area_um2 > s.area_um2
-    assert wall_volume_um3(st.lumen_mask, outer, spacing_um=SPACING) == pytest.approx(
-        lumen_volume_um3(outer, spacing_um=SPACING) - vol
+    assert wall_volume_um3(st.lumen_mask, outer, voxel_size_um=SPACING) == pytest.approx(
+        lumen_volume_um3(outer, voxel_size_um=SPACING) - vol
     )
 
 
@@ -299,7 +299,7 @@ def test_y_split_is_manifold_and_matches_slices(ytube):
 def test_deterministic_and_input_untouched(ytube):
     mask, s = ytube
     before = mask.copy()
-    s2 = surface_from_masks(mask, spacing_um=SPACING)
+    s2 = surface_from_masks(mask, voxel_size_um=SPACING)
     assert np.array_equal(mask, before)
     assert np.array_equal(s.vertices_um, s2.vertices_um) and np.array_equal(s.faces, s2.faces)
 
@@ -308,7 +308,7 @@ def test_shift_moves_the_surface_exactly(arch):
     m, a = arch
     big = np.zeros((m.shape[0] + 4, m.shape[1] + 7, m.shape[2] + 11), bool)
     big[3 : 3 + m.shape[0], 5 : 5 + m.shape[1], 9 : 9 + m.shape[2]] = m
-    b = surface_from_masks(big, spacing_um=SPACING)
+    b = surface_from_masks(big, voxel_size_um=SPACING)
     shift = np.array([9 * SPACING[2], 5 * SPACING[1], 3 * SPACING[0]])
     assert b.n_faces == a.n_faces
     assert b.area_um2 == pytest.approx(a.area_um2, rel=1e-9)
@@ -318,39 +318,39 @@ def test_shift_moves_the_surface_exactly(arch):
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
 def test_numeric_masks_count_nonzero(arch, dtype):
     mask, s = arch
-    s2 = surface_from_masks(mask.astype(dtype) * 3, spacing_um=SPACING)
+    s2 = surface_from_masks(mask.astype(dtype) * 3, voxel_size_um=SPACING)
     assert np.array_equal(s2.vertices_um, s.vertices_um) and np.array_equal(s2.faces, s.faces)
 
 
 def test_params_feed_the_stage(arch):
     mask, s = arch
     p = SurfaceParams()
-    s2 = surface_from_masks(mask, spacing_um=SPACING, **asdict(p))
+    s2 = surface_from_masks(mask, voxel_size_um=SPACING, **asdict(p))
     assert s2.area_um2 == s.area_um2
-    coarse = surface_from_masks(mask, spacing_um=SPACING, step_size=2)
+    coarse = surface_from_masks(mask, voxel_size_um=SPACING, step_size=2)
     assert coarse.n_faces < s.n_faces / 2
     assert coarse.area_um2 == pytest.approx(_arch_truth()[0], rel=0.06)
-    sharp = surface_from_masks(mask, spacing_um=SPACING, sigma_px=0.0)
+    sharp = surface_from_masks(mask, voxel_size_um=SPACING, sigma_px=0.0)
     assert _max_section_error(mask, sharp, SPACING, sigma_px=0.0)[0] < 1e-6
 
 
 def test_degenerate_masks_give_empty_surface():
     full = np.ones((4, 10, 10), bool)
-    assert surface_from_masks(full, spacing_um=SPACING).n_faces == 0
+    assert surface_from_masks(full, voxel_size_um=SPACING).n_faces == 0
     speck = np.zeros((4, 10, 10), bool)
     speck[2, 5, 5] = True  # blurred below 0.5: no contour in any slice
-    e = surface_from_masks(speck, spacing_um=SPACING)
+    e = surface_from_masks(speck, voxel_size_um=SPACING)
     assert e.n_vertices == 0 and e.area_um2 == 0.0
 
 
 def test_slice_areas_and_trapezoid():
     m = np.zeros((3, 5, 6), bool)
     m[1] = True
-    a = slice_areas_um2(m, spacing_um=(2.0, 0.5, 0.25))
+    a = slice_areas_um2(m, voxel_size_um=(2.0, 0.5, 0.25))
     assert np.allclose(a, [0.0, 4 * 0.5 * 5 * 0.25, 0.0])  # the box of pixel centres
-    assert lumen_volume_um3(m, spacing_um=(2.0, 0.5, 0.25)) == pytest.approx(2.0 * a[1])
-    assert lumen_volume_um3(np.array([1.0, 3.0]), spacing_um=(2, 1, 1)) == pytest.approx(4.0)
-    assert lumen_volume_um3(np.array([5.0]), spacing_um=(2, 1, 1)) == 0.0
+    assert lumen_volume_um3(m, voxel_size_um=(2.0, 0.5, 0.25)) == pytest.approx(2.0 * a[1])
+    assert lumen_volume_um3(np.array([1.0, 3.0]), voxel_size_um=(2, 1, 1)) == pytest.approx(4.0)
+    assert lumen_volume_um3(np.array([5.0]), voxel_size_um=(2, 1, 1)) == 0.0
 
 
 # ----------------------------------------------------------------------------- export
@@ -360,7 +360,7 @@ def two_surfaces(ytube):
     from scipy import ndimage as ndi
 
     outer = ndi.binary_dilation(mask, iterations=3)
-    basal = surface_from_masks(outer, spacing_um=SPACING)
+    basal = surface_from_masks(outer, voxel_size_um=SPACING)
     axis = np.column_stack([np.full(8, 25.3), np.full(8, 15.7), np.linspace(26, 50, 8)])
     return apical, basal, axis
 
@@ -436,17 +436,17 @@ def test_build_mesh_without_axis_or_one_surface(two_surfaces):
         ({"mask": np.zeros((0, 5, 5), bool)}, "mask is empty"),
         ({"mask": np.ones((1, 5, 5), bool)}, "at least 2 slices"),
         ({"mask": np.full((3, 5, 5), "a")}, "mask must be a boolean mask"),
-        ({"spacing_um": (1.0, 1.0)}, "spacing_um must be 3 positive"),
-        ({"spacing_um": (1.0, -1.0, 1.0)}, "spacing_um must be 3 positive"),
-        ({"spacing_um": "abc"}, "spacing_um must be 3 positive"),
-        ({"spacing_um": (1.0, np.nan, 1.0)}, "spacing_um must be 3 positive"),
+        ({"voxel_size_um": (1.0, 1.0)}, "voxel_size_um must be 3 positive"),
+        ({"voxel_size_um": (1.0, -1.0, 1.0)}, "voxel_size_um must be 3 positive"),
+        ({"voxel_size_um": "abc"}, "voxel_size_um must be 3 positive"),
+        ({"voxel_size_um": (1.0, np.nan, 1.0)}, "voxel_size_um must be 3 positive"),
         ({"sigma_px": -1.0}, "sigma_px"),
         ({"step_size": 0}, "step_size"),
         ({"step_size": 1.5}, "step_size"),
     ],
 )
 def test_surface_bad_input(kwargs, match):
-    args = {"mask": _cylinder(shape=(6, 52, 8)), "spacing_um": SPACING}
+    args = {"mask": _cylinder(shape=(6, 52, 8)), "voxel_size_um": SPACING}
     args.update(kwargs)
     mask = args.pop("mask")
     with pytest.raises(ParameterError, match=match):
@@ -466,8 +466,8 @@ def test_other_bad_input(two_surfaces):
     with pytest.raises(ParameterError, match="both surfaces are empty"):
         build_mesh(TriSurface.empty(), TriSurface.empty())
     with pytest.raises(ParameterError, match="lumen_volume_um3: lumen_fields_or_areas must be"):
-        lumen_volume_um3(np.ones((4, 4)), spacing_um=SPACING)
+        lumen_volume_um3(np.ones((4, 4)), voxel_size_um=SPACING)
     with pytest.raises(ParameterError, match="areas must be finite"):
-        lumen_volume_um3(np.array([1.0, -1.0]), spacing_um=SPACING)
-    with pytest.raises(ParameterError, match="spacing_um"):
-        lumen_volume_um3(np.array([1.0, 1.0]), spacing_um=(1, 1))
+        lumen_volume_um3(np.array([1.0, -1.0]), voxel_size_um=SPACING)
+    with pytest.raises(ParameterError, match="voxel_size_um"):
+        lumen_volume_um3(np.array([1.0, 1.0]), voxel_size_um=(1, 1))

@@ -5,11 +5,8 @@ import pytest
 
 from airwayimg.errors import ParameterError
 from airwayimg.model.geometry import ellipse_signed_distance, polygon_area
-from airwayimg.model.tessellation import (
-    nearest_ellipse_labels,
-    tessellate,
-    tessellation_iou,
-)
+from airwayimg.model.tessellation import tessellate
+from airwayimg.testing import nearest_ellipse_labels, tessellation_iou
 
 A, B = 6.9, 4.7
 A0 = np.pi * A * B

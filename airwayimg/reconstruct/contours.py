@@ -17,7 +17,7 @@ border close along it; those vertices are clamped onto the image and flagged
 
 References
 ----------
-Supplement of the airway study (``seed/000_32dca862a0d153b8.txt``), Fig. S1-1.4:
+Supplement of the airway study, Fig. S1-1.4 (``docs/method.md``, "Stage 5: contours and lumen"):
 "inner (orange) and outer boundaries (blue) are automatically identified".
 """
 
@@ -31,7 +31,8 @@ import pandas as pd
 from scipy import ndimage as ndi
 from skimage.measure import find_contours
 
-from .._validate import check_choice, check_ndim, check_positive
+from .._geometry import shoelace_area
+from .._validate import as_mask, check_choice, check_positive, check_spacing, renamed_keyword
 from ..errors import ParameterError
 from .types import Loop
 
@@ -42,9 +43,11 @@ __all__ = [
     "find_loops",
     "indicator_field",
     "loops_frame",
+    "loops_from_frame",
 ]
 
-#: Column order of ``contours.csv`` (DESIGN.md contract; ``on_border`` appended).
+#: Column order of ``contours.csv`` (the file contract in ``docs/method.md``;
+#: ``on_border`` appended).
 CONTOUR_COLUMNS = ["z_index", "z_um", "loop_id", "kind", "point_index", "x_um", "y_um", "on_border"]
 
 
@@ -86,6 +89,22 @@ class ContourParams:
         )
         _check_leak_radius("ContourParams", self.leak_radius_px)
 
+    def lumen_kwargs(self) -> dict:
+        """The keywords of :func:`classify_lumen` (the lumen half of stage 5).
+
+        Together with :meth:`loop_kwargs` this covers every field, so a caller that
+        classifies the lumen first and then finds the loops passes all of them.
+        """
+        return {
+            "max_border_run_px": self.max_border_run_px,
+            "connectivity": self.connectivity,
+            "leak_radius_px": self.leak_radius_px,
+        }
+
+    def loop_kwargs(self) -> dict:
+        """The keywords of :func:`find_loops` once the lumen is given."""
+        return {"sigma_px": self.sigma_px, "min_loop_area_px": self.min_loop_area_px}
+
 
 def _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, connectivity):
     check_positive(func, "sigma_px", sigma_px, allow_zero=True)
@@ -93,15 +112,6 @@ def _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, con
     if max_border_run_px is not None:
         check_positive(func, "max_border_run_px", max_border_run_px)
     check_choice(func, "connectivity", connectivity, (1, 2))
-
-
-def _as_mask(func, name, mask, ndim):
-    arr = check_ndim(func, name, mask, ndim)
-    if arr.dtype != bool:
-        if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
-            raise ParameterError(f"{func}: {name} must be a boolean mask, got dtype {arr.dtype}")
-        arr = arr != 0
-    return arr
 
 
 def indicator_field(mask, *, sigma_px: float = 1.0) -> np.ndarray:
@@ -136,7 +146,7 @@ def indicator_field(mask, *, sigma_px: float = 1.0) -> np.ndarray:
     (dtype('float32'), 1.0)
     """
     func = "indicator_field"
-    arr = _as_mask(func, "mask", mask, (2, 3))
+    arr = as_mask(func, "mask", mask, (2, 3))
     check_positive(func, "sigma_px", sigma_px, allow_zero=True)
     field = arr.astype(np.float32)
     s = float(sigma_px)
@@ -319,7 +329,7 @@ def classify_lumen(
     1
     """
     func = "classify_lumen"
-    arr = _as_mask(func, "tissue", tissue, (2, 3))
+    arr = as_mask(func, "tissue", tissue, (2, 3))
     if max_border_run_px is not None:
         check_positive(func, "max_border_run_px", max_border_run_px)
     check_choice(func, "connectivity", connectivity, (1, 2))
@@ -333,12 +343,6 @@ def classify_lumen(
         between = lumen[:-2] & lumen[2:] & ~arr[1:-1]
         lumen[1:-1] |= between
     return lumen
-
-
-def _signed_area(points_rc):
-    """Shoelace area in (x=col, y=row); positive = counter-clockwise."""
-    r, c = points_rc[:, 0], points_rc[:, 1]
-    return 0.5 * float(np.dot(c, np.roll(r, -1)) - np.dot(r, np.roll(c, -1)))
 
 
 def _outer_loops(mask, sigma_px, min_area, kind):
@@ -361,7 +365,7 @@ def _outer_loops(mask, sigma_px, min_area, kind):
         pts = (c[:-1] if np.allclose(c[0], c[-1]) else c) + offset
         if len(pts) < 3:
             continue
-        area = _signed_area(pts)
+        area = shoelace_area(pts[:, ::-1])
         # with positive_orientation='high', islands of high values have negative
         # area in (x=col, y=row); holes of the island have positive area.
         if area >= 0 or -area < min_area:
@@ -376,7 +380,7 @@ def _outer_loops(mask, sigma_px, min_area, kind):
         if not keep.any():
             continue
         pts, outside = pts[keep], outside[keep]
-        if len(pts) < 3 or abs(_signed_area(pts)) < min_area:
+        if len(pts) < 3 or abs(shoelace_area(pts[:, ::-1])) < min_area:
             continue
         loops.append(Loop(points_rc=np.ascontiguousarray(pts), kind=kind, on_border=outside))
     loops.sort(
@@ -441,13 +445,13 @@ def find_loops(
     ['basal', 'apical']
     """
     func = "find_loops"
-    arr = _as_mask(func, "tissue", tissue, 2)
+    arr = as_mask(func, "tissue", tissue, 2)
     _check_contour_args(func, sigma_px, min_loop_area_px, max_border_run_px, connectivity)
     if lumen is None:
         _check_leak_radius(func, leak_radius_px)
         lum = _classify_with_leaks(arr, max_border_run_px, connectivity, leak_radius_px)
     else:
-        lum = _as_mask(func, "lumen", lumen, 2)
+        lum = as_mask(func, "lumen", lumen, 2)
         if lum.shape != arr.shape:
             raise ParameterError(
                 f"{func}: lumen shape {lum.shape} differs from tissue shape {arr.shape}"
@@ -458,15 +462,17 @@ def find_loops(
     return basal + apical
 
 
-def loops_frame(loops_by_slice, *, spacing_um) -> pd.DataFrame:
+@renamed_keyword("spacing_um", "voxel_size_um")
+def loops_frame(loops_by_slice, *, voxel_size_um) -> pd.DataFrame:
     """Tidy table of the loops of a stack (the ``contours.csv`` contract).
 
     Parameters
     ----------
     loops_by_slice : list of list of Loop
         ``loops_by_slice[z]`` holds the loops of slice ``z``.
-    spacing_um : (3,) sequence of float
-        Voxel size ``(dz, dy, dx)`` in um.
+    voxel_size_um : (3,) sequence of float
+        Voxel size ``(dz, dy, dx)`` in um (``spacing_um``, its old name, is accepted
+        with a ``DeprecationWarning``).
 
     Returns
     -------
@@ -478,25 +484,15 @@ def loops_frame(loops_by_slice, *, spacing_um) -> pd.DataFrame:
     Raises
     ------
     ParameterError
-        ``spacing_um`` not three positive numbers.
+        ``voxel_size_um`` not three positive numbers.
 
     Examples
     --------
     >>> lp = Loop(np.array([[0., 0.], [0., 2.], [2., 2.]]), "basal", np.zeros(3, bool))
-    >>> loops_frame([[lp]], spacing_um=(2.0, 0.5, 0.5))["x_um"].tolist()
+    >>> loops_frame([[lp]], voxel_size_um=(2.0, 0.5, 0.5))["x_um"].tolist()
     [0.0, 1.0, 1.0]
     """
-    func = "loops_frame"
-    try:
-        sp = [float(v) for v in spacing_um]
-    except (TypeError, ValueError):
-        raise ParameterError(
-            f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}"
-        ) from None
-    if len(sp) != 3:
-        raise ParameterError(f"{func}: spacing_um must be (dz, dy, dx), got {spacing_um!r}")
-    for v in sp:
-        check_positive(func, "spacing_um", v)
+    sp = check_spacing("loops_frame", "voxel_size_um", voxel_size_um)
     dz, dy, dx = sp
     cols = {k: [] for k in CONTOUR_COLUMNS}
     for z, loops in enumerate(loops_by_slice):
@@ -525,3 +521,67 @@ def loops_frame(loops_by_slice, *, spacing_um) -> pd.DataFrame:
         for k, v in cols.items()
     }
     return pd.DataFrame(data, columns=CONTOUR_COLUMNS)
+
+
+#: Columns :func:`loops_from_frame` needs (``point_index`` and ``on_border`` are optional).
+_FRAME_NEEDS = ("z_index", "loop_id", "kind", "x_um", "y_um")
+
+
+def loops_from_frame(frame: pd.DataFrame, *, voxel_size_um, n_slices: int | None = None):
+    """The loops of a stack back from a ``contours.csv`` table: the inverse of :func:`loops_frame`.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        ``contours.csv`` as read by pandas: ``z_index, loop_id, kind, x_um, y_um``, and
+        optionally ``point_index`` (vertex order; file order without it) and
+        ``on_border`` (bool, or the text ``True``/``1``; False without it).
+    voxel_size_um : (3,) sequence of float
+        ``(dz, dy, dx)`` in um; points become ``(row, col) = (y_um / dy, x_um / dx)``.
+    n_slices : int, optional
+        Length of the returned list (at least one past the largest ``z_index``).
+
+    Returns
+    -------
+    loops_by_slice : list of list of Loop
+        ``loops_by_slice[z]``: the loops of slice ``z`` in ``loop_id`` order, ``kind``
+        stripped and lower-cased. Loops of fewer than 3 vertices are left out.
+
+    Raises
+    ------
+    ParameterError
+        A needed column is missing, or a bad ``voxel_size_um``.
+
+    Examples
+    --------
+    >>> lp = Loop(np.array([[0., 0.], [0., 2.], [2., 2.]]), "basal", np.zeros(3, bool))
+    >>> vox = (2.0, 0.5, 0.25)
+    >>> back = loops_from_frame(loops_frame([[], [lp]], voxel_size_um=vox), voxel_size_um=vox)
+    >>> len(back), back[1][0].kind, back[1][0].points_rc.tolist()
+    (2, 'basal', [[0.0, 0.0], [0.0, 2.0], [2.0, 2.0]])
+    """
+    func = "loops_from_frame"
+    _dz, dy, dx = check_spacing(func, "voxel_size_um", voxel_size_um)
+    missing = [c for c in _FRAME_NEEDS if c not in frame.columns]
+    if missing:
+        raise ParameterError(
+            f"{func}: the contours table lacks column(s) {', '.join(missing)} "
+            f"(expected the contours.csv layout: {', '.join(CONTOUR_COLUMNS)})"
+        )
+    df = frame
+    if "point_index" in df.columns:
+        df = df.sort_values(["z_index", "loop_id", "point_index"], kind="stable")
+    z_max = int(df["z_index"].max()) + 1 if len(df) else 0
+    loops = [[] for _ in range(max(int(n_slices or 0), z_max))]
+    for (z, _loop_id), g in df.groupby(["z_index", "loop_id"], sort=True):
+        if len(g) < 3:
+            continue
+        rc = np.column_stack([g["y_um"].to_numpy(float) / dy, g["x_um"].to_numpy(float) / dx])
+        if "on_border" in g.columns:
+            border = g["on_border"].astype(str).str.strip().str.lower().isin(["true", "1"])
+            border = border.to_numpy()
+        else:
+            border = np.zeros(len(g), bool)
+        kind = str(g["kind"].iloc[0]).strip().lower()
+        loops[int(z)].append(Loop(points_rc=rc, kind=kind, on_border=border))
+    return loops

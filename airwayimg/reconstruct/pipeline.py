@@ -16,18 +16,25 @@ from typing import Any
 
 import numpy as np
 
-from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype
-from ..errors import NoLumenError, NoTissueError, ParameterError, StackReadError
-from .axis import AxisParams, compute_axis
+from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype, resolve_seed
+from ..errors import NoLumenError, NoTissueError, ParameterError
+from ..io import json_value
+from .axis import AxisParams, MinWidthResult, compute_axis
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
 from .lumen import LumenParams, restore_lumen
 from .selection import SelectionParams, select_objects
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
-from .surfaces import SurfaceParams, lumen_volume_um3, slice_areas_um2, surface_from_masks
+from .surfaces import (
+    SurfaceParams,
+    TriSurface,
+    lumen_volume_um3,
+    slice_areas_um2,
+    surface_from_masks,
+)
 from .threshold import ThresholdParams, slice_threshold_values
-from .types import Axis
+from .types import Axis, Loop
 
 __all__ = [
     "ReconstructionParams",
@@ -114,8 +121,7 @@ class ReconstructionParams:
         """Factor applied to pixel lengths for a stack of this voxel size (1 when off)."""
         if self.reference_pixel_um is None:
             return 1.0
-        pixel_um = float(np.sqrt(float(voxel_size_um[1]) * float(voxel_size_um[2])))
-        f = float(self.reference_pixel_um) / pixel_um
+        f = float(self.reference_pixel_um) / _pixel_um(voxel_size_um)
         return 1.0 if abs(f - 1.0) < 0.01 else f
 
     def scaled_to(self, voxel_size_um) -> ReconstructionParams:
@@ -123,10 +129,9 @@ class ReconstructionParams:
         f = self.pixel_scale(voxel_size_um)
         if f == 1.0:
             return self
-        lo, hi = self.sticks.length_px
         return replace(
             self,
-            sticks=replace(self.sticks, length_px=(max(2.0, lo * f), max(2.0, hi * f))),
+            sticks=self.sticks.scaled(f),
             lumen=replace(self.lumen, radius_px=max(1, int(round(self.lumen.radius_px * f)))),
             smoothing=replace(self.smoothing, time_px2=self.smoothing.time_px2 * f * f),
             contours=replace(
@@ -136,17 +141,7 @@ class ReconstructionParams:
 
     def to_dict(self) -> dict:
         """Plain JSON-able dict of every parameter (as written to geometry.json)."""
-        return _jsonable(asdict(self))
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
+        return json_value(asdict(self))
 
 
 @dataclass
@@ -169,25 +164,27 @@ class Reconstruction:
         Triangle meshes of the lumen boundary and of the outer boundary, in um.
     axis : Axis
         Central axis with per-station measurements.
-    minwidth : object
+    minwidth : MinWidthResult
         Diagnostics of the minimal-width axis (for the axis figure).
     parameters : dict
         Every parameter used.
+    seed : int
+        The seed the run used (drawn fresh when ``reconstruct_stack`` got None).
     """
 
-    voxel_size_um: tuple
+    voxel_size_um: tuple[float, float, float]
     threshold_values: np.ndarray
     thresholded: PackedMasks
     sticks: PackedMasks
     smoothed: PackedMasks
     tissue: np.ndarray
     lumen: np.ndarray
-    loops_by_slice: list
-    apical: Any
-    basal: Any
+    loops_by_slice: list[list[Loop]]
+    apical: TriSurface
+    basal: TriSurface
     axis: Axis
-    minwidth: Any
-    parameters: dict
+    minwidth: MinWidthResult
+    parameters: dict[str, Any]
     seed: int = 0
 
     @cached_property
@@ -207,7 +204,7 @@ class Reconstruction:
 
     def contours_frame(self):
         """The classified contours as the ``contours.csv`` DataFrame."""
-        return loops_frame(self.loops_by_slice, spacing_um=self.voxel_size_um)
+        return loops_frame(self.loops_by_slice, voxel_size_um=self.voxel_size_um)
 
     def geometry(self) -> dict:
         """Scalar tube measurements (um, um^2, um^3), as written to ``geometry.json``."""
@@ -233,8 +230,8 @@ class Reconstruction:
         apical_c = stat(ax.apical_circumference_um)
         basal_c = stat(ax.basal_circumference_um)
         mid_c = stat(0.5 * (ax.apical_circumference_um + ax.basal_circumference_um))
-        lumen_vol = lumen_volume_um3(self.lumen_areas_um2, spacing_um=self.voxel_size_um)
-        outer_vol = lumen_volume_um3(self.outer_areas_um2, spacing_um=self.voxel_size_um)
+        lumen_vol = lumen_volume_um3(self.lumen_areas_um2, voxel_size_um=self.voxel_size_um)
+        outer_vol = lumen_volume_um3(self.outer_areas_um2, voxel_size_um=self.voxel_size_um)
         direction = getattr(self.minwidth, "direction", None)
         return {
             "voxel_size_um": [float(dz), float(dy), float(dx)],
@@ -272,10 +269,15 @@ class Reconstruction:
         }
 
 
+def _pixel_um(voxel_size_um) -> float:
+    """In-plane pixel size, um: the geometric mean of dy and dx."""
+    return float(np.sqrt(float(voxel_size_um[1]) * float(voxel_size_um[2])))
+
+
 def _slice_areas(mask, voxel_size_um) -> np.ndarray:
     # one slice at a time: the indicator field of a whole stack is 4x its mask
     return np.array(
-        [slice_areas_um2(mask[z : z + 1], spacing_um=voxel_size_um)[0] for z in range(len(mask))]
+        [slice_areas_um2(mask[z : z + 1], voxel_size_um=voxel_size_um)[0] for z in range(len(mask))]
     )
 
 
@@ -290,17 +292,19 @@ def slice_seeds(seed: int | None, n_slices: int) -> list:
 
 
 def _check_stack(data) -> np.ndarray:
+    """The in-memory stack as an array; a bad array is a ParameterError (files raise
+    StackReadError when read, in :mod:`airwayimg.io`)."""
     arr = np.asarray(data)
     if arr.ndim != 3:
-        raise StackReadError(
+        raise ParameterError(
             f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {arr.shape}"
         )
     if arr.shape[0] < 2:
-        raise StackReadError(
+        raise ParameterError(
             f"reconstruct_stack: a stack needs at least 2 slices, got {arr.shape[0]}"
         )
     if not is_grey_dtype(arr.dtype):
-        raise StackReadError(f"reconstruct_stack: unsupported pixel type {arr.dtype}")
+        raise ParameterError(f"reconstruct_stack: unsupported pixel type {arr.dtype}")
     return arr
 
 
@@ -323,9 +327,11 @@ def reconstruct_stack(
         (dz, dy, dx) in um.
     params : ReconstructionParams, optional
         Stage parameters (defaults throughout when None).
-    seed : int, optional
+    seed : int >= 0 or None, optional
         Seed of every random step (the Monte-Carlo stick filter); per-slice seeds are
         derived with :func:`slice_seeds`, so results do not depend on ``workers``.
+        None draws a fresh seed from OS entropy; the seed used is recorded
+        (:attr:`Reconstruction.seed`, ``geometry.json``), so the run can be repeated.
     workers : int
         Threads used for the slice-by-slice stages.
     progress : callable(done, total), optional
@@ -337,6 +343,9 @@ def reconstruct_stack(
 
     Raises
     ------
+    ParameterError
+        ``data`` not a 3-D numeric array of at least 2 slices; bad ``voxel_size_um``,
+        ``seed``, ``workers`` or parameters.
     NoTissueError
         The stack is constant (e.g. all black), or no stage-4 selection found tissue.
     NoLumenError
@@ -344,6 +353,7 @@ def reconstruct_stack(
     """
     params = ReconstructionParams() if params is None else params
     arr = _check_stack(data)
+    seed = resolve_seed("reconstruct_stack", seed)
     voxel_size_um = check_spacing("reconstruct_stack", "voxel_size_um", voxel_size_um)
     if int(workers) < 1:
         raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
@@ -358,21 +368,14 @@ def reconstruct_stack(
     if params.adapt_sticks:
         radius = rec.axis.lumen_radius_um
         radius = radius[np.isfinite(radius)]
-        pixel_um = float(np.sqrt(voxel_size_um[1] * voxel_size_um[2]))
         if radius.size:
             r_um = float(np.median(radius))
             adaptation["first_pass_lumen_radius_um"] = r_um
-            longest_um = applied.sticks.length_px[1] * pixel_um
+            longest_um = applied.sticks.length_px[1] * _pixel_um(voxel_size_um)
             limit_um = STICK_TO_LUMEN_DIAMETER * 2.0 * r_um
             if longest_um > limit_um:
                 f = limit_um / longest_um
-                lo_px, hi_px = applied.sticks.length_px
-                applied = replace(
-                    applied,
-                    sticks=replace(
-                        applied.sticks, length_px=(max(2.0, lo_px * f), max(2.0, hi_px * f))
-                    ),
-                )
+                applied = replace(applied, sticks=applied.sticks.scaled(f))
                 adaptation["stick_scale"] = f
                 # a second pass: the progress callback sees a new run from 0
                 rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
@@ -382,7 +385,6 @@ def reconstruct_stack(
         "stick_adaptation": adaptation,
         "applied": applied.to_dict(),
     }
-    rec.seed = 0 if seed is None else int(seed)
     return rec
 
 
@@ -456,12 +458,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # slices), restoration of the lumen the sticks filled (3-D), then sub-pixel
         # contours (per slice).
         cp = params.contours
-        lumen = classify_lumen(
-            tissue,
-            max_border_run_px=cp.max_border_run_px,
-            connectivity=cp.connectivity,
-            leak_radius_px=cp.leak_radius_px,
-        )
+        lumen = classify_lumen(tissue, **cp.lumen_kwargs())
         lumen = restore_lumen(
             lumen,
             thresholded=thresholded,
@@ -486,15 +483,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         del sticks
 
         def stage_5_loops(z):
-            loops = find_loops(
-                tissue[z],
-                lumen[z],
-                sigma_px=cp.sigma_px,
-                min_loop_area_px=cp.min_loop_area_px,
-                max_border_run_px=cp.max_border_run_px,
-                connectivity=cp.connectivity,
-                leak_radius_px=cp.leak_radius_px,
-            )
+            loops = find_loops(tissue[z], lumen[z], **cp.loop_kwargs())
             tick()
             return loops
 
@@ -505,8 +494,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         )
 
     sp = asdict(params.surfaces)
-    apical = surface_from_masks(lumen, spacing_um=voxel_size_um, **sp)
-    basal = surface_from_masks(tissue | lumen, spacing_um=voxel_size_um, **sp)
+    apical = surface_from_masks(lumen, voxel_size_um=voxel_size_um, **sp)
+    basal = surface_from_masks(tissue | lumen, voxel_size_um=voxel_size_um, **sp)
     axis, minwidth = compute_axis(
         loops_by_slice, lumen, tissue | lumen, voxel_size_um=voxel_size_um, **asdict(params.axis)
     )
@@ -524,5 +513,5 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         axis=axis,
         minwidth=minwidth,
         parameters=params.to_dict(),
-        seed=0 if seed is None else int(seed),
+        seed=seed,
     )

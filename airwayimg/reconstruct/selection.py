@@ -26,7 +26,7 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage.draw import line
 
-from .._validate import check_ndim
+from .._validate import as_mask
 from ..errors import ParameterError
 
 __all__ = ["SelectionParams", "default_start_points", "march_hits", "march_paths", "select_objects"]
@@ -165,7 +165,7 @@ def march_hits(mask, *, start_points_rc=None, target_rc=None) -> list:
     hits : list of (row, col) tuple or None
         One entry per path.
     """
-    arr = check_ndim("march_hits", "mask", mask, 2) != 0
+    arr = as_mask("march_hits", "mask", mask, 2)
     hits = []
     for p in march_paths(arr.shape, start_points_rc=start_points_rc, target_rc=target_rc):
         on = arr[p[:, 0], p[:, 1]]
@@ -209,8 +209,7 @@ def select_objects(
     (True, False)
     """
     func = "select_objects"
-    arr = check_ndim(func, "mask", mask, (2, 3))
-    arr = arr.astype(bool, copy=False) if arr.dtype == bool else arr != 0
+    arr = as_mask(func, "mask", mask, (2, 3))
     _check_connectivity(func, connectivity, arr.ndim)
     paths = march_paths(arr.shape, start_points_rc=start_points_rc, target_rc=target_rc)
     stack = arr[None] if arr.ndim == 2 else arr

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._validate import check_ndim, is_grey_dtype
+from .._validate import as_mask, check_ndim, is_grey_dtype
 from ..errors import ParameterError
 from .contours import ContourParams, classify_lumen, find_loops
 from .selection import SelectionParams, select_objects
@@ -103,7 +103,7 @@ def preprocess_slice(
     thr = threshold_mask(arr, value=value, despeckle_px=threshold.despeckle_px)
     st = stick_filter(thr, seed=seed, **asdict(sticks))
     sm = smooth_mask(st, **asdict(smoothing))
-    return Preprocessed(float(value), thr, np.asarray(st, dtype=bool), sm)
+    return Preprocessed(float(value), thr, st, sm)
 
 
 def finish_slice(tissue, *, contours: ContourParams = ContourParams()):
@@ -114,7 +114,8 @@ def finish_slice(tissue, *, contours: ContourParams = ContourParams()):
     tissue : (M, N) ndarray of bool
         Selected tissue of the slice (stage 4 output).
     contours : ContourParams, optional
-        Stage 5 parameters.
+        Stage 5 parameters, every field used (:meth:`ContourParams.lumen_kwargs` for
+        the lumen, :meth:`ContourParams.loop_kwargs` for the loops).
 
     Returns
     -------
@@ -130,12 +131,9 @@ def finish_slice(tissue, *, contours: ContourParams = ContourParams()):
     """
     func = "finish_slice"
     _check_type(func, "contours", contours, ContourParams)
-    arr = check_ndim(func, "tissue", tissue, 2)
-    arr = arr.astype(bool, copy=False) if arr.dtype == bool else arr != 0
-    lumen = classify_lumen(
-        arr, max_border_run_px=contours.max_border_run_px, connectivity=contours.connectivity
-    )
-    loops = find_loops(arr, lumen, **asdict(contours))
+    arr = as_mask(func, "tissue", tissue, 2)
+    lumen = classify_lumen(arr, **contours.lumen_kwargs())
+    loops = find_loops(arr, lumen, **contours.loop_kwargs())
     return lumen, loops
 
 

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .._validate import check_choice, check_ndim, check_positive
+from .._validate import as_mask, check_choice, check_positive
 from ..errors import ParameterError
 
 __all__ = ["SMOOTHING_METHODS", "SmoothingParams", "smooth_mask"]
@@ -145,8 +145,7 @@ def smooth_mask(
     """
     func = "smooth_mask"
     _check_args(func, method, time_px2, n_steps)
-    arr = check_ndim(func, "mask", mask, 2)
-    arr = arr.astype(bool, copy=True) if arr.dtype == bool else arr != 0
+    arr = as_mask(func, "mask", mask, 2, copy=True)
     if method == "none" or float(time_px2) == 0 or not arr.any() or arr.all():
         return arr
     sigma = float(np.sqrt(2.0 * float(time_px2) / int(n_steps)))

@@ -27,11 +27,12 @@ offsets are put into two prefix trees (half-sticks of neighbouring directions
 start with the same pixels), so that each shared pixel of a prefix costs one
 shifted OR for all the offsets that share it.  For ``length_px=(25, 30)`` this
 is ~2100 shifted ORs instead of the ~11300 of the naive form.  A pure numpy
-reference, :func:`_grid_reference`, is kept to test it against.
+reference, :func:`airwayimg.testing.grid_stick_filter_reference`, is kept to test it
+against.
 
 References
 ----------
-Supplement S1 of the source method text (``seed/000_32dca862a0d153b8.txt``):
+Supplement S1 of the source method text, quoted in ``docs/method.md`` ("Stage 2: stick filter"):
 "we randomly threw a huge number (~10^7) of short sticks (25-30 pixel units in
 length) on the image. If both ends of the stick hit white pixels [...] every
 pixel along the stick was kept as valid pixel."
@@ -40,13 +41,13 @@ pixel along the stick was kept as valid pixel."
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numba
 import numpy as np
 
-from .._validate import check_choice, check_ndim, check_positive, is_grey_dtype
+from .._validate import as_mask, check_choice, check_positive
 from ..errors import ParameterError
 
 __all__ = ["METHODS", "StickParams", "rasterize_stick", "stick_filter", "stick_offsets"]
@@ -113,6 +114,20 @@ class StickParams:
         check_positive("StickParams", "n_sticks", self.n_sticks)
         check_choice("StickParams", "border", self.border, BORDERS)
         object.__setattr__(self, "n_sticks", float(self.n_sticks))
+
+    def scaled(self, factor: float) -> StickParams:
+        """These parameters with both stick lengths times ``factor`` (each at least 2 px).
+
+        The one rule for rescaling sticks, used for the pixel size and for a thin lumen.
+
+        Examples
+        --------
+        >>> StickParams().scaled(0.5).length_px
+        (12.5, 15.0)
+        """
+        check_positive("StickParams.scaled", "factor", factor)
+        lo, hi = self.length_px
+        return replace(self, length_px=(max(2.0, lo * factor), max(2.0, hi * factor)))
 
 
 # --------------------------------------------------------------------------- geometry
@@ -478,19 +493,6 @@ def _montecarlo_kernel(u, m, out, h, w, pad, lo, hi, cos_tab, sin_tab, table, t0
 # --------------------------------------------------------------------------- the stage
 
 
-def _as_mask(func: str, mask) -> np.ndarray:
-    arr = check_ndim(func, "mask", mask, 2)
-    if arr.dtype == bool:
-        return arr
-    if not is_grey_dtype(arr.dtype, allow_bool=False):
-        raise ParameterError(
-            f"{func}: mask must be bool or numeric (nonzero is white), got dtype {arr.dtype}"
-        )
-    if np.issubdtype(arr.dtype, np.floating) and np.isnan(arr).any():
-        raise ParameterError(f"{func}: mask contains NaN; pass a bool mask")
-    return arr != 0
-
-
 def _pack(mask: np.ndarray, pad: int):
     """Bit-pack ``mask`` into guarded flat words, rows padded by >= ``pad`` black columns."""
     h, w = mask.shape
@@ -653,8 +655,8 @@ def stick_filter(
     -----
     Accuracy of the Monte-Carlo form: for the default lengths there are
     K = 440 grid offsets, so 1e7 sticks on 512 x 512 sample each (start pixel,
-    offset) pair only 1e7 / (512**2 * 440) ~ 0.09 times on average (DESIGN.md
-    quotes ~0.06; the count depends on how offsets are counted).  Inside tissue
+    offset) pair only 1e7 / (512**2 * 440) ~ 0.09 times on average (other
+    counts of the offsets give ~0.06).  Inside tissue
     every output pixel is covered by many accepted pairs, so the Monte-Carlo
     output matches the grid output there, but the grid form also keeps thin
     bridges between background specks 25-30 px apart, each supported by a single
@@ -674,8 +676,8 @@ def stick_filter(
 
     References
     ----------
-    Supplement S1 of the method text (``seed/000_32dca862a0d153b8.txt``),
-    "sticking method"; DESIGN.md, stage 2.
+    Supplement S1 of the method text, "sticking method"; ``docs/method.md``,
+    "Stage 2: stick filter".
 
     Examples
     --------
@@ -690,7 +692,7 @@ def stick_filter(
     (28, True, False)
     """
     func = "stick_filter"
-    m = _as_mask(func, mask)
+    m = as_mask(func, "mask", mask, 2)
     lo, hi = _check_length_px(func, length_px)
     check_choice(func, "method", method, METHODS)
     check_positive(func, "n_sticks", n_sticks)
@@ -710,19 +712,3 @@ def stick_filter(
     if pad:
         out = out[pad:-pad, pad:-pad]
     return np.ascontiguousarray(out)
-
-
-def _grid_reference(mask, length_px=(25.0, 30.0)) -> np.ndarray:
-    """Obviously-right numpy form of the grid stick filter (slow; for tests)."""
-    m = np.asarray(mask, dtype=bool)
-    h, w = m.shape
-    lo, hi = _check_length_px("_grid_reference", length_px)
-    r = math.floor(hi)
-    pm = np.zeros((h + 2 * r, w + 2 * r), dtype=bool)
-    pm[r : r + h, r : r + w] = m
-    po = np.zeros_like(pm)
-    for dr, dc in _offsets_cached(lo, hi):
-        accepted = m & pm[r + dr : r + dr + h, r + dc : r + dc + w]
-        for qr, qc in rasterize_stick(dr, dc):
-            po[r + qr : r + qr + h, r + qc : r + qc + w] |= accepted
-    return po[r : r + h, r : r + w].copy()

@@ -54,7 +54,15 @@ from functools import cached_property
 
 import numpy as np
 
-from .._validate import check_choice, check_ndim, check_nonempty, check_positive, check_spacing
+from .._validate import (
+    as_mask,
+    check_choice,
+    check_ndim,
+    check_nonempty,
+    check_positive,
+    check_spacing,
+    renamed_keyword,
+)
 from ..errors import ParameterError
 
 __all__ = [
@@ -105,10 +113,6 @@ def _check_params(func, sigma_px, step_size):
     check_positive(func, "sigma_px", sigma_px, allow_zero=True)
     if isinstance(step_size, bool) or not isinstance(step_size, (int, np.integer)) or step_size < 1:
         raise ParameterError(f"{func}: step_size must be an integer >= 1, got {step_size!r}")
-
-
-def _check_spacing(func, spacing_um) -> tuple[float, float, float]:
-    return check_spacing(func, "spacing_um", spacing_um)
 
 
 # ----------------------------------------------------------------------------- the surface
@@ -242,7 +246,7 @@ def _distance_to(zeros: np.ndarray, dy: float, dx: float) -> np.ndarray:
     return ndi.distance_transform_edt(~zeros, sampling=(dy, dx)).astype(np.float32)
 
 
-def _distance_field(field: np.ndarray, spacing_um, sigma_px: float) -> np.ndarray:
+def _distance_field(field: np.ndarray, voxel_size_um, sigma_px: float) -> np.ndarray:
     """Signed in-plane distance (um, > 0 inside) to each slice's 0.5 contour of ``field``.
 
     On the *contour pixels* (those with an in-plane 4-neighbour on the other side of
@@ -253,7 +257,7 @@ def _distance_field(field: np.ndarray, spacing_um, sigma_px: float) -> np.ndarra
     clipped to ``cap = max(2 dz, 2 px)``. Slices with no pixel above the level are
     ``-cap``, slices with no pixel below it ``+cap``.
     """
-    dz, dy, dx = spacing_um
+    dz, dy, dx = voxel_size_um
     px = float(np.sqrt(dy * dx))
     cap = np.float32(max(2.0 * dz, 2.0 * px))
     h = field - np.float32(0.5)
@@ -357,8 +361,9 @@ def _vertex_normals(vertices, faces) -> np.ndarray:
     return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
+@renamed_keyword("spacing_um", "voxel_size_um")
 def surface_from_masks(
-    mask, *, spacing_um, sigma_px: float = 1.0, step_size: int = 1
+    mask, *, voxel_size_um, sigma_px: float = 1.0, step_size: int = 1
 ) -> TriSurface:
     """Triangulated boundary of a stack of slice masks, through the slice contours.
 
@@ -367,7 +372,7 @@ def surface_from_masks(
     mask : (Z, Y, X) ndarray of bool
         Per-slice masks of the region (the lumen for the apical surface, tissue | lumen
         for the basal surface); numeric arrays count as ``mask != 0``. Not modified.
-    spacing_um : tuple of 3 float
+    voxel_size_um : tuple of 3 float
         Voxel size ``(dz, dy, dx)`` in um.
     sigma_px : float, optional
         In-plane Gaussian sigma of the indicator field, pixels (>= 0); the same as the
@@ -386,7 +391,7 @@ def surface_from_masks(
     ------
     ParameterError
         ``mask`` not 3-D, smaller than 2 along an axis, not numeric or all False;
-        ``spacing_um`` not 3 positive numbers;
+        ``voxel_size_um`` not 3 positive numbers;
         ``sigma_px`` < 0; ``step_size`` not an integer >= 1.
 
     Notes
@@ -400,22 +405,18 @@ def surface_from_masks(
     Examples
     --------
     >>> m = np.zeros((5, 12, 12), bool); m[1:4, 3:9, 3:9] = True
-    >>> s = surface_from_masks(m, spacing_um=(1.0, 1.0, 1.0), sigma_px=0)
+    >>> s = surface_from_masks(m, voxel_size_um=(1.0, 1.0, 1.0), sigma_px=0)
     >>> s.is_closed, s.enclosed_volume_um3 > 0
     (True, True)
     """
     func = "surface_from_masks"
-    arr = check_ndim(func, "mask", mask, 3)
-    if arr.dtype != bool:
-        if not np.issubdtype(arr.dtype, np.number):
-            raise ParameterError(f"{func}: mask must be a boolean mask, got dtype {arr.dtype}")
-        arr = arr != 0
+    arr = as_mask(func, "mask", mask, 3)
     if min(arr.shape) < 2:
         raise ParameterError(
             f"{func}: mask must have at least 2 slices, rows and columns, got shape {arr.shape}"
         )
     check_nonempty(func, "mask", arr)
-    sp = _check_spacing(func, spacing_um)
+    sp = check_spacing(func, "voxel_size_um", voxel_size_um)
     _check_params(func, sigma_px, step_size)
     from skimage.measure import marching_cubes
 
@@ -447,14 +448,15 @@ def surface_from_masks(
 
 
 # ----------------------------------------------------------------------------- volumes
-def slice_areas_um2(fields, *, spacing_um) -> np.ndarray:
+@renamed_keyword("spacing_um", "voxel_size_um")
+def slice_areas_um2(fields, *, voxel_size_um) -> np.ndarray:
     """Per-slice area of the region, um^2, inside the box of pixel centres.
 
     Parameters
     ----------
     fields : (Z, Y, X) ndarray of bool or float
         Slice masks (0/1) or indicator fields (values in [0, 1]).
-    spacing_um : tuple of 3 float
+    voxel_size_um : tuple of 3 float
         ``(dz, dy, dx)`` in um.
 
     Returns
@@ -469,11 +471,11 @@ def slice_areas_um2(fields, *, spacing_um) -> np.ndarray:
     Raises
     ------
     ParameterError
-        Not 3-D or empty; ``spacing_um`` not 3 positive numbers.
+        Not 3-D or empty; ``voxel_size_um`` not 3 positive numbers.
     """
     func = "slice_areas_um2"
     arr = check_ndim(func, "fields", fields, 3)
-    _dz, dy, dx = _check_spacing(func, spacing_um)
+    _dz, dy, dx = check_spacing(func, "voxel_size_um", voxel_size_um)
     wy = _trapezoid_weights(arr.shape[1])
     wx = _trapezoid_weights(arr.shape[2])
     a = np.einsum("zyx,y,x->z", arr.astype(np.float64, copy=False), wy, wx)
@@ -487,7 +489,8 @@ def _trapezoid_weights(n: int) -> np.ndarray:
     return w
 
 
-def lumen_volume_um3(lumen_fields_or_areas, *, spacing_um) -> float:
+@renamed_keyword("spacing_um", "voxel_size_um")
+def lumen_volume_um3(lumen_fields_or_areas, *, voxel_size_um) -> float:
     """Cavalieri (trapezoid) volume of a region from its per-slice areas, um^3.
 
     Parameters
@@ -495,7 +498,7 @@ def lumen_volume_um3(lumen_fields_or_areas, *, spacing_um) -> float:
     lumen_fields_or_areas : (Z, Y, X) ndarray of bool or float, or (Z,) array of float
         Slice masks or indicator fields (their areas are :func:`slice_areas_um2`), or
         the per-slice areas in um^2 directly (e.g. polygon areas of the apical loops).
-    spacing_um : tuple of 3 float
+    voxel_size_um : tuple of 3 float
         ``(dz, dy, dx)`` in um (only dz is used for areas).
 
     Returns
@@ -512,18 +515,18 @@ def lumen_volume_um3(lumen_fields_or_areas, *, spacing_um) -> float:
     Raises
     ------
     ParameterError
-        Not 1-D or 3-D, empty, negative or non-finite areas; bad ``spacing_um``.
+        Not 1-D or 3-D, empty, negative or non-finite areas; bad ``voxel_size_um``.
 
     Examples
     --------
-    >>> lumen_volume_um3(np.array([0.0, 10.0, 10.0, 0.0]), spacing_um=(2, 1, 1))
+    >>> lumen_volume_um3(np.array([0.0, 10.0, 10.0, 0.0]), voxel_size_um=(2, 1, 1))
     40.0
     """
     func = "lumen_volume_um3"
-    sp = _check_spacing(func, spacing_um)
+    sp = check_spacing(func, "voxel_size_um", voxel_size_um)
     arr = check_ndim(func, "lumen_fields_or_areas", lumen_fields_or_areas, (1, 3))
     if arr.ndim == 3:
-        areas = slice_areas_um2(arr, spacing_um=sp)
+        areas = slice_areas_um2(arr, voxel_size_um=sp)
     else:
         areas = arr.astype(np.float64)
         if not np.all(np.isfinite(areas)) or np.any(areas < 0):
@@ -534,14 +537,15 @@ def lumen_volume_um3(lumen_fields_or_areas, *, spacing_um) -> float:
     return float(np.dot(w, areas) * sp[0])
 
 
-def wall_volume_um3(lumen, outer, *, spacing_um) -> float:
+@renamed_keyword("spacing_um", "voxel_size_um")
+def wall_volume_um3(lumen, outer, *, voxel_size_um) -> float:
     """Volume of the wall, ``V(outer) - V(lumen)``, um^3 (see :func:`lumen_volume_um3`).
 
     Parameters
     ----------
     lumen, outer : (Z, Y, X) ndarray of bool or float, or (Z,) array of float
         The lumen and the outer region (tissue | lumen), masks, fields or areas.
-    spacing_um : tuple of 3 float
+    voxel_size_um : tuple of 3 float
         ``(dz, dy, dx)`` in um.
 
     Returns
@@ -553,8 +557,8 @@ def wall_volume_um3(lumen, outer, *, spacing_um) -> float:
     ParameterError
         As :func:`lumen_volume_um3`.
     """
-    return lumen_volume_um3(outer, spacing_um=spacing_um) - lumen_volume_um3(
-        lumen, spacing_um=spacing_um
+    return lumen_volume_um3(outer, voxel_size_um=voxel_size_um) - lumen_volume_um3(
+        lumen, voxel_size_um=voxel_size_um
     )
 
 

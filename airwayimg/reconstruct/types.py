@@ -12,6 +12,8 @@ from functools import cached_property
 
 import numpy as np
 
+from .._geometry import shoelace_area
+
 __all__ = ["Loop", "SliceResult", "Axis", "AXIS_COLUMNS"]
 
 
@@ -38,8 +40,7 @@ class Loop:
     @cached_property
     def area_px(self) -> float:
         """Enclosed area in pixels^2 (shoelace formula, always >= 0)."""
-        r, c = self.points_rc[:, 0], self.points_rc[:, 1]
-        return 0.5 * abs(float(np.dot(c, np.roll(r, -1)) - np.dot(r, np.roll(c, -1))))
+        return abs(shoelace_area(self.points_rc[:, ::-1]))
 
     def xy_um(self, spacing_yx_um) -> np.ndarray:
         """Vertices as (N, 2) array of (x_um, y_um) given ``(dy, dx)`` in um."""

@@ -1,0 +1,114 @@
+"""Small geometry helpers shared by the reconstruction, the spindles and the model.
+
+One implementation each of: the shoelace (signed polygon) area, unit vectors, and the
+distance of points to a polyline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["polyline_distance", "shoelace_area", "unit_vectors"]
+
+#: Point-segment pairs evaluated at once by :func:`polyline_distance` (memory only).
+_PAIRS_PER_CHUNK = 1 << 18
+
+
+def shoelace_area(points_xy) -> float:
+    """Signed area of a closed polygon, positive when counter-clockwise.
+
+    Parameters
+    ----------
+    points_xy : (N, 2) array_like of float
+        Vertices (x, y), the closing edge implicit (first vertex not repeated).
+
+    Returns
+    -------
+    float
+        ``0.5 * sum(x_i y_{i+1} - x_{i+1} y_i)``, computed about the first vertex
+        (the same area, better rounding far from the origin). 0 for fewer than 3
+        vertices.
+
+    Examples
+    --------
+    >>> shoelace_area([[0, 0], [2, 0], [2, 1], [0, 1]])
+    2.0
+    >>> shoelace_area([[0, 0], [0, 1], [2, 1], [2, 0]])
+    -2.0
+    """
+    p = np.asarray(points_xy, dtype=float)
+    if len(p) < 3:
+        return 0.0
+    q = p - p[0]
+    x, y = q[:, 0], q[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def unit_vectors(v, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors along ``axis`` and the norms they were divided by.
+
+    Parameters
+    ----------
+    v : array_like of float
+        One vector or an array of vectors along ``axis``.
+    axis : int, optional
+        The axis holding the components (default the last).
+
+    Returns
+    -------
+    unit : ndarray of float
+        ``v / |v|``; a zero vector stays zero (test ``norm > 0`` where it matters).
+    norm : ndarray of float
+        ``|v|``, with ``axis`` removed (a 0-d array for one vector).
+
+    Examples
+    --------
+    >>> u, n = unit_vectors([[3.0, 4.0], [0.0, 0.0]])
+    >>> u.tolist(), n.tolist()
+    ([[0.6, 0.8], [0.0, 0.0]], [5.0, 0.0])
+    """
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v, axis=axis, keepdims=True)
+    unit = v / np.where(n > 0, n, 1.0)
+    return unit, np.squeeze(n, axis=axis)
+
+
+def polyline_distance(points, polyline) -> np.ndarray:
+    """Exact Euclidean distance of each point to an open polyline.
+
+    Parameters
+    ----------
+    points : (M, D) array_like of float
+        Query points (one point of shape (D,) is taken as (1, D)).
+    polyline : (K, D) array_like of float
+        Vertices of the polyline in order; one vertex is a point.
+
+    Returns
+    -------
+    (M,) ndarray of float
+        Distance to the nearest point of any segment (segments of zero length count
+        as their vertex).
+
+    Examples
+    --------
+    >>> line = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    >>> polyline_distance([[5.0, 3.0, 4.0], [-3.0, 0, 4.0], [12.0, 0, 0]], line).tolist()
+    [5.0, 5.0, 2.0]
+    """
+    q = np.atleast_2d(np.asarray(points, dtype=float))
+    p = np.atleast_2d(np.asarray(polyline, dtype=float))
+    if len(q) == 0:
+        return np.zeros(0)
+    if len(p) == 1:
+        return np.linalg.norm(q - p[0], axis=1)
+    a, ab = p[:-1], np.diff(p, axis=0)
+    ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    out = np.empty(len(q))
+    step = max(1, _PAIRS_PER_CHUNK // len(a))
+    for start in range(0, len(q), step):
+        qq = q[start : start + step, None, :] - a
+        lam = np.clip(np.einsum("mkd,kd->mk", qq, ab) / ll, 0.0, 1.0)
+        r = qq - lam[..., None] * ab
+        d2 = np.einsum("mkd,mkd->mk", r, r)
+        out[start : start + step] = np.sqrt(d2.min(axis=1))
+    return out
