@@ -96,33 +96,16 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
 
 def _process_params(args):
     """ReconstructionParams from the defaults and the stage flags that were given."""
-    from dataclasses import replace
+    from .process import process_params
 
-    from .reconstruct.pipeline import ReconstructionParams
-
-    p = ReconstructionParams()
-    th = {}
-    if args.threshold_method is not None:
-        th["method"] = args.threshold_method
-    if args.threshold_scope is not None:
-        th["scope"] = args.threshold_scope
-    st = {}
-    if args.stick_method is not None:
-        st["method"] = args.stick_method
-    if args.n_sticks is not None:
-        st["n_sticks"] = float(args.n_sticks)
-    if args.stick_length is not None:
-        st["length_px"] = tuple(args.stick_length)
-    ax = {}
-    if args.axis_method is not None:
-        ax["method"] = args.axis_method
-    if args.axis_spacing is not None:
-        ax["spacing_um"] = float(args.axis_spacing)
-    return replace(
-        p,
-        threshold=replace(p.threshold, **th),
-        sticks=replace(p.sticks, **st),
-        axis=replace(p.axis, **ax),
+    return process_params(
+        threshold_method=args.threshold_method,
+        threshold_scope=args.threshold_scope,
+        stick_method=args.stick_method,
+        n_sticks=args.n_sticks,
+        stick_length_px=args.stick_length,
+        axis_method=args.axis_method,
+        axis_spacing_um=args.axis_spacing,
     )
 
 
@@ -219,29 +202,13 @@ def _run_angles(args) -> int:
         )
     if args.plot and Path(args.plot).suffix.lower() != ".png":
         raise ParameterError(f"angles: --plot {args.plot} must end in .png")
-    axis, geometry, contours = sp.read_process_dir(pdir)
-    vox = geometry["voxel_size_um"]
-    table = sp.read_spindles(args.spindles, fmt=args.format, units=args.units, voxel_size_um=vox)
-    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    summary = sp.angle_summary(angles)
-    meta = {
-        "version": __version__,
-        "process_dir": str(pdir),
-        "spindles_file": str(args.spindles),
-        "format": table.attrs.get("format", args.format),
-        "units": args.units,
-        "voxel_size_um": [float(v) for v in vox],
-        "axis_location": "nearest point on the axis: polyline foot refined on the cubic "
-        "Hermite curve through the stations and their tangents",
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-    }
+    angles, summary = sp.measure_spindle_file(
+        pdir, args.spindles, fmt=args.format, units=args.units
+    )
     fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
     with OutputBatch() as batch:
         write_csv(angles, batch.path(out), float_format="%.10g")
-        write_json({**meta, **summary}, batch.path(summary_path))
+        write_json(summary, batch.path(summary_path))
         if fig is not None:
             write_png(fig, batch.path(args.plot))
     if not args.quiet:

@@ -13,11 +13,22 @@ import numpy as np
 
 from . import __version__
 from .errors import AirwayImgError
-from .io import OutputBatch, read_stack, write_csv, write_json, write_mesh, write_png
+from .io import OutputBatch, Stack, read_stack, write_csv, write_json, write_mesh, write_png
 from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
 
-__all__ = ["ProcessResult", "process_stack", "default_output_dir", "default_qc_slices"]
+__all__ = [
+    "ProcessResult",
+    "process_stack",
+    "default_output_dir",
+    "default_qc_slices",
+    "SURFACES_FILE",
+    "process_params",
+]
+
+#: The apical and basal surfaces and the axis, written into every process folder (VTU,
+#: cell data ``surface``: 1 apical, 2 basal, 0 axis lines; coordinates x, y, z in um).
+SURFACES_FILE = "surfaces.vtu"
 
 
 @dataclass
@@ -28,6 +39,70 @@ class ProcessResult:
     geometry: dict
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+
+
+def process_params(
+    *,
+    threshold_method=None,
+    threshold_scope=None,
+    stick_method=None,
+    n_sticks=None,
+    stick_length_px=None,
+    axis_method=None,
+    axis_spacing_um=None,
+) -> ReconstructionParams:
+    """``ReconstructionParams`` from the defaults and the main options that are given.
+
+    The options of ``airwayimg process`` (and of the napari process widget); None keeps
+    the default of that stage.
+
+    Parameters
+    ----------
+    threshold_method : str or float, optional
+        ``'otsu'``, ``'li'``, ``'triangle'``, ... or a fixed intensity.
+    threshold_scope : {'slice', 'stack'}, optional
+    stick_method : {'grid', 'montecarlo'}, optional
+    n_sticks : float, optional
+        Monte-Carlo sticks per 512 x 512 slice.
+    stick_length_px : (2,) sequence of float, optional
+    axis_method : {'refined', 'minwidth'}, optional
+    axis_spacing_um : float, optional
+
+    Returns
+    -------
+    ReconstructionParams
+
+    Examples
+    --------
+    >>> process_params(stick_method="montecarlo").sticks.method
+    'montecarlo'
+    """
+    from dataclasses import replace
+
+    p = ReconstructionParams()
+    th = {}
+    if threshold_method is not None:
+        th["method"] = threshold_method
+    if threshold_scope is not None:
+        th["scope"] = threshold_scope
+    st = {}
+    if stick_method is not None:
+        st["method"] = stick_method
+    if n_sticks is not None:
+        st["n_sticks"] = float(n_sticks)
+    if stick_length_px is not None:
+        st["length_px"] = tuple(stick_length_px)
+    ax = {}
+    if axis_method is not None:
+        ax["method"] = axis_method
+    if axis_spacing_um is not None:
+        ax["spacing_um"] = float(axis_spacing_um)
+    return replace(
+        p,
+        threshold=replace(p.threshold, **th),
+        sticks=replace(p.sticks, **st),
+        axis=replace(p.axis, **ax),
+    )
 
 
 def default_output_dir(input_path) -> Path:
@@ -76,12 +151,13 @@ def process_stack(
     progress=None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
-    ``geometry.json`` (and the mesh, and QC panels) atomically.
+    ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels) atomically.
 
     Parameters
     ----------
-    input_path : str or Path
-        Stack file (TIFF, OME-TIFF, ImageJ hyperstack), folder of slice images, or a
+    input_path : str, Path or Stack
+        Stack file (TIFF, OME-TIFF, ImageJ hyperstack), folder of slice images, an
+        in-memory :class:`~airwayimg.io.Stack` (then ``out_dir`` is needed), or a
         microscope file :func:`~airwayimg.io.read_stack` reads (OME-Zarr, CZI, ND2,
         LIF, IMS; ``pip install "airwayimg[formats]"``).
     out_dir : str or Path, optional
@@ -114,7 +190,21 @@ def process_stack(
         from ._validate import check_choice
 
         check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
-    stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
+    if isinstance(input_path, Stack):
+        stack = input_path
+        if voxel_size_um is not None or channel is not None:
+            from .errors import ParameterError
+
+            raise ParameterError(
+                "process: voxel_size_um and channel belong to the Stack given as input_path"
+            )
+        if out_dir is None:
+            from .errors import ParameterError
+
+            raise ParameterError("process: an in-memory Stack needs out_dir")
+        input_path = stack.source
+    else:
+        stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
     try:
         rec = reconstruct_stack(
             stack.data,
@@ -130,9 +220,10 @@ def process_stack(
     geometry = rec.geometry()
     geometry = {
         "version": __version__,
-        "input": str(Path(input_path).resolve()),
+        "input": str(Path(input_path).resolve()) if Path(input_path).exists() else input_path,
         "voxel_size_source": stack.voxel_size_source,
         "reader": stack.reader,
+        "channel": stack.metadata.get("channel"),
         **geometry,
     }
     if qc_dir is not None and qc_slices is None:
@@ -146,11 +237,24 @@ def process_stack(
             "contours": out / "contours.csv",
             "axis": out / "axis.csv",
             "geometry": out / "geometry.json",
+            "surfaces": out / SURFACES_FILE,
         }
         write_csv(rec.contours_frame(), batch.path(files["contours"]))
         write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
+        # Both surfaces and the axis, always in the folder (napari and the report read it).
+        surfaces_mesh, _ = build_mesh(
+            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
+        )
+        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=batch.path(files["surfaces"]))
         if export is not None:
             export = Path(export)
+            if export.resolve() == files["surfaces"].resolve():
+                from .errors import ParameterError
+
+                raise ParameterError(
+                    f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
+                    "another name"
+                )
             mesh, note = build_mesh(
                 rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
             )

@@ -59,6 +59,7 @@ __all__ = [
     "SpindleParams",
     "angle_histogram_figure",
     "angle_summary",
+    "measure_spindle_file",
     "read_process_dir",
     "read_spindles",
     "spindle_angles",
@@ -238,6 +239,8 @@ def _find(frame_cols, wanted, *, case=False):
 def _detect(path, cols) -> str:
     if all(_find(cols, _POLE_COLUMNS, case=True).values()):
         return "poles"
+    if all(_find(cols, _POLE_UM, case=True).values()):
+        return "poles"
     if all(c in cols for c in _NAPARI_COLUMNS):
         return "napari"
     if all(_find(cols, _FIJI_COLUMNS, case=True).values()):
@@ -309,6 +312,8 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         - ``poles``: columns ``spindle_id`` (optional; default the row number,
           1-based), ``x1, y1, z1, x2, y2, z2`` (header case ignored). In pixels
           ``x`` is the column, ``y`` the row and ``z`` the 0-based slice index.
+          Columns named ``x1_um, y1_um, z1_um, x2_um, y2_um, z2_um`` (as the napari
+          spindle widget writes them) are in um whatever the file's other columns.
         - ``fiji``: an ImageJ/Fiji multi-point Results table with ``X``, ``Y``
           and ``Slice`` (1-based) and optionally ``Counter``; a leading unnamed
           index column is ignored. Consecutive points pair up as the two poles
@@ -373,6 +378,15 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
 
     if fmt == "poles":
         mapping = _find(cols, _POLE_COLUMNS, case=True)
+        um_mapping = _find(cols, _POLE_UM, case=True)
+        if not all(mapping.values()) and all(um_mapping.values()):
+            # x1_um ... z2_um: the header states the unit (the napari spindle widget writes it)
+            if units != "um":
+                raise ParameterError(
+                    f"read_spindles: {path}: the columns x1_um ... z2_um are in um, but "
+                    f"units={units!r} was asked for; use units='um' (--units um)"
+                )
+            mapping = dict(zip(_POLE_COLUMNS, um_mapping.values(), strict=True))
         _require(path, fmt, mapping)
         xyz = np.column_stack([_numeric(path, frame, mapping[c]) for c in _POLE_COLUMNS])
         id_col = _find(cols, ["spindle_id"], case=True)["spindle_id"]
@@ -1087,3 +1101,52 @@ def read_process_dir(path):
         if missing:
             raise AirwayImgError(f"{cont_path}: lacks column(s) {', '.join(missing)}")
     return axis, geometry, contours
+
+
+def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
+    """What ``airwayimg angles`` computes: the angles of a spindle file and their summary.
+
+    Parameters
+    ----------
+    process_dir : str or Path
+        Output folder of ``airwayimg process`` (axis, geometry, contours).
+    spindles_path : str or Path
+        Spindle poles in any layout :func:`read_spindles` reads.
+    fmt : {'auto', 'poles', 'fiji', 'napari'}
+    units : {'px', 'um'}
+
+    Returns
+    -------
+    angles : DataFrame
+        :func:`spindle_angles` of the file against the folder's axis (``angles.csv``).
+    summary : dict
+        The run's provenance (version, files, format, units, voxel size, counts) and
+        :func:`angle_summary` (``angles_summary.json``).
+
+    Raises
+    ------
+    AirwayImgError
+        A bad folder or spindle file (one sentence naming it).
+    """
+    from . import __version__
+
+    pdir = Path(process_dir)
+    axis, geometry, contours = read_process_dir(pdir)
+    vox = geometry["voxel_size_um"]
+    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+    angles = spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
+    meta = {
+        "version": __version__,
+        "process_dir": str(pdir),
+        "spindles_file": str(spindles_path),
+        "format": table.attrs.get("format", fmt),
+        "units": units,
+        "voxel_size_um": [float(v) for v in vox],
+        "axis_location": "nearest point on the axis: polyline foot refined on the cubic "
+        "Hermite curve through the stations and their tangents",
+        "contours_used": contours is not None,
+        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
+        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
+        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
+    }
+    return angles, {**meta, **angle_summary(angles)}

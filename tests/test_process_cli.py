@@ -106,7 +106,9 @@ def test_base_run_files(base):
     out = base["out"]
     files = _all_files(out)
     qc = [f for f in files if f.startswith("qc")]
-    assert sorted(set(files) - set(qc)) == ["axis.csv", "contours.csv", "geometry.json", "tube.vtu"]
+    assert sorted(set(files) - set(qc)) == [
+        "axis.csv", "contours.csv", "geometry.json", "surfaces.vtu", "tube.vtu"
+    ]
     assert len(qc) == 3, qc
     for f in qc:
         assert Path(f).name.startswith("qc_slice_") and f.endswith(".png")
