@@ -26,6 +26,7 @@ __all__ = [
     "json_value",
     "write_bytes",
     "write_png",
+    "write_rgba_png",
     "OutputBatch",
     "write_mesh",
     "MESH_FORMATS",
@@ -160,6 +161,24 @@ def write_png(figure, path, *, dpi: int = 110) -> Path:
     with atomic_path(path) as tmp:
         figure.savefig(tmp, format="png", dpi=dpi)
     return Path(path)
+
+
+def write_rgba_png(image, path) -> Path:
+    """Save an (H, W, 3 or 4) uint8 RGB(A) array (a screenshot) as PNG, atomically."""
+    import cv2
+
+    from ._validate import check_ndim
+
+    img = check_ndim("write_rgba_png", "image", image, 3)
+    if img.dtype != np.uint8 or img.shape[2] not in (3, 4):
+        raise ParameterError(
+            f"write_rgba_png: image must be (H, W, 3 or 4) uint8, got {img.shape} {img.dtype}"
+        )
+    code = cv2.COLOR_RGBA2BGRA if img.shape[2] == 4 else cv2.COLOR_RGB2BGR
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(img), code))
+    if not ok:  # pragma: no cover - OpenCV always encodes PNG
+        raise ParameterError(f"write_rgba_png: {path}: could not encode the image")
+    return write_bytes(buf.tobytes(), path)
 
 
 def write_mesh(mesh, path, *, tmp_path=None) -> Path:

@@ -347,3 +347,43 @@ def test_poles_writer_keeps_the_scale(tmp_path):
 
     with pytest.raises(SpindleFileError, match="odd count"):
         write_poles(str(tmp_path / "q.csv"), layer.data[:1], layer._get_state())
+
+
+# ---------------------------------------------------------------------------- full viewer
+needs_display = pytest.mark.skipif(
+    not os.environ.get("DISPLAY") or os.environ.get("QT_QPA_PLATFORM") == "offscreen",
+    reason="a full napari viewer needs an X display: apt-get install xvfb and "
+    'pip install "airwayimg[napari-test]" (pytest-xvfb starts one)',
+)
+
+
+@needs_display
+def test_viewer_opens_a_process_folder_and_renders_it(make_napari_viewer, tube, tmp_path):
+    """Through napari's own plugin machinery (the npe2 manifest), in a real Qt window."""
+    from airwayimg.napari_plugin.screenshot import render_process_folder
+
+    viewer = make_napari_viewer(show=True)  # a canvas never shown renders black
+    shot = render_process_folder(tube["out"], tmp_path / "shot.png", viewer=viewer,
+                                 size=(400, 300))
+    names = [ly.name for ly in viewer.layers]
+    assert names == ["tube", "basal surface", "apical surface", "contours", "axis"]
+    assert shot.shape == (300, 400, 4)
+    assert (tmp_path / "shot.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rgb = shot[..., :3].astype(int)
+    orange = (rgb[..., 0] > 150) & (rgb[..., 1] > 50) & (rgb[..., 1] < 170) & (rgb[..., 2] < 90)
+    blueish = (rgb[..., 2] > rgb[..., 0] + 40) & (rgb[..., 2] > 90)
+    assert orange.sum() > 200 and blueish.sum() > 200, (orange.sum(), blueish.sum())
+
+
+@needs_display
+def test_viewer_docks_both_widgets(make_napari_viewer, tube):
+    viewer = make_napari_viewer()
+    viewer.open(str(tube["out"]), plugin="airwayimg")
+    _, spindle = viewer.window.add_plugin_dock_widget("airwayimg", "Spindle angles")
+    _, proc = viewer.window.add_plugin_dock_widget("airwayimg", "Process (reconstruct the tube)")
+    assert Path(spindle.process_dir.value) == tube["out"]
+    assert proc.image.value == "tube" and proc.dz.value == VOXEL[0]
+    layer = spindle.add_poles_layer()
+    layer.add([20.0, 60.0, 70.0])
+    layer.add([24.0, 62.0, 75.0])
+    assert len(spindle.angles) == 1 and 0 <= spindle.angles["tilt_deg"].iloc[0] <= 90

@@ -203,7 +203,7 @@ def surface_layers(mesh_path, *, metadata=None) -> list:
         )
     points = np.asarray(mesh.points, dtype=float)
     out = []
-    for kind, rgba, opacity in (("apical", APICAL_RGBA, 0.8), ("basal", BASAL_RGBA, 0.35)):
+    for kind, rgba, opacity in (("apical", APICAL_RGBA, 0.9), ("basal", BASAL_RGBA, 0.3)):
         sid = MESH_SURFACE_IDS[kind]
         faces = [
             np.asarray(block.data)[np.asarray(ids).astype(int) == sid]
@@ -263,7 +263,7 @@ def axis_layer(axis_frame: pd.DataFrame, *, metadata=None):
         "scale": UM,
         "shape_type": "path",
         "edge_color": "red",
-        "edge_width": 1.5,
+        "edge_width": 2.0,
         "features": pd.DataFrame(
             {"branch_id": ids, "n_stations": counts, "length_um": lengths}
         ),
@@ -375,7 +375,7 @@ def spindle_layers(angles: pd.DataFrame, poles_um=None, *, metadata=None) -> lis
                 {
                     "name": LAYER_NAMES["angles"],
                     "scale": UM,
-                    "edge_width": 1.0,
+                    "edge_width": 1.5,
                     "length": 1.0,
                     "edge_color": "angle_to_axis_deg",
                     "edge_colormap": "viridis",

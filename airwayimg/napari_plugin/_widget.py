@@ -1,7 +1,7 @@
 """Dock widgets: run ``process`` on an image layer, and measure clicked spindle poles.
 
-Both are magicgui containers that take the viewer (napari passes it; a ``ViewerModel``
-works too, which is how the tests drive them). The science is the library's:
+Both are magicgui containers that take the viewer (napari passes it, from the annotation;
+a ``ViewerModel`` works too, which is how the tests drive them). The science is the library's:
 ``process_stack`` for the reconstruction and ``spindle_angles`` for the angles.
 """
 
@@ -12,6 +12,7 @@ import queue
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import napari
 import numpy as np
 import pandas as pd
 from magicgui.widgets import (
@@ -77,7 +78,7 @@ class ProcessWidget(Container):
     added as layers (``apical surface``, ``basal surface``, ``contours``, ``axis``).
     """
 
-    def __init__(self, viewer):
+    def __init__(self, viewer: napari.viewer.Viewer):
         from ..reconstruct.sticks import METHODS as STICK_METHODS
         from ..reconstruct.threshold import THRESHOLD_METHODS
 
@@ -252,7 +253,7 @@ class SpindleWidget(Container):
     ``angles.csv`` with ``angles_summary.json`` exactly as that command writes them.
     """
 
-    def __init__(self, viewer):
+    def __init__(self, viewer: napari.viewer.Viewer):
         self.viewer = viewer
         self.process_dir = FileEdit(label="process folder", mode="d")
         self.points = ComboBox(label="poles layer", choices=self._points_choices)
