@@ -442,9 +442,11 @@ def _run_report(args) -> int:
 # ---------------------------------------------------------------------------- synth
 def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    from .synthetic import GEOMETRIES
+
     p.add_argument(
         "--geometry",
-        choices=["straight", "banana", "tilted"],
+        choices=list(GEOMETRIES),
         default="banana",
         help="tube shape (default banana)",
     )
@@ -486,6 +488,27 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)",
     )
     p.add_argument(
+        "--azimuth",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="tilted: xy direction of the axis (30); banana, sshape: turn about z (0)",
+    )
+    p.add_argument(
+        "--elevation",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="banana, sshape: the chord rises this many degrees out of the xy-plane (0)",
+    )
+    p.add_argument(
+        "--arc-span",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="banana: arc angle between the caps (135); sshape: angle of each arc (90)",
+    )
+    p.add_argument(
         "--noise",
         type=float,
         default=0.05,
@@ -507,6 +530,72 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--photons", type=float, default=30.0, help="poisson: photons at full scale (default 30)"
     )
+    p.add_argument(
+        "--dark-cell-fraction",
+        type=float,
+        default=0.12,
+        metavar="F",
+        help="fraction of wall cells almost as dark as the background (default 0.12)",
+    )
+    p.add_argument(
+        "--psf-sigma",
+        nargs=3,
+        type=float,
+        metavar=("Z", "Y", "X"),
+        default=[0.8, 0.4, 0.4],
+        help="gaussian blur (PSF) sigma in um (default 0.8 0.4 0.4)",
+    )
+    p.add_argument(
+        "--margin-slices",
+        nargs="+",
+        type=int,
+        metavar="N",
+        default=[0],
+        help="empty slices (background and noise only) at the start and end of the "
+        "stack: one number for both, or two (default 0)",
+    )
+    p.add_argument(
+        "--background-gradient",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="the background rises by this fraction of itself across the field (default 0)",
+    )
+    p.add_argument(
+        "--gradient-azimuth",
+        type=float,
+        default=45.0,
+        metavar="DEG",
+        help="direction in which the background rises, degrees from +x towards +y (45)",
+    )
+    p.add_argument(
+        "--vignetting",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="fraction of brightness lost at the field corners (default 0)",
+    )
+    p.add_argument(
+        "--attenuation-length",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="depth attenuation: the signal falls as exp(-z / UM) (default none)",
+    )
+    p.add_argument(
+        "--wall-specks",
+        type=int,
+        default=0,
+        metavar="N",
+        help="small bright specks within a stick length outside the wall (default 0)",
+    )
+    p.add_argument(
+        "--lumen-specks",
+        type=int,
+        default=0,
+        metavar="N",
+        help="small bright specks inside the lumen (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
@@ -519,12 +608,47 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="do not list the files written")
 
 
+#: Synth flags added for harder stacks: (flag, attribute, default); written into the
+#: recorded command only when they differ from the default.
+_SYNTH_EXTRA_FLAGS = (
+    ("--azimuth", "azimuth", None),
+    ("--elevation", "elevation", 0.0),
+    ("--arc-span", "arc_span", None),
+    ("--dark-cell-fraction", "dark_cell_fraction", 0.12),
+    ("--psf-sigma", "psf_sigma", [0.8, 0.4, 0.4]),
+    ("--margin-slices", "margin_slices", [0]),
+    ("--background-gradient", "background_gradient", 0.0),
+    ("--gradient-azimuth", "gradient_azimuth", 45.0),
+    ("--vignetting", "vignetting", 0.0),
+    ("--attenuation-length", "attenuation_length", None),
+    ("--wall-specks", "wall_specks", 0),
+    ("--lumen-specks", "lumen_specks", 0),
+)
+
+
+def _non_default_flags(args) -> list:
+    out = []
+    for flag, attr, default in _SYNTH_EXTRA_FLAGS:
+        value = getattr(args, attr)
+        if value == default:
+            continue
+        values = value if isinstance(value, list) else [value]
+        out.append(flag + " " + " ".join(f"{v:g}" for v in values))
+    return out
+
+
 def _run_synth(args) -> int:
     from pathlib import Path
 
     from . import io
+    from .errors import ParameterError
     from .synthetic import make_spindles, make_synthetic_stack
 
+    if len(args.margin_slices) > 2:
+        raise ParameterError(
+            f"synth: --margin-slices takes one or two numbers, got {len(args.margin_slices)}"
+        )
+    margins = tuple(args.margin_slices) if len(args.margin_slices) == 2 else args.margin_slices[0]
     stack = make_synthetic_stack(
         args.geometry,
         shape=tuple(args.shape),
@@ -532,10 +656,22 @@ def _run_synth(args) -> int:
         lumen_radius_um=args.lumen_radius,
         wall_thickness_um=args.wall_thickness,
         angle_deg=args.angle,
+        azimuth_deg=args.azimuth,
+        elevation_deg=args.elevation,
+        arc_span_deg=args.arc_span,
         noise=args.noise,
         noise_model=args.noise_model,
         background=args.background,
         photons=args.photons,
+        dark_cell_fraction=args.dark_cell_fraction,
+        psf_sigma_um=tuple(args.psf_sigma),
+        margin_slices=margins,
+        background_gradient=args.background_gradient,
+        gradient_azimuth_deg=args.gradient_azimuth,
+        vignetting=args.vignetting,
+        attenuation_length_um=args.attenuation_length,
+        n_wall_specks=args.wall_specks,
+        n_lumen_specks=args.lumen_specks,
         seed=args.seed,
         dtype=args.dtype,
     )
@@ -552,6 +688,7 @@ def _run_synth(args) -> int:
             f"--wall-thickness {args.wall_thickness:g}",
         ]
         + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
+        + _non_default_flags(args)
         + [
             f"--noise {args.noise:g}",
             f"--noise-model {args.noise_model}",

@@ -1,6 +1,6 @@
 """Synthetic two-photon stacks of an airway tube, with analytic ground truth.
 
-Three tube geometries are built from analytic distance fields (vectorised NumPy):
+Four tube geometries are built from analytic distance fields (vectorised NumPy):
 
 ``'straight'``
     A straight tube in a horizontal plane (constant z at the stack middle) at an
@@ -14,15 +14,25 @@ Three tube geometries are built from analytic distance fields (vectorised NumPy)
     hemispherical caps of lumen (radius = lumen radius) and of wall around them.
     The whole banana lies inside the stack with a margin; the arc radius is, by
     default, the largest that fits. The truth axis is the arc between the two cap
-    centres (it ends at the cap centres, not at the poles).
+    centres (it ends at the cap centres, not at the poles). ``elevation_deg`` raises
+    its chord out of the xy-plane (a curved tube crossing the slices obliquely).
 ``'tilted'``
     A straight tube whose axis rises ``angle_deg`` (default 40) degrees out of the
     xy-plane (azimuth ``azimuth_deg``, default 30), through the stack centre; it
-    leaves the stack through the top/bottom slices or the borders.
+    leaves the stack through the top/bottom slices or the borders. A small angle
+    (2-4 degrees) gives a long tube descending gently across the field, every slice
+    cutting its lumen obliquely.
+``'sshape'``
+    Two tangent circular arcs of one radius curving opposite ways (each spanning
+    ``arc_span_deg``, default 90), closed by hemispherical caps, inside the stack;
+    tilted like the banana (``angle_deg`` about its run direction, ``elevation_deg``
+    of the run direction).
 
 The lumen is the set of points closer than ``lumen_radius_um`` to the centre line,
 the wall (epithelium) the points at distance in [lumen radius, lumen radius +
 wall thickness). All sizes are in um, so the tube scales with the voxel size.
+Truth volumes and areas are analytic: exact clipped-cylinder quadrature for the
+straight tubes, Pappus (torus sections plus one sphere) for the banana and the S.
 
 Appearance (method text, section 1): the wall is tiled into cell-sized Voronoi
 patches (``cell_size_um``) of random brightness, a fraction
@@ -30,17 +40,21 @@ patches (``cell_size_um``) of random brightness, a fraction
 background noise plus sparse bright speckle; small unrelated bright spots (a few
 pixels, shorter than a 25 px stick) outside the tube; a large unrelated bright
 object cut by one image corner (a neighbouring lobe) that never touches the
-tube; an optional gaussian blur (the PSF). Everything random comes from one
-``np.random.default_rng(seed)``.
+tube; an optional gaussian blur (the PSF). Harder, as real stacks are, on request:
+empty margin slices (background and noise only), a background rising towards one
+corner, vignetting, depth attenuation, and small bright specks just outside the
+wall (within a stick length of it) and inside the lumen. Everything random comes
+from one ``np.random.default_rng(seed)``; with those options off the image is the
+same as without them.
 
-Coordinates follow DESIGN.md: x_um = col * dx, y_um = row * dy, z_um = slice * dz.
+Coordinates: x_um = col * dx, y_um = row * dy, z_um = slice * dz.
 "Inside the stack" means the box spanned by the pixel centres,
 x in [0, (X-1) dx], y in [0, (Y-1) dy], z in [0, (Z-1) dz].
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,10 +72,11 @@ __all__ = [
 ]
 
 #: Geometries understood by :func:`make_synthetic_stack`.
-GEOMETRIES = ("straight", "banana", "tilted")
+GEOMETRIES = ("straight", "banana", "tilted", "sshape")
 _DTYPES = ("uint8", "uint16", "float32")
-_DEFAULT_ANGLE = {"straight": 30.0, "banana": 25.0, "tilted": 40.0}
-_DEFAULT_AZIMUTH = {"straight": 0.0, "banana": 0.0, "tilted": 30.0}
+_DEFAULT_ANGLE = {"straight": 30.0, "banana": 25.0, "tilted": 40.0, "sshape": 0.0}
+_DEFAULT_AZIMUTH = {"straight": 0.0, "banana": 0.0, "tilted": 30.0, "sshape": 0.0}
+_DEFAULT_SPAN = {"banana": 135.0, "sshape": 90.0}
 
 #: Columns of the pole table of :func:`make_spindles` (um), before the extra label column.
 SPINDLE_POLE_COLUMNS = ["spindle_id", "x1", "y1", "z1", "x2", "y2", "z2"]
@@ -80,6 +95,9 @@ _DARK_CELL_EXCESS = (0.02, 0.08)  # dark cells: background + this
 _SPECKLE_FRACTION = 0.002
 _SPECKLE_VALUE = (0.15, 0.5)
 _SPOT_BRIGHTNESS = (0.55, 1.0)
+# Specks near the wall / in the lumen: radius (um) and gap between speck and wall (um).
+_SPECK_RADIUS_UM = (0.8, 2.0)
+_WALL_SPECK_GAP_UM = (1.0, 20.0)
 
 
 @dataclass
@@ -107,7 +125,7 @@ class SyntheticStack:
     apical_area_um2 : float
         Analytic area of the lumen surface inside the box (the flat cuts where the
         lumen leaves the box are excluded), um^2.
-    geometry : {'straight', 'banana', 'tilted'}
+    geometry : {'straight', 'banana', 'tilted', 'sshape'}
     params : dict
         Every generation parameter plus the analytic centre-line description
         (JSON-able).
@@ -115,6 +133,14 @@ class SyntheticStack:
         Analytic volume of the wall (between apical and basal surfaces) inside the box, um^3.
     basal_area_um2 : float
         Analytic area of the outer (basal) surface inside the box, cut faces excluded, um^2.
+    centreline : object
+        The analytic centre line (its ``distance(x, y, z)`` in um is exact); see
+        :meth:`centreline_distance_um`.
+
+    Notes
+    -----
+    "The box" is the box of pixel centres, shortened in z where the stack has empty
+    margin slices (``params['tube_z_range_um']``).
     """
 
     image: np.ndarray
@@ -132,6 +158,7 @@ class SyntheticStack:
     params: dict
     wall_volume_um3: float = float("nan")
     basal_area_um2: float = float("nan")
+    centreline: object = field(default=None, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple:
@@ -148,6 +175,39 @@ class SyntheticStack:
     def axis_length_um(self) -> float:
         """Length of the truth axis inside the stack, um."""
         return float(self.axis_s_um[-1])
+
+    def centreline_distance_um(self, points_um) -> np.ndarray:
+        """Exact distance (um) of points (N, 3) of (x, y, z) um to the analytic centre line.
+
+        For a banana or S the centre line ends at the cap centres, so the tube is
+        exactly ``{distance < radius}`` (with the empty margin slices excluded).
+
+        Examples
+        --------
+        >>> s = make_synthetic_stack("straight", shape=(16, 96, 96), lumen_radius_um=6,
+        ...                          wall_thickness_um=5)
+        >>> p = s.axis_points_um[10] + [0.0, 0.0, 4.0]
+        >>> round(float(s.centreline_distance_um([p])[0]), 6)
+        4.0
+        """
+        p = np.atleast_2d(np.asarray(points_um, dtype=float))
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ParameterError(
+                f"centreline_distance_um: points_um must be (N, 3), got shape {p.shape}"
+            )
+        return np.asarray(self.centreline.distance(p[:, 0], p[:, 1], p[:, 2]), dtype=float)
+
+    def outside_tube_um(self, points_um) -> np.ndarray:
+        """How far (um) points lie outside the truth tube (lumen and wall); 0 inside.
+
+        ``max(distance to the centre line - outer radius, distance in z beyond the
+        slab holding the tube, 0)``: exact inside the slab, a lower bound beyond it.
+        """
+        p = np.atleast_2d(np.asarray(points_um, dtype=float))
+        d = self.centreline_distance_um(p) - self.outer_radius_um
+        z_lo, z_hi = self.params.get("tube_z_range_um", [0.0, np.inf])
+        dz = np.maximum(z_lo - p[:, 2], p[:, 2] - z_hi)
+        return np.maximum(np.maximum(d, dz), 0.0)
 
     def axis_frame(self):
         """The truth axis as a DataFrame: ``x_um, y_um, z_um, tx, ty, tz, s_um``."""
@@ -178,7 +238,8 @@ class SyntheticStack:
             "axis_n_points": len(self.axis_points_um),
             "axis_ends_um": self.axis_points_um[[0, -1]].tolist(),
             "inside_box_note": "volume, area and axis are clipped to the box of pixel centres "
-            "x in [0, (X-1) dx], y in [0, (Y-1) dy], z in [0, (Z-1) dz]",
+            "x in [0, (X-1) dx], y in [0, (Y-1) dy], z in [0, (Z-1) dz], shortened in z to "
+            "params.tube_z_range_um when the stack has empty margin slices",
             "params": self.params,
         }
 
@@ -265,6 +326,57 @@ class _Arc:
         }
 
 
+class _SCurve:
+    """Two tangent circular arcs of radius Rc curving opposite ways (an S), capped ends.
+
+    Both arcs span ``span`` radians and meet at the junction J with a common tangent
+    ``eb``; ``ea`` is the in-plane lateral direction. Arc 1 runs into J from
+    ``-eb`` curving about ``J - Rc ea``, arc 2 leaves J curving about ``J + Rc ea``.
+    The distance to the curve is the smaller of the distances to the two arcs (each
+    exact, its end points included), so the tube is ``{distance < r}``: two torus
+    sections meeting in the plane through J normal to ``eb``, plus the two
+    hemispherical end caps.
+    """
+
+    def __init__(self, junction, radius, span, ea, eb):
+        self.j = np.asarray(junction, dtype=float)
+        self.rc = float(radius)
+        self.span = float(span)
+        self.ea = _unit(ea)
+        self.eb = _unit(eb)
+        half = 0.5 * self.span
+        m1, m2 = -half, np.pi - half
+        self.arcs = []
+        for m, sign in ((m1, -1.0), (m2, 1.0)):
+            eu = np.cos(m) * self.ea + np.sin(m) * self.eb
+            ev = -np.sin(m) * self.ea + np.cos(m) * self.eb
+            self.arcs.append(_Arc(self.j + sign * self.rc * self.ea, self.rc, half, eu, ev))
+
+    def sample(self, n_per_arc):
+        """Points and unit tangents along the curve, from the cap of arc 1 to that of arc 2."""
+        half = 0.5 * self.span
+        phi = np.linspace(-half, half, n_per_arc)
+        a1, a2 = self.arcs
+        p = np.concatenate([a1.point(phi), a2.point(phi[::-1])[1:]])
+        t = np.concatenate([a1.tangent(phi), -a2.tangent(phi[::-1])[1:]])
+        return p, t
+
+    def distance(self, x, y, z):
+        return np.minimum(self.arcs[0].distance(x, y, z), self.arcs[1].distance(x, y, z))
+
+    def describe(self) -> dict:
+        ends = [self.arcs[0].point(-0.5 * self.span), self.arcs[1].point(-0.5 * self.span)]
+        return {
+            "kind": "s-curve",
+            "junction_um": self.j.tolist(),
+            "arc_radius_um": self.rc,
+            "span_per_arc_deg": float(np.degrees(self.span)),
+            "lateral": self.ea.tolist(),
+            "run": self.eb.tolist(),
+            "cap_centres_um": [e.tolist() for e in ends],
+        }
+
+
 def _slab_interval(p, t, lo, hi):
     """Parameter interval [s0, s1] of the lines p + s t inside the box [lo, hi].
 
@@ -315,12 +427,56 @@ def _clipped_cylinder(line: _Line, radius, lo, hi, *, n_rho=64, n_theta=4096):
 
 
 # ---------------------------------------------------------------------------- geometry setup
-def _build_centreline(geometry, box_hi, lumen_r, outer_r, angle_deg, azimuth_deg,
-                      arc_radius_um, arc_span_deg, margin_um):
-    """Return (centre line, {lumen/outer volume and area}, axis points, tangents)."""
-    lo = np.zeros(3)
-    hi = np.asarray(box_hi, dtype=float)  # (x, y, z) upper bounds of pixel centres
-    centre = 0.5 * hi
+def _curve_frame(angle_deg, azimuth_deg, elevation_deg):
+    """(eu, ev) of a banana or S: ``eu`` the in-plane lateral, ``ev`` the run direction.
+
+    The curve's plane is tilted by ``angle_deg`` about the run direction (for a
+    banana this raises the tips), the run direction is raised by ``elevation_deg``
+    out of the xy-plane, and the whole is turned by ``azimuth_deg`` about z.
+    """
+    a, az, el = (np.radians(v) for v in (angle_deg, azimuth_deg, elevation_deg))
+    eu = np.array([np.cos(a), 0.0, -np.sin(a)])
+    ev = np.array([0.0, 1.0, 0.0])
+    if el != 0.0:
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(el), -np.sin(el)],
+                       [0.0, np.sin(el), np.cos(el)]])
+        eu, ev = rx @ eu, rx @ ev
+    rot = np.array([[np.cos(az), -np.sin(az), 0.0], [np.sin(az), np.cos(az), 0.0], [0, 0, 1.0]])
+    return rot @ eu, rot @ ev
+
+
+def _fit_radius(unit_points, lo, hi, margin_um, outer_r, arc_radius_um, lumen_r, what):
+    """Largest curve scale (arc radius) that fits the box, or the one asked for, checked."""
+    ext = unit_points.max(axis=0) - unit_points.min(axis=0)
+    room = (hi - lo) - 2 * margin_um - 2 * outer_r
+    with np.errstate(divide="ignore"):
+        fit = np.where(ext > 1e-9, room / np.maximum(ext, 1e-12), np.inf)
+    rc_max = float(fit.min()) if np.all(room > 0) else 0.0
+    rc = rc_max if arc_radius_um is None else float(arc_radius_um)
+    rc_min = 1.5 * outer_r
+    if rc < rc_min or rc > rc_max + 1e-9:
+        size = hi - lo
+        raise ParameterError(
+            f"make_synthetic_stack: {what} of lumen radius {lumen_r:g} um and wall "
+            f"{outer_r - lumen_r:g} um needs an arc radius in [{rc_min:.4g}, {rc_max:.4g}] um "
+            f"to fit a stack box of {size[0]:.4g} x {size[1]:.4g} x {size[2]:.4g} um "
+            f"(x, y, z) with a {margin_um:g} um margin, got "
+            f"{'no room' if rc_max < rc_min and arc_radius_um is None else f'{rc:.4g} um'}; "
+            "use a larger shape or smaller radii"
+        )
+    return rc
+
+
+def _build_centreline(geometry, lo, hi, lumen_r, outer_r, angle_deg, azimuth_deg,
+                      elevation_deg, arc_radius_um, arc_span_deg, margin_um):
+    """Return (centre line, {lumen/outer volume and area}, axis points, tangents).
+
+    ``lo``, ``hi`` are the (x, y, z) corners of the box the tube is clipped to (the box
+    of pixel centres, shortened in z by any empty margin slices).
+    """
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    centre = 0.5 * (lo + hi)
     a = np.radians(angle_deg)
     az = np.radians(azimuth_deg)
     if geometry in ("straight", "tilted"):
@@ -341,43 +497,38 @@ def _build_centreline(geometry, box_hi, lumen_r, outer_r, angle_deg, azimuth_deg
         tangents = np.tile(line.t, (n, 1))
         return line, truth, pts, tangents
 
-    # banana: arc in the (eu, ev) plane; eu is the symmetry direction (middle of the arc),
-    # ev the chord direction. Tilting about ev lifts points with small u (the tips).
-    half = np.radians(arc_span_deg) / 2
-    eu0 = np.array([np.cos(a), 0.0, -np.sin(a)])  # tips (smaller u) are higher in z
-    ev0 = np.array([0.0, 1.0, 0.0])
-    rot = np.array([[np.cos(az), -np.sin(az), 0.0], [np.sin(az), np.cos(az), 0.0], [0, 0, 1.0]])
-    eu, ev = rot @ eu0, rot @ ev0
-    unit_arc = _Arc(np.zeros(3), 1.0, half, eu, ev)
-    probe = unit_arc.point(np.linspace(-half, half, 2001))
-    ext = probe.max(axis=0) - probe.min(axis=0)  # extent of the unit-radius centre line
-    room = (hi - lo) - 2 * margin_um - 2 * outer_r
-    with np.errstate(divide="ignore"):
-        fit = np.where(ext > 1e-9, room / np.maximum(ext, 1e-12), np.inf)
-    rc_max = float(fit.min()) if np.all(room > 0) else 0.0
-    rc = rc_max if arc_radius_um is None else float(arc_radius_um)
-    rc_min = 1.5 * outer_r
-    if rc < rc_min or rc > rc_max + 1e-9:
-        raise ParameterError(
-            f"make_synthetic_stack: a banana of lumen radius {lumen_r:g} um and wall "
-            f"{outer_r - lumen_r:g} um needs an arc radius in [{rc_min:.4g}, {rc_max:.4g}] um "
-            f"to fit a stack box of {hi[0]:.4g} x {hi[1]:.4g} x {hi[2]:.4g} um "
-            f"(x, y, z) with a {margin_um:g} um margin, got "
-            f"{'no room' if rc_max < rc_min and arc_radius_um is None else f'{rc:.4g} um'}; "
-            "use a larger shape or smaller radii"
-        )
-    probe = probe * rc
-    mid = 0.5 * (probe.max(axis=0) + probe.min(axis=0))
-    arc = _Arc(centre - mid, rc, half, eu, ev)
-    span = 2 * half
-    # Pappus: torus section of arc length rc * span, plus two hemispheres (one sphere).
+    eu, ev = _curve_frame(angle_deg, azimuth_deg, elevation_deg)
+    if geometry == "sshape":
+        span = np.radians(arc_span_deg)
+        probe, _ = _SCurve(np.zeros(3), 1.0, span, eu, ev).sample(1001)
+        rc = _fit_radius(probe, lo, hi, margin_um, outer_r, arc_radius_um, lumen_r,
+                         "an S-shaped tube")
+        probe = probe * rc
+        mid = 0.5 * (probe.max(axis=0) + probe.min(axis=0))
+        curve = _SCurve(centre - mid, rc, span, eu, ev)
+        total_span = 2 * span
+        n = max(int(np.ceil(rc * span / 0.5)) + 1, 2)
+        pts, tangents = curve.sample(n)
+    else:
+        # banana: arc in the (eu, ev) plane; eu is the symmetry direction (middle of the
+        # arc), ev the chord direction. Tilting about ev lifts points with small u (tips).
+        half = np.radians(arc_span_deg) / 2
+        unit_arc = _Arc(np.zeros(3), 1.0, half, eu, ev)
+        probe = unit_arc.point(np.linspace(-half, half, 2001))
+        rc = _fit_radius(probe, lo, hi, margin_um, outer_r, arc_radius_um, lumen_r, "a banana")
+        probe = probe * rc
+        mid = 0.5 * (probe.max(axis=0) + probe.min(axis=0))
+        curve = _Arc(centre - mid, rc, half, eu, ev)
+        total_span = 2 * half
+        n = max(int(np.ceil(rc * total_span / 0.5)) + 1, 2)
+        phi = np.linspace(-half, half, n)
+        pts, tangents = curve.point(phi), curve.tangent(phi)
+    # Pappus: torus sections of total arc length, plus two hemispheres (one sphere).
     truth = {}
     for key, r in (("lumen", lumen_r), ("outer", outer_r)):
-        truth[f"{key}_volume"] = float(np.pi * r**2 * rc * span + 4.0 / 3.0 * np.pi * r**3)
-        truth[f"{key}_area"] = float(2 * np.pi * r * rc * span + 4 * np.pi * r**2)
-    n = max(int(np.ceil(rc * span / 0.5)) + 1, 2)
-    phi = np.linspace(-half, half, n)
-    return arc, truth, arc.point(phi), arc.tangent(phi)
+        truth[f"{key}_volume"] = float(np.pi * r**2 * rc * total_span + 4.0 / 3.0 * np.pi * r**3)
+        truth[f"{key}_area"] = float(2 * np.pi * r * rc * total_span + 4 * np.pi * r**2)
+    return curve, truth, pts, tangents
 
 
 def _grid(shape, spacing):
@@ -390,8 +541,11 @@ def _grid(shape, spacing):
     return x, y, z
 
 
-def _corner_object(shape, spacing, dist, outer_r, gap_um, radius_frac):
-    """Mask of a large ball centred just outside the image corner farthest from the tube."""
+def _corner_object(shape, spacing, dist, outer_r, gap_um, radius_frac, z_range):
+    """Mask of a large ball centred just outside the image corner farthest from the tube.
+
+    It fills the slices ``z_range = (first, last)`` (those holding objects).
+    """
     nz, ny, nx = shape
     dz, dy, dx = spacing
     w, h = (nx - 1) * dx, (ny - 1) * dy
@@ -418,10 +572,13 @@ def _corner_object(shape, spacing, dist, outer_r, gap_um, radius_frac):
     x, y, z = _grid(shape, spacing)
     # A vertical cylinder-like blob (ellipsoid much taller than the stack): cut by the corner
     # in every slice, with a slightly varying cross-section.
-    zc = 0.5 * (nz - 1) * dz
-    zr = max(3.0 * radius, (nz - 1) * dz)
+    k0, k1 = z_range
+    zc = 0.5 * (k0 + k1) * dz
+    zr = max(3.0 * radius, (k1 - k0) * dz)
     mask = ((x - ox) ** 2 + (y - oy) ** 2) / radius**2 + ((z - zc) / zr) ** 2 < 1.0
     mask = np.broadcast_to(mask, shape).copy()
+    mask[:k0] = False
+    mask[k1 + 1 :] = False
     return mask, {"present": True, "centre_xy_um": [ox, oy], "radius_um": radius}
 
 
@@ -448,15 +605,18 @@ def _cell_texture(region, spacing, cell_size_um, dark_fraction, background, rng)
     return out, len(sz), int(dark.sum())
 
 
-def _place_spots(shape, spacing, n_spots, clearance_fn, rng):
-    """Small bright ellipsoidal spots (radius 1-2.5 px in xy, <= 1 slice in z)."""
+def _place_spots(shape, spacing, n_spots, clearance_fn, rng, z_range):
+    """Small bright ellipsoidal spots (radius 1-2.5 px in xy, <= 1 slice in z).
+
+    Their centres lie in the slices ``z_range = (first, last)``.
+    """
     nz, ny, nx = shape
     img = np.zeros(shape, np.float32)
     placed = 0
     tries = 0
     while placed < n_spots and tries < 50 * max(n_spots, 1):
         tries += 1
-        c = rng.uniform([0, 0, 0], [nz - 1, ny - 1, nx - 1])
+        c = rng.uniform([z_range[0], 0, 0], [z_range[1], ny - 1, nx - 1])
         r_px = rng.uniform(1.0, 2.5)
         val = rng.uniform(*_SPOT_BRIGHTNESS)
         if not clearance_fn(c):
@@ -471,6 +631,79 @@ def _place_spots(shape, spacing, n_spots, clearance_fn, rng):
     return img, placed
 
 
+def _place_specks(kind, n, centreline, pts, tans, lumen_r, outer_r, box_lo, box_hi,
+                  corner_clear, rng):
+    """Centres (x, y, z, um), radii (um) and brightness of small bright balls.
+
+    ``kind='wall'``: just outside the outer wall, their edge 1-20 um from it (within a
+    stick length of the wall); ``kind='lumen'``: wholly inside the lumen, at least
+    1 um from the apical surface. Radius 0.8-2 um (a few pixels), brightness as the
+    unrelated spots.
+    """
+    out = []
+    tries = 0
+    while len(out) < n and tries < 200 * max(n, 1):
+        tries += 1
+        k = int(rng.integers(len(pts)))
+        t = tans[k] / np.linalg.norm(tans[k])
+        n1, n2 = _orthonormal_frame(t)
+        psi = rng.uniform(0.0, 2 * np.pi)
+        radius = rng.uniform(*_SPECK_RADIUS_UM)
+        val = rng.uniform(*_SPOT_BRIGHTNESS)
+        if kind == "wall":
+            d = outer_r + rng.uniform(*_WALL_SPECK_GAP_UM) + radius
+        else:
+            d = rng.uniform(0.0, max(lumen_r - radius - 1.0, 0.0))
+        c = pts[k] + d * (np.cos(psi) * n1 + np.sin(psi) * n2)
+        if np.any(c < box_lo) or np.any(c > box_hi):
+            continue
+        actual = float(centreline.distance(*(np.array(v) for v in c)))
+        if kind == "wall":
+            ok = outer_r + radius + 1.0 - 1e-9 <= actual <= outer_r + radius + 20.0 + 1e-9
+        else:
+            ok = actual <= lumen_r - radius - 1.0 + 1e-9
+        if ok and corner_clear(c):
+            out.append((c, radius, val))
+    return out
+
+
+def _draw_balls(signal, balls, spacing):
+    """Set ``signal`` to each ball's brightness inside it (max with what is there)."""
+    dz, dy, dx = spacing
+    shape = signal.shape
+    for c, radius, val in balls:
+        centre = np.array([c[2] / dz, c[1] / dy, c[0] / dx])
+        half = np.array([radius / dz, radius / dy, radius / dx])
+        lo = np.maximum(np.floor(centre - half).astype(int), 0)
+        hi = np.minimum(np.ceil(centre + half).astype(int) + 1, shape)
+        if np.any(hi <= lo):
+            continue
+        zz, yy, xx = np.ogrid[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+        inside = ((zz * dz - c[2]) ** 2 + (yy * dy - c[1]) ** 2 + (xx * dx - c[0]) ** 2
+                  <= radius**2)
+        box = signal[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]
+        np.maximum(box, np.where(inside, np.float32(val), np.float32(0)), out=box)
+
+
+def _background_and_vignetting(shape, spacing, background, gradient, gradient_deg, vignetting):
+    """Background level (Y, X) rising towards one corner, and the vignetting factor (Y, X)."""
+    _nz, ny, nx = shape
+    _dz, dy, dx = spacing
+    y = (np.arange(ny) * dy)[:, None]
+    x = (np.arange(nx) * dx)[None, :]
+    a = np.radians(gradient_deg)
+    proj = x * np.cos(a) + y * np.sin(a)
+    corners = [0.0, (nx - 1) * dx * np.cos(a), (ny - 1) * dy * np.sin(a),
+               (nx - 1) * dx * np.cos(a) + (ny - 1) * dy * np.sin(a)]
+    lo, hi = min(corners), max(corners)
+    ramp = (proj - lo) / (hi - lo) if hi > lo else np.zeros_like(proj)
+    back = (background * (1.0 + gradient * ramp)).astype(np.float32)
+    xc, yc = 0.5 * (nx - 1) * dx, 0.5 * (ny - 1) * dy
+    r2 = ((x - xc) ** 2 + (y - yc) ** 2) / max(xc**2 + yc**2, 1e-12)
+    vig = (1.0 - vignetting * r2).astype(np.float32)
+    return back, vig
+
+
 # ---------------------------------------------------------------------------- public API
 def make_synthetic_stack(
     geometry: str = "banana",
@@ -481,8 +714,9 @@ def make_synthetic_stack(
     wall_thickness_um: float = 12.0,
     angle_deg: float | None = None,
     azimuth_deg: float | None = None,
+    elevation_deg: float = 0.0,
     arc_radius_um: float | None = None,
-    arc_span_deg: float = 135.0,
+    arc_span_deg: float | None = None,
     noise: float = 0.05,
     noise_model: str = "gaussian",
     background: float = 0.08,
@@ -492,6 +726,13 @@ def make_synthetic_stack(
     n_spots: int | None = None,
     corner_object: bool = True,
     psf_sigma_um=(0.8, 0.4, 0.4),
+    margin_slices=0,
+    background_gradient: float = 0.0,
+    gradient_azimuth_deg: float = 45.0,
+    vignetting: float = 0.0,
+    attenuation_length_um: float | None = None,
+    n_wall_specks: int = 0,
+    n_lumen_specks: int = 0,
     seed=0,
     dtype: str = "uint8",
 ) -> SyntheticStack:
@@ -499,7 +740,7 @@ def make_synthetic_stack(
 
     Parameters
     ----------
-    geometry : {'banana', 'straight', 'tilted'}
+    geometry : {'banana', 'straight', 'tilted', 'sshape'}
         Tube shape (see the module docstring).
     shape : tuple of 3 int
         ``(Z, Y, X)`` stack shape; slices need not be square.
@@ -509,17 +750,24 @@ def make_synthetic_stack(
         Lumen radius and epithelium thickness, um (outer radius = their sum).
     angle_deg : float, optional
         'straight': direction in the xy-plane, degrees from +x (default 30).
-        'tilted': elevation of the axis out of the xy-plane (default 40).
+        'tilted': elevation of the axis out of the xy-plane (default 40; a few degrees
+        give a long, gently descending tube).
         'banana': tilt of the arc's plane from horizontal (default 25); the tips are
         raised by ``arc_radius * (1 - cos(span / 2)) * sin(angle)``.
+        'sshape': tilt of the S's plane about its run direction (default 0).
     azimuth_deg : float, optional
         'tilted': direction of the axis' xy projection, degrees from +x (default 30).
-        'banana': rotation of the banana about z (default 0: the chord joining the
-        tips runs along y). Ignored for 'straight'.
+        'banana', 'sshape': rotation about z (default 0: the chord joining the tips
+        runs along y). Ignored for 'straight'.
+    elevation_deg : float
+        'banana', 'sshape': the chord (run direction) rises this many degrees out of
+        the xy-plane (default 0), e.g. 35-50 for a curved tube crossing the slices
+        obliquely; the curve is scaled down until it fits the stack.
     arc_radius_um : float, optional
-        'banana' only: radius of the arc; default the largest that fits the stack.
-    arc_span_deg : float
-        'banana' only: arc angle between the two cap centres, degrees (default 135).
+        'banana', 'sshape': radius of the arc(s); default the largest that fits.
+    arc_span_deg : float, optional
+        'banana': arc angle between the two cap centres (default 135); 'sshape': the
+        angle of each of its two arcs (default 90).
     noise : float
         Standard deviation of the additive gaussian noise, in fractions of full
         scale (cells have brightness 0.45-0.95).
@@ -536,14 +784,39 @@ def make_synthetic_stack(
     cell_size_um : float
         Typical cell diameter of the Voronoi texture, um.
     dark_cell_fraction : float
-        Fraction of cells almost as dark as the background (0.08 + 0.02..0.08).
+        Fraction of cells almost as dark as the background (background + 0.02..0.08).
     n_spots : int, optional
-        Number of small unrelated bright spots outside the tube (default: 40 per
-        512 x 512 pixels of slice area, times Z / 60).
+        Number of small unrelated bright spots outside the tube, at least 4 um from
+        it (default: 40 per 512 x 512 pixels of slice area, times the number of
+        slices holding objects / 60).
     corner_object : bool
         Add the unrelated bright object cut by the image corner farthest from the tube.
     psf_sigma_um : tuple of 3 float or float
         Gaussian blur (z, y, x) in um applied to the signal; 0 disables.
+    margin_slices : int or (int, int)
+        Empty slices at the start (index 0) and at the end of the stack: only
+        background, noise and speckle, no tube, lobe or spots. The tube is clipped to
+        the slab ``z in [(m0 - 1/2) dz, (Z - 1 - m1 + 1/2) dz]`` (each slice stands
+        for the slab of thickness dz around it; an edge without margin keeps the
+        slice centre); truth volumes, areas and axis are those inside it.
+    background_gradient : float
+        The background rises linearly across the field by this fraction of
+        ``background`` (0 = flat): ``background * (1 + g * ramp)``, ramp 0 at one
+        corner and 1 at the opposite one.
+    gradient_azimuth_deg : float
+        Direction (degrees from +x, towards +y = increasing rows) in which the
+        background rises (default 45: towards the last row and column).
+    vignetting : float
+        Fraction of brightness (signal and background) lost at the field corners,
+        ``1 - v r^2 / r_corner^2`` with r the distance from the field centre (0 = none).
+    attenuation_length_um : float, optional
+        Depth attenuation: the signal above background falls as ``exp(-z / L)`` with
+        z the depth below the first slice, um (None = none).
+    n_wall_specks : int
+        Small bright balls (radius 0.8-2 um) just outside the outer wall, their edge
+        1-20 um from it (within a stick length).
+    n_lumen_specks : int
+        The same inside the lumen, at least 1 um clear of the apical surface.
     seed : int or None
         Seed of ``np.random.default_rng``; same seed, same image.
     dtype : {'uint8', 'uint16', 'float32'}
@@ -556,7 +829,7 @@ def make_synthetic_stack(
     Raises
     ------
     ParameterError
-        Unknown geometry or dtype, non-positive sizes, or a banana that does not
+        Unknown geometry or dtype, non-positive sizes, or a banana or S that does not
         fit into the stack.
 
     Examples
@@ -587,22 +860,43 @@ def make_synthetic_stack(
     check_range(fn, "background", background, 0.0, 0.5)
     check_positive(fn, "photons", photons)
     check_range(fn, "dark_cell_fraction", dark_cell_fraction, 0.0, 1.0)
-    check_range(fn, "arc_span_deg", arc_span_deg, 1.0, 300.0)
+    if arc_span_deg is None:
+        arc_span_deg = _DEFAULT_SPAN.get(geometry, 135.0)
+    check_range(fn, "arc_span_deg", arc_span_deg, 1.0, 300.0 if geometry != "sshape" else 150.0)
     if arc_radius_um is not None:
         check_positive(fn, "arc_radius_um", arc_radius_um)
+    check_range(fn, "elevation_deg", elevation_deg, -80.0, 80.0)
     psf = np.broadcast_to(np.asarray(psf_sigma_um, dtype=float), (3,)).copy()
     for v in psf:
         check_positive(fn, "psf_sigma_um", v, allow_zero=True)
+    margins = np.broadcast_to(np.asarray(margin_slices), (2,))
+    if margins.dtype.kind not in "iu" or np.any(margins < 0):
+        raise ParameterError(
+            f"{fn}: margin_slices must be one or two integers >= 0, got {margin_slices!r}"
+        )
+    m0, m1 = (int(v) for v in margins)
+    if shape[0] - m0 - m1 < 2:
+        raise ParameterError(
+            f"{fn}: margin_slices {m0} + {m1} leave fewer than 2 of {shape[0]} slices"
+        )
+    check_positive(fn, "background_gradient", background_gradient, allow_zero=True)
+    check_range(fn, "vignetting", vignetting, 0.0, 0.9)
+    if attenuation_length_um is not None:
+        check_positive(fn, "attenuation_length_um", attenuation_length_um)
+    for name, v in (("n_wall_specks", n_wall_specks), ("n_lumen_specks", n_lumen_specks)):
+        if int(v) != v or v < 0:
+            raise ParameterError(f"{fn}: {name} must be an integer >= 0, got {v!r}")
     angle = _DEFAULT_ANGLE[geometry] if angle_deg is None else float(angle_deg)
     azimuth = _DEFAULT_AZIMUTH[geometry] if azimuth_deg is None else float(azimuth_deg)
     if geometry == "tilted":
         check_range(fn, "angle_deg", angle, -90.0, 90.0)
-    if geometry == "banana":
+    if geometry in ("banana", "sshape"):
         check_range(fn, "angle_deg", angle, -80.0, 80.0)
     nz, ny, nx = shape
     dz, dy, dx = voxel
+    k0, k1 = m0, nz - 1 - m1  # first and last slice holding objects
     if n_spots is None:
-        n_spots = int(round(40 * (ny * nx) / 512**2 * nz / 60))
+        n_spots = int(round(40 * (ny * nx) / 512**2 * (k1 - k0 + 1) / 60))
     n_spots = int(n_spots)
     if n_spots < 0:
         raise ParameterError(f"{fn}: n_spots must be >= 0, got {n_spots}")
@@ -610,27 +904,35 @@ def make_synthetic_stack(
     lumen_r = float(lumen_radius_um)
     outer_r = lumen_r + float(wall_thickness_um)
     box_hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
+    box_lo = np.zeros(3)
+    if m0:
+        box_lo[2] = (m0 - 0.5) * dz
+    if m1:
+        box_hi[2] = (nz - 1 - m1 + 0.5) * dz
     margin = max(2.0 * dz, 2.0 * dx, 2.0 * dy, 3.0)
     centreline, truth, pts, tans = _build_centreline(
-        geometry, box_hi, lumen_r, outer_r, angle, azimuth, arc_radius_um, arc_span_deg, margin
+        geometry, box_lo, box_hi, lumen_r, outer_r, angle, azimuth, float(elevation_deg),
+        arc_radius_um, arc_span_deg, margin,
     )
     rng = np.random.default_rng(seed)
 
-    # Distance field only in the bounding box of the tube (+ 1 voxel); infinity elsewhere.
+    # Distance field only in the bounding box of the tube (+ 1 voxel) within the slices
+    # holding objects; infinity elsewhere.
     dist = np.full(shape, np.inf, dtype=np.float32)
     lo_i = np.floor((pts.min(axis=0) - outer_r) / [dx, dy, dz]).astype(int) - 1
     hi_i = np.ceil((pts.max(axis=0) + outer_r) / [dx, dy, dz]).astype(int) + 2
-    lo_i = np.maximum(lo_i, 0)
-    hi_i = np.minimum(hi_i, [nx, ny, nz])
+    lo_i = np.maximum(lo_i, [0, 0, k0])
+    hi_i = np.minimum(hi_i, [nx, ny, k1 + 1])
     sub = tuple(slice(lo_i[k], hi_i[k]) for k in (2, 1, 0))
     x, y, z = _grid(shape, voxel)
-    dist[sub] = centreline.distance(x[..., sub[2]], y[:, sub[1]], z[sub[0]])
+    if np.all(hi_i > lo_i):
+        dist[sub] = centreline.distance(x[..., sub[2]], y[:, sub[1]], z[sub[0]])
     lumen = dist < lumen_r
     wall = (dist >= lumen_r) & (dist < outer_r)
 
     gap = max(0.15 * min(box_hi[0], box_hi[1]), 10.0)
     if corner_object:
-        corner, corner_info = _corner_object(shape, voxel, dist, outer_r, gap, 0.3)
+        corner, corner_info = _corner_object(shape, voxel, dist, outer_r, gap, 0.3, (k0, k1))
     else:
         corner, corner_info = np.zeros(shape, bool), {"present": False}
 
@@ -640,24 +942,52 @@ def make_synthetic_stack(
     )
     signal = tex
 
+    def clear_of_corner(c_idx, r=6):
+        zi, yi, xi = (min(max(int(round(v)), 0), s - 1)
+                      for v, s in zip(c_idx, shape, strict=True))
+        return not corner[zi, max(yi - r, 0) : yi + r + 1, max(xi - r, 0) : xi + r + 1].any()
+
     def clear_of_tissue(c):
         zc, yc, xc = c[0] * dz, c[1] * dy, c[2] * dx
         d = float(centreline.distance(np.array(xc), np.array(yc), np.array(zc)))
         if d < outer_r + 4.0:
             return False
-        zi, yi, xi = (min(max(int(round(v)), 0), s - 1) for v, s in zip(c, shape, strict=True))
-        r = 6
-        return not corner[zi, max(yi - r, 0) : yi + r + 1, max(xi - r, 0) : xi + r + 1].any()
+        return clear_of_corner(c)
 
-    spots, n_placed = _place_spots(shape, voxel, n_spots, clear_of_tissue, rng)
+    spots, n_placed = _place_spots(shape, voxel, n_spots, clear_of_tissue, rng, (k0, k1))
     signal = np.maximum(signal, spots)
     del spots
+    specks = {}
+    obj_lo = np.array([0.0, 0.0, k0 * dz])
+    obj_hi = np.array([(nx - 1) * dx, (ny - 1) * dy, k1 * dz])
+    for kind, n_kind in (("wall", int(n_wall_specks)), ("lumen", int(n_lumen_specks))):
+        balls = _place_specks(
+            kind, n_kind, centreline, pts, tans, lumen_r, outer_r, obj_lo, obj_hi,
+            lambda c: clear_of_corner((c[2] / dz, c[1] / dy, c[0] / dx),
+                                      r=int(np.ceil(4.0 / min(dx, dy)))), rng,
+        )
+        _draw_balls(signal, balls, voxel)
+        specks[kind] = [[*(round(float(v), 4) for v in c), round(float(r), 4)]
+                        for c, r, _ in balls]
     sig_px = psf / np.array(voxel)
     if np.any(sig_px > 0):
         from scipy.ndimage import gaussian_filter
 
         signal = gaussian_filter(signal, sigma=tuple(sig_px), mode="nearest")
-    img = np.maximum(signal, bg)  # the background level fills wherever the signal is darker
+    shaded = background_gradient > 0 or vignetting > 0 or attenuation_length_um is not None
+    if not shaded:
+        img = np.maximum(signal, bg)  # the background level fills wherever the signal is darker
+    else:
+        back, vig = _background_and_vignetting(
+            shape, voxel, float(background), float(background_gradient),
+            float(gradient_azimuth_deg), float(vignetting),
+        )
+        excess = np.maximum(signal - bg, np.float32(0))
+        if attenuation_length_um is not None:
+            depth = np.arange(nz, dtype=np.float32) * np.float32(dz)
+            excess *= np.exp(-depth / np.float32(attenuation_length_um))[:, None, None]
+        img = (back[None] + excess) * vig[None]
+        del excess
     del signal
     if noise_model == "poisson":
         img = (rng.poisson(img * np.float32(photons)) / np.float32(photons)).astype(np.float32)
@@ -673,6 +1003,7 @@ def make_synthetic_stack(
     else:
         image = img.astype(np.float32, copy=False)
 
+    curved = geometry in ("banana", "sshape")
     params = {
         "geometry": geometry,
         "shape": list(shape),
@@ -682,8 +1013,9 @@ def make_synthetic_stack(
         "outer_radius_um": outer_r,
         "angle_deg": angle,
         "azimuth_deg": azimuth,
-        "arc_radius_um": centreline.rc if geometry == "banana" else None,
-        "arc_span_deg": float(arc_span_deg) if geometry == "banana" else None,
+        "elevation_deg": float(elevation_deg) if curved else None,
+        "arc_radius_um": centreline.rc if curved else None,
+        "arc_span_deg": float(arc_span_deg) if curved else None,
         "noise": float(noise),
         "noise_model": noise_model,
         "photons": float(photons),
@@ -696,6 +1028,16 @@ def make_synthetic_stack(
         "corner_object": bool(corner_object),
         "corner": corner_info,
         "psf_sigma_um": psf.tolist(),
+        "margin_slices": [m0, m1],
+        "tube_z_range_um": [float(box_lo[2]), float(box_hi[2])],
+        "background_gradient": float(background_gradient),
+        "gradient_azimuth_deg": float(gradient_azimuth_deg),
+        "vignetting": float(vignetting),
+        "attenuation_length_um": None if attenuation_length_um is None
+        else float(attenuation_length_um),
+        "n_wall_specks": int(n_wall_specks),
+        "n_lumen_specks": int(n_lumen_specks),
+        "specks_xyzr_um": specks,
         "seed": seed if seed is None else int(seed),
         "dtype": dtype,
         "background": float(background),
@@ -717,6 +1059,7 @@ def make_synthetic_stack(
         params=params,
         wall_volume_um3=truth["outer_volume"] - truth["lumen_volume"],
         basal_area_um2=truth["outer_area"],
+        centreline=centreline,
     )
 
 

@@ -335,3 +335,139 @@ def test_bundled_sample_reproduces(tmp_path):
         same = (tmp_path / "s" / name).read_bytes() == (sample / name).read_bytes()
         assert same, name  # a bool: no byte-by-byte diff of large files on failure
     assert sum(p.stat().st_size for p in sample.iterdir()) < 5e6
+
+
+# ---------------------------------------------------------------------------- harder stacks
+HARD = dict(shape=(40, 200, 200), voxel_size_um=(1.5, 0.6, 0.6), lumen_radius_um=8.0,
+            wall_thickness_um=6.0)
+
+
+def test_sshape_pappus_and_mask():
+    s = make_synthetic_stack("sshape", arc_radius_um=40.0, **MEDIUM)
+    span = np.radians(90.0)
+    for r, vol in ((12.0, s.lumen_volume_um3), (21.0, s.lumen_volume_um3 + s.wall_volume_um3)):
+        assert vol == pytest.approx(np.pi * r * r * 40.0 * 2 * span + 4 / 3 * np.pi * r**3)
+    assert _trapezoid_volume(s.lumen_mask, s.voxel_size_um) == pytest.approx(
+        s.lumen_volume_um3, rel=0.02)
+    assert _trapezoid_volume(s.wall_mask, s.voxel_size_um) == pytest.approx(
+        s.wall_volume_um3, rel=0.02)
+    # a smooth centre line: tangents continuous, the curvature changes sign at the junction
+    t = s.axis_tangents
+    assert np.min(np.einsum("ij,ij->i", t[:-1], t[1:])) > np.cos(np.radians(2.0))
+    turn = np.cross(t[:-1], t[1:])[:, :]
+    n = len(turn)
+    assert np.sign(turn[n // 4] @ turn[3 * n // 4]) < 0
+    assert s.axis_length_um == pytest.approx(2 * 40.0 * span, rel=1e-3)
+    # closed caps, inside the stack
+    assert not s.lumen_mask[[0, -1]].any() and not s.lumen_mask[:, [0, -1]].any()
+    np.testing.assert_allclose(s.centreline_distance_um(s.axis_points_um[::40]), 0, atol=1e-9)
+
+
+def test_elevation_raises_the_chord():
+    s = make_synthetic_stack("banana", angle_deg=0.0, elevation_deg=40.0, corner_object=False,
+                             shape=(80, 256, 256), voxel_size_um=(1.0, 0.8, 0.8),
+                             lumen_radius_um=8.0, wall_thickness_um=6.0)
+    caps = np.array(s.params["centreline"]["cap_centres_um"])
+    chord = caps[1] - caps[0]
+    assert np.degrees(np.arcsin(abs(chord[2]) / np.linalg.norm(chord))) == pytest.approx(40.0)
+    assert _trapezoid_volume(s.lumen_mask, s.voxel_size_um) == pytest.approx(
+        s.lumen_volume_um3, rel=0.02)
+
+
+def test_margin_slices_hold_only_background_and_noise():
+    s = make_synthetic_stack("tilted", angle_deg=45.0, margin_slices=(5, 7), dtype="float32",
+                             noise=0.02, **HARD)
+    nz = s.shape[0]
+    for sl in (slice(0, 5), slice(nz - 7, nz)):
+        assert not (s.lumen_mask[sl].any() or s.wall_mask[sl].any() or s.corner_mask[sl].any())
+        img = s.image[sl]
+        assert np.median(img) == pytest.approx(0.08, abs=0.01)
+        assert np.mean(img > 0.3) < 0.003  # only the sparse speckle
+    assert s.lumen_mask[5].any() and s.lumen_mask[nz - 8].any()  # cut by the margins
+    z_lo, z_hi = s.params["tube_z_range_um"]
+    assert (z_lo, z_hi) == pytest.approx((4.5 * 1.5, (nz - 8 + 0.5) * 1.5))
+    # truth: the clipped cylinder inside the shortened box, the axis inside it
+    assert _trapezoid_volume(s.lumen_mask, s.voxel_size_um) == pytest.approx(
+        s.lumen_volume_um3, rel=0.03)
+    assert s.axis_points_um[:, 2].min() == pytest.approx(z_lo)
+    assert s.axis_points_um[:, 2].max() == pytest.approx(z_hi)
+    # an in-plane tube away from the margins: the same truth as without them
+    a = make_synthetic_stack("straight", shape=(30, 200, 200), lumen_radius_um=8.0,
+                             wall_thickness_um=6.0, voxel_size_um=(1.0, 0.6, 0.6))
+    b = make_synthetic_stack("straight", shape=(50, 200, 200), lumen_radius_um=8.0,
+                             wall_thickness_um=6.0, voxel_size_um=(1.0, 0.6, 0.6),
+                             margin_slices=10)
+    assert b.lumen_volume_um3 == pytest.approx(a.lumen_volume_um3, rel=1e-6)
+    np.testing.assert_array_equal(b.lumen_mask[10:40], a.lumen_mask)
+
+
+def test_background_gradient_vignetting_attenuation():
+    kw = dict(dtype="float32", noise=0.0, corner_object=False, n_spots=0, **HARD)
+    flat = make_synthetic_stack("straight", **kw)
+    ramp = make_synthetic_stack("straight", background_gradient=1.5, **kw)
+    # background from 0.08 at the first corner to 0.2 at the last (no speckle there)
+    assert np.median(ramp.image[0, :8, :8]) == pytest.approx(0.08 * (1 + 1.5 * 0.04), abs=0.01)
+    assert np.median(ramp.image[0, -8:, -8:]) == pytest.approx(0.08 * 2.5, rel=0.05)
+    vig = make_synthetic_stack("straight", vignetting=0.4, **kw)
+    assert np.median(vig.image[0, :4, :4]) == pytest.approx(0.08 * 0.6, rel=0.05)
+    assert np.median(vig.image[0, 98:102, 98:102]) == pytest.approx(0.08, rel=0.02)
+    att = make_synthetic_stack("tilted", angle_deg=60.0, attenuation_length_um=30.0, **kw)
+    ref = make_synthetic_stack("tilted", angle_deg=60.0, **kw)
+    dz = HARD["voxel_size_um"][0]
+    inner = ndi.binary_erosion(att.wall_mask, iterations=2)  # away from the PSF blur
+    for z in (8, 30):
+        m = inner[z]
+        ratio = np.median((att.image[z][m] - 0.08) / (ref.image[z][m] - 0.08))
+        assert ratio == pytest.approx(np.exp(-z * dz / 30.0), rel=0.02)
+    # same seed and all of it off: the same image as the plain generator
+    np.testing.assert_array_equal(
+        make_synthetic_stack("straight", background_gradient=0.0, **kw).image, flat.image)
+
+
+def test_specks_near_wall_and_in_lumen():
+    s = make_synthetic_stack("straight", n_wall_specks=25, n_lumen_specks=10, dtype="float32",
+                             noise=0.0, **HARD)
+    sp = s.params["specks_xyzr_um"]
+    assert len(sp["wall"]) == 25 and len(sp["lumen"]) == 10
+    wall = np.array(sp["wall"])
+    lumen = np.array(sp["lumen"])
+    d_wall = s.centreline_distance_um(wall[:, :3]) - s.outer_radius_um - wall[:, 3]
+    assert d_wall.min() >= 1.0 - 1e-3 and d_wall.max() <= 20.0 + 1e-3
+    d_lumen = s.lumen_radius_um - s.centreline_distance_um(lumen[:, :3]) - lumen[:, 3]
+    assert d_lumen.min() >= 1.0 - 1e-3
+    dz, dy, dx = s.voxel_size_um
+    for x, y, z, _r in np.concatenate([wall, lumen]):
+        k, i, j = int(round(z / dz)), int(round(y / dy)), int(round(x / dx))
+        assert s.image[k, i, j] > 0.3  # a bright speck there (blurred by the PSF)
+        assert not s.wall_mask[k, i, j] and not s.corner_mask[k, i, j]
+    out = s.outside_tube_um(wall[:, :3])
+    np.testing.assert_allclose(out, d_wall + wall[:, 3], atol=1e-9)
+    assert (s.outside_tube_um(lumen[:, :3]) == 0).all()
+
+
+def test_cli_synth_harder_flags(tmp_path):
+    import json
+
+    from airwayimg.cli import main
+
+    out = tmp_path / "hard"
+    args = ["--geometry", "sshape", "--shape", "30", "160", "160", "--lumen-radius", "6",
+            "--wall-thickness", "4", "--elevation", "20", "--margin-slices", "3", "4",
+            "--background-gradient", "1", "--vignetting", "0.2", "--attenuation-length", "80",
+            "--wall-specks", "5", "--lumen-specks", "2", "--dark-cell-fraction", "0.3",
+            "--psf-sigma", "1", "0.5", "0.5", "--n-spindles", "4", "--quiet"]
+    assert main(["synth", "--out", str(out), *args]) == 0
+    truth = json.loads((out / "truth.json").read_text())
+    p = truth["params"]
+    assert p["geometry"] == "sshape" and p["margin_slices"] == [3, 4]
+    assert p["elevation_deg"] == 20.0 and p["dark_cell_fraction"] == 0.3
+    assert p["psf_sigma_um"] == [1.0, 0.5, 0.5] and p["attenuation_length_um"] == 80.0
+    assert len(p["specks_xyzr_um"]["wall"]) == 5
+    for flag in ("--elevation 20", "--margin-slices 3 4", "--wall-specks 5", "--vignetting 0.2"):
+        assert flag in truth["command"]
+    ref = make_synthetic_stack(
+        "sshape", shape=(30, 160, 160), lumen_radius_um=6, wall_thickness_um=4,
+        elevation_deg=20, margin_slices=(3, 4), background_gradient=1, vignetting=0.2,
+        attenuation_length_um=80, n_wall_specks=5, n_lumen_specks=2, dark_cell_fraction=0.3,
+        psf_sigma_um=(1, 0.5, 0.5))
+    np.testing.assert_array_equal(read_stack(out / "stack.tif").data, ref.image)
