@@ -10,6 +10,7 @@ __version__ = "0.1.0"
 
 from .errors import (  # noqa: E402
     AirwayImgError,
+    MissingDependencyError,
     NoLumenError,
     NoTissueError,
     ParameterError,
@@ -21,6 +22,7 @@ from .errors import (  # noqa: E402
 __all__ = [
     "__version__",
     "AirwayImgError",
+    "MissingDependencyError",
     "NoLumenError",
     "NoTissueError",
     "ParameterError",

@@ -15,6 +15,10 @@ __all__ = ["ProgressBar"]
 class ProgressBar:
     """Callable progress reporter: ``bar(done, total)`` redraws one line on stderr.
 
+    ``bar(done, total, item)`` reports a finished item (a stack, a run) by name: on a
+    terminal the bar shows the last one; in a log (stderr not a terminal) every call
+    writes one line ``label: done/total item``.
+
     Parameters
     ----------
     label : str
@@ -38,8 +42,12 @@ class ProgressBar:
         self._next_quarter = 0
         self._done = -1
 
-    def __call__(self, done: int, total: int) -> None:
+    def __call__(self, done: int, total: int, item: str | None = None) -> None:
         if self.quiet:
+            return
+        if item is not None and not self._tty:
+            self.stream.write(f"{self.label}: {done}/{total} {item}\n")
+            self.stream.flush()
             return
         if done < self._done:  # a new pass (e.g. a second reconstruction): a new bar
             self._closed, self._last, self._next_quarter = False, -1.0, 0
@@ -65,7 +73,8 @@ class ProgressBar:
         n = int(round(frac * self.width))
         bar = "#" * n + "-" * (self.width - n)
         elapsed = now - self._t0
-        self.stream.write(f"\r{self.label} [{bar}] {done}/{total} {elapsed:5.1f}s")
+        tail = "" if item is None else f" {item[:60]:<60}"
+        self.stream.write(f"\r{self.label} [{bar}] {done}/{total} {elapsed:5.1f}s{tail}")
         if done >= total:
             self.stream.write("\n")
             self._closed = True

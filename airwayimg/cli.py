@@ -45,6 +45,13 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         metavar="Z",
         help="slice indices for --qc (default: three spread through the stack)",
     )
+    _add_stage_args(p)
+    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_stage_args(p: argparse.ArgumentParser) -> None:
+    """The reconstruction flags shared by process and batch."""
     p.add_argument(
         "--threshold-method",
         default=None,
@@ -90,8 +97,6 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         help="spacing of the axis stations in um",
     )
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _process_params(args):
@@ -412,6 +417,121 @@ def _run_model(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------- batch
+def _add_batch_args(p: argparse.ArgumentParser) -> None:
+    from .spindles import SPINDLE_FORMATS
+
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="stack files, folders (searched for stacks; a folder of 2-D slices is one stack), "
+        "quoted glob patterns ('data/**/*.tif') or manifest CSVs (column path; optional id, "
+        "voxel_size_z/y/x, channel, spindles and any other columns, carried into every table)",
+    )
+    p.add_argument(
+        "--out", metavar="DIR", required=True, help="batch folder: DIR/<id>/ per stack + tables"
+    )
+    p.add_argument(
+        "--voxel-size",
+        nargs=3,
+        type=float,
+        metavar=("Z", "Y", "X"),
+        help="voxel size in um for stacks whose manifest row gives none (overrides metadata)",
+    )
+    p.add_argument("--channel", type=int, help="channel of multi-channel stacks (0-based)")
+    p.add_argument(
+        "--spindle-units",
+        choices=["um", "px"],
+        default="um",
+        help="units of the manifest's spindle files (default um)",
+    )
+    p.add_argument(
+        "--spindle-format",
+        choices=list(SPINDLE_FORMATS),
+        default="auto",
+        help="layout of the spindle files (default: detected)",
+    )
+    p.add_argument(
+        "--group",
+        metavar="COLUMN",
+        help="manifest column (e.g. genotype) whose groups' angles are compared "
+        "(Mann-Whitney U and KS for two groups, Kruskal-Wallis for more)",
+    )
+    _add_stage_args(p)
+    _add_cluster_args(p)
+    p.add_argument(
+        "--force", action="store_true", help="redo every stack, even those with a matching record"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+
+
+def _add_cluster_args(p: argparse.ArgumentParser) -> None:
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local worker processes, a Dask LocalCluster (default: the number of cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on this Dask scheduler instead (tcp://host:8786, or a scheduler-file .json); "
+        "its workers must see the same files",
+    )
+
+
+def _default_workers(args) -> int:
+    import os
+
+    return args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
+
+
+def _run_batch(args) -> int:
+    from ._progress import ProgressBar
+    from .batch import group_tests_frame, run_batch
+
+    bar = ProgressBar("batch", quiet=args.quiet)
+    res = run_batch(
+        args.inputs,
+        args.out,
+        params=_process_params(args),
+        seed=args.seed,
+        voxel_size_um=args.voxel_size,
+        channel=args.channel,
+        spindle_format=args.spindle_format,
+        spindle_units=args.spindle_units,
+        group=args.group,
+        workers=_default_workers(args),
+        scheduler=args.scheduler,
+        force=args.force,
+        progress=bar,
+    )
+    n = res.n_done + res.n_reused + res.n_failed
+    for row in res.failures.itertuples():
+        print(f"airwayimg batch: {row.id} failed: {row.error}", file=sys.stderr)
+    if not args.quiet:
+        print(
+            f"batch: {n} stacks: {res.n_done} processed, {res.n_reused} unchanged (earlier "
+            f"result reused), {res.n_failed} failed; {len(res.angles)} spindles"
+        )
+        if res.tests.get("group_column"):
+            t = group_tests_frame(res.tests)
+            groups = ", ".join(
+                f"{g} ({v['n_stacks']} stacks, {v['n_spindles']} spindles)"
+                for g, v in res.tests["groups"].items()
+            )
+            print(f"groups of {res.tests['group_column']}: {groups}")
+            if len(t):
+                print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+            else:
+                print("  no test: fewer than two groups with values")
+        print(f"  tables in {res.files['batch_summary.csv'].parent}")
+    return 0 if res.ok else 1
+
+
 # ---------------------------------------------------------------------------- report
 def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="a 'process' output folder")
@@ -648,6 +768,11 @@ _COMMANDS = {
     ),
     "angles": (_add_angles_args, _run_angles, "spindle angles to the local tube axis"),
     "model": (_add_model_args, _run_model, "run the cell-based epithelium model"),
+    "batch": (
+        _add_batch_args,
+        _run_batch,
+        "process many stacks (files, folders, globs, a manifest) on Dask, resumable",
+    ),
     "report": (_add_report_args, _run_report, "one HTML report of a process folder"),
     "synth": (_add_synth_args, _run_synth, "write a synthetic stack with ground truth"),
     "demo": (_add_demo_args, _run_demo, "run everything on the bundled synthetic sample"),
@@ -671,7 +796,8 @@ def get_arg_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Run the command line; return the exit status (0 success, 2 bad input)."""
+    """Run the command line; return the exit status (0 success, 2 bad input, 1 when
+    ``batch`` or ``model-sweep`` ran but some stacks or runs failed)."""
     parser = get_arg_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

@@ -13,6 +13,7 @@ __all__ = [
     "NoLumenError",
     "SpindleFileError",
     "ParameterError",
+    "MissingDependencyError",
 ]
 
 
@@ -42,3 +43,7 @@ class SpindleFileError(AirwayImgError):
 
 class ParameterError(AirwayImgError):
     """A parameter value is outside its allowed range or choices."""
+
+
+class MissingDependencyError(AirwayImgError):
+    """An optional extra that a command needs is not installed (the message names it)."""

@@ -34,6 +34,9 @@ __all__ = [
     "write_slice_folder",
     "natural_sort_key",
     "IMAGE_SUFFIXES",
+    "STACK_SUFFIXES",
+    "slice_files",
+    "content_sha256",
 ]
 
 #: Mesh file extensions we write, and the meshio format name of each.
@@ -220,6 +223,8 @@ class OutputBatch:
 #: Suffixes of per-slice image files read from a folder (case-insensitive).
 IMAGE_SUFFIXES = (".bmp", ".png", ".tif", ".tiff")
 _TIFF_SUFFIXES = (".tif", ".tiff", ".btf", ".tf8", ".tf2")
+#: Suffixes of files :func:`read_stack` reads as one whole stack (case-insensitive).
+STACK_SUFFIXES = _TIFF_SUFFIXES
 _SINGLE_IMAGE_SUFFIXES = (".bmp", ".png", ".jpg", ".jpeg", ".gif")
 _VOXEL_HINT = "pass --voxel-size Z Y X (in um)"
 
@@ -538,16 +543,82 @@ def _read_slice_file(p):
     return img, None
 
 
+def slice_files(folder) -> list:
+    """The slice images :func:`read_stack` reads from ``folder``, in reading order.
+
+    Files whose suffix is one of :data:`IMAGE_SUFFIXES`, hidden files (``.name``)
+    excluded, in natural order (``z2`` before ``z10``).
+
+    Parameters
+    ----------
+    folder : str or Path
+
+    Returns
+    -------
+    list of Path
+    """
+    folder = Path(folder)
+    files = [
+        p
+        for p in folder.iterdir()
+        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in IMAGE_SUFFIXES
+    ]
+    return sorted(files, key=lambda p: natural_sort_key(p.name))
+
+
+def content_sha256(path, *, chunk_bytes: int = 1 << 22) -> str:
+    """SHA-256 (hex) of the bytes :func:`read_stack` would read from ``path``.
+
+    A file: the digest of its bytes.  A folder of slices: the digest of each slice
+    file's name, size and bytes, in reading order (:func:`slice_files`), so renaming,
+    reordering, adding or editing a slice changes it.
+
+    Parameters
+    ----------
+    path : str or Path
+    chunk_bytes : int
+        Read size, bytes.
+
+    Returns
+    -------
+    str
+        64 hex digits.
+
+    Raises
+    ------
+    StackReadError
+        ``path`` does not exist.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "a.bin"
+    >>> _ = p.write_bytes(b"abc")
+    >>> content_sha256(p)[:16]
+    'ba7816bf8f01cfea'
+    """
+    import hashlib
+
+    path = Path(path)
+    if not path.exists():
+        raise StackReadError(f"{path} does not exist")
+    h = hashlib.sha256()
+    files = slice_files(path) if path.is_dir() else [path]
+    for f in files:
+        if path.is_dir():
+            h.update(f"{f.name}\0{f.stat().st_size}\0".encode())
+        with open(f, "rb") as fh:
+            while block := fh.read(chunk_bytes):
+                h.update(block)
+    return h.hexdigest()
+
+
 def _read_folder(folder):
-    files = [p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")]
-    if not files:
+    if not any(p.is_file() and not p.name.startswith(".") for p in folder.iterdir()):
         raise StackReadError(
             f"folder {folder} is empty; expected per-slice images (BMP, PNG or TIFF)"
         )
-    files = sorted(
-        (p for p in files if p.suffix.lower() in IMAGE_SUFFIXES),
-        key=lambda p: natural_sort_key(p.name),
-    )
+    files = slice_files(folder)
     if not files:
         raise StackReadError(f"folder {folder} holds no images (BMP, PNG or TIFF slices)")
     if len(files) == 1:

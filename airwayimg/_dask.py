@@ -1,0 +1,142 @@
+"""The Dask layer shared by ``batch`` and ``model-sweep``: a client, and a map whose
+results arrive as they finish.
+
+The library functions stay plain functions of one input (one stack, one model run);
+this module only maps them over many inputs with ``Client.map`` and
+``distributed.as_completed``, on a ``LocalCluster`` of worker processes or on an
+existing scheduler (``tcp://host:8786``, e.g. one started by dask-jobqueue's
+``SLURMCluster``).  Workers return small results (dicts of numbers and paths), never
+arrays.  ``distributed`` is the optional extra ``airwayimg[dask]``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+
+from ._optional import import_optional
+from .errors import ParameterError
+
+__all__ = ["dask_client", "local_cluster", "map_as_completed"]
+
+
+def local_cluster(workers: int, *, command: str = "batch"):
+    """A ``distributed.LocalCluster`` of ``workers`` single-threaded worker processes.
+
+    No dashboard (``dashboard_address=None``); the scheduler's remaining HTTP endpoint
+    (health, metrics) listens on a free local port instead of its default 8787, so two
+    clusters on one machine (two batches, parallel test runs) neither clash nor warn.
+    Logs below CRITICAL are silenced: failures are recorded by the caller.
+
+    Parameters
+    ----------
+    workers : int
+        Number of worker processes (>= 1).
+    command : str
+        Name used in error messages.
+
+    Returns
+    -------
+    distributed.LocalCluster
+        Use it as a context manager so that it is closed.
+    """
+    distributed = import_optional("distributed", extra="dask", needed_for=f"airwayimg {command}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ParameterError(f"{command}: --workers must be an integer >= 1, got {workers!r}")
+    return distributed.LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+        silence_logs=logging.CRITICAL,
+    )
+
+
+@contextlib.contextmanager
+def dask_client(*, workers: int = 2, scheduler: str | None = None, client=None,
+                command: str = "batch"):
+    """A ``distributed.Client`` on a new LocalCluster, or on ``scheduler``; closed on exit.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes of the LocalCluster (one thread each); ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``) or the path of its
+        scheduler file (``.json``); its workers must see the same files as this process.
+    client : distributed.Client, optional
+        Use this client as it is (it is not closed); ``workers`` and ``scheduler`` are
+        then ignored.
+    command : str
+        Name used in error messages.
+
+    Yields
+    ------
+    distributed.Client
+
+    Raises
+    ------
+    MissingDependencyError
+        ``distributed`` is not installed.
+    ParameterError
+        ``workers`` < 1, or the scheduler cannot be reached.
+    """
+    distributed = import_optional("distributed", extra="dask", needed_for=f"airwayimg {command}")
+    if client is not None:
+        yield client
+        return
+    if scheduler is not None:
+        kw = {"scheduler_file": scheduler} if str(scheduler).endswith(".json") else {
+            "address": scheduler}
+        try:
+            client = distributed.Client(timeout="20s", **kw)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ParameterError(
+                f"{command}: cannot connect to the Dask scheduler {scheduler} ({exc})"
+            ) from None
+        with client:
+            yield client
+        return
+    with local_cluster(workers, command=command) as cluster, distributed.Client(cluster) as c:
+        yield c
+
+
+def map_as_completed(client, func, items):
+    """Run ``func(item)`` for every item on the cluster; yield results as they finish.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    func : callable
+        A module-level function (workers import it by name).
+    items : sequence
+        One argument per task (small, picklable).
+
+    Yields
+    ------
+    index : int
+        Position of the item in ``items``.
+    result : object or None
+        ``func(item)``, or None when it raised.
+    error : BaseException or None
+        The exception ``func`` raised (or the worker's death, ``KilledWorker``).
+
+    Notes
+    -----
+    Tasks are impure (``pure=False``): each call runs, even for equal items.  Futures not
+    yet finished when the consumer stops (an exception, Ctrl-C) are cancelled.
+    """
+    distributed = import_optional("distributed", extra="dask", needed_for="airwayimg")
+    futures = client.map(func, list(items), pure=False)
+    index = {f.key: i for i, f in enumerate(futures)}
+    try:
+        for fut in distributed.as_completed(futures):
+            i = index[fut.key]
+            if fut.status == "error":
+                yield i, None, fut.exception()
+            else:
+                yield i, fut.result(), None
+            fut.release()
+    finally:
+        client.cancel(futures)
