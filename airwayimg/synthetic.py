@@ -339,8 +339,8 @@ class _SCurve:
         self.j = np.asarray(junction, dtype=float)
         self.rc = float(radius)
         self.span = float(span)
-        self.ea = _unit(ea)
-        self.eb = _unit(eb)
+        self.ea = unit_vectors(ea)[0]
+        self.eb = unit_vectors(eb)[0]
         half = 0.5 * self.span
         m1, m2 = -half, np.pi - half
         self.arcs = []

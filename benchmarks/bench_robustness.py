@@ -152,23 +152,11 @@ def stack_params(name: str) -> tuple[str, dict]:
     return geometry, kw
 
 
-def _polyline_distance(points, polyline):
-    p = np.asarray(points, float)
-    a, b = polyline[:-1], polyline[1:]
-    ab = b - a
-    l2 = np.maximum((ab**2).sum(1), 1e-12)
-    best = np.full(len(p), np.inf)
-    for i in range(0, len(p), 2000):
-        q = p[i : i + 2000, None, :]
-        t = np.clip(((q - a) * ab).sum(-1) / l2, 0, 1)
-        best[i : i + 2000] = np.sqrt(((q - (a + t[..., None] * ab)) ** 2).sum(-1)).min(1)
-    return best
-
-
 def metrics(stack, out: Path) -> dict:
     """Compare the process outputs in ``out`` with the truth of ``stack``."""
     import pandas as pd
 
+    from airwayimg._geometry import polyline_distance
     from airwayimg.synthetic import axis_truth_distance
 
     geo = json.loads((out / "geometry.json").read_text())
@@ -180,7 +168,7 @@ def metrics(stack, out: Path) -> dict:
     keep = np.ones(len(truth), bool)
     for end in (truth[0], truth[-1]):
         keep &= np.linalg.norm(truth - end, axis=1) > stack.lumen_radius_um
-    cover = _polyline_distance(truth[keep], pts) if len(pts) > 1 else np.array([np.inf])
+    cover = polyline_distance(truth[keep], pts) if len(pts) > 1 else np.array([np.inf])
     xyz = cont[["x_um", "y_um", "z_um"]].to_numpy()
     outside = stack.outside_tube_um(xyz) if len(xyz) else np.zeros(0)
     tube_slices = (stack.lumen_mask | stack.wall_mask).any(axis=(1, 2))
