@@ -45,6 +45,13 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         metavar="Z",
         help="slice indices for --qc (default: three spread through the stack)",
     )
+    _add_stage_args(p)
+    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_stage_args(p: argparse.ArgumentParser) -> None:
+    """The reconstruction flags shared by process and batch."""
     p.add_argument(
         "--threshold-method",
         default=None,
@@ -90,8 +97,6 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         help="spacing of the axis stations in um",
     )
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _process_params(args):
@@ -368,6 +373,121 @@ def _run_model(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------- batch
+def _add_batch_args(p: argparse.ArgumentParser) -> None:
+    from .spindles import SPINDLE_FORMATS
+
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="INPUT",
+        help="stack files, folders (searched for stacks; a folder of 2-D slices is one stack), "
+        "quoted glob patterns ('data/**/*.tif') or manifest CSVs (column path; optional id, "
+        "voxel_size_z/y/x, channel, spindles and any other columns, carried into every table)",
+    )
+    p.add_argument(
+        "--out", metavar="DIR", required=True, help="batch folder: DIR/<id>/ per stack + tables"
+    )
+    p.add_argument(
+        "--voxel-size",
+        nargs=3,
+        type=float,
+        metavar=("Z", "Y", "X"),
+        help="voxel size in um for stacks whose manifest row gives none (overrides metadata)",
+    )
+    p.add_argument("--channel", type=int, help="channel of multi-channel stacks (0-based)")
+    p.add_argument(
+        "--spindle-units",
+        choices=["um", "px"],
+        default="um",
+        help="units of the manifest's spindle files (default um)",
+    )
+    p.add_argument(
+        "--spindle-format",
+        choices=list(SPINDLE_FORMATS),
+        default="auto",
+        help="layout of the spindle files (default: detected)",
+    )
+    p.add_argument(
+        "--group",
+        metavar="COLUMN",
+        help="manifest column (e.g. genotype) whose groups' angles are compared "
+        "(Mann-Whitney U and KS for two groups, Kruskal-Wallis for more)",
+    )
+    _add_stage_args(p)
+    _add_cluster_args(p)
+    p.add_argument(
+        "--force", action="store_true", help="redo every stack, even those with a matching record"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+
+
+def _add_cluster_args(p: argparse.ArgumentParser) -> None:
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local worker processes, a Dask LocalCluster (default: the number of cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on this Dask scheduler instead (tcp://host:8786, or a scheduler-file .json); "
+        "its workers must see the same files",
+    )
+
+
+def _default_workers(args) -> int:
+    import os
+
+    return args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
+
+
+def _run_batch(args) -> int:
+    from ._progress import ProgressBar
+    from .batch import group_tests_frame, run_batch
+
+    bar = ProgressBar("batch", quiet=args.quiet)
+    res = run_batch(
+        args.inputs,
+        args.out,
+        params=_process_params(args),
+        seed=args.seed,
+        voxel_size_um=args.voxel_size,
+        channel=args.channel,
+        spindle_format=args.spindle_format,
+        spindle_units=args.spindle_units,
+        group=args.group,
+        workers=_default_workers(args),
+        scheduler=args.scheduler,
+        force=args.force,
+        progress=bar,
+    )
+    n = res.n_done + res.n_reused + res.n_failed
+    for row in res.failures.itertuples():
+        print(f"airwayimg batch: {row.id} failed: {row.error}", file=sys.stderr)
+    if not args.quiet:
+        print(
+            f"batch: {n} stacks: {res.n_done} processed, {res.n_reused} unchanged (earlier "
+            f"result reused), {res.n_failed} failed; {len(res.angles)} spindles"
+        )
+        if res.tests.get("group_column"):
+            t = group_tests_frame(res.tests)
+            groups = ", ".join(
+                f"{g} ({v['n_stacks']} stacks, {v['n_spindles']} spindles)"
+                for g, v in res.tests["groups"].items()
+            )
+            print(f"groups of {res.tests['group_column']}: {groups}")
+            if len(t):
+                print(t.to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+            else:
+                print("  no test: fewer than two groups with values")
+        print(f"  tables in {res.files['batch_summary.csv'].parent}")
+    return 0 if res.ok else 1
+
+
 # ---------------------------------------------------------------------------- report
 def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="a 'process' output folder")
@@ -398,9 +518,11 @@ def _run_report(args) -> int:
 # ---------------------------------------------------------------------------- synth
 def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    from .synthetic import GEOMETRIES
+
     p.add_argument(
         "--geometry",
-        choices=["straight", "banana", "tilted"],
+        choices=list(GEOMETRIES),
         default="banana",
         help="tube shape (default banana)",
     )
@@ -442,6 +564,27 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)",
     )
     p.add_argument(
+        "--azimuth",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="tilted: xy direction of the axis (30); banana, sshape: turn about z (0)",
+    )
+    p.add_argument(
+        "--elevation",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="banana, sshape: the chord rises this many degrees out of the xy-plane (0)",
+    )
+    p.add_argument(
+        "--arc-span",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="banana: arc angle between the caps (135); sshape: angle of each arc (90)",
+    )
+    p.add_argument(
         "--noise",
         type=float,
         default=0.05,
@@ -463,6 +606,72 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--photons", type=float, default=30.0, help="poisson: photons at full scale (default 30)"
     )
+    p.add_argument(
+        "--dark-cell-fraction",
+        type=float,
+        default=0.12,
+        metavar="F",
+        help="fraction of wall cells almost as dark as the background (default 0.12)",
+    )
+    p.add_argument(
+        "--psf-sigma",
+        nargs=3,
+        type=float,
+        metavar=("Z", "Y", "X"),
+        default=[0.8, 0.4, 0.4],
+        help="gaussian blur (PSF) sigma in um (default 0.8 0.4 0.4)",
+    )
+    p.add_argument(
+        "--margin-slices",
+        nargs="+",
+        type=int,
+        metavar="N",
+        default=[0],
+        help="empty slices (background and noise only) at the start and end of the "
+        "stack: one number for both, or two (default 0)",
+    )
+    p.add_argument(
+        "--background-gradient",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="the background rises by this fraction of itself across the field (default 0)",
+    )
+    p.add_argument(
+        "--gradient-azimuth",
+        type=float,
+        default=45.0,
+        metavar="DEG",
+        help="direction in which the background rises, degrees from +x towards +y (45)",
+    )
+    p.add_argument(
+        "--vignetting",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="fraction of brightness lost at the field corners (default 0)",
+    )
+    p.add_argument(
+        "--attenuation-length",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="depth attenuation: the signal falls as exp(-z / UM) (default none)",
+    )
+    p.add_argument(
+        "--wall-specks",
+        type=int,
+        default=0,
+        metavar="N",
+        help="small bright specks within a stick length outside the wall (default 0)",
+    )
+    p.add_argument(
+        "--lumen-specks",
+        type=int,
+        default=0,
+        metavar="N",
+        help="small bright specks inside the lumen (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
@@ -475,12 +684,47 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="do not list the files written")
 
 
+#: Synth flags added for harder stacks: (flag, attribute, default); written into the
+#: recorded command only when they differ from the default.
+_SYNTH_EXTRA_FLAGS = (
+    ("--azimuth", "azimuth", None),
+    ("--elevation", "elevation", 0.0),
+    ("--arc-span", "arc_span", None),
+    ("--dark-cell-fraction", "dark_cell_fraction", 0.12),
+    ("--psf-sigma", "psf_sigma", [0.8, 0.4, 0.4]),
+    ("--margin-slices", "margin_slices", [0]),
+    ("--background-gradient", "background_gradient", 0.0),
+    ("--gradient-azimuth", "gradient_azimuth", 45.0),
+    ("--vignetting", "vignetting", 0.0),
+    ("--attenuation-length", "attenuation_length", None),
+    ("--wall-specks", "wall_specks", 0),
+    ("--lumen-specks", "lumen_specks", 0),
+)
+
+
+def _non_default_flags(args) -> list:
+    out = []
+    for flag, attr, default in _SYNTH_EXTRA_FLAGS:
+        value = getattr(args, attr)
+        if value == default:
+            continue
+        values = value if isinstance(value, list) else [value]
+        out.append(flag + " " + " ".join(f"{v:g}" for v in values))
+    return out
+
+
 def _run_synth(args) -> int:
     from pathlib import Path
 
     from . import io
+    from .errors import ParameterError
     from .synthetic import make_spindles, make_synthetic_stack
 
+    if len(args.margin_slices) > 2:
+        raise ParameterError(
+            f"synth: --margin-slices takes one or two numbers, got {len(args.margin_slices)}"
+        )
+    margins = tuple(args.margin_slices) if len(args.margin_slices) == 2 else args.margin_slices[0]
     stack = make_synthetic_stack(
         args.geometry,
         shape=tuple(args.shape),
@@ -488,10 +732,22 @@ def _run_synth(args) -> int:
         lumen_radius_um=args.lumen_radius,
         wall_thickness_um=args.wall_thickness,
         angle_deg=args.angle,
+        azimuth_deg=args.azimuth,
+        elevation_deg=args.elevation,
+        arc_span_deg=args.arc_span,
         noise=args.noise,
         noise_model=args.noise_model,
         background=args.background,
         photons=args.photons,
+        dark_cell_fraction=args.dark_cell_fraction,
+        psf_sigma_um=tuple(args.psf_sigma),
+        margin_slices=margins,
+        background_gradient=args.background_gradient,
+        gradient_azimuth_deg=args.gradient_azimuth,
+        vignetting=args.vignetting,
+        attenuation_length_um=args.attenuation_length,
+        n_wall_specks=args.wall_specks,
+        n_lumen_specks=args.lumen_specks,
         seed=args.seed,
         dtype=args.dtype,
     )
@@ -508,6 +764,7 @@ def _run_synth(args) -> int:
             f"--wall-thickness {args.wall_thickness:g}",
         ]
         + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
+        + _non_default_flags(args)
         + [
             f"--noise {args.noise:g}",
             f"--noise-model {args.noise_model}",
@@ -604,6 +861,11 @@ _COMMANDS = {
     ),
     "angles": (_add_angles_args, _run_angles, "spindle angles to the local tube axis"),
     "model": (_add_model_args, _run_model, "run the cell-based epithelium model"),
+    "batch": (
+        _add_batch_args,
+        _run_batch,
+        "process many stacks (files, folders, globs, a manifest) on Dask, resumable",
+    ),
     "report": (_add_report_args, _run_report, "one HTML report of a process folder"),
     "synth": (_add_synth_args, _run_synth, "write a synthetic stack with ground truth"),
     "demo": (_add_demo_args, _run_demo, "run everything on the bundled synthetic sample"),
@@ -627,7 +889,8 @@ def get_arg_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Run the command line; return the exit status (0 success, 2 bad input)."""
+    """Run the command line; return the exit status (0 success, 2 bad input, 1 when
+    ``batch`` or ``model-sweep`` ran but some stacks or runs failed)."""
     parser = get_arg_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):

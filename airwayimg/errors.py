@@ -14,6 +14,7 @@ __all__ = [
     "NoLumenError",
     "SpindleFileError",
     "ParameterError",
+    "MissingDependencyError",
 ]
 
 
@@ -47,3 +48,7 @@ class SpindleFileError(AirwayImgError):
 
 class ParameterError(AirwayImgError):
     """A parameter value is outside its allowed range or choices."""
+
+
+class MissingDependencyError(AirwayImgError):
+    """An optional extra that a command needs is not installed (the message names it)."""
