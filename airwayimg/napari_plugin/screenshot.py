@@ -2,7 +2,8 @@
 
 The README's napari picture is made with::
 
-    xvfb-run -a -s "-screen 0 1280x1024x24" python -m airwayimg.napari_plugin.screenshot docs/napari.png
+    xvfb-run -a -s "-screen 0 1280x1024x24" \\
+        python -m airwayimg.napari_plugin.screenshot docs/napari.png
 
 which builds a synthetic tilted tube with spindles, runs ``process`` and ``angles`` on it in a
 temporary folder, opens that folder with the plugin's reader and saves the 3-D view. Give a
