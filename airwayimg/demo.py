@@ -25,6 +25,7 @@ DEMO_FILES = [
         "central-axis stations: arc length, position, tangent, radii, circumferences",
     ),
     ("process/geometry.json", "tube measurements and every parameter used"),
+    ("process/surfaces.vtu", "apical + basal surfaces and the axis (every process run)"),
     ("process/mesh.vtu", "apical + basal surfaces and the axis, for ParaView / napari / pyvista"),
     ("process/qc/", "per-stage panels of three slices (raw ... contours)"),
     ("process/angles.csv", "each spindle's angle to the axis, in-plane angle and tilt"),

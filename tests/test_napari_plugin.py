@@ -115,6 +115,35 @@ def test_stack_reader_scale_is_the_voxel_size(tube):
     assert kwargs["metadata"]["voxel_size_source"] == "imagej"
 
 
+def test_stack_reader_channels_and_time(tmp_path):
+    """A 2-channel time series (OME-Zarr): one lazy layer per channel, (T, Z, Y, X), with
+    scale (1, dz, dy, dx) and the channel names."""
+    pytest.importorskip("ome_zarr", reason="ome-zarr writes the test file")
+    from test_formats import write_ome_zarr
+
+    data = np.random.default_rng(0).integers(0, 255, (3, 2, 4, 10, 12), dtype=np.uint8)
+    p = write_ome_zarr(tmp_path / "t.zarr", data, axes="tczyx",
+                       scale={"t": 60.0, "z": 2.0, "y": 0.5, "x": 0.5},
+                       units={"t": "second", "z": "micrometer", "y": "micrometer",
+                              "x": "micrometer"}, version="0.5")
+    assert _reader.get_reader(str(p)) is _reader.read_stack_layers
+    layers = _reader.read_stack_layers(str(p))
+    assert [k["name"] for _, k, _ in layers] == ["t [ch0]", "t [ch1]"]
+    for c, (d, k, kind) in enumerate(layers):
+        assert kind == "image" and k["scale"] == (1.0, 2.0, 0.5, 0.5) and d.shape == (3, 4, 10, 12)
+        assert k["metadata"]["frame_interval_min"] == pytest.approx(1.0)
+        np.testing.assert_array_equal(np.asarray(d), data[:, c])
+    viewer = _model(layers)
+    assert viewer.dims.ndim == 4
+
+
+def test_sample_data_has_the_voxel_size():
+    from airwayimg.napari_plugin._sample_data import make_sample_data
+
+    ((data, kwargs, kind),) = make_sample_data()
+    assert kind == "image" and data.shape == (40, 192, 192) and kwargs["scale"] == VOXEL
+
+
 def test_process_folder_layers(tube):
     layers = _reader.read_process_folder(str(tube["out"]))
     names = [k["name"] for _, k, _ in layers]
