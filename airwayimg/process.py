@@ -156,7 +156,7 @@ def process_stack(
             if note:
                 result.notes.append(note)
         if qc_dir is not None:
-            from .reconstruct.qc import stage_panels_figure
+            from .reconstruct.figures import stage_panels_figure
 
             for z in qc_slices:
                 if not 0 <= int(z) < rec.tissue.shape[0]:

@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 
-from airwayimg.reconstruct.axis import _dist_to_polyline, compute_axis
+from airwayimg._geometry import polyline_distance
+from airwayimg.reconstruct.axis import compute_axis
 from airwayimg.reconstruct.contours import find_loops
 from airwayimg.synthetic import axis_truth_distance, make_synthetic_stack
 
@@ -55,7 +56,7 @@ def main(argv=None):
                                         method=method)
                 best = min(best, time.perf_counter() - t0)
             e = axis_truth_distance(axis.points_um, s)
-            cover = _dist_to_polyline(s.axis_points_um, axis.points_um).max()
+            cover = polyline_distance(s.axis_points_um, axis.points_um).max()
             ends = axis.points_um[[0, -1]]
             d = np.linalg.norm(ends[:, None] - truth_ends[None], axis=2)
             tip = min(max(d[0, 0], d[1, 1]), max(d[0, 1], d[1, 0]))

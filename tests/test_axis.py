@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.measure import find_contours
 
+from airwayimg._geometry import polyline_distance
 from airwayimg.errors import NoLumenError, ParameterError
 from airwayimg.reconstruct.axis import (
     AxisParams,
@@ -85,24 +86,6 @@ def loops_from_lumen(lumen):
                 loops.append(Loop(points_rc=pts, kind="apical", on_border=border))
         out.append(loops)
     return out
-
-
-def _seg_dist(q, a, b):
-    """Distance of points q (N, 3) to the polyline through a (K, 3) -> b (K, 3) segments."""
-    ab = b - a
-    ll = np.maximum((ab * ab).sum(1), 1e-30)
-    out = np.full(len(q), np.inf)
-    for s in range(0, len(q), 512):
-        qq = q[s:s + 512, None, :]
-        lam = np.clip(((qq - a) * ab).sum(-1) / ll, 0, 1)
-        out[s:s + 512] = np.linalg.norm(qq - (a + lam[..., None] * ab), axis=-1).min(1)
-    return out
-
-
-def polyline_distance(q, line):
-    """Distance of each point of q to the polyline ``line``."""
-    q = np.atleast_2d(q)
-    return _seg_dist(q, line[:-1], line[1:])
 
 
 def errors(axis, tube):
@@ -646,7 +629,7 @@ def _tip_errors(points, truth):
 def test_oblique_centroids_behind_the_tip_are_dropped():
     """Centroids whose nearest points on the stations go backwards (an oblique cut near
     a tip meeting the tube farther back) are dropped: the rest keep their order."""
-    from airwayimg.reconstruct.axis import _ordered_along
+    from airwayimg.reconstruct.axis.polyline import _ordered_along
 
     st = np.column_stack([np.arange(0.0, 40.0, 2.0), np.zeros(20), np.zeros(20)])
     cen = st + [0.0, 0.3, 0.0]
@@ -659,7 +642,7 @@ def test_oblique_centroids_behind_the_tip_are_dropped():
 
 
 def test_is_simple_rejects_reversal_and_revisit():
-    from airwayimg.reconstruct.axis import _is_simple
+    from airwayimg.reconstruct.axis.polyline import _is_simple
 
     x = np.arange(0.0, 100.0, 2.0)
     line = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
@@ -674,7 +657,8 @@ def test_is_simple_rejects_reversal_and_revisit():
 
 def test_end_extension_does_not_run_back_along_the_axis():
     """An end whose tangent points back into the tube is not extended through it."""
-    from airwayimg.reconstruct.axis import _box_um, _close_end, _Field, _TipEDT
+    from airwayimg.reconstruct.axis.ends import _close_end, _TipEDT
+    from airwayimg.reconstruct.axis.sections import _box_um, _Field
 
     p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
     tube = capsule(p0, p1)
@@ -726,3 +710,40 @@ def test_pipeline_banana_axis_does_not_fold_back():
     assert axis.length_um == pytest.approx(s.axis_length_um, rel=0.04)
     assert e.mean() <= 1.0 and e.max() <= 3.0 and max(tips) <= 4.0
     assert mw.converged
+
+
+def test_compute_axis_composes_without_mutating_the_minwidth_result(straight):
+    """compute_axis returns the minimal-width construction unchanged plus the refinement's
+    figures (refine_axis), in a new object: minwidth_axis's own result has no
+    refinement fields to overwrite."""
+    from dataclasses import fields
+
+    from airwayimg.reconstruct.axis import AxisDiagnostics, refine_axis
+    from airwayimg.reconstruct.axis.ends import _TipEDT
+    from airwayimg.reconstruct.axis.sections import _box_um, _Field
+
+    tube, _ = straight
+    axis, diag = tube.axis()
+    mw = minwidth_axis(tube.loops, voxel_size_um=VOXEL, spacing_um=2.0)
+    assert isinstance(diag, AxisDiagnostics) and isinstance(diag, MinWidthResult)
+    assert "converged" not in {f.name for f in fields(mw)}
+    for f in fields(MinWidthResult):
+        a, b = getattr(diag, f.name), getattr(mw, f.name)
+        if f.name == "intersections_um":
+            assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+        else:
+            np.testing.assert_array_equal(a, b)
+    assert diag.converged and diag.iterations >= 1
+    # the refinement on its own gives the same stations (compute_axis only orients them)
+    shape = tube.lumen.shape
+    fld = _Field(tube.lumen, VOXEL, (0, 0, 0), shape, shape)
+    r0 = float(np.sqrt(tube.lumen.sum() * np.prod(VOXEL) / (np.pi * 300.0)))
+    ref = refine_axis(mw.points_um, fld, _TipEDT(tube.lumen, VOXEL), _box_um(shape, VOXEL),
+                      lumen_radius_um=r0, step_um=min(VOXEL), spacing_um=2.0,
+                      smoothing_um=4.0, max_iterations=20, tolerance_um=0.05)
+    assert ref.converged
+    st = ref.stations_um
+    if (st[-1, :2] - st[0, :2]) @ mw.direction < 0:
+        st = st[::-1]
+    assert len(st) == len(axis.points_um)
+    np.testing.assert_allclose(st, axis.points_um, atol=0.05)

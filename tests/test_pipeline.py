@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from airwayimg._geometry import polyline_distance
 from airwayimg.reconstruct.pipeline import Reconstruction, reconstruct_stack
 from airwayimg.synthetic import axis_truth_distance, make_synthetic_stack
 
@@ -57,24 +58,6 @@ def case(request):
     return (request.param, *_case(request.param))
 
 
-def _polyline_distance(points, polyline):
-    """Distance of each point (N, 3) to the polyline (K, 3), exact per segment."""
-    p = np.asarray(points, float)
-    a, b = polyline[:-1], polyline[1:]
-    ab = b - a
-    best = np.full(len(p), np.inf)
-    for s0, seg in zip(a, ab):
-        lam = np.clip((p - s0) @ seg / (seg @ seg), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(p - (s0 + lam[:, None] * seg), axis=1))
-    return best
-
-
-def test_polyline_distance_helper():
-    line = np.array([[0.0, 0, 0], [10.0, 0, 0]])
-    d = _polyline_distance([[5.0, 3.0, 4.0], [-3.0, 0, 4.0], [12.0, 0, 0]], line)
-    np.testing.assert_allclose(d, [5.0, 5.0, 2.0])
-
-
 def test_reconstruction_type(case):
     _name, stack, rec = case
     assert isinstance(rec, Reconstruction)
@@ -89,13 +72,6 @@ def test_axis_points_near_truth_line(case):
     worst = rec.axis.points_um[int(np.argmax(d))]
     assert d.mean() <= 1.0, f"{name}: mean axis error {d.mean():.3f} um"
     assert d.max() <= 3.0, f"{name}: max axis error {d.max():.3f} um at station {worst}"
-
-
-def _closed_tip_ends(stack):
-    """Truth cap centres of the closed bud tips (both ends of a banana, none otherwise)."""
-    if stack.geometry != "banana":
-        return []
-    return [stack.axis_points_um[0], stack.axis_points_um[-1]]
 
 
 #: Largest distance of an axis end from the truth end (cap centre, or the point where
@@ -119,7 +95,7 @@ def test_truth_line_near_axis(case):
     keep = np.ones(len(truth), bool)
     for end in (truth[0], truth[-1]):
         keep &= np.linalg.norm(truth - end, axis=1) > stack.lumen_radius_um
-    d = _polyline_distance(truth[keep], rec.axis.points_um)
+    d = polyline_distance(truth[keep], rec.axis.points_um)
     worst = truth[keep][int(np.argmax(d))]
     assert d.mean() <= 1.0, f"{name}: mean truth-to-axis distance {d.mean():.3f} um"
     assert d.max() <= 3.0, (

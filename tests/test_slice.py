@@ -9,7 +9,7 @@ from scipy import ndimage as ndi
 
 from airwayimg.errors import ParameterError
 from airwayimg.reconstruct.contours import ContourParams, classify_lumen, find_loops
-from airwayimg.reconstruct.qc import stage_panels_figure
+from airwayimg.reconstruct.figures import stage_panels_figure
 from airwayimg.reconstruct.selection import march_paths, select_objects
 from airwayimg.reconstruct.slice import finish_slice, preprocess_slice, reconstruct_slice
 from airwayimg.reconstruct.sticks import StickParams

@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from skimage.measure import find_contours
 
+from airwayimg._geometry import polyline_distance
 from airwayimg.errors import ParameterError
 from airwayimg.io import write_mesh
 from airwayimg.reconstruct.contours import indicator_field
@@ -95,13 +96,6 @@ def _arch_truth(R0=ARCH["R0"], r=ARCH["r"], phi0=ARCH["phi0"], phi1=ARCH["phi1"]
     return area, volume
 
 
-def _segment_distance(p, a, b):
-    """Distance of points p (..., 3) to the segment a-b."""
-    ab = b - a
-    t = np.clip(np.einsum("...i,i->...", p - a, ab) / ab.dot(ab), 0, 1)
-    return np.linalg.norm(p - a - t[..., None] * ab, axis=-1)
-
-
 def _y_tube(shape=(26, 40, 64), spacing=SPACING, r=5.0):
     """A Y along z: two branches at the bottom merge into one trunk at the top."""
     z, y, x = np.broadcast_arrays(*_grid(shape, spacing))
@@ -110,7 +104,10 @@ def _y_tube(shape=(26, 40, 64), spacing=SPACING, r=5.0):
     top = np.array([25.3, 15.7, 60.0])  # leaves the box through the last slice
     left = np.array([8.0, 15.7, -10.0])  # leave through the first slice
     right = np.array([42.0, 15.7, -10.0])
-    d = np.minimum.reduce([_segment_distance(p, fork, q) for q in (top, left, right)])
+    d = np.minimum.reduce(
+        [polyline_distance(p.reshape(-1, 3), [fork, q]).reshape(p.shape[:-1])
+         for q in (top, left, right)]
+    )
     return d < r
 
 

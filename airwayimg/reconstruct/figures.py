@@ -1,12 +1,19 @@
-"""Quality-control panels of the 2-D stages of one slice.
+"""Figures of the reconstruction (matplotlib, built without pyplot).
 
-One row of panels, as Fig. S1-1.1 to S1-1.4 of the method text: the raw slice, the
-thresholded mask, the stick image, the smoothed mask, the selected tissue with the
-marching paths and their start points (red), and the classified contours over the raw
-slice (apical orange, basal blue).
+- :func:`stage_panels_figure`: the quality-control panels of the 2-D stages of one
+  slice, one row as Fig. S1-1.1 to S1-1.4 of the method text: the raw slice, the
+  thresholded mask, the stick image, the smoothed mask, the selected tissue with the
+  marching paths and their start points (red), and the classified contours over the
+  raw slice (apical orange, basal blue);
+- :func:`axis_figure`: the method text's Fig. 1.6, the projected apical contours with
+  the minimal-width lines, the cutting lines and the axis.
+
+The report (:mod:`airwayimg.report`) draws these same figures.
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -14,7 +21,10 @@ from matplotlib.figure import Figure
 from ..errors import ParameterError
 from .types import SliceResult
 
-__all__ = ["APICAL_COLOUR", "BASAL_COLOUR", "stage_panels_figure"]
+if TYPE_CHECKING:
+    from .axis.minwidth import MinWidthResult
+
+__all__ = ["APICAL_COLOUR", "BASAL_COLOUR", "axis_figure", "stage_panels_figure"]
 
 #: Colours of the loops (method text: inner boundaries orange, outer blue).
 APICAL_COLOUR = "tab:orange"
@@ -108,3 +118,56 @@ def _threshold_label(value) -> str:
     except (TypeError, ValueError):
         return "threshold"
     return "threshold" if not np.isfinite(v) else f"threshold > {v:.4g}"
+
+
+def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
+    """The method text's Fig. 1.6: projected contours, minimal-width lines and axis.
+
+    Parameters
+    ----------
+    minwidth : MinWidthResult
+        From :func:`~.axis.compute_axis` or :func:`~.axis.minwidth_axis`.
+    loops_xy_um : list of (N, 2) array_like of float
+        Projected apical contours, (x, y) um (see :func:`~.axis.loops_xy_um`).
+    axis : Axis, optional
+        Refined axis, drawn as a green line.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Blue projected contours, the two black minimal-width lines, dashed cutting
+        lines, pink-asterisk axis points; y grows downwards as in the image.
+    """
+    fig = Figure(figsize=(6.4, 6.4))
+    ax = fig.add_subplot(1, 1, 1)
+    for lp in loops_xy_um:
+        lp = np.asarray(lp, float)
+        if len(lp):
+            closed = np.vstack([lp, lp[:1]])
+            ax.plot(closed[:, 0], closed[:, 1], color="tab:blue", lw=0.6, alpha=0.6)
+    for line in minwidth.cut_lines_xy_um:
+        ax.plot(line[:, 0], line[:, 1], color="black", lw=0.5, ls="--", alpha=0.5)
+    for line in minwidth.support_lines_xy_um:
+        ax.plot(line[:, 0], line[:, 1], color="black", lw=1.5)
+    pts = minwidth.points_um
+    if len(pts):
+        ax.plot(pts[:, 0], pts[:, 1], ls="none", marker="*", ms=7, color="hotpink",
+                label="minimal-width axis")
+    if axis is not None and len(axis.points_um):
+        ax.plot(axis.points_um[:, 0], axis.points_um[:, 1], color="tab:green", lw=2,
+                label=f"{axis.method} axis")
+    ax.set_aspect("equal")
+    allxy = [np.asarray(lp, float) for lp in loops_xy_um if len(lp)]
+    if allxy:
+        xy = np.vstack(allxy)
+        pad = 0.1 * max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1]), 1.0)
+        ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
+        ax.set_ylim(xy[:, 1].max() + pad, xy[:, 1].min() - pad)
+    ax.set_xlabel("x (um)")
+    ax.set_ylabel("y (um)")
+    ax.set_title(f"minimal width {minwidth.width_um:.1f} um, "
+                 f"direction ({round(float(minwidth.direction[0]), 2) + 0.0:.2f}, "
+                 f"{round(float(minwidth.direction[1]), 2) + 0.0:.2f})")
+    if len(pts) or axis is not None:
+        ax.legend(loc="best", fontsize=8)
+    return fig

@@ -1,0 +1,336 @@
+"""Compose the central axis: main lumen component, minimal width, refinement, measurement.
+
+:func:`compute_axis` keeps the largest lumen component, builds the method text's
+minimal-width axis (:mod:`.minwidth`), refines it (:func:`~.refinement.refine_axis`)
+unless ``method='minwidth'``, and measures the lumen and outer cross-sections at every
+station (:mod:`.sections`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from ..._validate import check_choice, check_positive, check_range, check_spacing
+from ...errors import NoLumenError, ParameterError
+from ..types import Axis
+from .ends import _TipEDT
+from .minwidth import MinWidthResult, minwidth_axis
+from .polyline import _arclength, _tangents
+from .refinement import Refinement, refine_axis
+from .sections import _IN_PLANE, _box_um, _Field, _measure
+
+__all__ = ["AXIS_METHODS", "AxisDiagnostics", "AxisParams", "compute_axis"]
+
+#: Valid values of ``AxisParams.method`` (the CLI offers these).
+AXIS_METHODS = ("refined", "minwidth")
+
+
+@dataclass(frozen=True)
+class AxisParams:
+    """Parameters of :func:`compute_axis` (field names equal its keywords).
+
+    Attributes
+    ----------
+    method : {'refined', 'minwidth'}
+        'refined' (default) iterates perpendicular cross-section centroids from the
+        minimal-width axis; 'minwidth' is the method text's unrefined axis.
+    spacing_um : float
+        Station spacing, um (> 0). 2 um is about one to two xy pixels of a typical
+        stack, so the nearest station to a spindle is never more than 1 um away along
+        the tube, while a 300 um tube still has only ~150 stations (cheap).
+    smoothing_um : float
+        Gaussian sigma (arc length, um) of the light smoothing applied to the refined
+        stations after each iteration (>= 0, 0 = none). The default 4 um (about a
+        quarter of a lumen radius) damps the station jitter that rough segmented
+        surfaces cause (without it the refinement of pipeline masks keeps moving by
+        ~0.5 um and does not converge), while it pulls a bend of radius R_c inwards by
+        only ~sigma^2 / (2 R_c), 0.09 um for R_c = 90 um.
+    max_iterations : int
+        Maximum number of refinement iterations (>= 1).
+    tolerance_um : float
+        Stop when no station moves more than this from the previous axis, um (> 0).
+    """
+
+    method: str = "refined"
+    spacing_um: float = 2.0
+    smoothing_um: float = 4.0
+    max_iterations: int = 20
+    tolerance_um: float = 0.05
+
+    def __post_init__(self):
+        _check_params("AxisParams", self.method, self.spacing_um, self.smoothing_um,
+                      self.max_iterations, self.tolerance_um)
+
+
+def _check_params(func, method, spacing_um, smoothing_um, max_iterations, tolerance_um):
+    check_choice(func, "method", method, AXIS_METHODS)
+    check_positive(func, "spacing_um", spacing_um)
+    check_positive(func, "smoothing_um", smoothing_um, allow_zero=True)
+    check_positive(func, "tolerance_um", tolerance_um)
+    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations:
+        raise ParameterError(f"{func}: max_iterations must be an integer, got {max_iterations!r}")
+    check_range(func, "max_iterations", max_iterations, 1, None)
+
+
+@dataclass
+class AxisDiagnostics(MinWidthResult):
+    """The minimal-width construction plus what :func:`compute_axis` did after it.
+
+    Attributes
+    ----------
+    iterations : int
+        Refinement iterations run (0 for 'minwidth').
+    converged : bool
+        See :class:`~.refinement.Refinement` (False for 'minwidth').
+    final_move_um : float
+        Largest displacement of the last iteration, um (NaN for 'minwidth').
+    n_ignored_lumen_components, n_ignored_loops : int
+        Lumen components other than the largest one, and apical loops not on the
+        largest one, that :func:`compute_axis` ignored.
+
+    The other attributes are those of :class:`MinWidthResult`.
+    """
+
+    iterations: int = 0
+    converged: bool = False
+    final_move_um: float = float("nan")
+    n_ignored_lumen_components: int = 0
+    n_ignored_loops: int = 0
+
+
+def _main_component(loops_by_slice, lumen, outer):
+    """Keep the largest 6-connected lumen component, its outer component and its loops."""
+    lab, n = ndimage.label(lumen)
+    if n <= 1:
+        return lumen, outer, loops_by_slice, 0, 0
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    main = lab == int(np.argmax(sizes))
+    del lab
+    lab_o, n_o = ndimage.label(outer | main)
+    if n_o > 1:
+        keep = np.unique(lab_o[main])
+        outer_main = np.isin(lab_o, keep[keep > 0])
+    else:
+        outer_main = outer | main
+    del lab_o
+    # loops: most vertices within 2 px (in-plane) of the main lumen
+    near = ndimage.binary_dilation(main, structure=_IN_PLANE, iterations=2)
+    m_y, m_x = lumen.shape[1] - 1, lumen.shape[2] - 1
+    kept, dropped = [], 0
+    for z, lps in enumerate(loops_by_slice):
+        row = []
+        for lp in lps:
+            if lp.kind != "apical":
+                continue
+            rc = np.rint(np.asarray(lp.points_rc, float)).astype(int)
+            r = np.clip(rc[:, 0], 0, m_y)
+            c = np.clip(rc[:, 1], 0, m_x)
+            if len(rc) and near[z, r, c].mean() >= 0.5:
+                row.append(lp)
+            else:
+                dropped += 1
+        kept.append(row)
+    if not any(kept):  # loops inconsistent with the mask: keep them all
+        return main, outer_main, loops_by_slice, n - 1, 0
+    return main, outer_main, kept, n - 1, dropped
+
+
+def compute_axis(
+    apical_loops_by_slice,
+    lumen,
+    outer,
+    *,
+    voxel_size_um,
+    method: str = "refined",
+    spacing_um: float = 2.0,
+    smoothing_um: float = 4.0,
+    max_iterations: int = 20,
+    tolerance_um: float = 0.05,
+    progress=None,
+):
+    """Central axis of the tube with per-station radii and circumferences.
+
+    Parameters
+    ----------
+    apical_loops_by_slice : list of list of Loop
+        Index = z slice; loops whose ``kind`` is not 'apical' are skipped.
+    lumen : (Z, Y, X) ndarray of bool
+        Lumen mask.
+    outer : (Z, Y, X) ndarray of bool
+        Outer mask (tissue | lumen), same shape as ``lumen``.
+    voxel_size_um : (3,) sequence of float
+        ``(dz, dy, dx)`` in um.
+    method : {'refined', 'minwidth'}, optional
+        See :mod:`airwayimg.reconstruct.axis`. The result records it in ``Axis.method``.
+    spacing_um : float, optional
+        Station spacing (um). For 'minwidth', the cutting-line spacing.
+    smoothing_um : float, optional
+        Gaussian sigma (um of arc length) of the per-iteration smoothing, 0 = none.
+    max_iterations : int, optional
+        Maximum number of refinement iterations.
+    tolerance_um : float, optional
+        Convergence: largest displacement of the axis between iterations, um (away
+        from the ends; the ends must also move less than half a voxel). A sub-voxel
+        limit cycle that stops improving for 3 iterations also ends the iteration
+        (``minwidth.converged`` is then False).
+    progress : callable(done, total), optional
+        Called after each refinement iteration.
+
+    Returns
+    -------
+    axis : Axis
+        Stations ordered along the minimal-width direction (``s`` increases with
+        ``p . direction``); unit tangents towards increasing ``s`` (central
+        differences); ``n_points`` = contour intersections ('minwidth') or lumen
+        cross-section samples ('refined'); ``lumen_radius_um`` / ``outer_radius_um`` =
+        ``sqrt(area / pi)`` of the perpendicular cross-section; circumferences = its
+        perimeter. NaN where the cross-section is cut by the stack's box or not found.
+    diagnostics : AxisDiagnostics
+        The minimal-width construction (a :class:`MinWidthResult`), plus
+        ``iterations``, ``converged`` and ``final_move_um`` of the refinement
+        (:func:`~.refinement.refine_axis`) and the number of ignored lumen components
+        / apical loops (see :mod:`airwayimg.reconstruct.axis`).
+
+    Raises
+    ------
+    NoLumenError
+        If no slice has an apical contour, or the lumen mask is empty.
+    ParameterError
+        On a wrong ``ndim``, mismatched shapes, a bad voxel size or parameter.
+
+    References
+    ----------
+    Supplementary file S1, Fig. 1.6; ``docs/method.md``, "Central axis".
+
+    Examples
+    --------
+    A tube of radius 4 um along x that leaves the stack through both x faces:
+
+    >>> from skimage.measure import find_contours
+    >>> from airwayimg.reconstruct.types import Loop
+    >>> zz, yy, xx = np.mgrid[:9, :24, :48]
+    >>> lumen = (yy - 11.5) ** 2 + (zz - 4) ** 2 < 16
+    >>> outer = (yy - 11.5) ** 2 + (zz - 4) ** 2 < 49
+    >>> def apical_loops(sl):
+    ...     hi = np.array(sl.shape) - 1
+    ...     out = []
+    ...     for c in find_contours(np.pad(sl, 1).astype(float), 0.5):
+    ...         rc = c[:-1] - 1
+    ...         border = np.any((rc < 0) | (rc > hi), axis=1)
+    ...         out.append(Loop(np.clip(rc, 0, hi), "apical", border))
+    ...     return out
+    >>> axis, mw = compute_axis([apical_loops(s) for s in lumen], lumen, outer,
+    ...                         voxel_size_um=(1.0, 1.0, 1.0))
+    >>> axis.method, mw.direction.tolist(), round(axis.length_um, 6)
+    ('refined', [1.0, 0.0], 47.0)
+    >>> bool(np.allclose(axis.points_um[:, 1:], [11.5, 4.0], atol=1e-3))
+    True
+    >>> bool(abs(np.nanmedian(axis.lumen_radius_um) - 4.0) < 0.15)
+    True
+    """
+    func = "compute_axis"
+    _check_params(func, method, spacing_um, smoothing_um, max_iterations, tolerance_um)
+    lumen = np.asarray(lumen)
+    outer = np.asarray(outer)
+    for name, arr in (("lumen", lumen), ("outer", outer)):
+        if arr.ndim != 3:
+            raise ParameterError(f"{func}: {name} must be 3-D (Z, Y, X), got shape {arr.shape}")
+    if lumen.shape != outer.shape:
+        raise ParameterError(
+            f"{func}: lumen and outer must have the same shape, got {lumen.shape} and "
+            f"{outer.shape}")
+    voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
+    if len(apical_loops_by_slice) != lumen.shape[0]:
+        raise ParameterError(
+            f"{func}: apical_loops_by_slice must have one list per slice "
+            f"({lumen.shape[0]}), got {len(apical_loops_by_slice)}")
+    lumen = lumen.astype(bool, copy=False)
+    outer = outer.astype(bool, copy=False)
+    if not lumen.any():
+        raise NoLumenError("no lumen: compute_axis found an empty lumen mask and no apical "
+                           "contour in any slice")
+    spacing_um, smoothing_um = float(spacing_um), float(smoothing_um)
+    tolerance_um, max_iterations = float(tolerance_um), int(max_iterations)
+
+    # the tube's lumen is the largest connected lumen component; other components
+    # (holes in unrelated tissue) and their apical loops would drag the axis off
+    lumen, outer, loops, n_comp, n_loops = _main_component(apical_loops_by_slice, lumen, outer)
+    mw = minwidth_axis(loops, voxel_size_um=voxel, spacing_um=spacing_um)
+    if len(mw.points_um) == 0:
+        raise NoLumenError("no lumen: compute_axis found no cutting line meeting two apical "
+                           "contour points (no apical contour in any slice?)")
+
+    shape = lumen.shape
+    nz = np.flatnonzero(outer.any(axis=(1, 2)) | lumen.any(axis=(1, 2)))
+    ny = np.flatnonzero(outer.any(axis=(0, 2)) | lumen.any(axis=(0, 2)))
+    nx = np.flatnonzero(outer.any(axis=(0, 1)) | lumen.any(axis=(0, 1)))
+    lo = (max(nz[0] - 1, 0), max(ny[0] - 1, 0), max(nx[0] - 1, 0))
+    hi = (min(nz[-1] + 2, shape[0]), min(ny[-1] + 2, shape[1]), min(nx[-1] + 2, shape[2]))
+    f_lumen = _Field(lumen, voxel, lo, hi, shape)
+    f_outer = _Field(outer, voxel, lo, hi, shape)
+    box = _box_um(shape, voxel)
+    step = min(voxel)
+    edt = _TipEDT(lumen, voxel)
+
+    # radius scales for the section grids: volume / length of a cylinder
+    pts0 = mw.points_um
+    length0 = max(float(_arclength(pts0)[-1]) if len(pts0) > 1 else 0.0, spacing_um)
+    vvox = float(np.prod(voxel))
+    r_lumen = float(np.sqrt(np.count_nonzero(lumen) * vvox / (np.pi * length0)))
+    r_lumen = float(np.clip(r_lumen, 2 * step, max(0.5 * mw.width_um, 2 * step)))
+    r_outer = float(np.sqrt(np.count_nonzero(outer | lumen) * vvox / (np.pi * length0)))
+    r_outer = max(r_outer, r_lumen)
+
+    if method == "refined":
+        ref = refine_axis(pts0, f_lumen, edt, box, lumen_radius_um=r_lumen, step_um=step,
+                          spacing_um=spacing_um, smoothing_um=smoothing_um,
+                          max_iterations=max_iterations, tolerance_um=tolerance_um,
+                          progress=progress)
+        stations, r_lumen = ref.stations_um, ref.lumen_radius_um
+        tangents = _tangents(stations)
+    else:
+        ref = Refinement(pts0, 0, False, float("nan"), r_lumen)
+        stations = pts0.copy()
+        tangents = _tangents(stations) if len(stations) > 1 else np.tile(
+            np.r_[mw.direction, 0.0], (len(stations), 1))
+    n_mw = mw.n_points.copy()
+    # orientation: s increases along +direction (xy)
+    if len(stations) > 1 and (stations[-1, :2] - stations[0, :2]) @ mw.direction < 0:
+        stations, tangents = stations[::-1].copy(), -tangents[::-1]
+        n_mw = n_mw[::-1]
+
+    # per-station measurements (perimeters of lightly smoothed sections: the voxel
+    # staircase of an oblique cut would otherwise lengthen them by a few %)
+    smooth_c = 0.5 * max(voxel)
+    diag = float(np.linalg.norm(box[1])) + 2 * step
+    m_step = max(step, r_lumen / 16.0)
+    sec_l = _measure(f_lumen, stations, tangents, half_um=1.4 * r_lumen + 2 * m_step,
+                     step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+    sec_o = _measure(f_outer, stations, tangents, half_um=1.25 * r_outer + 2 * m_step,
+                     step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+    r_l = np.sqrt(sec_l.area / np.pi)
+    r_o = np.sqrt(sec_o.area / np.pi)
+    n_points = sec_l.n_samples if method == "refined" else n_mw
+    axis = Axis(
+        points_um=stations,
+        tangents=tangents,
+        n_points=np.asarray(n_points, dtype=int),
+        lumen_radius_um=r_l,
+        outer_radius_um=r_o,
+        apical_circumference_um=sec_l.perimeter,
+        basal_circumference_um=sec_o.perimeter,
+        method=method,
+    )
+    diagnostics = AxisDiagnostics(
+        **vars(mw),
+        iterations=ref.iterations,
+        converged=ref.converged,
+        final_move_um=ref.final_move_um,
+        n_ignored_lumen_components=n_comp,
+        n_ignored_loops=n_loops,
+    )
+    return axis, diagnostics

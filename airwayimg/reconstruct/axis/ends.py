@@ -1,0 +1,171 @@
+"""The ends of the axis: straight to the stack's face, or to the centre of a closed tip.
+
+Where the tube leaves the stack the axis runs straight along its end tangent to the
+stack's face. At a closed bud tip it ends at the centre of the largest sphere that fits
+the tip and touches its pole (for a hemispherical cap of radius R, R back from the
+pole), found with an anisotropic Euclidean distance transform of the lumen, averaged
+with the centre implied by the shrinking cap cross-sections (radius sqrt(R^2 - a^2) at
+a past the centre). See :mod:`airwayimg.reconstruct.axis` for the measured accuracy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from ..._geometry import polyline_distance, unit_vectors
+from .polyline import _arclength
+from .sections import _cross_sections
+
+
+def _ray_box_exit(p, t, lo, hi):
+    """Distance along unit t from p (inside the box) to the box's boundary."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = np.where(t > 1e-12, (hi - p) / t, np.where(t < -1e-12, (lo - p) / t, np.inf))
+    return float(max(0.0, np.min(ta)))
+
+
+def _end_tangent(q, back_um):
+    """Unit direction of the last ``back_um`` of the polyline (least-squares line fit)."""
+    s = _arclength(q)
+    j = int(np.searchsorted(s, s[-1] - back_um, side="right")) - 1
+    j = min(max(j, 0), len(q) - 2)
+    tail = q[j:]
+    c = tail - tail.mean(axis=0)
+    _, _, vt = np.linalg.svd(c, full_matrices=False)
+    t = vt[0]
+    if t @ (q[-1] - q[j]) < 0:
+        t = -t
+    return unit_vectors(t)[0]
+
+
+class _TipEDT:
+    """Anisotropic distance transform of the lumen in boxes around the tips (cached)."""
+
+    def __init__(self, lumen, voxel):
+        self.lumen = lumen
+        self.voxel = np.asarray(voxel, float)
+        self.boxes = []  # (lo, hi, edt)
+
+    def sample(self, xyz, seg_a, seg_b, margin_um):
+        """EDT (um) at (N, 3) points, computed in the box around segment a-b + margin.
+
+        Values up to ``margin_um`` are exact for points on the segment (their nearest
+        background voxel lies inside the box).
+        """
+        shape = np.array(self.lumen.shape)
+        ends = np.array([seg_a, seg_b], float)[:, ::-1] / self.voxel
+        half = np.ceil(margin_um / self.voxel).astype(int) + 2
+        lo = np.clip(np.floor(ends.min(0)).astype(int) - half, 0, shape)
+        hi = np.clip(np.ceil(ends.max(0)).astype(int) + half + 1, 0, shape)
+        for blo, bhi, edt in self.boxes:  # noqa: B007 (edt is used after the break)
+            if np.all(blo <= lo) and np.all(bhi >= hi):
+                break
+        else:
+            # grow the box a little so that later iterations (the pole moving by a
+            # voxel or two) reuse it
+            grow = np.ceil(0.1 * margin_um / self.voxel).astype(int) + 1
+            blo, bhi = np.clip(lo - grow, 0, shape), np.clip(hi + grow, 0, shape)
+            crop = self.lumen[blo[0]:bhi[0], blo[1]:bhi[1], blo[2]:bhi[2]]
+            edt = ndimage.distance_transform_edt(crop, sampling=self.voxel)
+            self.boxes.append((blo, bhi, edt))
+        idx = (np.asarray(xyz, float).reshape(-1, 3)[:, ::-1] / self.voxel - blo).T
+        return ndimage.map_coordinates(edt, idx, order=1, mode="nearest")
+
+
+def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
+    """Continue the polyline ``q`` (ending at its last point) to a face or tip centre."""
+    lo, hi = box
+    back = max(2.0 * spacing, min(r_lumen, 0.25 * _arclength(q)[-1]))
+    t = _end_tangent(q, back)
+    e = q[-1]
+    d_box = _ray_box_exit(e, t, lo, hi)
+    ds = 0.25 * step
+    n = int(np.ceil(d_box / ds)) + 1
+    s = np.minimum(np.arange(n) * ds, d_box)
+    ray = e + s[:, None] * t
+    val = fld.sample(fld.index(ray))
+    outside = np.flatnonzero(val < 0.5)
+    # the extension must go outward: a ray that runs back through the lumen along
+    # the axis's own body (a reversed end tangent, e.g. after a hook at the end)
+    # would fold the axis back; then the end is left where it is this iteration
+    sq = _arclength(q)
+    body = q[sq <= sq[-1] - (back + 2.0 * r_lumen)]
+    if len(body) >= 1:
+        run = ray[: (outside[0] + 1) if len(outside) else len(ray)]
+        if np.any(polyline_distance(run, body) < r_lumen):
+            return q
+    pts, radii = ok_r
+    margin = 1.5 * r_lumen + 2 * step
+    if len(outside) == 0:
+        # the lumen reaches the stack's face: run straight to it
+        ext = e + np.arange(1, int(np.floor(d_box / spacing)) + 1)[:, None] * spacing * t
+        face = e + d_box * t
+        return np.concatenate([q, ext, face[None]]) if d_box > 1e-9 else q
+    j = outside[0]
+    if j == 0:
+        s_pole = 0.0
+    else:
+        v0, v1 = val[j - 1], val[j]
+        s_pole = s[j - 1] + (v0 - 0.5) / max(v0 - v1, 1e-12) * (s[j] - s[j - 1])
+    pole = e + s_pole * t
+    # largest sphere on the end ray that touches the pole and fits the lumen
+    reach = 2.2 * r_lumen
+    seg = (pole, pole - reach * t)
+    sc = np.arange(0.0, 2.0 * r_lumen, 0.25 * step)
+    cand = pole - sc[:, None] * t
+    dist_edt = edt.sample(cand, *seg, margin)
+    # calibrate the bias of the interpolated EDT (voxel-centre distances, trilinear
+    # interpolation under-estimates near the axis) against the measured radii of the
+    # cross-sections 1.5-2.2 radii behind the pole, where the tube is cylindrical; the
+    # spread of that bias (rough surfaces) is the tolerance of the fit test
+    corr, tol = 0.5 * step, 0.25 * step
+    near = np.linalg.norm(pts - pole, axis=1)
+    use = (near >= 1.5 * r_lumen) & (near <= reach) & np.isfinite(radii)
+    if use.any():
+        bias = edt.sample(pts[use], *seg, margin) - radii[use]
+        corr = float(np.median(bias))
+        if use.sum() >= 3:
+            tol = max(tol, 2.0 * 1.4826 * float(np.median(np.abs(bias - corr))))
+    # behind the cap centre g = -(distance behind it); in the cap g ~ 0 (+- roughness):
+    # the centre is the farthest point from the pole with g >= -tol, moved by tol
+    g = dist_edt - corr - sc
+    fits = np.flatnonzero(g >= -tol)
+    if len(fits) and fits[-1] + 1 < len(sc):
+        jj = int(fits[-1])
+        g0, g1 = g[jj] + tol, g[jj + 1] + tol
+        s_c = sc[jj] + g0 / max(g0 - g1, 1e-12) * (sc[jj + 1] - sc[jj]) - tol
+    elif len(fits):
+        s_c = sc[-1]  # an elongated tip: the sphere fits 2 radii back
+    else:
+        s_c = min(r_lumen, s_pole)
+    s_centre = s_pole - s_c
+    # the same centre from the shrinking cross-sections of the cap: a section a past
+    # the centre of a spherical cap has radius sqrt(R^2 - a^2). Areas are integrals,
+    # robust to rough surfaces where the EDT (a minimum) is not; the EDT is better
+    # where a segmentation flattens the cap. The two estimates are averaged.
+    r_ref = float(np.median(radii[use])) if use.any() else r_lumen
+    probe = np.arange(-r_lumen, s_pole, max(step, 0.05 * r_lumen))
+    if len(probe) >= 3:
+        sec = _cross_sections(fld, e + probe[:, None] * t, np.tile(t, (len(probe), 1)),
+                              half_um=1.6 * r_lumen + 2 * step, step_um=step,
+                              search_um=0.5 * r_lumen)
+        r = np.sqrt(sec.area / np.pi)
+        cap = (sec.status == 0) & (r > 0.4 * r_ref) & (r < 0.92 * r_ref)
+        if cap.sum() >= 3:
+            s_area = float(np.median(probe[cap] - np.sqrt(r_ref ** 2 - r[cap] ** 2)))
+            s_centre = 0.5 * (s_centre + s_area)
+    centre = e + s_centre * t
+    return _trim_or_extend(q, e, t, centre, spacing)
+
+
+def _trim_or_extend(q, e, t, centre, spacing):
+    """End the polyline q (last point e, end tangent t) at ``centre``."""
+    ahead = float((centre - e) @ t)
+    if ahead >= 0:
+        ext = e + np.arange(1, int(np.floor(ahead / spacing)) + 1)[:, None] * spacing * t
+        return np.concatenate([q, ext, centre[None]])
+    keep = (q - centre) @ t < -0.5 * spacing
+    keep[0] = True
+    last = int(np.flatnonzero(~keep)[0]) if (~keep).any() else len(q)
+    return np.concatenate([q[:max(last, 1)], centre[None]])
