@@ -83,20 +83,29 @@ def check_range(func: str, name: str, value, low=None, high=None) -> None:
         raise ParameterError(f"{func}: {name} must lie in [{lo}, {hi}], got {value!r}")
 
 
-def check_spacing(func: str, name: str, value) -> tuple:
+def check_spacing(func: str, name: str, value, *, error: type = ParameterError) -> tuple:
     """Return ``value`` as 3 floats (dz, dy, dx), um, after checking they are positive.
+
+    The one check of a voxel size. ``error`` is the exception class to raise (default
+    :class:`ParameterError`; the readers raise :class:`VoxelSizeError` for a voxel size
+    given on the command line, or name a file in ``func``).
 
     Raises
     ------
-    ParameterError
+    ParameterError (or ``error``)
         ``"<func>: <name> must be 3 positive numbers (dz, dy, dx) in um, got ..."``.
+
+    Examples
+    --------
+    >>> check_spacing("f", "voxel_size_um", [2, 0.8, 0.8])
+    (2.0, 0.8, 0.8)
     """
     try:
         sp = tuple(float(v) for v in value)
     except (TypeError, ValueError):
         sp = ()
     if len(sp) != 3 or not all(np.isfinite(v) and v > 0 for v in sp):
-        raise ParameterError(
+        raise error(
             f"{func}: {name} must be 3 positive numbers (dz, dy, dx) in um, got {value!r}"
         )
     return sp

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ParameterError, StackReadError, VoxelSizeError
+from ._validate import check_spacing
+from .errors import AirwayImgError, ParameterError, StackReadError, VoxelSizeError
 
 __all__ = [
     "atomic_path",
@@ -35,6 +36,8 @@ __all__ = [
     "write_slice_folder",
     "natural_sort_key",
     "IMAGE_SUFFIXES",
+    "read_json",
+    "read_process_dir",
 ]
 
 #: Mesh file extensions we write, and the meshio format name of each.
@@ -322,22 +325,6 @@ def _um_per(unit, path) -> float | None:
             f"{path} gives its voxel size in an unknown unit {unit!r}; {_VOXEL_HINT}"
         )
     return _UM_PER_UNIT[u]
-
-
-def _check_voxel_override(voxel_size_um) -> tuple:
-    try:
-        v = tuple(float(x) for x in voxel_size_um)
-    except (TypeError, ValueError):
-        raise VoxelSizeError(
-            "the voxel size must be three numbers Z Y X in um (--voxel-size), "
-            f"got {voxel_size_um!r}"
-        ) from None
-    if len(v) != 3 or not all(np.isfinite(x) and x > 0 for x in v):
-        raise VoxelSizeError(
-            f"the voxel size must be three positive numbers Z Y X in um (--voxel-size), "
-            f"got {voxel_size_um!r}"
-        )
-    return v
 
 
 def _ome_voxel(tf, path):
@@ -655,7 +642,10 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     """
     src_path = str(path)
     path = Path(path)
-    override = None if voxel_size_um is None else _check_voxel_override(voxel_size_um)
+    override = None
+    if voxel_size_um is not None:
+        override = check_spacing("read_stack", "the voxel size given (--voxel-size Z Y X)",
+                                 voxel_size_um, error=VoxelSizeError)
     if channel is not None:
         try:
             channel = int(channel)
@@ -765,17 +755,12 @@ def write_stack_tiff(path, data, *, voxel_size_um, compression=None, tmp_path=No
     """
     import tifffile
 
-    from ._validate import check_choice, check_positive
+    from ._validate import check_choice
 
     func = "write_stack_tiff"
     data = _stack_for_tiff(data, func)
-    vs = tuple(voxel_size_um)
-    if len(vs) != 3:
-        raise ParameterError(f"{func}: voxel_size_um must be (dz, dy, dx), got {voxel_size_um!r}")
-    for v in vs:
-        check_positive(func, "voxel_size_um", v)
+    dz, dy, dx = check_spacing(func, "voxel_size_um", voxel_size_um)
     check_choice(func, "compression", compression, (None, "zlib"))
-    dz, dy, dx = (float(v) for v in vs)
     kwargs = dict(
         imagej=True,
         resolution=(1.0 / dx, 1.0 / dy),
@@ -840,3 +825,92 @@ def write_slice_folder(folder, data, *, fmt="bmp", prefix="z", batch=None) -> Pa
         else:
             write_bytes(buf.tobytes(), final)
     return folder
+
+
+# ----------------------------------------------------------------------------- process folder
+def read_json(path) -> dict:
+    """Read a JSON object from ``path``.
+
+    Raises
+    ------
+    AirwayImgError
+        The file cannot be read, is not valid JSON, or holds something other than an
+        object (the message names the file).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise AirwayImgError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise AirwayImgError(f"{path}: is not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise AirwayImgError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def read_process_dir(path):
+    """Read the axis, geometry and contours of an ``airwayimg process`` folder.
+
+    Parameters
+    ----------
+    path : str or Path
+        Folder holding ``axis.csv`` and ``geometry.json`` (and, optionally,
+        ``contours.csv``).
+
+    Returns
+    -------
+    axis : Axis
+    geometry : dict
+        ``geometry.json``; ``geometry["voxel_size_um"]`` is ``[dz, dy, dx]``.
+    contours : DataFrame or None
+        ``contours.csv``, or None when the folder has none.
+
+    Raises
+    ------
+    AirwayImgError
+        The folder or a required file is missing or malformed (named in the message).
+    """
+    import pandas as pd
+
+    from .reconstruct.types import Axis
+
+    d = Path(path)
+    if not d.is_dir():
+        raise AirwayImgError(
+            f"{d}: is not a folder (expected the output folder of 'airwayimg process')"
+        )
+    axis_path, geo_path, cont_path = d / "axis.csv", d / "geometry.json", d / "contours.csv"
+    for f in (axis_path, geo_path):
+        if not f.is_file():
+            raise AirwayImgError(f"{d}: has no {f.name}; run 'airwayimg process' to create it")
+    geometry = read_json(geo_path)
+    check_spacing(str(geo_path), "'voxel_size_um'", geometry.get("voxel_size_um"),
+                  error=AirwayImgError)
+    try:
+        frame = pd.read_csv(axis_path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise AirwayImgError(f"{axis_path}: is not a readable CSV file ({exc})") from None
+    need = ["x_um", "y_um", "z_um", "tx", "ty", "tz"]
+    missing = [c for c in need if c not in frame.columns]
+    if missing:
+        raise AirwayImgError(f"{axis_path}: lacks column(s) {', '.join(missing)}")
+    if len(frame) == 0:
+        raise AirwayImgError(f"{axis_path}: has no axis stations")
+    pts = frame[["x_um", "y_um", "z_um"]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    if not np.all(np.isfinite(pts)):
+        i = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
+        raise AirwayImgError(f"{axis_path}: data row {i + 1} has a missing or non-numeric position")
+    method = str(geometry.get("axis_method", "refined"))
+    axis = Axis.from_frame(frame, method=method)
+    contours = None
+    if cont_path.is_file():
+        try:
+            contours = pd.read_csv(cont_path)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            raise AirwayImgError(f"{cont_path}: is not a readable CSV file ({exc})") from None
+        need = ["z_index", "loop_id", "kind", "x_um", "y_um"]
+        missing = [c for c in need if c not in contours.columns]
+        if missing:
+            raise AirwayImgError(f"{cont_path}: lacks column(s) {', '.join(missing)}")
+    return axis, geometry, contours

@@ -21,7 +21,6 @@ from airwayimg.errors import AirwayImgError, ParameterError, SpindleFileError
 from airwayimg.reconstruct.types import Axis
 from airwayimg.spindles import (
     ANGLE_COLUMNS,
-    SpindleParams,
     angle_histogram_figure,
     angle_summary,
     read_process_dir,
@@ -559,8 +558,7 @@ def test_parameter_errors(tmp_path):
     with pytest.raises(ParameterError, match="Pick one of"):
         read_spindles(f, fmt="excel")
     with pytest.raises(ParameterError, match="units"):
-        SpindleParams(units="mm")
-    assert SpindleParams().fmt == "auto"
+        read_spindles(f, units="mm")
 
 
 # ----------------------------------------------------------------------------- process folder + CLI
