@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 
 from airwayimg import report as rp
+from airwayimg.model.figures import bin_fractions
 from airwayimg.cli import main
 from airwayimg.errors import AirwayImgError, ParameterError
 
@@ -262,7 +263,7 @@ def test_partial_model_folder(full_dir, tmp_path):
 
 def test_bin_fractions_and_figure():
     edges = rp.DIVISION_BINS_DEG
-    fr = rp._bin_fractions([5.0, 15.0, 15.0, 90.0], edges)
+    fr = bin_fractions([5.0, 15.0, 15.0, 90.0], edges)
     assert fr.sum() == pytest.approx(1.0)
     assert fr[0] == 0.25 and fr[1] == 0.5 and fr[-1] == 0.25  # 90 falls in the last bin
     fig = rp.division_angles_figure({}, [])  # nothing to show still gives the null line
@@ -271,7 +272,9 @@ def test_bin_fractions_and_figure():
 
 def test_render_failure_is_reported_unavailable(full_dir, tmp_path, monkeypatch):
     d = _process_only(full_dir, tmp_path / "r")
-    monkeypatch.setattr(rp, "_RENDER_CHILD", "import sys; sys.exit('no OpenGL context here')")
+    from airwayimg.report import render
+
+    monkeypatch.setattr(render, "_RENDER_CHILD", "import sys; sys.exit('no OpenGL context here')")
     rep = rp.collect_report(d)
     s = rep.section("surfaces")
     assert s.figures == []

@@ -6,7 +6,9 @@
   marching paths and their start points (red), and the classified contours over the
   raw slice (apical orange, basal blue);
 - :func:`axis_figure`: the method text's Fig. 1.6, the projected apical contours with
-  the minimal-width lines, the cutting lines and the axis.
+  the minimal-width lines, the cutting lines and the axis;
+- :func:`profile_figure`: lumen and outer radius and wall thickness along the axis
+  (from ``axis.csv``).
 
 The report (:mod:`airwayimg.report`) draws these same figures.
 """
@@ -18,13 +20,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 
+from .._tables import numbers
 from ..errors import ParameterError
 from .types import SliceResult
 
 if TYPE_CHECKING:
     from .axis.minwidth import MinWidthResult
 
-__all__ = ["APICAL_COLOUR", "BASAL_COLOUR", "axis_figure", "stage_panels_figure"]
+__all__ = [
+    "APICAL_COLOUR",
+    "BASAL_COLOUR",
+    "axis_figure",
+    "profile_figure",
+    "stage_panels_figure",
+]
 
 #: Colours of the loops (method text: inner boundaries orange, outer blue).
 APICAL_COLOUR = "tab:orange"
@@ -170,4 +179,65 @@ def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
                  f"{round(float(minwidth.direction[1]), 2) + 0.0:.2f})")
     if len(pts) or axis is not None:
         ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def profile_figure(axis_frame):
+    """Lumen (and outer) radius and wall thickness against arc length, with medians.
+
+    Parameters
+    ----------
+    axis_frame : DataFrame
+        ``axis.csv`` (columns ``s_um``, ``lumen_radius_um``, ``outer_radius_um``;
+        ``wall_thickness_um`` is derived when absent).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two panels sharing s (um): radii on top, wall thickness below; dashed
+        lines at the medians (NaN stations ignored).
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> f = profile_figure(pd.DataFrame({"s_um": [0.0, 2.0], "lumen_radius_um": [3.0, 4.0],
+    ...                                  "outer_radius_um": [5.0, 7.0]}))
+    >>> len(f.axes)
+    2
+    """
+    df = axis_frame
+    s = numbers(df["s_um"])
+    r_in = numbers(df["lumen_radius_um"])
+    r_out = (
+        numbers(df["outer_radius_um"])
+        if "outer_radius_um" in df
+        else np.full(len(df), np.nan)
+    )
+    wall = (
+        numbers(df["wall_thickness_um"])
+        if "wall_thickness_um" in df
+        else r_out - r_in
+    )
+    fig = Figure(figsize=(7.5, 5.5), layout="constrained")
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for ax, y, colour, label in (
+        (ax1, r_in, "tab:orange", "lumen radius"),
+        (ax1, r_out, "tab:blue", "outer radius"),
+        (ax2, wall, "tab:green", "wall thickness"),
+    ):
+        ok = np.isfinite(y) & np.isfinite(s)
+        if not ok.any():
+            continue
+        med = float(np.median(y[ok]))
+        ax.plot(s[ok], y[ok], color=colour, lw=1.5, label=label)
+        ax.axhline(med, color=colour, ls="--", lw=1.0, label=f"median {label} {med:.2f} um")
+    ax1.set_ylabel("radius (um)")
+    ax2.set_ylabel("wall thickness (um)")
+    ax2.set_xlabel("arc length along the axis s (um)")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8, loc="best")
+    ax1.set_ylim(bottom=0)
+    ax2.set_ylim(bottom=0)
     return fig

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 from matplotlib.figure import Figure
 
+from .._tables import finite_numbers
 from ..errors import ParameterError
 from .geometry import ANGLE_NAMES
 from .statistics import NULL_MODELS, angle_summary
@@ -51,8 +51,7 @@ def angle_histogram_figure(angles, *, bin_width_deg=10.0, summary=None, title=No
     fig = Figure(figsize=(11, 3.6), layout="constrained")
     axes = fig.subplots(1, 3, sharey=False)
     for ax, name in zip(axes, ANGLE_NAMES, strict=True):
-        a = pd.to_numeric(angles[name], errors="coerce").to_numpy(float)
-        a = a[np.isfinite(a)]
+        a = finite_numbers(angles[name])
         if a.size:
             ax.hist(
                 a,

@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from .._tables import finite_numbers
 from ..errors import ParameterError
 from .geometry import ANGLE_NAMES
 
@@ -96,8 +97,7 @@ def angle_summary(angles) -> dict:
         "angles": {},
     }
     for name in ANGLE_NAMES:
-        a = pd.to_numeric(angles[name], errors="coerce").to_numpy(float)
-        a = a[np.isfinite(a)]
+        a = finite_numbers(angles[name])
         null = NULL_MODELS[name]
         entry = {"n": int(a.size)}
         nan = float("nan")
