@@ -24,7 +24,8 @@ from ._validate import check_positive
 from .errors import ParameterError
 from .model.geometry import ellipse_signed_distance
 from .model.params import ModelParams
-from .model.tessellation import Tessellation, _sd
+from .model.tessellation import Tessellation
+from .model.tessellation_kernels import _sd
 from .reconstruct.sticks import _check_length_px, _offsets_cached, rasterize_stick
 
 __all__ = [
