@@ -8,11 +8,13 @@ line turns any of them into one sentence and a non-zero exit.
 __all__ = [
     "AirwayImgError",
     "StackReadError",
+    "ReaderMissingError",
     "VoxelSizeError",
     "NoTissueError",
     "NoLumenError",
     "SpindleFileError",
     "ParameterError",
+    "MissingDependencyError",
 ]
 
 
@@ -22,6 +24,10 @@ class AirwayImgError(ValueError):
 
 class StackReadError(AirwayImgError):
     """An image stack could not be read (not an image, wrong shape, mixed sizes...)."""
+
+
+class ReaderMissingError(StackReadError):
+    """A microscope file whose optional reader library is not installed."""
 
 
 class VoxelSizeError(AirwayImgError):
@@ -42,3 +48,7 @@ class SpindleFileError(AirwayImgError):
 
 class ParameterError(AirwayImgError):
     """A parameter value is outside its allowed range or choices."""
+
+
+class MissingDependencyError(AirwayImgError):
+    """An optional extra that a command needs is not installed (the message names it)."""
