@@ -64,7 +64,7 @@ def _rgba(name) -> tuple:
 
 
 def _qc_colours():
-    from ..reconstruct.qc import APICAL_COLOUR, BASAL_COLOUR
+    from ..reconstruct.figures import APICAL_COLOUR, BASAL_COLOUR
 
     return _rgba(APICAL_COLOUR), _rgba(BASAL_COLOUR)
 
