@@ -561,7 +561,8 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="DEG",
-        help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)",
+        help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25); "
+        "ybranch: the parent's xy direction (15)",
     )
     p.add_argument(
         "--azimuth",
@@ -672,6 +673,34 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="small bright specks inside the lumen (default 0)",
     )
+    p.add_argument(
+        "--branch-angle",
+        type=float,
+        default=50.0,
+        metavar="DEG",
+        help="ybranch: angle of the daughter branch to the parent (default 50; 35-70 typical)",
+    )
+    p.add_argument(
+        "--branch-ratio",
+        type=float,
+        default=0.75,
+        metavar="F",
+        help="ybranch: daughter lumen radius / parent lumen radius (default 0.75)",
+    )
+    p.add_argument(
+        "--branch-length",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="ybranch: branch point to bud-cap centre, um (default: the longest that fits)",
+    )
+    p.add_argument(
+        "--branch-roll",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="ybranch: the daughter's plane turned out of the horizontal about the parent (0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
@@ -699,6 +728,10 @@ _SYNTH_EXTRA_FLAGS = (
     ("--attenuation-length", "attenuation_length", None),
     ("--wall-specks", "wall_specks", 0),
     ("--lumen-specks", "lumen_specks", 0),
+    ("--branch-angle", "branch_angle", 50.0),
+    ("--branch-ratio", "branch_ratio", 0.75),
+    ("--branch-length", "branch_length", None),
+    ("--branch-roll", "branch_roll", 0.0),
 )
 
 
@@ -748,6 +781,10 @@ def _run_synth(args) -> int:
         attenuation_length_um=args.attenuation_length,
         n_wall_specks=args.wall_specks,
         n_lumen_specks=args.lumen_specks,
+        branch_angle_deg=args.branch_angle,
+        branch_ratio=args.branch_ratio,
+        branch_length_um=args.branch_length,
+        branch_roll_deg=args.branch_roll,
         seed=args.seed,
         dtype=args.dtype,
     )

@@ -27,6 +27,13 @@ Four tube geometries are built from analytic distance fields (vectorised NumPy):
     ``arc_span_deg``, default 90), closed by hemispherical caps, inside the stack;
     tilted like the banana (``angle_deg`` about its run direction, ``elevation_deg``
     of the run direction).
+``'ybranch'``
+    A straight parent tube through the stack (direction ``angle_deg`` in the xy-plane,
+    raised by ``elevation_deg``) with one daughter branch leaving it at
+    ``branch_angle_deg`` and ending in a closed bud cap inside the stack, its lumen
+    ``branch_ratio`` of the parent's (see :mod:`airwayimg.synthetic_branch`). The truth
+    axis is a tree of three branches split at the branch point
+    (``SyntheticStack.axis_branch_id``, ``SyntheticStack.tree``).
 
 The lumen is the set of points closer than ``lumen_radius_um`` to the centre line,
 the wall (epithelium) the points at distance in [lumen radius, lumen radius +
@@ -74,10 +81,12 @@ __all__ = [
 ]
 
 #: Geometries understood by :func:`make_synthetic_stack`.
-GEOMETRIES = ("straight", "banana", "tilted", "sshape")
+GEOMETRIES = ("straight", "banana", "tilted", "sshape", "ybranch")
 _DTYPES = ("uint8", "uint16", "float32")
-_DEFAULT_ANGLE = {"straight": 30.0, "banana": 25.0, "tilted": 40.0, "sshape": 0.0}
-_DEFAULT_AZIMUTH = {"straight": 0.0, "banana": 0.0, "tilted": 30.0, "sshape": 0.0}
+_DEFAULT_ANGLE = {"straight": 30.0, "banana": 25.0, "tilted": 40.0, "sshape": 0.0,
+                  "ybranch": 15.0}
+_DEFAULT_AZIMUTH = {"straight": 0.0, "banana": 0.0, "tilted": 30.0, "sshape": 0.0,
+                    "ybranch": 0.0}
 _DEFAULT_SPAN = {"banana": 135.0, "sshape": 90.0}
 
 #: Columns of the pole table of :func:`make_spindles` (um), before the extra label column.
@@ -138,6 +147,13 @@ class SyntheticStack:
     centreline : object
         The analytic centre line (its ``distance(x, y, z)`` in um is exact); see
         :meth:`centreline_distance_um`.
+    axis_branch_id : (K,) ndarray of int or None
+        For a branched tube ('ybranch'): the truth branch of each axis point (the
+        points run branch by branch, each from its start node); None for one tube.
+    tree : dict or None
+        For a branched tube: the truth tree, ``{'nodes': [...], 'branches': [...]}``
+        (node coordinates and types; per-branch parent, nodes, end type, length,
+        lumen and outer radius, angle to the parent); None for one tube.
 
     Notes
     -----
@@ -161,6 +177,8 @@ class SyntheticStack:
     wall_volume_um3: float = float("nan")
     basal_area_um2: float = float("nan")
     centreline: object = field(default=None, repr=False, compare=False)
+    axis_branch_id: np.ndarray | None = None
+    tree: dict | None = None
 
     @property
     def shape(self) -> tuple:
@@ -169,14 +187,31 @@ class SyntheticStack:
 
     @property
     def axis_s_um(self) -> np.ndarray:
-        """Arc length of each truth axis point from the first one, um."""
+        """Arc length of each truth axis point from the first one (of its branch), um."""
         seg = np.linalg.norm(np.diff(self.axis_points_um, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(seg)])
+        if self.axis_branch_id is None:
+            return np.concatenate([[0.0], np.cumsum(seg)])
+        bid = np.asarray(self.axis_branch_id)
+        seg = np.where(bid[1:] == bid[:-1], seg, 0.0)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        first = np.flatnonzero(np.r_[True, bid[1:] != bid[:-1]])
+        return s - np.repeat(s[first], np.diff(np.r_[first, len(bid)]))
 
     @property
     def axis_length_um(self) -> float:
-        """Length of the truth axis inside the stack, um."""
-        return float(self.axis_s_um[-1])
+        """Length of the truth axis inside the stack (of every branch together), um."""
+        if self.axis_branch_id is None:
+            return float(self.axis_s_um[-1])
+        return float(sum(b["length_um"] for b in self.tree["branches"]))
+
+    def branch_points_um(self, branch_id: int) -> np.ndarray:
+        """The dense truth centre line of one branch (branch 0 of an unbranched tube)."""
+        if self.axis_branch_id is None:
+            if int(branch_id) != 0:
+                raise ParameterError(f"branch_points_um: an unbranched tube has only branch 0, "
+                                     f"got {branch_id}")
+            return self.axis_points_um
+        return self.axis_points_um[np.asarray(self.axis_branch_id) == int(branch_id)]
 
     def centreline_distance_um(self, points_um) -> np.ndarray:
         """Exact distance (um) of points (N, 3) of (x, y, z) um to the analytic centre line.
@@ -212,18 +247,23 @@ class SyntheticStack:
         return np.maximum(np.maximum(d, dz), 0.0)
 
     def axis_frame(self):
-        """The truth axis as a DataFrame: ``x_um, y_um, z_um, tx, ty, tz, s_um``."""
+        """The truth axis as a DataFrame: ``x_um, y_um, z_um, tx, ty, tz, s_um`` (and
+        ``branch_id`` for a branched tube, ``s_um`` from each branch's start)."""
         import pandas as pd
 
         p, t = self.axis_points_um, self.axis_tangents
-        return pd.DataFrame({"x_um": p[:, 0], "y_um": p[:, 1], "z_um": p[:, 2],
-                             "tx": t[:, 0], "ty": t[:, 1], "tz": t[:, 2], "s_um": self.axis_s_um})
+        frame = pd.DataFrame({"x_um": p[:, 0], "y_um": p[:, 1], "z_um": p[:, 2],
+                              "tx": t[:, 0], "ty": t[:, 1], "tz": t[:, 2],
+                              "s_um": self.axis_s_um})
+        if self.axis_branch_id is not None:
+            frame["branch_id"] = np.asarray(self.axis_branch_id, int)
+        return frame
 
     def truth_dict(self) -> dict:
         """JSON-able scalar truth: radii, volume, area, axis length, voxel size, parameters."""
         from . import __version__
 
-        return {
+        out = {
             "airwayimg_version": __version__,
             "geometry": self.geometry,
             "shape_zyx": list(self.shape),
@@ -244,6 +284,9 @@ class SyntheticStack:
             "params.tube_z_range_um when the stack has empty margin slices",
             "params": self.params,
         }
+        if self.tree is not None:
+            out["tree"] = self.tree
+        return out
 
 
 # ---------------------------------------------------------------------------- centre lines
@@ -730,6 +773,10 @@ def make_synthetic_stack(
     attenuation_length_um: float | None = None,
     n_wall_specks: int = 0,
     n_lumen_specks: int = 0,
+    branch_angle_deg: float = 50.0,
+    branch_ratio: float = 0.75,
+    branch_length_um: float | None = None,
+    branch_roll_deg: float = 0.0,
     seed=0,
     dtype: str = "uint8",
 ) -> SyntheticStack:
@@ -737,7 +784,7 @@ def make_synthetic_stack(
 
     Parameters
     ----------
-    geometry : {'banana', 'straight', 'tilted', 'sshape'}
+    geometry : {'banana', 'straight', 'tilted', 'sshape', 'ybranch'}
         Tube shape (see the module docstring).
     shape : tuple of 3 int
         ``(Z, Y, X)`` stack shape; slices need not be square.
@@ -752,6 +799,7 @@ def make_synthetic_stack(
         'banana': tilt of the arc's plane from horizontal (default 25); the tips are
         raised by ``arc_radius * (1 - cos(span / 2)) * sin(angle)``.
         'sshape': tilt of the S's plane about its run direction (default 0).
+        'ybranch': the parent's direction in the xy-plane, degrees from +x (default 15).
     azimuth_deg : float, optional
         'tilted': direction of the axis' xy projection, degrees from +x (default 30).
         'banana', 'sshape': rotation about z (default 0: the chord joining the tips
@@ -759,7 +807,8 @@ def make_synthetic_stack(
     elevation_deg : float
         'banana', 'sshape': the chord (run direction) rises this many degrees out of
         the xy-plane (default 0), e.g. 35-50 for a curved tube crossing the slices
-        obliquely; the curve is scaled down until it fits the stack.
+        obliquely; the curve is scaled down until it fits the stack. 'ybranch': the
+        parent rises this many degrees out of the xy-plane.
     arc_radius_um : float, optional
         'banana', 'sshape': radius of the arc(s); default the largest that fits.
     arc_span_deg : float, optional
@@ -814,6 +863,17 @@ def make_synthetic_stack(
         1-20 um from it (within a stick length).
     n_lumen_specks : int
         The same inside the lumen, at least 1 um clear of the apical surface.
+    branch_angle_deg : float
+        'ybranch': angle between the daughter and the parent, degrees (default 50;
+        10-90 accepted, 35-70 the range we test).
+    branch_ratio : float
+        'ybranch': daughter lumen radius / parent lumen radius (default 0.75; 0.3-1).
+    branch_length_um : float, optional
+        'ybranch': distance from the branch point to the centre of the bud cap, um
+        (default: the largest that fits, at most 0.4 of the parent's length).
+    branch_roll_deg : float
+        'ybranch': the daughter's plane turned about the parent by this many degrees
+        out of the horizontal (default 0).
     seed : int or None
         Seed of ``np.random.default_rng``; same seed, same image.
     dtype : {'uint8', 'uint16', 'float32'}
@@ -885,6 +945,13 @@ def make_synthetic_stack(
         check_range(fn, "angle_deg", angle, -90.0, 90.0)
     if geometry in ("banana", "sshape"):
         check_range(fn, "angle_deg", angle, -80.0, 80.0)
+    if geometry == "ybranch":
+        from .synthetic_branch import BRANCH_ANGLE_RANGE_DEG, BRANCH_RATIO_RANGE
+
+        check_range(fn, "branch_angle_deg", branch_angle_deg, *BRANCH_ANGLE_RANGE_DEG)
+        check_range(fn, "branch_ratio", branch_ratio, *BRANCH_RATIO_RANGE)
+        if branch_length_um is not None:
+            check_positive(fn, "branch_length_um", branch_length_um)
     nz, ny, nx = shape
     dz, dy, dx = voxel
     k0, k1 = m0, nz - 1 - m1  # first and last slice holding objects
@@ -903,10 +970,21 @@ def make_synthetic_stack(
     if m1:
         box_hi[2] = (nz - 1 - m1 + 0.5) * dz
     margin = max(2.0 * dz, 2.0 * dx, 2.0 * dy, 3.0)
-    centreline, truth, pts, tans = _build_centreline(
-        geometry, box_lo, box_hi, lumen_r, outer_r, angle, azimuth, float(elevation_deg),
-        arc_radius_um, arc_span_deg, margin,
-    )
+    branch_id, tree = None, None
+    if geometry == "ybranch":
+        from .synthetic_branch import build_ybranch
+
+        centreline, truth, pts, tans, branch_id, tree = build_ybranch(
+            box_lo, box_hi, lumen_r, outer_r, angle_deg=angle,
+            elevation_deg=float(elevation_deg), branch_angle_deg=float(branch_angle_deg),
+            branch_ratio=float(branch_ratio), branch_length_um=branch_length_um,
+            branch_roll_deg=float(branch_roll_deg), margin_um=margin,
+        )
+    else:
+        centreline, truth, pts, tans = _build_centreline(
+            geometry, box_lo, box_hi, lumen_r, outer_r, angle, azimuth, float(elevation_deg),
+            arc_radius_um, arc_span_deg, margin,
+        )
     rng = np.random.default_rng(seed)
 
     # Distance field only in the bounding box of the tube (+ 1 voxel) within the slices
@@ -920,6 +998,9 @@ def make_synthetic_stack(
     x, y, z = _grid(shape, voxel)
     if np.all(hi_i > lo_i):
         dist[sub] = centreline.distance(x[..., sub[2]], y[:, sub[1]], z[sub[0]])
+    if tree is not None:
+        # the parent leaves the box obliquely: its field over every slice holding objects
+        dist[k0:k1 + 1] = centreline.distance(x, y, z[k0:k1 + 1])
     lumen = dist < lumen_r
     wall = (dist >= lumen_r) & (dist < outer_r)
 
@@ -1036,6 +1117,14 @@ def make_synthetic_stack(
         "background": float(background),
         "centreline": centreline.describe(),
     }
+    if geometry == "ybranch":
+        params["elevation_deg"] = float(elevation_deg)
+        params.update({
+            "branch_angle_deg": float(branch_angle_deg),
+            "branch_ratio": float(branch_ratio),
+            "branch_length_um": float(np.linalg.norm(centreline.c - centreline.b)),
+            "branch_roll_deg": float(branch_roll_deg),
+        })
     return SyntheticStack(
         image=image,
         voxel_size_um=voxel,
@@ -1053,6 +1142,8 @@ def make_synthetic_stack(
         wall_volume_um3=truth["outer_volume"] - truth["lumen_volume"],
         basal_area_um2=truth["outer_area"],
         centreline=centreline,
+        axis_branch_id=branch_id,
+        tree=tree,
     )
 
 
@@ -1069,7 +1160,8 @@ def axis_truth_distance(points_um, stack: SyntheticStack) -> np.ndarray:
     -------
     (N,) ndarray of float
         Euclidean distance to the nearest point of the dense truth polyline (exact
-        point-to-segment distances; the polyline is within 1e-3 um of the analytic curve).
+        point-to-segment distances; the polyline is within 1e-3 um of the analytic curve);
+        for a branched tube, to the nearest truth branch.
 
     Examples
     --------
@@ -1082,7 +1174,10 @@ def axis_truth_distance(points_um, stack: SyntheticStack) -> np.ndarray:
     p = np.atleast_2d(np.asarray(points_um, dtype=float))
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"axis_truth_distance: points_um must be (N, 3), got shape {p.shape}")
-    return polyline_distance(p, stack.axis_points_um)
+    if stack.axis_branch_id is None:
+        return polyline_distance(p, stack.axis_points_um)
+    return np.min([polyline_distance(p, stack.branch_points_um(b["branch_id"]))
+                   for b in stack.tree["branches"]], axis=0)
 
 
 def make_spindles(
@@ -1104,6 +1199,11 @@ def make_spindles(
     The poles are ``midpoint -/+ h v`` with h uniform in ``half_length_um``. Both
     poles lie inside the stack box. Stations are kept at least one outer radius
     from the axis ends, so the nearest axis station of every midpoint is its own.
+
+    On a branched tube ('ybranch') the stations are those of every branch, at least
+    1.5 outer radii (of the parent) from the branch point and one outer radius from a
+    cap centre, and a midpoint is kept only when it lies in the wall of the union and
+    nearer its own branch than any other; the truth then has a ``branch_id`` column.
 
     Parameters
     ----------
@@ -1159,9 +1259,23 @@ def make_spindles(
     nz, ny, nx = stack.shape
     hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
     ri, ro = stack.lumen_radius_um, stack.outer_radius_um
-    d_lo, d_hi = (ri + 1.0, ro - 1.0) if ro - ri > 2.0 else ((ri + ro) / 2,) * 2
-    end_gap = ro if stack.geometry == "banana" else 0.0
-    ok_station = np.flatnonzero((s >= end_gap) & (s <= s[-1] - end_gap))
+    bid = stack.axis_branch_id
+    if bid is None:
+        end_gap = ro if stack.geometry == "banana" else 0.0
+        ok_station = np.flatnonzero((s >= end_gap) & (s <= s[-1] - end_gap))
+        radius_of = {0: (ri, ro)}
+        bid = np.zeros(len(a), int)
+    else:
+        bid = np.asarray(bid)
+        nodes = {nd["node_id"]: np.asarray(nd["xyz_um"]) for nd in stack.tree["nodes"]}
+        ok = np.ones(len(a), bool)
+        radius_of = {}
+        for br in stack.tree["branches"]:
+            radius_of[br["branch_id"]] = (br["lumen_radius_um"], br["outer_radius_um"])
+        for nd in stack.tree["nodes"]:
+            gap = {"branch point": 1.5 * ro, "cap": ro}.get(nd["type"], 0.0)
+            ok &= np.linalg.norm(a - nodes[nd["node_id"]], axis=1) >= gap
+        ok_station = np.flatnonzero(ok)
     if ok_station.size == 0:
         raise ParameterError(f"{fn}: the truth axis is too short to place spindles")
     rows, truth = [], []
@@ -1177,8 +1291,18 @@ def make_spindles(
         n1, n2 = _orthonormal_frame(t)
         psi = rng.uniform(0, 2 * np.pi)
         r = np.cos(psi) * n1 + np.sin(psi) * n2
+        b_ri, b_ro = radius_of[int(bid[k])]
+        d_lo, d_hi = (b_ri + 1.0, b_ro - 1.0) if b_ro - b_ri > 2.0 else ((b_ri + b_ro) / 2,) * 2
         depth = rng.uniform(d_lo, d_hi)
         mid = a[k] + depth * r
+        if stack.axis_branch_id is not None:
+            # in the wall of the union, and nearer its own branch than any other
+            eff = float(stack.centreline_distance_um(mid)[0])
+            own = polyline_distance(mid[None], a[bid == bid[k]])[0]
+            others = [polyline_distance(mid[None], a[bid == o])[0] for o in radius_of
+                      if o != bid[k]]
+            if not (ri + 0.5 <= eff <= ro - 0.5) or (others and min(others) <= own):
+                continue
         e = np.cross(t, r)
         phi = rng.uniform(0, np.pi)
         tilt = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg))
@@ -1194,9 +1318,12 @@ def make_spindles(
         tilt_deg = np.degrees(np.arcsin(np.clip(abs(vn @ r), 0, 1)))
         sid = len(rows)
         rows.append([sid, *p1, *p2])
-        truth.append([sid, ang, inplane, tilt_deg, s[k]])
+        truth.append([sid, ang, inplane, tilt_deg, s[k], int(bid[k])])
     poles = pd.DataFrame(rows, columns=SPINDLE_POLE_COLUMNS)
     poles = poles.astype({"spindle_id": int})
     poles["genotype"] = np.where(np.arange(len(poles)) % 2 == 0, "wt", "mutant")
-    truth = pd.DataFrame(truth, columns=SPINDLE_TRUTH_COLUMNS).astype({"spindle_id": int})
+    truth = pd.DataFrame(truth, columns=[*SPINDLE_TRUTH_COLUMNS, "branch_id"])
+    truth = truth.astype({"spindle_id": int, "branch_id": int})
+    if stack.axis_branch_id is None:
+        truth = truth.drop(columns="branch_id")
     return poles, truth
