@@ -9,7 +9,7 @@ from .errors import MissingDependencyError
 __all__ = ["import_optional"]
 
 
-def import_optional(module: str, *, extra: str, needed_for: str):
+def import_optional(module: str, *, extra: str, needed_for: str, package=None, error=None):
     """Import ``module``; raise :class:`MissingDependencyError` naming the extra if absent.
 
     Parameters
@@ -20,6 +20,12 @@ def import_optional(module: str, *, extra: str, needed_for: str):
         Name of the airwayimg extra that installs it (e.g. ``"dask"``).
     needed_for : str
         What needs it, for the message (e.g. ``"airwayimg batch"``).
+    package : str, optional
+        The name to install when it differs from ``module`` (``"pylibCZIrw"`` for
+        ``"pylibCZIrw.czi"``).
+    error : type, optional
+        The exception class (a subclass of :class:`MissingDependencyError`; the
+        stack readers raise :class:`~airwayimg.errors.ReaderMissingError`).
 
     Returns
     -------
@@ -39,7 +45,7 @@ def import_optional(module: str, *, extra: str, needed_for: str):
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise MissingDependencyError(
-            f"{needed_for} needs {module}, which is not installed; "
+        raise (error or MissingDependencyError)(
+            f"{needed_for} needs {package or module}, which is not installed; "
             f"pip install 'airwayimg[{extra}]'"
         ) from None

@@ -26,10 +26,6 @@ class StackReadError(AirwayImgError):
     """An image stack could not be read (not an image, wrong shape, mixed sizes...)."""
 
 
-class ReaderMissingError(StackReadError):
-    """A microscope file whose optional reader library is not installed."""
-
-
 class VoxelSizeError(AirwayImgError):
     """No usable voxel size in the file and none given on the command line."""
 
@@ -52,3 +48,7 @@ class ParameterError(AirwayImgError):
 
 class MissingDependencyError(AirwayImgError):
     """An optional extra that a command needs is not installed (the message names it)."""
+
+
+class ReaderMissingError(StackReadError, MissingDependencyError):
+    """A microscope file whose optional reader library is not installed."""

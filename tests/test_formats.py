@@ -322,7 +322,7 @@ def test_missing_reader_names_the_extra(tmp_path, monkeypatch, suffix, module, l
     with pytest.raises(ReaderMissingError) as exc:
         read_stack(f)
     msg = str(exc.value)
-    assert str(f) in msg and module in msg and 'pip install "airwayimg[formats]"' in msg
+    assert str(f) in msg and module in msg and "pip install 'airwayimg[formats]'" in msg
     assert label.split()[-1] in msg and msg.count(". ") == 0  # one sentence
     rc, out, err = _run(["process", str(f), "--out", str(tmp_path / "o")])
     assert rc == 2 and 'airwayimg[formats]' in err and not (tmp_path / "o").exists()

@@ -9,7 +9,6 @@ turns that into a :class:`~airwayimg.io.Stack` (channel choice, voxel-size check
 
 from __future__ import annotations
 
-import importlib
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,7 +58,7 @@ class VendorImage:
 
 
 def require(module: str, path, label: str, *, package: str | None = None):
-    """Import ``module`` or raise one sentence naming the extra to install.
+    """Import ``module`` or raise one sentence naming the file and the extra to install.
 
     Parameters
     ----------
@@ -70,7 +69,7 @@ def require(module: str, path, label: str, *, package: str | None = None):
     label : str
         What the file is (``'a Nikon ND2 file'``).
     package : str, optional
-        The pip name when it differs from the module's top-level name.
+        The pip name when it differs from the module's name.
 
     Returns
     -------
@@ -79,16 +78,15 @@ def require(module: str, path, label: str, *, package: str | None = None):
     Raises
     ------
     ReaderMissingError
-        The module cannot be imported.
+        The module cannot be imported: ``"reading a.nd2 (a Nikon ND2 file) needs nd2, which
+        is not installed; pip install 'airwayimg[formats]'"``.
     """
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        name = package or module.split(".")[0]
-        raise ReaderMissingError(
-            f"{path} is {label}; reading it needs the optional package {name}: "
-            'pip install "airwayimg[formats]"'
-        ) from None
+    from .._optional import import_optional
+
+    return import_optional(
+        module, extra="formats", needed_for=f"reading {path} ({label})", package=package,
+        error=ReaderMissingError,
+    )
 
 
 def library_version(module) -> str | None:

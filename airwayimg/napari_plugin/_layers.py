@@ -142,15 +142,6 @@ def is_process_dir(path) -> bool:
     return p.is_dir() and (p / "geometry.json").is_file() and (p / "axis.csv").is_file()
 
 
-def _read_process_dir(path):
-    # One reader of process folders for every caller (it lives with the spindle code).
-    try:
-        from ..io import read_process_dir
-    except ImportError:
-        from ..spindles import read_process_dir
-    return read_process_dir(path)
-
-
 def _mesh_path(folder: Path, geometry: dict):
     """The folder's ``surfaces.vtu``, else a rich mesh recorded by ``--export``, else None."""
     from ..process import SURFACES_FILE
@@ -446,8 +437,10 @@ def process_dir_layers(path, *, with_image: bool = True) -> list:
     AirwayImgError
         Not a process folder, or a malformed file in it (named in the message).
     """
+    from ..io import read_process_dir  # the one reader of process folders
+
     folder = Path(path)
-    axis, geometry, contours = _read_process_dir(folder)
+    _axis, geometry, contours = read_process_dir(folder)
     vox = [float(v) for v in geometry["voxel_size_um"]]
     meta = {"process_dir": str(folder), "voxel_size_um": vox}
     out = []
@@ -490,7 +483,6 @@ def process_dir_layers(path, *, with_image: bool = True) -> list:
         if len(angles):
             poles = _angle_poles(folder, angles, vox)
             out.extend(spindle_layers(angles, poles, metadata=meta))
-    _ = axis  # validated by the shared reader (positions, tangents)
     return out
 
 

@@ -296,11 +296,11 @@ class SpindleWidget(Container):
         self._watch()
 
     def _on_folder(self, *_):
-        from ._layers import _read_process_dir
+        from ..io import read_process_dir
 
         path = Path(self.process_dir.value)
         try:
-            axis, geometry, contours = _read_process_dir(path)
+            axis, geometry, contours = read_process_dir(path)
         except AirwayImgError as exc:
             self._folder = None
             self.status.value = str(exc)
