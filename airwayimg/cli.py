@@ -702,7 +702,60 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         help="ybranch: the daughter's plane turned out of the horizontal about the parent (0)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
+    p.add_argument(
+        "--n-spindles",
+        type=int,
+        default=40,
+        help="example spindles (default 40); with --frames, spindle tracks",
+    )
+    t = p.add_argument_group(
+        "time-lapse (with --frames: a tube that grows and drifts, spindle tracks)"
+    )
+    t.add_argument(
+        "--frames", type=int, metavar="N", help="write a (T, Z, Y, X) series of N frames"
+    )
+    t.add_argument(
+        "--frame-interval",
+        type=float,
+        metavar="MIN",
+        help="minutes between frames, written as ImageJ finterval (default 5)",
+    )
+    t.add_argument(
+        "--no-frame-interval",
+        action="store_true",
+        help="write the series without a frame interval",
+    )
+    t.add_argument(
+        "--length-growth",
+        type=float,
+        metavar="F",
+        help="relative lengthening per frame (default 0.01: +1 %% of frame 0's length)",
+    )
+    t.add_argument(
+        "--radius-growth",
+        type=float,
+        metavar="UM",
+        help="lumen radius gained per frame, um (default 0.25)",
+    )
+    t.add_argument(
+        "--drift",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="rigid drift per frame, um (default 1.2 -0.8 0.4)",
+    )
+    t.add_argument(
+        "--fixed-fraction",
+        type=float,
+        metavar="F",
+        help="fraction of fixed spindles among the tracks (default 0.5)",
+    )
+    t.add_argument(
+        "--angle-noise",
+        type=float,
+        metavar="DEG",
+        help="measurement noise of each spindle direction, deg per component (default 2)",
+    )
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
     p.add_argument(
         "--dtype",
@@ -746,6 +799,128 @@ def _non_default_flags(args) -> list:
     return out
 
 
+#: Time-lapse flags of synth: (flag, attribute, default, library keyword).
+_SYNTH_SERIES_FLAGS = (
+    ("--frame-interval", "frame_interval", 5.0, "frame_interval_min"),
+    ("--length-growth", "length_growth", 0.01, "length_growth_per_frame"),
+    ("--radius-growth", "radius_growth", 0.25, "radius_growth_um_per_frame"),
+    ("--drift", "drift", [1.2, -0.8, 0.4], "drift_um_per_frame"),
+    ("--fixed-fraction", "fixed_fraction", 0.5, "fixed_fraction"),
+    ("--angle-noise", "angle_noise", 2.0, "angle_noise_deg"),
+)
+
+
+def _synth_series_kwargs(args) -> dict | None:
+    """The make_synthetic_series keywords of the time-lapse flags (None without --frames)."""
+    from .errors import ParameterError
+
+    given = [f for f, a, _, _ in _SYNTH_SERIES_FLAGS if getattr(args, a) is not None]
+    if args.no_frame_interval:
+        given.append("--no-frame-interval")
+    if args.frames is None:
+        if given:
+            raise ParameterError(f"synth: {given[0]} applies to a time series; add --frames N")
+        return None
+    if args.frames < 2:
+        raise ParameterError(f"synth: --frames must be >= 2, got {args.frames}")
+    if args.no_frame_interval and args.frame_interval is not None:
+        raise ParameterError("synth: give either --frame-interval or --no-frame-interval")
+    kw = {}
+    for _, attr, default, key in _SYNTH_SERIES_FLAGS:
+        value = getattr(args, attr)
+        kw[key] = default if value is None else value
+    if args.no_frame_interval:
+        kw["frame_interval_min"] = None
+    return kw
+
+
+def _synth_command(args) -> str:
+    """The synth command line that gives the same output (recorded in truth.json)."""
+    parts = (
+        [
+            f"--geometry {args.geometry}",
+            "--shape " + " ".join(map(str, args.shape)),
+            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
+            f"--lumen-radius {args.lumen_radius:g}",
+            f"--wall-thickness {args.wall_thickness:g}",
+        ]
+        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
+        + _non_default_flags(args)
+        + [
+            f"--noise {args.noise:g}",
+            f"--noise-model {args.noise_model}",
+            f"--background {args.background:g}",
+            f"--photons {args.photons:g}",
+            f"--seed {args.seed}",
+            f"--n-spindles {args.n_spindles}",
+            f"--dtype {args.dtype}",
+        ]
+        + (["--bmp"] if args.bmp else [])
+    )
+    if args.frames is not None:
+        parts.append(f"--frames {args.frames}")
+        for flag, attr, _, _ in _SYNTH_SERIES_FLAGS:
+            value = getattr(args, attr)
+            if value is not None:
+                values = value if isinstance(value, list) else [value]
+                parts.append(flag + " " + " ".join(f"{v:g}" for v in values))
+        if args.no_frame_interval:
+            parts.append("--no-frame-interval")
+    return "airwayimg synth " + " ".join(parts)
+
+
+def _run_synth_series(args, margins, series_kw) -> int:
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
+
+    series = make_synthetic_series(
+        args.geometry,
+        n_frames=args.frames,
+        n_tracks=args.n_spindles,
+        seed=args.seed,
+        shape=tuple(args.shape),
+        voxel_size_um=tuple(args.voxel_size),
+        lumen_radius_um=args.lumen_radius,
+        wall_thickness_um=args.wall_thickness,
+        angle_deg=args.angle,
+        azimuth_deg=args.azimuth,
+        elevation_deg=args.elevation,
+        arc_span_deg=args.arc_span,
+        noise=args.noise,
+        noise_model=args.noise_model,
+        background=args.background,
+        photons=args.photons,
+        dark_cell_fraction=args.dark_cell_fraction,
+        psf_sigma_um=tuple(args.psf_sigma),
+        margin_slices=margins,
+        background_gradient=args.background_gradient,
+        gradient_azimuth_deg=args.gradient_azimuth,
+        vignetting=args.vignetting,
+        attenuation_length_um=args.attenuation_length,
+        n_wall_specks=args.wall_specks,
+        n_lumen_specks=args.lumen_specks,
+        dtype=args.dtype,
+        **series_kw,
+    )
+    bar = ProgressBar(f"synth {args.frames} frames", quiet=args.quiet)
+    written = write_synthetic_series(
+        series, Path(args.out), command=_synth_command(args), bmp=args.bmp, progress=bar
+    )
+    if not args.quiet:
+        fi = series.frame_interval_min
+        print(
+            f"airwayimg synth: {args.geometry} tube, {series.n_frames} frames of "
+            f"{series.shape[1:]} at {series.voxel_size_um} um (z, y, x), "
+            f"{'no frame interval' if fi is None else f'{fi:g} min apart'}, seed {args.seed}; "
+            "wrote:"
+        )
+        for p in written:
+            print(f"  {p}")
+    return 0
+
+
 def _run_synth(args) -> int:
     from pathlib import Path
 
@@ -758,6 +933,9 @@ def _run_synth(args) -> int:
             f"synth: --margin-slices takes one or two numbers, got {len(args.margin_slices)}"
         )
     margins = tuple(args.margin_slices) if len(args.margin_slices) == 2 else args.margin_slices[0]
+    series_kw = _synth_series_kwargs(args)
+    if series_kw is not None:
+        return _run_synth_series(args, margins, series_kw)
     stack = make_synthetic_stack(
         args.geometry,
         shape=tuple(args.shape),
@@ -792,27 +970,7 @@ def _run_synth(args) -> int:
     out = Path(args.out)
     truth = stack.truth_dict()
     truth["spindles"] = {"n": int(args.n_spindles), "seed": args.seed}
-    truth["command"] = "airwayimg synth " + " ".join(
-        [
-            f"--geometry {args.geometry}",
-            "--shape " + " ".join(map(str, args.shape)),
-            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
-            f"--lumen-radius {args.lumen_radius:g}",
-            f"--wall-thickness {args.wall_thickness:g}",
-        ]
-        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
-        + _non_default_flags(args)
-        + [
-            f"--noise {args.noise:g}",
-            f"--noise-model {args.noise_model}",
-            f"--background {args.background:g}",
-            f"--photons {args.photons:g}",
-            f"--seed {args.seed}",
-            f"--n-spindles {args.n_spindles}",
-            f"--dtype {args.dtype}",
-        ]
-        + (["--bmp"] if args.bmp else [])
-    )
+    truth["command"] = _synth_command(args)
     vs = stack.voxel_size_um
     written = []
     with io.OutputBatch() as batch:

@@ -40,6 +40,7 @@ __all__ = [
     "LazyFrame",
     "check_frame_interval",
     "write_stack_tiff",
+    "write_hyperstack_tiff",
     "write_slice_folder",
     "natural_sort_key",
     "IMAGE_SUFFIXES",
@@ -1634,6 +1635,92 @@ def write_stack_tiff(path, data, *, voxel_size_um, compression=None, tmp_path=No
         return Path(path)
     with atomic_path(path) as tmp:
         tifffile.imwrite(tmp, data, **kwargs)
+    return Path(path)
+
+
+def write_hyperstack_tiff(path, frames, *, shape, dtype, voxel_size_um, frame_interval_min=None,
+                          compression=None, tmp_path=None) -> Path:
+    """Write a time series as a (T, Z, Y, X) ImageJ hyperstack TIFF, frame by frame, atomically.
+
+    As :func:`write_stack_tiff`, plus the frame interval as ImageJ ``finterval`` with
+    ``tunit='min'``, so Fiji and :func:`open_stack` read it back. Frames are taken from
+    ``frames`` one at a time (a generator keeps one frame in memory).
+
+    Parameters
+    ----------
+    path : str or Path
+    frames : iterable of (Z, Y, X) ndarray
+        ``shape[0]`` frames of ``shape[1:]`` and ``dtype`` (bool is stored as uint8 0/1).
+    shape : tuple of 4 int
+        (T, Z, Y, X).
+    dtype : {'uint8', 'uint16', 'float32', 'bool'}
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    frame_interval_min : float, optional
+        Time between frames, minutes (None: no interval recorded).
+    compression : {None, 'zlib'}, optional
+    tmp_path : Path, optional
+        Write here instead (used with :class:`OutputBatch`).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ParameterError
+        A bad shape, dtype, voxel size, interval or compression, or a frame of another
+        shape.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.tif"
+    >>> f = [np.full((2, 3, 4), t, np.uint8) for t in range(3)]
+    >>> _ = write_hyperstack_tiff(p, f, shape=(3, 2, 3, 4), dtype="uint8",
+    ...                           voxel_size_um=(2, 0.5, 0.5), frame_interval_min=4.0)
+    >>> s = open_stack(p)
+    >>> s.n_frames, s.frame_interval_min, int(s.frames[2][0, 0, 0])
+    (3, 4.0, 2)
+    """
+    import tifffile
+
+    from ._validate import check_choice
+
+    func = "write_hyperstack_tiff"
+    shape = tuple(int(v) for v in shape)
+    if len(shape) != 4 or min(shape) < 1:
+        raise ParameterError(f"{func}: shape must be 4 integers >= 1 (T, Z, Y, X), got {shape}")
+    check_choice(func, "dtype", str(np.dtype(dtype)), ("uint8", "uint16", "float32", "bool"))
+    store = np.dtype(np.uint8) if np.dtype(dtype) == bool else np.dtype(dtype)
+    dz, dy, dx = check_spacing(func, "voxel_size_um", voxel_size_um)
+    check_choice(func, "compression", compression, (None, "zlib"))
+    interval = check_frame_interval(frame_interval_min, func=func)
+    metadata = {"spacing": dz, "unit": "um", "axes": "TZYX"}
+    if interval is not None:
+        metadata.update(finterval=interval, tunit="min")
+
+    def planes():
+        n = 0
+        for frame in frames:
+            frame = np.asarray(frame)
+            if frame.shape != shape[1:]:
+                raise ParameterError(
+                    f"{func}: frame {n} has shape {frame.shape}, expected {shape[1:]}"
+                )
+            n += 1
+            for plane in frame:
+                yield np.ascontiguousarray(plane, dtype=store)
+        if n != shape[0]:
+            raise ParameterError(f"{func}: got {n} frames, expected {shape[0]}")
+
+    kwargs = dict(shape=shape, dtype=store, imagej=True, resolution=(1.0 / dx, 1.0 / dy),
+                  metadata=metadata, compression=compression)
+    if tmp_path is not None:
+        tifffile.imwrite(tmp_path, planes(), **kwargs)
+        return Path(path)
+    with atomic_path(path) as tmp:
+        tifffile.imwrite(tmp, planes(), **kwargs)
     return Path(path)
 
 

@@ -507,16 +507,47 @@ def _fit_radius(unit_points, lo, hi, margin_um, outer_r, arc_radius_um, lumen_r,
     return rc
 
 
+def _tube_box(shape, voxel, margins):
+    """(lo, hi, margin_um): the (x, y, z) box the tube is clipped to (the box of pixel
+    centres, shortened in z by the empty margin slices) and the clearance a curved tube
+    keeps from its faces, um."""
+    nz, ny, nx = shape
+    dz, dy, dx = voxel
+    m0, m1 = margins
+    hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
+    lo = np.zeros(3)
+    if m0:
+        lo[2] = (m0 - 0.5) * dz
+    if m1:
+        hi[2] = (nz - 1 - m1 + 0.5) * dz
+    return lo, hi, max(2.0 * dz, 2.0 * dx, 2.0 * dy, 3.0)
+
+
+def _check_shift(points, lo, hi, clearance_um, offset, what):
+    """Raise unless the shifted curve's points keep ``clearance_um`` from the box faces."""
+    if not np.any(offset):
+        return
+    if np.any(points.min(axis=0) < lo + clearance_um - 1e-9) or np.any(
+        points.max(axis=0) > hi - clearance_um + 1e-9
+    ):
+        raise ParameterError(
+            f"make_synthetic_stack: {what} shifted by offset_um {np.round(offset, 4).tolist()} "
+            "leaves the stack; use a smaller offset or arc radius, or a larger shape"
+        )
+
+
 def _build_centreline(geometry, lo, hi, lumen_r, outer_r, angle_deg, azimuth_deg,
-                      elevation_deg, arc_radius_um, arc_span_deg, margin_um):
+                      elevation_deg, arc_radius_um, arc_span_deg, margin_um, offset=None):
     """Return (centre line, {lumen/outer volume and area}, axis points, tangents).
 
     ``lo``, ``hi`` are the (x, y, z) corners of the box the tube is clipped to (the box
-    of pixel centres, shortened in z by any empty margin slices).
+    of pixel centres, shortened in z by any empty margin slices). ``offset`` (x, y, z,
+    um) shifts the tube from the box centre.
     """
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
-    centre = 0.5 * (lo + hi)
+    offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
+    centre = 0.5 * (lo + hi) + offset
     a = np.radians(angle_deg)
     az = np.radians(azimuth_deg)
     if geometry in ("straight", "tilted"):
@@ -531,6 +562,11 @@ def _build_centreline(geometry, lo, hi, lumen_r, outer_r, angle_deg, azimuth_deg
                  "outer_area": area_o}
         s0, s1 = _slab_interval(line.p0[None, :], line.t, lo, hi)
         s0, s1 = float(s0[0]), float(s1[0])
+        if s1 - s0 < 2 * outer_r:
+            raise ParameterError(
+                f"make_synthetic_stack: the {geometry} tube shifted by offset_um "
+                f"{offset.tolist()} runs only {max(s1 - s0, 0.0):.3g} um inside the stack"
+            )
         n = max(int(np.ceil((s1 - s0) / 0.5)) + 1, 2)
         s = np.linspace(s0, s1, n)
         pts = line.p0 + s[:, None] * line.t
@@ -545,6 +581,8 @@ def _build_centreline(geometry, lo, hi, lumen_r, outer_r, angle_deg, azimuth_deg
                          "an S-shaped tube")
         probe = probe * rc
         mid = 0.5 * (probe.max(axis=0) + probe.min(axis=0))
+        _check_shift(probe - mid + centre, lo, hi, margin_um + outer_r, offset,
+                     "an S-shaped tube")
         curve = _SCurve(centre - mid, rc, span, eu, ev)
         total_span = 2 * span
         n = max(int(np.ceil(rc * span / 0.5)) + 1, 2)
@@ -558,6 +596,7 @@ def _build_centreline(geometry, lo, hi, lumen_r, outer_r, angle_deg, azimuth_deg
         rc = _fit_radius(probe, lo, hi, margin_um, outer_r, arc_radius_um, lumen_r, "a banana")
         probe = probe * rc
         mid = 0.5 * (probe.max(axis=0) + probe.min(axis=0))
+        _check_shift(probe - mid + centre, lo, hi, margin_um + outer_r, offset, "a banana")
         curve = _Arc(centre - mid, rc, half, eu, ev)
         total_span = 2 * half
         n = max(int(np.ceil(rc * total_span / 0.5)) + 1, 2)
@@ -643,6 +682,37 @@ def _cell_texture(region, spacing, cell_size_um, dark_fraction, background, rng)
     _, label = tree.query(np.column_stack([zz * dz, yy * dy, xx * dx]), k=1)
     out.flat[idx] = bright[label].astype(np.float32)
     return out, len(sz), int(dark.sum())
+
+
+def _tissue_fixed_texture(region, spacing, cell_size_um, dark_fraction, background, texture):
+    """Voronoi cells fixed to the tissue: the same cells in every frame of a time-lapse.
+
+    The cell centres are drawn once (from ``texture['seed']``) in the tissue box
+    ``[box_lo_um, box_hi_um]``; an image voxel at x (um) belongs to the cell nearest to
+    its tissue point ``(x - shift_um) / scale``. Returns what :func:`_cell_texture` does.
+    """
+    from scipy.spatial import cKDTree
+
+    out = np.zeros(region.shape, np.float32)
+    idx = np.flatnonzero(region)
+    lo = np.asarray(texture["box_lo_um"], float)
+    hi = np.asarray(texture["box_hi_um"], float)
+    trng = np.random.default_rng(int(texture["seed"]))
+    n_cells = max(int(round(float(np.prod(hi - lo)) / cell_size_um**3)), 1)
+    seeds = trng.uniform(lo, hi, size=(n_cells, 3))
+    bright = trng.uniform(*_CELL_BRIGHTNESS, size=n_cells)
+    dark = trng.random(n_cells) < dark_fraction
+    bright[dark] = background + trng.uniform(*_DARK_CELL_EXCESS, size=int(dark.sum()))
+    if idx.size == 0:
+        return out, 0, 0
+    dz, dy, dx = spacing
+    zz, yy, xx = np.unravel_index(idx, region.shape)
+    xyz = np.column_stack([xx * dx, yy * dy, zz * dz])
+    tissue_xyz = (xyz - np.asarray(texture["shift_um"], float)) / float(texture["scale"])
+    _, label = cKDTree(seeds).query(tissue_xyz, k=1)
+    out.flat[idx] = bright[label].astype(np.float32)
+    used = np.unique(label)
+    return out, int(used.size), int(dark[used].sum())
 
 
 def _place_spots(shape, spacing, n_spots, clearance_fn, rng, z_range):
@@ -777,6 +847,8 @@ def make_synthetic_stack(
     branch_ratio: float = 0.75,
     branch_length_um: float | None = None,
     branch_roll_deg: float = 0.0,
+    offset_um=None,
+    texture=None,
     seed=0,
     dtype: str = "uint8",
 ) -> SyntheticStack:
@@ -874,6 +946,15 @@ def make_synthetic_stack(
     branch_roll_deg : float
         'ybranch': the daughter's plane turned about the parent by this many degrees
         out of the horizontal (default 0).
+    offset_um : (3,) sequence of float, optional
+        Shift (x, y, z) of the whole tube from its default place, um (a time-lapse
+        frame that drifted; not for 'ybranch'). A banana or S must still fit.
+    texture : dict, optional
+        Cells fixed to the tissue instead of drawn afresh (a time-lapse frame): keys
+        ``seed`` (of the cell pattern, the same for every frame), ``scale`` and
+        ``shift_um`` (an image point x is the tissue point ``(x - shift_um) / scale``)
+        and ``box_lo_um``, ``box_hi_um`` (the tissue box the cells tile). Default:
+        cells drawn from ``seed`` within the wall, as always.
     seed : int or None
         Seed of ``np.random.default_rng``; same seed, same image.
     dtype : {'uint8', 'uint16', 'float32'}
@@ -952,6 +1033,12 @@ def make_synthetic_stack(
         check_range(fn, "branch_ratio", branch_ratio, *BRANCH_RATIO_RANGE)
         if branch_length_um is not None:
             check_positive(fn, "branch_length_um", branch_length_um)
+    offset = np.zeros(3) if offset_um is None else np.asarray(offset_um, dtype=float)
+    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+        raise ParameterError(f"{fn}: offset_um must be 3 finite numbers (x, y, z), got "
+                             f"{offset_um!r}")
+    if geometry == "ybranch" and np.any(offset != 0):
+        raise ParameterError(f"{fn}: offset_um is not available for geometry 'ybranch'")
     nz, ny, nx = shape
     dz, dy, dx = voxel
     k0, k1 = m0, nz - 1 - m1  # first and last slice holding objects
@@ -963,13 +1050,7 @@ def make_synthetic_stack(
 
     lumen_r = float(lumen_radius_um)
     outer_r = lumen_r + float(wall_thickness_um)
-    box_hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
-    box_lo = np.zeros(3)
-    if m0:
-        box_lo[2] = (m0 - 0.5) * dz
-    if m1:
-        box_hi[2] = (nz - 1 - m1 + 0.5) * dz
-    margin = max(2.0 * dz, 2.0 * dx, 2.0 * dy, 3.0)
+    box_lo, box_hi, margin = _tube_box(shape, voxel, (m0, m1))
     branch_id, tree = None, None
     if geometry == "ybranch":
         from .synthetic_branch import build_ybranch
@@ -983,7 +1064,7 @@ def make_synthetic_stack(
     else:
         centreline, truth, pts, tans = _build_centreline(
             geometry, box_lo, box_hi, lumen_r, outer_r, angle, azimuth, float(elevation_deg),
-            arc_radius_um, arc_span_deg, margin,
+            arc_radius_um, arc_span_deg, margin, offset,
         )
     rng = np.random.default_rng(seed)
 
@@ -1011,9 +1092,14 @@ def make_synthetic_stack(
         corner, corner_info = np.zeros(shape, bool), {"present": False}
 
     bg = np.float32(background)
-    tex, n_cells, n_dark = _cell_texture(
-        wall | corner, voxel, cell_size_um, dark_cell_fraction, bg, rng
-    )
+    if texture is None:
+        tex, n_cells, n_dark = _cell_texture(
+            wall | corner, voxel, cell_size_um, dark_cell_fraction, bg, rng
+        )
+    else:
+        tex, n_cells, n_dark = _tissue_fixed_texture(
+            wall | corner, voxel, cell_size_um, dark_cell_fraction, bg, texture
+        )
     signal = tex
 
     def clear_of_corner(c_idx, r=6):
@@ -1125,6 +1211,11 @@ def make_synthetic_stack(
             "branch_length_um": float(np.linalg.norm(centreline.c - centreline.b)),
             "branch_roll_deg": float(branch_roll_deg),
         })
+    if np.any(offset):  # recorded only when used, so a stack without them is unchanged
+        params["offset_um"] = offset.tolist()
+    if texture is not None:
+        params["texture"] = {k: (v if isinstance(v, (int, float)) else np.asarray(v).tolist())
+                             for k, v in texture.items()}
     return SyntheticStack(
         image=image,
         voxel_size_um=voxel,
