@@ -41,7 +41,8 @@ def shoelace_area(points_xy) -> float:
         return 0.0
     q = p - p[0]
     x, y = q[:, 0], q[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    return 0.5 * float(np.sum(x * yn - xn * y))
 
 
 def unit_vectors(v, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:

@@ -180,9 +180,14 @@ def resolve_seed(func: str, seed) -> int:
     """
     if seed is None:
         return int(np.random.SeedSequence().generate_state(1)[0])
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    try:
+        value = int(seed)
+        ok = not isinstance(seed, bool) and value == seed and value >= 0
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
         raise ParameterError(f"{func}: seed must be an integer >= 0 or None, got {seed!r}")
-    return int(seed)
+    return value
 
 
 def renamed_keyword(old: str, new: str):

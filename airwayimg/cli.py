@@ -52,6 +52,10 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """The reconstruction flags shared by process and batch."""
+    from .reconstruct.axis import AXIS_METHODS
+    from .reconstruct.sticks import METHODS as STICK_METHODS
+    from .reconstruct.threshold import THRESHOLD_SCOPES
+
     p.add_argument(
         "--threshold-method",
         default=None,
@@ -59,13 +63,13 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--threshold-scope",
-        choices=["slice", "stack"],
+        choices=THRESHOLD_SCOPES,
         default=None,
         help="threshold computed per slice or once for the stack",
     )
     p.add_argument(
         "--stick-method",
-        choices=["grid", "montecarlo"],
+        choices=STICK_METHODS,
         default=None,
         help="deterministic grid of all sticks (default) or the seeded Monte-Carlo form",
     )
@@ -85,7 +89,7 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--axis-method",
-        choices=["refined", "minwidth"],
+        choices=AXIS_METHODS,
         default=None,
         help="central-axis method (default refined)",
     )
@@ -176,6 +180,8 @@ def _fmt(v) -> str:
 
 # ---------------------------------------------------------------------------- angles
 def _add_angles_args(p: argparse.ArgumentParser) -> None:
+    from .spindles import SPINDLE_FORMATS, SPINDLE_UNITS
+
     p.add_argument(
         "process_dir", metavar="PROCESS_DIR", help="output folder of 'airwayimg process'"
     )
@@ -183,11 +189,11 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         "spindles", metavar="SPINDLES", help="CSV of spindle poles (poles, Fiji or napari)"
     )
     p.add_argument(
-        "--units", choices=["px", "um"], default="um", help="units of the pole coordinates"
+        "--units", choices=SPINDLE_UNITS, default="um", help="units of the pole coordinates"
     )
     p.add_argument(
         "--format",
-        choices=["auto", "poles", "fiji", "napari"],
+        choices=SPINDLE_FORMATS,
         default="auto",
         help="spindle file layout (default: detected from the header)",
     )
@@ -207,53 +213,23 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_angles(args) -> int:
-    from pathlib import Path
+    from .spindles import summary_frame
+    from .spindles.outputs import write_angles
 
-    from . import spindles as sp
-    from .errors import ParameterError
-    from .io import OutputBatch, write_csv, write_json, write_png
-
-    pdir = Path(args.process_dir)
-    out = Path(args.output) if args.output else pdir / "angles.csv"
-    summary_path = out.with_name(out.stem + "_summary.json")
-    src = Path(args.spindles).resolve()
-    targets = [out, summary_path] + ([Path(args.plot)] if args.plot else [])
-    if any(t.resolve() == src for t in targets):
-        raise ParameterError(
-            f"angles: an output path is the spindle file {args.spindles}; pick another -o/--plot"
-        )
-    if args.plot and Path(args.plot).suffix.lower() != ".png":
-        raise ParameterError(f"angles: --plot {args.plot} must end in .png")
-    axis, geometry, contours = sp.read_process_dir(pdir)
-    vox = geometry["voxel_size_um"]
-    table = sp.read_spindles(args.spindles, fmt=args.format, units=args.units, voxel_size_um=vox)
-    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    summary = sp.angle_summary(angles)
-    meta = {
-        "version": __version__,
-        "process_dir": str(pdir),
-        "spindles_file": str(args.spindles),
-        "format": table.attrs.get("format", args.format),
-        "units": args.units,
-        "voxel_size_um": [float(v) for v in vox],
-        "axis_location": "nearest point on the axis: polyline foot refined on the cubic "
-        "Hermite curve through the stations and their tangents",
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-    }
-    fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(out), float_format="%.10g")
-        write_json({**meta, **summary}, batch.path(summary_path))
-        if fig is not None:
-            write_png(fig, batch.path(args.plot))
+    run = write_angles(
+        args.process_dir,
+        args.spindles,
+        fmt=args.format,
+        units=args.units,
+        output=args.output,
+        plot=args.plot,
+    )
     if not args.quiet:
-        table_txt = sp.summary_frame(summary).to_string(
+        summary = run.summary
+        table_txt = summary_frame(summary).to_string(
             index=False, float_format=lambda v: f"{v:.3g}"
         )
-        print(f"{len(angles)} spindles -> {out}")
+        print(f"{len(run.angles)} spindles -> {run.files['angles']}")
         print(table_txt)
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
@@ -263,6 +239,8 @@ def _run_angles(args) -> int:
 
 # ---------------------------------------------------------------------------- model
 def _add_model_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import H_RULES, MODES
+
     p.add_argument(
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
     )
@@ -274,7 +252,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--mode",
-        choices=["oriented", "random"],
+        choices=MODES,
         default="oriented",
         help="division-angle rule (random is the control)",
     )
@@ -302,7 +280,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--h-rule",
-        choices=["signed", "abs"],
+        choices=H_RULES,
         default=None,
         help="H_max update: signed (default) or abs (the text's rule)",
     )
@@ -311,8 +289,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
 def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
-    import json
-
+    from .io import read_json
     from .model.generation import params_from_geometry
     from .model.params import ModelParams
 
@@ -328,15 +305,7 @@ def _model_params(args):
             kw[field] = getattr(args, flag)
     params = ModelParams(**kw)
     if args.geometry:
-        try:
-            with open(args.geometry, encoding="utf-8") as fh:
-                geometry = json.load(fh)
-        except json.JSONDecodeError as exc:
-            from .errors import ParameterError
-
-            raise ParameterError(
-                f"{args.geometry}: not valid JSON ({exc.msg}, line {exc.lineno})"
-            ) from None
+        geometry = read_json(args.geometry)
         try:
             params = params_from_geometry(geometry, params)
         except AirwayImgError as exc:
@@ -345,46 +314,20 @@ def _model_params(args):
 
 
 def _run_model(args) -> int:
-    from pathlib import Path
-
     from ._progress import ProgressBar
-    from .io import OutputBatch, write_csv, write_json, write_mesh, write_png
-    from .model.figures import timeseries_figure, tissue_figure
-    from .model.run import compare_modes, final_cells_mesh, run_model
+    from .model.outputs import write_model_run
 
     params = _model_params(args)
-    out = Path(args.out)
     bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
-    if args.compare:
-        other = "random" if params.mode == "oriented" else "oriented"
-        results, comparison = compare_modes(params, progress=bar, modes=(params.mode, other))
-        result, control = results[params.mode], results[other]
-    else:
-        result, control, comparison = run_model(params, progress=bar), None, None
-    summary = dict(result.summary)
-    summary["geometry"] = str(args.geometry) if args.geometry else None
-    if comparison is not None:
-        summary["comparison"] = comparison.to_dict(orient="records")
-    figs = {
-        "tissue_final.png": tissue_figure(result),
-        "timeseries.png": timeseries_figure(
-            result, others=({control.params.mode: control} if control is not None else None)
-        ),
-    }
-    mesh = final_cells_mesh(result)
-    with OutputBatch() as batch:
-        write_csv(result.divisions, batch.path(out / "divisions.csv"))
-        write_csv(result.timeseries, batch.path(out / "timeseries.csv"))
-        write_mesh(mesh, out / "cells_final.vtk", tmp_path=batch.path(out / "cells_final.vtk"))
-        for name, fig in figs.items():
-            write_png(fig, batch.path(out / name))
-        if comparison is not None:
-            write_csv(comparison, batch.path(out / "comparison.csv"))
-        write_json(summary, batch.path(out / "summary.json"))
+    run = write_model_run(
+        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar
+    )
     if not args.quiet:
+        summary, comparison = run.summary, run.comparison
+        seed = run.result.params.seed
         f0, f1 = summary["initial"], summary["final"]
         print(
-            f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
+            f"model ({params.mode}, seed {seed}): {summary['steps']} steps, "
             f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}"
         )
         print(
@@ -402,7 +345,7 @@ def _run_model(args) -> int:
                     f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
                     f"to the axis {row.mean_division_to_axis_deg:.1f} deg"
                 )
-        print(f"  outputs in {out}")
+        print(f"  outputs in {args.out}")
     return 0
 
 

@@ -88,12 +88,9 @@ def ellipse_signed_distance_compiled(points, a_um: float, b_um: float) -> np.nda
     return _sd_many(p, float(a_um), float(b_um))
 
 
-def _semi_axes(a_um, b_um):
-    defaults = ModelParams()
-    return (defaults.a_um if a_um is None else a_um, defaults.b_um if b_um is None else b_um)
-
-
-def nearest_ellipse_labels(points, centers, *, height_um, a_um=None, b_um=None) -> np.ndarray:
+def nearest_ellipse_labels(
+    points, centers, *, height_um, a_um=ModelParams.a_um, b_um=ModelParams.b_um
+) -> np.ndarray:
     """Brute-force nearest ellipse of each point by signed distance to the ellipse curves.
 
     The reference the tessellation is checked against: each point goes to the
@@ -115,7 +112,8 @@ def nearest_ellipse_labels(points, centers, *, height_um, a_um=None, b_um=None) 
     height_um : float
         Period in y, um.
     a_um, b_um : float, optional
-        Semi-axes along x and y, um (default: those of :class:`ModelParams`).
+        Semi-axes along x and y, um (default: those of
+        :class:`~airwayimg.model.params.ModelParams`).
 
     Returns
     -------
@@ -136,7 +134,6 @@ def nearest_ellipse_labels(points, centers, *, height_um, a_um=None, b_um=None) 
         raise ParameterError(f"{func}: points must have shape (N, 2), got shape {pts.shape}")
     if c.ndim != 2 or c.shape[1] != 2 or c.shape[0] < 1:
         raise ParameterError(f"{func}: centers must have shape (n, 2), got shape {c.shape}")
-    a_um, b_um = _semi_axes(a_um, b_um)
     check_positive(func, "height_um", height_um)
     check_positive(func, "a_um", a_um)
     check_positive(func, "b_um", b_um)
@@ -175,7 +172,9 @@ def nearest_ellipse_labels(points, centers, *, height_um, a_um=None, b_um=None) 
     return labels
 
 
-def tessellation_iou(tess: Tessellation, *, a_um=None, b_um=None, step_um=0.2) -> np.ndarray:
+def tessellation_iou(
+    tess: Tessellation, *, a_um=ModelParams.a_um, b_um=ModelParams.b_um, step_um=0.2
+) -> np.ndarray:
     """Per-cell intersection over union of the polygons with the brute-force ellipse map.
 
     A grid of spacing about ``step_um`` over ``[xmin, xmax] x [0, H)`` is labelled with
@@ -189,7 +188,7 @@ def tessellation_iou(tess: Tessellation, *, a_um=None, b_um=None, step_um=0.2) -
         Output of :func:`tessellate`.
     a_um, b_um : float, optional
         The semi-axes the tessellation was made with, um (default: those of
-        :class:`ModelParams`).
+        :class:`~airwayimg.model.params.ModelParams`).
     step_um : float
         Grid spacing, um (> 0).
 

@@ -289,3 +289,19 @@ def test_cli_model_without_divisions_writes_strict_json(tmp_path):
     s = _strict_json(out / "summary.json")
     undefined = [k for k, v in s.items() if v is None]
     assert undefined, "with no division some statistics are undefined (null)"
+
+
+def test_seed_none_draws_one_seed_records_it_and_shares_it_between_modes():
+    """seed=None: the run draws a seed, uses it for every draw and records it (regression:
+    summary.json said seed None, and compare_modes gave each mode its own fresh tissue)."""
+    p = ModelParams(length_um=40, height_um=40, n_cells=16, division_rate=1.0, seed=None)
+    r = run_model(p, steps=4)
+    assert isinstance(r.params.seed, int) and r.summary["parameters"]["seed"] == r.params.seed
+    again = run_model(replace(p, seed=r.params.seed), steps=4)
+    pd.testing.assert_frame_equal(again.timeseries, r.timeseries)
+    pd.testing.assert_frame_equal(again.divisions, r.divisions)
+    results, _ = compare_modes(p, steps=2)
+    seeds = {m: res.params.seed for m, res in results.items()}
+    assert len(set(seeds.values())) == 1 and isinstance(seeds["oriented"], int)
+    first = [res.timeseries.iloc[0] for res in results.values()]
+    pd.testing.assert_series_equal(first[0], first[1])  # the same initial tissue

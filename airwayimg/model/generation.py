@@ -156,8 +156,8 @@ def lattice_tissue(
     length_um: float = 200.0,
     height_um: float = 180.0,
     n_cells: int = 360,
-    a_um: float = 6.9,
-    b_um: float = 4.7,
+    a_um: float = ModelParams.a_um,
+    b_um: float = ModelParams.b_um,
     jitter: float = 0.0,
     seed=None,
     shape: tuple[int, int] | None = None,
@@ -172,7 +172,8 @@ def lattice_tissue(
     n_cells : int
         Number of real cells.
     a_um, b_um : float
-        Ellipse semi-axes, um (set the lattice's aspect ``(sqrt 3 / 2) a / b``).
+        Ellipse semi-axes, um (set the lattice's aspect ``(sqrt 3 / 2) a / b``; default
+        those of :class:`ModelParams`).
     jitter : float
         Maximum random displacement of a site as a fraction of the smaller spacing.
     seed : int, optional
@@ -256,7 +257,9 @@ def _ghost_width(dx: float) -> float:
     return float(dx)
 
 
-def relaxed_tissue(nx: int, ny: int, *, a_um: float = 6.9, b_um: float = 4.7) -> Tissue:
+def relaxed_tissue(
+    nx: int, ny: int, *, a_um: float = ModelParams.a_um, b_um: float = ModelParams.b_um
+) -> Tissue:
     """The rest state: an exact affine-hexagonal lattice whose cells all have area ``A0``.
 
     Parameters
@@ -264,7 +267,7 @@ def relaxed_tissue(nx: int, ny: int, *, a_um: float = 6.9, b_um: float = 4.7) ->
     nx, ny : int
         Real columns and rows (``nx * ny`` real cells; ``ny`` >= 2).
     a_um, b_um : float
-        Ellipse semi-axes, um.
+        Ellipse semi-axes, um (default those of :class:`ModelParams`).
 
     Returns
     -------
@@ -321,7 +324,9 @@ def _number(geometry: dict, key: str):
     return v
 
 
-def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7) -> dict:
+def geometry_dimensions(
+    geometry: dict, *, a_um: float = ModelParams.a_um, b_um: float = ModelParams.b_um
+) -> dict:
     """L, H and the cell count of the model from a ``geometry.json`` of ``process``.
 
     Parameters
@@ -331,7 +336,7 @@ def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7)
         gives H, or, when it is missing, the mean of ``apical_circumference_um`` and
         ``basal_circumference_um``.
     a_um, b_um : float
-        Ellipse semi-axes (``A0 = pi a b``), um.
+        Ellipse semi-axes (``A0 = pi a b``), um (default those of :class:`ModelParams`).
 
     Returns
     -------

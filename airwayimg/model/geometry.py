@@ -24,6 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .._geometry import shoelace_area
 from .._validate import check_positive
 from ..errors import ParameterError
 
@@ -52,12 +53,6 @@ def _as_polygon(func: str, poly) -> np.ndarray:
     return p
 
 
-def _signed_area(p: np.ndarray) -> float:
-    x, y = p[:, 0], p[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    return 0.5 * float(np.sum(x * yn - xn * y))
-
-
 def polygon_area(poly) -> float:
     """Signed area of a simple polygon (shoelace formula).
 
@@ -82,8 +77,7 @@ def polygon_area(poly) -> float:
     2.0
     """
     p = _as_polygon("polygon_area", poly)
-    # Shift to the first vertex: same area, better rounding far from the origin.
-    return _signed_area(p - p[0])
+    return shoelace_area(p)
 
 
 def _centroid(p: np.ndarray) -> np.ndarray:
@@ -167,7 +161,7 @@ def second_moment(poly, *, about=None) -> np.ndarray:
     c = _centroid(p) if about is None else np.asarray(about, dtype=float).reshape(2)
     sxx, syy, sxy = _raw_moments(p - c)
     s = np.array([[sxx, sxy], [sxy, syy]])
-    return s if _signed_area(p - p[0]) > 0 else -s
+    return s if shoelace_area(p) > 0 else -s
 
 
 def moment_tensor(poly) -> np.ndarray:

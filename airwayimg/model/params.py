@@ -119,7 +119,9 @@ class ModelParams:
         a fixed spindle; with 0.3 about 40 % of the cells are elongated, as in a tissue
         that has grown by divisions.
     seed : int or None
-        Seed of every random draw (initial jitter, division events, angles).
+        Seed of every random draw (initial jitter, division events, angles). None draws
+        a fresh seed when the run starts; the run records the seed it used
+        (``ModelResult.params.seed``, ``summary.json``).
     tessellation : {'curve', 'affine'}
         Distance that defines "nearer to ellipse i" in
         :func:`airwayimg.model.tessellation.tessellate`. ``curve`` (default): the

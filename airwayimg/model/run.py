@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from .._validate import check_choice
+from .._validate import check_choice, resolve_seed
 from ..errors import ParameterError
 from .division import divide_cells, draw_division_count
 from .generation import Tissue, initial_tissue
@@ -120,7 +120,8 @@ def run_model(params: ModelParams | None = None, *, steps: int | None = None,
     params = ModelParams() if params is None else params
     if steps is None:
         steps = params.steps
-    params = replace(params, steps=steps)  # validates steps
+    # validates steps; a fresh seed is drawn now, so the one used is recorded
+    params = replace(params, steps=steps, seed=resolve_seed("run_model", params.seed))
     steps = params.steps
     dt_max = check_time_step(params)
     rng = _division_rng(params.seed)
@@ -230,6 +231,8 @@ def compare_modes(params: ModelParams | None = None, *, steps: int | None = None
         tube elongation final/initial L/H.
     """
     params = ModelParams() if params is None else params
+    # one seed for every mode (the same tissue), drawn fresh when params.seed is None
+    params = replace(params, seed=resolve_seed("compare_modes", params.seed))
     steps = params.steps if steps is None else steps
     if len(modes) == 0:
         raise ParameterError("compare_modes: modes is empty")

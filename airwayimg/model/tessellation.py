@@ -85,6 +85,7 @@ from scipy.spatial import Delaunay, QhullError
 
 from .._validate import check_choice, check_positive
 from ..errors import ParameterError
+from .params import ModelParams
 from .tessellation_kernels import _flip_to_curve, _max_at, _solve_samples, _solve_vertices
 
 __all__ = ["Tessellation", "tessellate"]
@@ -349,8 +350,8 @@ def tessellate(
     centers,
     *,
     height_um,
-    a_um=6.9,
-    b_um=4.7,
+    a_um=ModelParams.a_um,
+    b_um=ModelParams.b_um,
     x_bounds_um=None,
     method="curve",
     edge_points=3,
@@ -365,7 +366,8 @@ def tessellate(
     height_um : float
         Period of the strip in y (the circumference ``H_max``), um, > 0.
     a_um, b_um : float
-        Semi-axes of every ellipse along x and y, um, > 0.
+        Semi-axes of every ellipse along x and y, um, > 0 (default those of
+        :class:`~airwayimg.model.params.ModelParams`).
     x_bounds_um : (2,) tuple of float, optional
         ``(xmin, xmax)`` in um: the outer sides of the first and last cells
         (the ghost columns) are clipped there.  Default: min/max centre x -/+ ``a_um``.

@@ -55,6 +55,7 @@ from ..errors import ParameterError
 
 __all__ = [
     "THRESHOLD_METHODS",
+    "THRESHOLD_SCOPES",
     "ThresholdParams",
     "despeckle",
     "slice_threshold_values",
@@ -74,7 +75,8 @@ _METHODS = {
 #: Named threshold methods (any number, or a string parsing as one, is a fixed value).
 THRESHOLD_METHODS = tuple(_METHODS)
 
-_SCOPES = ("slice", "stack")
+#: Where the threshold is computed: per slice, or once for the stack.
+THRESHOLD_SCOPES = ("slice", "stack")
 
 
 def _fixed_value(method):
@@ -180,7 +182,7 @@ class ThresholdParams:
 
     def __post_init__(self):
         _check_method("ThresholdParams", self.method)
-        check_choice("ThresholdParams", "scope", self.scope, _SCOPES)
+        check_choice("ThresholdParams", "scope", self.scope, THRESHOLD_SCOPES)
         check_positive("ThresholdParams", "scale", self.scale)
         _check_despeckle("ThresholdParams", self.despeckle_px)
         check_range("ThresholdParams", "floor_fraction", self.floor_fraction, 0.0, 1.0)
@@ -296,7 +298,7 @@ def threshold_mask(
     """
     func = "threshold_mask"
     _check_method(func, method)
-    check_choice(func, "scope", scope, _SCOPES)
+    check_choice(func, "scope", scope, THRESHOLD_SCOPES)
     check_positive(func, "scale", scale)
     _check_despeckle(func, despeckle_px)
     arr = _check_image(func, image)
@@ -346,7 +348,7 @@ def slice_threshold_values(
     func = "slice_threshold_values"
     arr = check_ndim(func, "stack", stack, 3)
     _check_method(func, method)
-    check_choice(func, "scope", scope, _SCOPES)
+    check_choice(func, "scope", scope, THRESHOLD_SCOPES)
     check_positive(func, "scale", scale)
     check_range(func, "floor_fraction", floor_fraction, 0.0, 1.0)
     if not np.max(arr) > np.min(arr):

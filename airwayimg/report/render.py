@@ -19,6 +19,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from ..reconstruct.contours import loops_from_frame
+
 __all__ = ["compose_image", "render_surfaces"]
 
 def compose_image(img, title) -> Figure:
@@ -74,15 +76,17 @@ def _render_scene(spec: dict):
                 faces = np.column_stack([np.full(len(sel), 3), sel]).ravel()
                 actors.append((pv.PolyData(pts, faces), dict(kw, smooth_shading=True)))
     else:
-        cont = pd.read_csv(spec["contours"])
-        cont = cont.sort_values(["z_index", "loop_id", "point_index"], kind="stable")
+        dz, dy, dx = spec["voxel_size_um"]
+        loops = loops_from_frame(pd.read_csv(spec["contours"]), voxel_size_um=(dz, dy, dx))
         for kind, colour in (("apical", "#e8743b"), ("basal", "#4c72b0")):
             lines, pts, n0 = [], [], 0
-            for _, g in cont[cont["kind"] == kind].groupby(["z_index", "loop_id"]):
-                xyz = np.column_stack([g["x_um"], g["y_um"], g["z_um"]]).astype(float)
-                if len(xyz) < 2:
-                    continue
-                pts.append(xyz)
+            for z, row in enumerate(loops):
+                for lp in row:
+                    if lp.kind != kind:
+                        continue
+                    xy = lp.xy_um((dy, dx))
+                    pts.append(np.column_stack([xy, np.full(len(xy), z * dz)]))
+            for xyz in pts:
                 idx = list(range(n0, n0 + len(xyz))) + [n0]
                 lines.extend([len(idx)] + idx)
                 n0 += len(xyz)

@@ -270,6 +270,7 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
     spec = {
         "mesh": str(mesh) if mesh is not None else None,
         "contours": str(contours),
+        "voxel_size_um": [float(v) for v in geometry["voxel_size_um"]],
         "axis": str(d / "axis.csv"),
         "window_size": [900, 700],
     }
