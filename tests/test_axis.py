@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from shapes import pixel_centres_um
 from skimage.measure import find_contours
 
 from airwayimg._geometry import polyline_distance
@@ -33,10 +34,7 @@ WALL = 10.0
 
 
 def _grid(shape, voxel):
-    dz, dy, dx = voxel
-    z = np.arange(shape[0])[:, None, None] * dz
-    y = np.arange(shape[1])[None, :, None] * dy
-    x = np.arange(shape[2])[None, None, :] * dx
+    z, y, x = pixel_centres_um(shape, voxel)
     return x, y, z
 
 

@@ -4,7 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy import ndimage as ndi
+from shapes import annulus
 
+from airwayimg._geometry import shoelace_area
 from airwayimg.errors import ParameterError
 from airwayimg.reconstruct.contours import (
     CONTOUR_COLUMNS,
@@ -16,13 +18,6 @@ from airwayimg.reconstruct.contours import (
     loops_from_frame,
 )
 from airwayimg.reconstruct.types import Loop
-from airwayimg.synthetic import make_synthetic_stack
-
-
-def annulus(shape, centre, r_in, r_out):
-    rr, cc = np.mgrid[: shape[0], : shape[1]]
-    d = np.hypot(rr - centre[0], cc - centre[1])
-    return (d >= r_in) & (d < r_out)
 
 
 def radial_error(loop, centre, radius, keep=None):
@@ -33,20 +28,18 @@ def radial_error(loop, centre, radius, keep=None):
 
 
 def signed_area(points_rc):
-    r, c = points_rc[:, 0], points_rc[:, 1]
-    return 0.5 * (np.dot(c, np.roll(r, -1)) - np.dot(r, np.roll(c, -1)))
+    """Shoelace area in (x=col, y=row): positive when counter-clockwise."""
+    return shoelace_area(points_rc[:, ::-1])
 
 
 @pytest.fixture(scope="module")
-def straight():
-    return make_synthetic_stack("straight", shape=(24, 160, 160), voxel_size_um=(4.0, 0.8, 0.8),
-                                seed=0)
+def straight(small_stacks):
+    return small_stacks["straight"]
 
 
 @pytest.fixture(scope="module")
-def banana():
-    return make_synthetic_stack("banana", shape=(24, 200, 200), voxel_size_um=(4.0, 0.8, 0.8),
-                                seed=0)
+def banana(small_stacks):
+    return small_stacks["banana"]
 
 
 # ------------------------------------------------------------------ indicator field
@@ -60,7 +53,7 @@ def test_indicator_field_2d_3d_consistent():
     for z in range(3):
         np.testing.assert_array_equal(f3[z], indicator_field(m[z], sigma_px=1.5))
     assert f3[0].max() == 0  # in-plane only: nothing leaks between slices
-    assert 0 <= f3.min() and f3.max() <= 1
+    assert f3.min() >= 0 and f3.max() <= 1
     np.testing.assert_array_equal(indicator_field(m[1], sigma_px=0), m[1].astype(np.float32))
 
 

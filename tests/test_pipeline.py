@@ -36,26 +36,31 @@ CASES = {
     # flatter banana on a smaller square stack
     "banana_flat": ("banana", {"seed": 2, "shape": (60, 400, 400), "angle_deg": 15.0}),
     # default tube and voxel size on a quarter-size stack
-    "straight_small": ("straight", {"seed": 2, "shape": (30, 256, 256)}),
+    "straight_small": ("straight", {"seed": 2, "shape": (30, 256, 256),
+                                    "voxel_size_um": (2.0, 0.8, 0.8)}),
 }
 NAMES = list(CASES)
 DEFAULT_NAMES = ["straight", "banana", "tilted"]
 
-_CACHE: dict = {}
+@pytest.fixture(scope="module")
+def cases(synthetic_stack):
+    """``cases(name)``: the synthetic stack of CASES[name] and its reconstruction, built once."""
+    cache = {}
 
+    def get(name):
+        if name not in cache:
+            geometry, kw = CASES[name]
+            stack = synthetic_stack(geometry, **kw)
+            rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0)
+            cache[name] = (stack, rec)
+        return cache[name]
 
-def _case(name):
-    if name not in _CACHE:
-        geometry, kw = CASES[name]
-        stack = make_synthetic_stack(geometry, **kw)
-        rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0)
-        _CACHE[name] = (stack, rec)
-    return _CACHE[name]
+    return get
 
 
 @pytest.fixture(scope="module", params=NAMES)
-def case(request):
-    return (request.param, *_case(request.param))
+def case(request, cases):
+    return (request.param, *cases(request.param))
 
 
 def test_reconstruction_type(case):
@@ -169,8 +174,8 @@ def test_truth_axis_inside_lumen(case):
 
 
 @pytest.mark.parametrize("name", DEFAULT_NAMES)
-def test_geometry_is_plausible(name):
-    stack, rec = _case(name)
+def test_geometry_is_plausible(name, cases):
+    stack, rec = cases(name)
     g = rec.geometry()
     wall = stack.outer_radius_um - stack.lumen_radius_um
     assert g["outer_radius_um"] == pytest.approx(stack.outer_radius_um, rel=0.05)
@@ -190,9 +195,9 @@ def test_geometry_is_plausible(name):
     assert np.all(np.einsum("ij,ij->i", step, t[:-1]) > 0)
 
 
-def test_input_not_modified_and_deterministic():
+def test_input_not_modified_and_deterministic(cases):
     """Same input and seed -> identical output; the input array is left unchanged."""
-    stack, rec = _case("tilted_fine")
+    stack, rec = cases("tilted_fine")
     image = stack.image.copy()
     again = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0, workers=2)
     np.testing.assert_array_equal(stack.image, image)

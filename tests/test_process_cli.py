@@ -25,7 +25,6 @@ import airwayimg
 from airwayimg.cli import main
 from airwayimg.io import write_slice_folder, write_stack_tiff
 from airwayimg.reconstruct.types import AXIS_COLUMNS
-from airwayimg.synthetic import make_synthetic_stack
 
 VOXEL = (2.0, 0.8, 0.8)
 SHAPE = (30, 256, 256)
@@ -42,9 +41,9 @@ MC = ["--stick-method", "montecarlo", "--n-sticks", "2e6"]
 
 # ---------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
-def inputs(tmp_path_factory):
+def inputs(tmp_path_factory, synthetic_stack):
     root = tmp_path_factory.mktemp("inputs")
-    stack = make_synthetic_stack("straight", shape=SHAPE, voxel_size_um=VOXEL, seed=2)
+    stack = synthetic_stack("straight", shape=SHAPE, voxel_size_um=VOXEL, seed=2)
     tif = write_stack_tiff(root / "stack.tif", stack.image, voxel_size_um=VOXEL)
     bmp = write_slice_folder(root / "slices", stack.image, fmt="bmp")
     return {"tif": tif, "bmp": bmp, "stack": stack}

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from shapes import disk
 
 from airwayimg.errors import ParameterError
 from airwayimg.reconstruct.selection import (
@@ -13,11 +14,6 @@ from airwayimg.reconstruct.selection import (
     march_paths,
     select_objects,
 )
-
-
-def disk(shape, centre, radius):
-    rr, cc = np.mgrid[: shape[0], : shape[1]]
-    return np.hypot(rr - centre[0], cc - centre[1]) < radius
 
 
 def test_central_object_kept_corner_object_dropped():

@@ -15,7 +15,6 @@ from airwayimg.reconstruct.slice import finish_slice, preprocess_slice, reconstr
 from airwayimg.reconstruct.sticks import StickParams
 from airwayimg.reconstruct.threshold import ThresholdParams
 from airwayimg.reconstruct.types import SliceResult
-from airwayimg.synthetic import make_synthetic_stack
 
 SIZE = 160
 C = (SIZE - 1) / 2
@@ -50,11 +49,9 @@ def max_radial_error(loop, radius):
 
 
 @pytest.fixture(scope="module")
-def synthetic():
-    kw = {"voxel_size_um": (4.0, 0.8, 0.8), "seed": 0}
+def synthetic(small_stacks):
     out = {}
-    for geom, shape in [("straight", (24, 160, 160)), ("banana", (24, 200, 200))]:
-        st = make_synthetic_stack(geom, shape=shape, **kw)
+    for geom, st in small_stacks.items():
         pre = [preprocess_slice(s, seed=z) for z, s in enumerate(st.image)]
         smoothed = np.stack([p.smoothed for p in pre])
         out[geom] = (st, pre, select_objects(smoothed))

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
+from airwayimg._geometry import unit_vectors
 from airwayimg.cli import main
 from airwayimg.errors import AirwayImgError, ParameterError, SpindleFileError
 from airwayimg.reconstruct.types import Axis
@@ -35,8 +36,7 @@ VOX = (2.0, 0.5, 0.4)  # dz, dy, dx in um
 
 # ----------------------------------------------------------------------------- analytic axes
 def _unit(v):
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
+    return unit_vectors(v)[0]
 
 
 def _perp_pair(t):

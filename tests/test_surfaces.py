@@ -10,6 +10,7 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+from shapes import pixel_centres_um
 from skimage.measure import find_contours
 
 from airwayimg._geometry import polyline_distance
@@ -32,12 +33,7 @@ SPACING = (2.0, 0.8, 0.8)  # dz, dy, dx in um
 
 
 # ----------------------------------------------------------------------------- fixtures
-def _grid(shape, spacing):
-    """Pixel-centre coordinates z, y, x (um) broadcastable to ``shape``."""
-    z = np.arange(shape[0])[:, None, None] * spacing[0]
-    y = np.arange(shape[1])[None, :, None] * spacing[1]
-    x = np.arange(shape[2])[None, None, :] * spacing[2]
-    return z, y, x
+_grid = pixel_centres_um
 
 
 CYL_R = 15.0

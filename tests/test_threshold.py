@@ -11,7 +11,6 @@ from airwayimg.reconstruct.threshold import (
     threshold_mask,
     threshold_value,
 )
-from airwayimg.synthetic import make_synthetic_stack
 
 DTYPES = ["uint8", "uint16", "float32"]
 FULL = {"uint8": 255, "uint16": 65535, "float32": 1.0}
@@ -27,12 +26,8 @@ def two_level_image(dtype, shape=(64, 64)):
 
 
 @pytest.fixture(scope="module")
-def stacks():
-    kw = {"voxel_size_um": (4.0, 0.8, 0.8), "seed": 0}
-    return {
-        "straight": make_synthetic_stack("straight", shape=(24, 160, 160), **kw),
-        "banana": make_synthetic_stack("banana", shape=(24, 200, 200), **kw),
-    }
+def stacks(small_stacks):
+    return small_stacks
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
