@@ -105,33 +105,16 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
 
 def _process_params(args):
     """ReconstructionParams from the defaults and the stage flags that were given."""
-    from dataclasses import replace
+    from .process import process_params
 
-    from .reconstruct.pipeline import ReconstructionParams
-
-    p = ReconstructionParams()
-    th = {}
-    if args.threshold_method is not None:
-        th["method"] = args.threshold_method
-    if args.threshold_scope is not None:
-        th["scope"] = args.threshold_scope
-    st = {}
-    if args.stick_method is not None:
-        st["method"] = args.stick_method
-    if args.n_sticks is not None:
-        st["n_sticks"] = float(args.n_sticks)
-    if args.stick_length is not None:
-        st["length_px"] = tuple(args.stick_length)
-    ax = {}
-    if args.axis_method is not None:
-        ax["method"] = args.axis_method
-    if args.axis_spacing is not None:
-        ax["spacing_um"] = float(args.axis_spacing)
-    return replace(
-        p,
-        threshold=replace(p.threshold, **th),
-        sticks=replace(p.sticks, **st),
-        axis=replace(p.axis, **ax),
+    return process_params(
+        threshold_method=args.threshold_method,
+        threshold_scope=args.threshold_scope,
+        stick_method=args.stick_method,
+        n_sticks=args.n_sticks,
+        stick_length_px=args.stick_length,
+        axis_method=args.axis_method,
+        axis_spacing_um=args.axis_spacing,
     )
 
 

@@ -14,6 +14,7 @@ The output folder of ``airwayimg process`` is read by
 from ..io import read_process_dir
 from .figures import angle_histogram_figure
 from .geometry import ANGLE_COLUMNS, ANGLE_NAMES, spindle_angles
+from .outputs import AnglesRun, measure_spindle_file, write_angles
 from .reading import POLE_COLUMNS_UM, SPINDLE_FORMATS, SPINDLE_UNITS, read_spindles
 from .statistics import angle_summary, summary_frame
 
@@ -24,9 +25,12 @@ __all__ = [
     "SPINDLE_FORMATS",
     "SPINDLE_UNITS",
     "angle_histogram_figure",
+    "AnglesRun",
     "angle_summary",
+    "measure_spindle_file",
     "read_process_dir",
     "read_spindles",
     "spindle_angles",
     "summary_frame",
+    "write_angles",
 ]

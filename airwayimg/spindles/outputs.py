@@ -1,6 +1,7 @@
 """``airwayimg angles`` as a library call: spindle angles of a process folder, written.
 
-All files of one run are published together (:class:`airwayimg.io.OutputBatch`).
+:func:`measure_spindle_file` computes what the command writes; :func:`write_angles`
+writes it, all files of one run published together (:class:`airwayimg.io.OutputBatch`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from .geometry import spindle_angles
 from .reading import read_spindles
 from .statistics import angle_summary
 
-__all__ = ["AnglesRun", "write_angles"]
+__all__ = ["AnglesRun", "measure_spindle_file", "write_angles"]
 
 #: How the foot point on the axis is found (recorded in the summary).
 _AXIS_LOCATION = (
@@ -44,6 +45,55 @@ class AnglesRun:
     angles: pd.DataFrame
     summary: dict
     files: dict = field(default_factory=dict)
+
+
+def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
+    """What ``airwayimg angles`` computes: the angles of a spindle file and their summary.
+
+    Parameters
+    ----------
+    process_dir : str or Path
+        Output folder of ``airwayimg process`` (axis, geometry, contours).
+    spindles_path : str or Path
+        Spindle poles in any layout :func:`~.reading.read_spindles` reads.
+    fmt : {'auto', 'poles', 'fiji', 'napari'}
+    units : {'px', 'um'}
+
+    Returns
+    -------
+    angles : DataFrame
+        :func:`~.geometry.spindle_angles` of the file against the folder's axis
+        (``angles.csv``).
+    summary : dict
+        The run's provenance (version, files, format, units, voxel size, counts) and
+        :func:`~.statistics.angle_summary` (``angles_summary.json``).
+
+    Raises
+    ------
+    AirwayImgError
+        A bad folder or spindle file (one sentence naming it).
+    """
+    from .. import __version__
+
+    pdir = Path(process_dir)
+    axis, geometry, contours = read_process_dir(pdir)
+    vox = geometry["voxel_size_um"]
+    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+    angles = spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
+    meta = {
+        "version": __version__,
+        "process_dir": str(pdir),
+        "spindles_file": str(spindles_path),
+        "format": table.attrs.get("format", fmt),
+        "units": units,
+        "voxel_size_um": [float(v) for v in vox],
+        "axis_location": _AXIS_LOCATION,
+        "contours_used": contours is not None,
+        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
+        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
+        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
+    }
+    return angles, {**meta, **angle_summary(angles)}
 
 
 def write_angles(
@@ -90,28 +140,8 @@ def write_angles(
         )
     if plot and Path(plot).suffix.lower() != ".png":
         raise ParameterError(f"angles: --plot {plot} must end in .png")
-    from .. import __version__
-
-    axis, geometry, contours = read_process_dir(pdir)
-    vox = geometry["voxel_size_um"]
-    table = read_spindles(spindles_file, fmt=fmt, units=units, voxel_size_um=vox)
-    angles = spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    stats = angle_summary(angles)
-    summary = {
-        "version": __version__,
-        "process_dir": str(pdir),
-        "spindles_file": str(spindles_file),
-        "format": table.attrs.get("format", fmt),
-        "units": units,
-        "voxel_size_um": [float(v) for v in vox],
-        "axis_location": _AXIS_LOCATION,
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-        **stats,
-    }
-    figure = angle_histogram_figure(angles, summary=stats) if plot else None
+    angles, summary = measure_spindle_file(pdir, spindles_file, fmt=fmt, units=units)
+    figure = angle_histogram_figure(angles, summary=summary) if plot else None
     with OutputBatch() as batch:
         write_csv(angles, batch.path(files["angles"]), float_format="%.10g")
         write_json(summary, batch.path(files["summary"]))

@@ -116,6 +116,8 @@ def _find(frame_cols, wanted, *, case=False):
 def _detect(path, cols) -> str:
     if all(_find(cols, _POLE_COLUMNS, case=True).values()):
         return "poles"
+    if all(_find(cols, POLE_COLUMNS_UM, case=True).values()):
+        return "poles"
     if all(c in cols for c in _NAPARI_COLUMNS):
         return "napari"
     if all(_find(cols, _FIJI_COLUMNS, case=True).values()):
@@ -181,6 +183,8 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         - ``poles``: columns ``spindle_id`` (optional; default the row number,
           1-based), ``x1, y1, z1, x2, y2, z2`` (header case ignored). In pixels
           ``x`` is the column, ``y`` the row and ``z`` the 0-based slice index.
+          Columns named ``x1_um, y1_um, z1_um, x2_um, y2_um, z2_um`` (as the napari
+          spindle widget writes them) are in um whatever the file's other columns.
         - ``fiji``: an ImageJ/Fiji multi-point Results table with ``X``, ``Y``
           and ``Slice`` (1-based) and optionally ``Counter``; a leading unnamed
           index column is ignored. Consecutive points pair up as the two poles
@@ -245,6 +249,15 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
 
     if fmt == "poles":
         mapping = _find(cols, _POLE_COLUMNS, case=True)
+        um_mapping = _find(cols, POLE_COLUMNS_UM, case=True)
+        if not all(mapping.values()) and all(um_mapping.values()):
+            # x1_um ... z2_um: the header states the unit (the napari spindle widget writes it)
+            if units != "um":
+                raise ParameterError(
+                    f"read_spindles: {path}: the columns x1_um ... z2_um are in um, but "
+                    f"units={units!r} was asked for; use units='um' (--units um)"
+                )
+            mapping = dict(zip(_POLE_COLUMNS, um_mapping.values(), strict=True))
         _require(path, fmt, mapping)
         xyz = np.column_stack([_numeric(path, frame, mapping[c]) for c in _POLE_COLUMNS])
         id_col = _find(cols, ["spindle_id"], case=True)["spindle_id"]
