@@ -510,42 +510,12 @@ def _record_matches(rec: dict | None, stack_dir: Path, key: dict) -> bool:
 
 def _write_angles(process_dir: Path, angles_dir: Path, job: StackJob) -> list:
     """``angles.csv`` and ``angles_summary.json`` of one stack, as ``airwayimg angles``
-    writes them (same tables, a shorter provenance block)."""
-    from . import spindles as sp
+    writes them."""
+    from .spindles import write_angles
 
-    axis, geometry, contours = sp.read_process_dir(process_dir)
-    vox = geometry["voxel_size_um"]
-    table = sp.read_spindles(job.spindles_path, fmt=job.spindle_format, units=job.spindle_units,
-                             voxel_size_um=vox)
-    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    summary = sp.angle_summary(angles)
-    meta = {
-        "version": __version__,
-        "process_dir": str(process_dir),
-        "spindles_file": str(job.spindles_path),
-        "format": table.attrs.get("format", job.spindle_format),
-        "units": job.spindle_units,
-        "voxel_size_um": [float(v) for v in vox],
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-    }
-    files = [angles_dir / "angles.csv", angles_dir / "angles_summary.json"]
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(files[0]), float_format="%.10g")
-        write_json(_nan_to_none({**meta, **summary}), batch.path(files[1]))
-    return files
-
-
-def _nan_to_none(obj):
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_nan_to_none(v) for v in obj]
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
+    run = write_angles(process_dir, job.spindles_path, fmt=job.spindle_format,
+                       units=job.spindle_units, output=angles_dir / "angles.csv")
+    return [run.files["angles"], run.files["summary"]]
 
 
 def stack_row(stack_dir) -> dict:
@@ -1095,8 +1065,8 @@ def _write_tables(out, stacks, jobs, results, *, group, elapsed_s, cluster, para
         write_csv(summary, b.path(files["batch_summary.csv"]), float_format="%.10g")
         write_csv(angles, b.path(files["batch_angles.csv"]), float_format="%.10g")
         write_csv(failures, b.path(files["batch_failures.csv"]))
-        write_json(_nan_to_none(tests), b.path(files["batch_tests.json"]))
-        write_json(_nan_to_none(run), b.path(files["batch_run.json"]))
+        write_json(tests, b.path(files["batch_tests.json"]))
+        write_json(run, b.path(files["batch_run.json"]))
     return BatchResult(summary=summary, angles=angles, failures=failures, tests=tests,
                        files=files, n_done=run["n_done"], n_reused=run["n_reused"],
                        n_failed=len(bad))
