@@ -141,7 +141,7 @@ def main():
     )
 
     print("4. spindles of airwayimg.synthetic.make_spindles on the truth axis (cross-check of the")
-    print("   two implementations of the DESIGN.md definitions)")
+    print("   two implementations of the definitions in docs/method.md)")
     from airwayimg.synthetic import make_spindles, make_synthetic_stack
 
     for geo in ("banana", "tilted", "straight"):

@@ -29,7 +29,7 @@ from airwayimg.reconstruct.types import AXIS_COLUMNS
 VOXEL = (2.0, 0.8, 0.8)
 SHAPE = (30, 256, 256)
 CONTOUR_COLUMNS = ["z_index", "z_um", "loop_id", "kind", "point_index", "x_um", "y_um"]
-AXIS_DESIGN_COLUMNS = ["station", "s_um", "x_um", "y_um", "z_um", "tx", "ty", "tz", "n_points",
+AXIS_CONTRACT_COLUMNS = ["station", "s_um", "x_um", "y_um", "z_um", "tx", "ty", "tz", "n_points",
                        "lumen_radius_um", "outer_radius_um"]
 STAGES = ["threshold", "sticks", "smoothing", "selection", "contours", "lumen", "surfaces", "axis"]
 GEOMETRY_KEYS = ["version", "input", "voxel_size_um", "parameters", "axis_length_um",
@@ -149,7 +149,7 @@ def test_contours_csv(base, inputs):
 def test_axis_csv(base):
     df = pd.read_csv(base["out"] / "axis.csv")
     cols = list(df.columns)
-    assert cols[: len(AXIS_DESIGN_COLUMNS)] == AXIS_DESIGN_COLUMNS
+    assert cols[: len(AXIS_CONTRACT_COLUMNS)] == AXIS_CONTRACT_COLUMNS
     assert cols == AXIS_COLUMNS
     assert list(df["station"]) == list(range(len(df)))
     assert np.all(np.diff(df["s_um"]) > 0)

@@ -83,3 +83,29 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     angles = scope["angles"]
     assert len(angles) == 6 and angles["angle_to_axis_deg"].between(0, 90).all()
     assert np.isfinite(scope["model"].summary["final"]["L_over_H"])
+
+
+ROOT = README.parent
+
+
+def _source_files():
+    for folder in ("airwayimg", "tests", "benchmarks"):
+        yield from (ROOT / folder).rglob("*.py")
+    yield README
+
+
+def test_references_point_into_the_repository():
+    """Code and docs point to docs/method.md, never to notes that are not in the repository,
+    and every section they name exists there."""
+    method = (ROOT / "docs" / "method.md").read_text(encoding="utf-8")
+    headings = {ln.lstrip("#").strip() for ln in method.splitlines() if ln.startswith("#")}
+    outside = re.compile(r"DESIGN\.md|STYLE\.md|seed/\d")
+    named = re.compile(r"docs/method\.md``?\)?,?\s*\(?\"([^\"]+)\"", re.S)
+    for path in _source_files():
+        if path.name == "test_public_api.py":
+            continue
+        text = path.read_text(encoding="utf-8")
+        assert not outside.search(text), f"{path}: refers to a file outside the repository"
+        for section in named.findall(text):
+            section = " ".join(section.split())
+            assert section in headings, f"{path}: docs/method.md has no section {section!r}"

@@ -229,7 +229,7 @@ def test_spindles_truth(medium):
     assert (d > s.lumen_radius_um).all() and (d < s.outer_radius_um).all()
     half = np.linalg.norm(p2 - p1, axis=1) / 2
     assert (half >= 4).all() and (half <= 6).all()
-    # recompute the angles from the poles against the truth axis (DESIGN.md definitions)
+    # recompute the angles from the poles against the truth axis (the definitions of docs/method.md)
     from scipy.spatial import cKDTree
 
     _, k = cKDTree(s.axis_points_um).query(mid)

@@ -9,12 +9,12 @@ contact force obeys action = reaction exactly and sums to zero over the tissue.
 Sign convention
 ---------------
 ``f_ij > 0`` pulls i towards j (and j towards i): attraction; ``f_ij < 0`` pushes
-them apart: repulsion.  With the formulas of DESIGN.md taken literally as the force
+them apart: repulsion.  With the formulas of ``docs/method.md`` taken literally as the force
 on cell i,
 
 * bulk: ``f_ij = 1/2 (p_i + p_j) l_ij`` with ``p_i = k (A_vor,i - A0) / A0``.  A
   compressed pair (``A_vor < A0``, so ``p < 0``) repels and a stretched pair
-  attracts, as DESIGN.md requires ("compressed cells repel").  Summed over one
+  attracts, as the method requires ("compressed cells repel").  Summed over one
   cell, its own pressure drops out (``sum_j l_ij n_ij = 0`` around a closed
   polygon), so cell i moves away from compressed neighbours and towards stretched
   ones, which drives every ``A_vor`` back to ``A0``.
@@ -29,9 +29,8 @@ same fraction of its polygon as of its ellipse (1/6 each), so each ``f_ij = 0``.
 
 References
 ----------
-Method text, part 2 "Contact force" (``seed/000_32dca862a0d153b8.txt``); DESIGN.md,
-"Tissue model"; J. Jennings, "A new computational model for multicellular biological
-systems" (2014).
+Method text, part 2 "Contact force"; ``docs/method.md``, "Tissue model"; J. Jennings,
+"A new computational model for multicellular biological systems" (2014).
 """
 
 from __future__ import annotations

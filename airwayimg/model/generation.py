@@ -3,7 +3,7 @@
 The unfolded epithelium is the rectangle ``x in [L_min, L_max]`` (longitudinal, the
 tube axis) by ``y in [0, H)`` (circumferential, periodic).  It is bounded in x by
 one column of *ghost cells* on each side; ``L_min`` and ``L_max`` are the mean x
-of the left and right ghost columns (DESIGN.md).
+of the left and right ghost columns (``docs/method.md``, "Tissue model").
 
 Lattice
 -------

@@ -4,18 +4,18 @@ Polygons are ``(m, 2)`` arrays of ``(x, y)`` vertices in um, closed implicitly
 (the last vertex is not repeated).  Counter-clockwise (CCW) polygons have a
 positive signed area; the moment functions are orientation-independent.
 
-Shape of a cell (DESIGN.md, "Tissue model"): with the second moment of area
+Shape of a cell (``docs/method.md``, "Tissue model"): with the second moment of area
 about the centroid ``S = integral r r^T da`` and the moment-of-inertia tensor
 ``I = integral (r.r Id - r r^T) da = tr(S) Id - S``, the aspect ratio is
 ``q = sqrt(l1 / l2)`` with ``l1 >= l2`` the eigenvalues of ``I`` (for a 2-D
 region ``I`` and ``S`` have the same eigenvalues, swapped eigenvectors), so an
 ellipse gives ``q = a / b``.  The long axis is the eigenvector of the LARGEST
 eigenvalue of ``S`` (the direction of largest extent; the method text's
-"eigenvector of l1 of I" is the short axis, a slip DESIGN.md says not to copy).
+"eigenvector of l1 of I" is the short axis, a slip we do not copy).
 
 References
 ----------
-Method text, part 2 "Computing the aspect ratio" (``seed/000_32dca862a0d153b8.txt``).
+Method text, part 2 "Computing the aspect ratio"; ``docs/method.md``, "Tissue model".
 """
 
 from __future__ import annotations

@@ -12,8 +12,7 @@ matter for the trajectory; the defaults give a relaxation time of a few steps.
 
 References
 ----------
-Method text, part 2 (``seed/000_32dca862a0d153b8.txt``) and DESIGN.md, section
-"Tissue model (the unfolded epithelial sheet)".
+Method text, part 2; ``docs/method.md``, "Tissue model".
 """
 
 from __future__ import annotations
@@ -44,7 +43,8 @@ class ModelParams:
     a_um, b_um : float
         Semi-major (along x, the tube axis) and semi-minor axes of every cell's
         ellipse, um (default 6.9 and 4.7, so ``A0 = pi a b = 101.9 um^2``).
-        Daughters get the same ellipse (DESIGN.md: the text's 0.64/0.5 is a units slip).
+        Daughters get the same ellipse (the text's 0.64/0.5 um is read as a units slip:
+        ``docs/method.md``, "Tissue model").
     stiffness_k : float
         ``k`` of the pressure ``p_i = k (A_vor,i - A0) / A0``, F per um (default 1).
     jamming_C : float

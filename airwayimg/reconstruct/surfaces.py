@@ -30,8 +30,9 @@ Accuracy (``benchmarks/bench_surfaces.py``): on a straight cylinder of radius 15
 along x sampled at 2 um in z and 0.8 um in x, y the area is within ~0.3 % of
 ``2 pi r L`` on average (plain marching cubes at 0.5 of the stacked fields: ~2.6 %);
 at isotropic 0.8 um voxels both are ~3 % high, because the slice contours of a
-pixelated mask themselves step by whole pixels. Synthetic tubes of DESIGN.md
-(60 x 512 x 512, 2 x 0.8 x 0.8 um): apical area within 0.5 % of the analytic value.
+pixelated mask themselves step by whole pixels. Synthetic tubes of
+:mod:`airwayimg.synthetic` (60 x 512 x 512, 2 x 0.8 x 0.8 um): apical area within 0.5 %
+of the analytic value.
 
 Volumes (:func:`lumen_volume_um3`) do not use the mesh: they are Cavalieri
 estimates from per-slice areas, see there.

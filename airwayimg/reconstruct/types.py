@@ -84,7 +84,7 @@ class SliceResult:
         return [lp for lp in self.loops if lp.kind == "basal"]
 
 
-#: Column order of ``axis.csv`` (DESIGN.md contract, extended at the end).
+#: Column order of ``axis.csv`` (the file contract of ``docs/method.md``, extended at the end).
 AXIS_COLUMNS = [
     "station",
     "s_um",
