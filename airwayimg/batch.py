@@ -50,6 +50,7 @@ import pandas as pd
 
 from . import __version__
 from ._optional import import_optional
+from ._validate import check_spacing
 from .errors import AirwayImgError, ParameterError
 from .io import (
     STACK_SUFFIXES,
@@ -245,12 +246,7 @@ def read_manifest(path) -> pd.DataFrame:
                     "or none (then the file's metadata or --voxel-size is used)"
                 )
             if all(given):
-                if not all(math.isfinite(v) and v > 0 for v in vals):
-                    raise ParameterError(
-                        f"{path}: line {line}: voxel sizes must be positive numbers in um, "
-                        f"got {vals}"
-                    )
-                vox = tuple(vals)
+                vox = check_spacing(f"{path}: line {line}", "voxel_size_z/y/x", vals)
         row["voxel_size_um"] = vox
         ch = rec.get("channel")
         if isinstance(ch, str) and ch.strip():
