@@ -1,14 +1,14 @@
 """Small geometry helpers shared by the reconstruction, the spindles and the model.
 
-One implementation each of: the shoelace (signed polygon) area, unit vectors, and the
-distance of points to a polyline.
+One implementation each of: the shoelace (signed polygon) area, unit vectors, the arc
+length along a polyline, and the distance of points to a polyline.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["polyline_distance", "shoelace_area", "unit_vectors"]
+__all__ = ["arc_length", "polyline_distance", "shoelace_area", "unit_vectors"]
 
 #: Point-segment pairs evaluated at once by :func:`polyline_distance` (memory only).
 _PAIRS_PER_CHUNK = 1 << 18
@@ -72,6 +72,30 @@ def unit_vectors(v, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
     n = np.linalg.norm(v, axis=axis, keepdims=True)
     unit = v / np.where(n > 0, n, 1.0)
     return unit, np.squeeze(n, axis=axis)
+
+
+def arc_length(points) -> np.ndarray:
+    """Cumulative arc length along a polyline, from its first vertex.
+
+    Parameters
+    ----------
+    points : (K, D) array_like of float
+        Vertices in order.
+
+    Returns
+    -------
+    (K,) ndarray of float
+        0 at the first vertex; zeros when there are fewer than 2 vertices.
+
+    Examples
+    --------
+    >>> arc_length([[0.0, 0.0], [3.0, 4.0], [3.0, 5.0]]).tolist()
+    [0.0, 5.0, 6.0]
+    """
+    p = np.asarray(points, dtype=float)
+    if len(p) < 2:
+        return np.zeros(len(p))
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
 
 
 def polyline_distance(points, polyline) -> np.ndarray:

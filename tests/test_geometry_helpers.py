@@ -64,3 +64,15 @@ def test_unit_vectors():
     u, n = unit_vectors(np.array([[3.0, 0.0], [4.0, 1.0]]), axis=0)
     np.testing.assert_allclose(u[:, 0], [0.6, 0.8])
     np.testing.assert_allclose(n, [5.0, 1.0])
+
+
+def test_arc_length():
+    from airwayimg._geometry import arc_length
+
+    np.testing.assert_allclose(arc_length([[0, 0, 0], [0, 3, 4], [0, 3, 4], [1, 3, 4]]),
+                               [0.0, 5.0, 5.0, 6.0])
+    assert arc_length(np.zeros((1, 3))).tolist() == [0.0]
+    assert arc_length(np.zeros((0, 3))).shape == (0,)
+    t = np.linspace(0, np.pi, 20001)
+    arc = np.column_stack([10 * np.cos(t), 10 * np.sin(t)])
+    assert arc_length(arc)[-1] == pytest.approx(10 * np.pi, rel=1e-7)

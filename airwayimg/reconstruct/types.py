@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .._geometry import shoelace_area
+from .._geometry import arc_length, shoelace_area
 
 __all__ = ["Loop", "SliceResult", "Axis", "AXIS_COLUMNS"]
 
@@ -135,8 +135,7 @@ class Axis:
     @cached_property
     def s_um(self) -> np.ndarray:
         """Arc length of each station from the first one, um."""
-        seg = np.linalg.norm(np.diff(self.points_um, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(seg)])
+        return arc_length(self.points_um)
 
     @property
     def length_um(self) -> float:

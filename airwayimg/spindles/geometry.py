@@ -41,7 +41,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .._geometry import unit_vectors
+from .._geometry import arc_length, unit_vectors
 from ..errors import ParameterError, SpindleFileError
 from ..reconstruct.contours import loops_from_frame
 from ..reconstruct.types import Axis
@@ -95,8 +95,7 @@ def _axis_arrays(axis: Axis):
                 "estimated from the stations"
             )
         T[bad] = fd[bad]
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = arc_length(P)
     return P, T, s
 
 

@@ -13,12 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from ..._geometry import arc_length
 from ..._validate import check_choice, check_positive, check_range, check_spacing
 from ...errors import NoLumenError, ParameterError
 from ..types import Axis
 from .ends import _TipEDT
 from .minwidth import MinWidthResult, minwidth_axis
-from .polyline import _arclength, _tangents
+from .polyline import _tangents
 from .refinement import Refinement, refine_axis
 from .sections import _IN_PLANE, _box_um, _Field, _measure
 
@@ -278,7 +279,7 @@ def compute_axis(
 
     # radius scales for the section grids: volume / length of a cylinder
     pts0 = mw.points_um
-    length0 = max(float(_arclength(pts0)[-1]) if len(pts0) > 1 else 0.0, spacing_um)
+    length0 = max(float(arc_length(pts0)[-1]) if len(pts0) > 1 else 0.0, spacing_um)
     vvox = float(np.prod(voxel))
     r_lumen = float(np.sqrt(np.count_nonzero(lumen) * vvox / (np.pi * length0)))
     r_lumen = float(np.clip(r_lumen, 2 * step, max(0.5 * mw.width_um, 2 * step)))

@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from ..._geometry import polyline_distance, unit_vectors
-from .polyline import _arclength
+from ..._geometry import arc_length, polyline_distance, unit_vectors
 from .sections import _cross_sections
 
 
@@ -27,7 +26,7 @@ def _ray_box_exit(p, t, lo, hi):
 
 def _end_tangent(q, back_um):
     """Unit direction of the last ``back_um`` of the polyline (least-squares line fit)."""
-    s = _arclength(q)
+    s = arc_length(q)
     j = int(np.searchsorted(s, s[-1] - back_um, side="right")) - 1
     j = min(max(j, 0), len(q) - 2)
     tail = q[j:]
@@ -76,7 +75,7 @@ class _TipEDT:
 def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     """Continue the polyline ``q`` (ending at its last point) to a face or tip centre."""
     lo, hi = box
-    back = max(2.0 * spacing, min(r_lumen, 0.25 * _arclength(q)[-1]))
+    back = max(2.0 * spacing, min(r_lumen, 0.25 * arc_length(q)[-1]))
     t = _end_tangent(q, back)
     e = q[-1]
     d_box = _ray_box_exit(e, t, lo, hi)
@@ -89,7 +88,7 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step):
     # the extension must go outward: a ray that runs back through the lumen along
     # the axis's own body (a reversed end tangent, e.g. after a hook at the end)
     # would fold the axis back; then the end is left where it is this iteration
-    sq = _arclength(q)
+    sq = arc_length(q)
     body = q[sq <= sq[-1] - (back + 2.0 * r_lumen)]
     if len(body) >= 1:
         run = ray[: (outside[0] + 1) if len(outside) else len(ray)]

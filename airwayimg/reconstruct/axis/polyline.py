@@ -9,13 +9,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from ..._geometry import polyline_distance, unit_vectors
-
-
-def _arclength(p):
-    if len(p) < 2:
-        return np.zeros(len(p))
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+from ..._geometry import arc_length, polyline_distance, unit_vectors
 
 
 def _dedupe(p):
@@ -30,7 +24,7 @@ def _resample(p, spacing):
     p = _dedupe(np.asarray(p, float))
     if len(p) < 2:
         return p.copy()
-    s = _arclength(p)
+    s = arc_length(p)
     n = max(1, round(s[-1] / spacing))
     q = np.linspace(0.0, s[-1], n + 1)
     return np.column_stack([np.interp(q, s, p[:, i]) for i in range(3)])
@@ -69,7 +63,7 @@ def _interior_move(q, p, end_um):
     """
 
     def inner(a):
-        s = _arclength(a)
+        s = arc_length(a)
         if len(a) < 3 or s[-1] <= 3.0 * end_um:
             return a
         return a[(s >= end_um) & (s <= s[-1] - end_um)]
@@ -85,7 +79,7 @@ def _project_arclength(q, p):
     q = np.asarray(q, float)
     if len(p) < 2:
         return np.zeros(len(q))
-    s = _arclength(p)
+    s = arc_length(p)
     a, b = p[:-1], p[1:]
     ab = b - a
     ll = np.maximum((ab * ab).sum(1), 1e-30)
@@ -152,5 +146,5 @@ def _is_simple(p, spacing, r_lumen):
     pairs = cKDTree(st).query_pairs(r_lumen, output_type="ndarray")
     if len(pairs) == 0:
         return True
-    s = _arclength(st)
+    s = arc_length(st)
     return not bool(np.any(np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 2.0 * r_lumen))
