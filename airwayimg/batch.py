@@ -55,6 +55,7 @@ from .io import (
     STACK_SUFFIXES,
     OutputBatch,
     content_sha256,
+    is_stack_folder,
     natural_sort_key,
     write_csv,
     write_json,
@@ -144,11 +145,12 @@ def _is_slice_folder(folder: Path) -> bool:
 
 
 def _scan_folder(folder: Path, exclude: Path | None) -> list:
-    """Stacks in ``folder``: the folder itself when it holds slices, else every stack file
-    in it and in its sub-folders (hidden entries and ``exclude`` skipped), natural order."""
+    """Stacks in ``folder``: the folder itself when it is one stack (slices, OME-Zarr),
+    else every stack in it and in its sub-folders (hidden entries and ``exclude`` skipped),
+    in natural order."""
     if exclude is not None and folder.resolve() == exclude:
         return []
-    if _is_slice_folder(folder):
+    if is_stack_folder(folder) or _is_slice_folder(folder):
         return [folder]
     found = []
     entries = sorted(
@@ -158,8 +160,7 @@ def _scan_folder(folder: Path, exclude: Path | None) -> list:
     for p in entries:
         if p.is_file() and p.suffix.lower() in STACK_SUFFIXES:
             found.append(p)
-    for p in entries:
-        if p.is_dir():
+        elif p.is_dir():
             found.extend(_scan_folder(p, exclude))
     return found
 
@@ -332,9 +333,10 @@ def collect_stacks(inputs, *, exclude=None) -> pd.DataFrame:
     Parameters
     ----------
     inputs : sequence of str or Path
-        A ``.csv`` file is a manifest (:func:`read_manifest`).  A folder of 2-D slices is
-        one stack; any other folder is searched (with its sub-folders) for stack files
-        (:data:`airwayimg.io.STACK_SUFFIXES`).  A pattern with ``*``, ``?`` or ``[`` is
+        A ``.csv`` file is a manifest (:func:`read_manifest`).  A folder of 2-D slices or
+        an OME-Zarr folder is one stack; any other folder is searched (with its
+        sub-folders) for stack files (:data:`airwayimg.io.STACK_SUFFIXES`: TIFF, CZI, ND2,
+        LIF, IMS) and OME-Zarr folders.  A pattern with ``*``, ``?`` or ``[`` is
         expanded (``**`` recursive) to files and folders.  A file is a stack.  The same
         stack file named twice (outside manifests) is taken once.
     exclude : str or Path, optional

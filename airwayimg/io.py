@@ -39,6 +39,7 @@ __all__ = [
     "natural_sort_key",
     "IMAGE_SUFFIXES",
     "STACK_SUFFIXES",
+    "is_stack_folder",
     "slice_files",
     "content_sha256",
 ]
@@ -253,8 +254,6 @@ class OutputBatch:
 #: Suffixes of per-slice image files read from a folder (case-insensitive).
 IMAGE_SUFFIXES = (".bmp", ".png", ".tif", ".tiff")
 _TIFF_SUFFIXES = (".tif", ".tiff", ".btf", ".tf8", ".tf2")
-#: Suffixes of files :func:`read_stack` reads as one whole stack (case-insensitive).
-STACK_SUFFIXES = _TIFF_SUFFIXES
 _SINGLE_IMAGE_SUFFIXES = (".bmp", ".png", ".jpg", ".jpeg", ".gif")
 _VOXEL_HINT = "pass --voxel-size Z Y X (in um)"
 
@@ -624,7 +623,9 @@ def content_sha256(path, *, chunk_bytes: int = 1 << 22) -> str:
 
     A file: the digest of its bytes.  A folder of slices: the digest of each slice
     file's name, size and bytes, in reading order (:func:`slice_files`), so renaming,
-    reordering, adding or editing a slice changes it.
+    reordering, adding or editing a slice changes it.  An OME-Zarr folder
+    (:func:`is_stack_folder`): the same over every file in it (metadata and chunks,
+    hidden ``.zarray``/``.zattrs`` included), by relative path.
 
     Parameters
     ----------
@@ -656,10 +657,16 @@ def content_sha256(path, *, chunk_bytes: int = 1 << 22) -> str:
     if not path.exists():
         raise StackReadError(f"{path} does not exist")
     h = hashlib.sha256()
-    files = slice_files(path) if path.is_dir() else [path]
+    if is_stack_folder(path):
+        files = sorted((f for f in path.rglob("*") if f.is_file()),
+                       key=lambda f: f.relative_to(path).as_posix())
+    elif path.is_dir():
+        files = slice_files(path)
+    else:
+        files = [path]
     for f in files:
         if path.is_dir():
-            h.update(f"{f.name}\0{f.stat().st_size}\0".encode())
+            h.update(f"{f.relative_to(path).as_posix()}\0{f.stat().st_size}\0".encode())
         with open(f, "rb") as fh:
             while block := fh.read(chunk_bytes):
                 h.update(block)
@@ -746,6 +753,17 @@ STACK_READERS = {
     ".lif": StackReader("lif", "Leica LIF", "airwayimg.formats.leica:open_lif"),
     ".ims": StackReader("imaris-ims", "Imaris IMS", "airwayimg.formats.imaris:open_ims"),
 }
+
+
+#: Suffixes of files (and OME-Zarr folders) :func:`read_stack` reads as one whole stack.
+STACK_SUFFIXES = _TIFF_SUFFIXES + tuple(STACK_READERS)
+
+
+def is_stack_folder(path) -> bool:
+    """True for a folder that is one stack by itself (an OME-Zarr group), not a folder of
+    slices or of stacks."""
+    path = Path(path)
+    return path.is_dir() and _vendor_reader(path) is not None
 
 
 def _vendor_reader(path: Path) -> StackReader | None:

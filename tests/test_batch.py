@@ -1,9 +1,9 @@
 """``airwayimg batch`` on a real 2-worker Dask LocalCluster (processes, no dashboard).
 
 Four small synthetic stacks (straight tubes at 10, 20, 60 and 70 deg, 16 x 128 x 128 at
-4.5 x 1.2 x 1.2 um, each named ``stack.tif`` in its own folder) and one corrupt TIFF.  The cluster is
-started once for the module and handed to :func:`run_batch`; one test goes through
-``main([...])``, which starts its own cluster.
+4.5 x 1.2 x 1.2 um, each named ``stack.tif`` in its own folder) and one corrupt TIFF.  The
+cluster is started once for the module and handed to :func:`run_batch`; one test goes
+through ``main([...])``, which starts its own cluster.
 """
 
 from __future__ import annotations
@@ -364,3 +364,32 @@ def test_missing_dask_is_one_sentence(monkeypatch, tmp_path, study, capsys):
     err = capsys.readouterr().err
     assert "airwayimg batch needs distributed, which is not installed" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_zarr_folder_is_one_stack_and_hashed_whole(tmp_path):
+    z = tmp_path / "lungs" / "lung1.zarr"
+    (z / "0" / "0").mkdir(parents=True)
+    (z / ".zattrs").write_text("{}")
+    (z / "0" / ".zarray").write_text("{}")
+    (z / "0" / "0" / "0").write_bytes(b"chunk")
+    (tmp_path / "lungs" / "lung2.tif").write_bytes(b"")
+    frame = collect_stacks([tmp_path / "lungs"])
+    assert frame["id"].tolist() == ["lung1", "lung2"]
+    before = content_sha256(z)
+    (z / "0" / "0" / "0").write_bytes(b"chunk2")
+    assert content_sha256(z) != before
+    (z / "0" / "0" / "0").write_bytes(b"chunk")
+    assert content_sha256(z) == before
+    (z / "0" / ".zarray").write_text('{"a": 1}')  # metadata counts too (hidden file)
+    assert content_sha256(z) != before
+
+
+def test_slice_folder_hash_follows_slices(tmp_path):
+    from airwayimg.io import write_slice_folder
+
+    d = write_slice_folder(tmp_path / "s", np.arange(3 * 4 * 4, dtype=np.uint8).reshape(3, 4, 4))
+    before = content_sha256(d)
+    (d / "notes.txt").write_text("not a slice")
+    assert content_sha256(d) == before  # read_stack ignores it, so does the hash
+    (d / "z2.bmp").rename(d / "z3.bmp")
+    assert content_sha256(d) != before
