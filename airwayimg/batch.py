@@ -536,18 +536,8 @@ def _write_angles(process_dir: Path, angles_dir: Path, job: StackJob) -> list:
     files = [angles_dir / "angles.csv", angles_dir / "angles_summary.json"]
     with OutputBatch() as batch:
         write_csv(angles, batch.path(files[0]), float_format="%.10g")
-        write_json(_nan_to_none({**meta, **summary}), batch.path(files[1]))
+        write_json({**meta, **summary}, batch.path(files[1]))
     return files
-
-
-def _nan_to_none(obj):
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_nan_to_none(v) for v in obj]
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
 
 
 def stack_row(stack_dir) -> dict:
@@ -1097,8 +1087,8 @@ def _write_tables(out, stacks, jobs, results, *, group, elapsed_s, cluster, para
         write_csv(summary, b.path(files["batch_summary.csv"]), float_format="%.10g")
         write_csv(angles, b.path(files["batch_angles.csv"]), float_format="%.10g")
         write_csv(failures, b.path(files["batch_failures.csv"]))
-        write_json(_nan_to_none(tests), b.path(files["batch_tests.json"]))
-        write_json(_nan_to_none(run), b.path(files["batch_run.json"]))
+        write_json(tests, b.path(files["batch_tests.json"]))
+        write_json(run, b.path(files["batch_run.json"]))
     return BatchResult(summary=summary, angles=angles, failures=failures, tests=tests,
                        files=files, n_done=run["n_done"], n_reused=run["n_reused"],
                        n_failed=len(bad))

@@ -316,7 +316,8 @@ def _model_params(args):
     from .model.generation import params_from_geometry
     from .model.params import ModelParams
 
-    kw = {"mode": args.mode, "seed": args.seed}
+    # model-sweep has no single mode, seed or stretch (its flags fill modes, seeds, stretches)
+    kw = {"mode": getattr(args, "mode", "oriented"), "seed": getattr(args, "seed", 0)}
     for flag, field in (
         ("steps", "steps"),
         ("stretch", "stretch"),
@@ -324,7 +325,7 @@ def _model_params(args):
         ("division_rate", "division_rate"),
         ("h_rule", "h_rule"),
     ):
-        if getattr(args, flag) is not None:
+        if getattr(args, flag, None) is not None:
             kw[field] = getattr(args, flag)
     params = ModelParams(**kw)
     if args.geometry:
@@ -518,6 +519,110 @@ def _run_batch(args) -> int:
             else:
                 print("  no test: fewer than two groups with values")
         print(f"  tables in {res.files['batch_summary.csv'].parent}")
+    return 0 if res.ok else 1
+
+
+# ---------------------------------------------------------------------------- model-sweep
+def _add_sweep_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import MODES
+
+    p.add_argument(
+        "--stretch",
+        dest="stretches",
+        nargs="+",
+        type=float,
+        default=[0.0, 10.0, 20.0, 40.0],
+        metavar="F",
+        help="stretch values: force on each ghost column, model units (default 0 10 20 40)",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=5, metavar="N", help="seeds per stretch and mode (default 5)"
+    )
+    p.add_argument(
+        "--first-seed", type=int, default=0, help="seeds are FIRST .. FIRST + N - 1 (default 0)"
+    )
+    p.add_argument(
+        "--mode",
+        dest="modes",
+        nargs="+",
+        choices=list(MODES),
+        default=list(MODES),
+        help="division modes (default: oriented random)",
+    )
+    p.add_argument(
+        "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="time steps of each run (default 1000)"
+    )
+    p.add_argument(
+        "--division-rate",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="mean division events per time step over the tissue (default 0.1)",
+    )
+    p.add_argument("--dt", type=float, default=None, help="time step (default 0.5)")
+    p.add_argument(
+        "--match-fixed-fraction",
+        type=float,
+        default=None,
+        metavar="F",
+        help="report the stretch at which the oriented runs' fixed-spindle fraction is F",
+    )
+    p.add_argument("--out", metavar="DIR", default="airwayimg_sweep", help="output folder")
+    _add_cluster_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+
+
+def _run_sweep(args) -> int:
+    from ._progress import ProgressBar
+    from .errors import ParameterError
+    from .model.sweep import run_sweep
+
+    if args.seeds < 1:
+        raise ParameterError(f"model-sweep: --seeds must be >= 1, got {args.seeds}")
+    base = _model_params(args)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    bar = ProgressBar("model-sweep", quiet=args.quiet)
+    res = run_sweep(
+        base,
+        stretches=args.stretches,
+        seeds=seeds,
+        modes=args.modes,
+        out_dir=args.out,
+        match_fraction=args.match_fixed_fraction,
+        workers=_default_workers(args),
+        scheduler=args.scheduler,
+        progress=bar,
+        meta={"geometry": str(args.geometry) if args.geometry else None},
+    )
+    for f in res.failed:
+        print(
+            f"airwayimg model-sweep: {f['mode']} stretch {f['stretch']:g} seed {f['seed']} "
+            f"failed: {f['error']}",
+            file=sys.stderr,
+        )
+    if not args.quiet:
+        cols = ["mode", "stretch", "n_seeds", "fraction_fixed_spindle_mean",
+                "fraction_fixed_spindle_ci95_low", "fraction_fixed_spindle_ci95_high",
+                "fraction_elongated_late_mean_mean", "L_over_H_ratio_mean"]
+        print(f"model-sweep: {len(res.runs)} runs ({base.steps} steps each), "
+              "mean and 95 % t-interval across seeds:")
+        print(res.summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+        m = res.match
+        if m is not None:
+            lo, hi = m["stretch_ci95"]
+            fmt = lambda v, side: f"{v:.3g}" if v is not None else side  # noqa: E731
+            if m["stretch"] is None:
+                print(f"fixed-spindle fraction {m['target_fixed_fraction']:g}: {m['direction']}")
+            else:
+                print(
+                    f"fixed-spindle fraction {m['target_fixed_fraction']:g} ({m['mode']}) at "
+                    f"stretch {m['stretch']:.3g} (95 % bootstrap interval over seeds "
+                    f"{fmt(lo, 'below range')} to {fmt(hi, 'above range')})"
+                )
+        print(f"  outputs in {res.files['sweep.csv'].parent}")
     return 0 if res.ok else 1
 
 
@@ -761,6 +866,11 @@ _COMMANDS = {
         _add_batch_args,
         _run_batch,
         "process many stacks (files, folders, globs, a manifest) on Dask, resumable",
+    ),
+    "model-sweep": (
+        _add_sweep_args,
+        _run_sweep,
+        "run the model over stretch x seed x mode on Dask: dose-response and matching",
     ),
     "report": (_add_report_args, _run_report, "one HTML report of a process folder"),
     "synth": (_add_synth_args, _run_synth, "write a synthetic stack with ground truth"),
