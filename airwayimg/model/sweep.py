@@ -276,7 +276,7 @@ def match_fixed_fraction(runs: pd.DataFrame, target: float, *, mode: str = "orie
     ...                      "stretch": [0.0, 10.0, 0.0, 10.0],
     ...                      "fraction_fixed_spindle": [0.2, 0.6, 0.3, 0.7]})
     >>> m = match_fixed_fraction(runs, 0.45)
-    >>> m["stretch"], m["curve"]
+    >>> round(m["stretch"], 6), {k: round(v, 6) for k, v in m["curve"].items()}
     (5.0, {'0.0': 0.25, '10.0': 0.65})
     """
     check_range("match_fixed_fraction", "target", target, 0.0, 1.0)
