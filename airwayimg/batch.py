@@ -23,11 +23,11 @@ exists and records (1) the SHA-256 of the same input bytes (the file, or every s
 file's name, size and bytes of a slice folder: :func:`airwayimg.io.content_sha256`),
 (2) the SHA-256 of the same spindle file (or none), (3) the same parameters (every
 reconstruction parameter, seed, voxel size override, channel, spindle format and units)
-and (4) the SHA-256 of every output file it lists, each still matching the file on disk.
+(4) the same airwayimg version (a summary table never mixes results of two versions)
+and (5) the SHA-256 of every output file it lists, each still matching the file on disk.
 The record is written last, after the outputs are published, and removed before a stack
 is redone, so a batch killed at any point leaves either a complete matching record or
-none.  The airwayimg version is recorded but is not part of the rule (``--force`` redoes
-every stack).
+none.  ``--force`` redoes every stack.
 
 The four tables are written together at the end (:class:`airwayimg.io.OutputBatch`) from
 this run's stacks only, so they never mix two runs; a run that is interrupted writes none
@@ -602,6 +602,7 @@ def run_stack_job(job: StackJob) -> dict:
     record_path = stack_dir / RECORD_NAME
     try:
         key = {
+            "airwayimg_version": __version__,
             "input_sha256": content_sha256(job.input_path),
             "spindles_sha256": (None if job.spindles_path is None
                                 else content_sha256(job.spindles_path)),
@@ -624,7 +625,6 @@ def run_stack_job(job: StackJob) -> dict:
                     with contextlib.suppress(FileNotFoundError):
                         (stack_dir / "angles" / f).unlink()
             record = {
-                "airwayimg_version": __version__,
                 "stack_id": job.stack_id,
                 "input": str(job.input_path),
                 "spindles": job.spindles_path,
@@ -1079,8 +1079,8 @@ def _write_tables(out, stacks, jobs, results, *, group, elapsed_s, cluster, para
                     "status": r["status"]} for j, r in zip(jobs, results, strict=True)],
         "parameters": json.loads(json.dumps(parameters, default=str)),
         "resume_rule": "a stack is reused when DIR/<id>/batch_record.json records the same "
-                       "input SHA-256, spindle-file SHA-256 and parameters, and every output it "
-                       "lists still has its recorded SHA-256",
+                       "input SHA-256, spindle-file SHA-256, parameters and airwayimg version, "
+                       "and every output it lists still has its recorded SHA-256",
     }
     files = {name: out / name for name in BATCH_FILES}
     with OutputBatch() as b:

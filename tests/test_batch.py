@@ -212,11 +212,17 @@ def test_rerun_skips_finished_and_redoes_changed(study, client, tmp_path):
     record = json.loads((out / "L1" / "batch_record.json").read_text())
     assert record["input_sha256"] == content_sha256(manifest.parent / "lung1" / "stack.tif")
 
-    # a damaged output is not a complete result: that stack is redone
+    # a damaged output is not a complete result, nor one of another airwayimg version
     (out / "L3" / "process" / "axis.csv").write_text("station\n")
+    rec_path = out / "L0" / "batch_record.json"
+    rec = json.loads(rec_path.read_text())
+    rec_path.write_text(json.dumps({**rec, "airwayimg_version": "0.0.1"}))
     fourth = run_batch([manifest], out, client=client)
-    assert fourth.n_done == 1 and fourth.n_reused == 3
+    assert fourth.n_done == 2 and fourth.n_reused == 2
+    assert fourth.summary.set_index("id")["reused"].to_dict() == {
+        "L0": False, "L1": True, "L2": True, "L3": False}
     assert len(pd.read_csv(out / "L3" / "process" / "axis.csv")) > 10
+    assert json.loads(rec_path.read_text())["airwayimg_version"] == rec["airwayimg_version"]
 
     # other parameters: every stack is redone
     params = ReconstructionParams()
