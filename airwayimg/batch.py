@@ -511,32 +511,16 @@ def _record_matches(rec: dict | None, stack_dir: Path, key: dict) -> bool:
 
 
 def _write_angles(process_dir: Path, angles_dir: Path, job: StackJob) -> list:
-    """``angles.csv`` and ``angles_summary.json`` of one stack, as ``airwayimg angles``
-    writes them (same tables, a shorter provenance block)."""
-    from . import spindles as sp
+    """``angles.csv`` and ``angles_summary.json`` of one stack, exactly as ``airwayimg
+    angles`` writes them (:func:`~airwayimg.spindles.measure_spindle_file`)."""
+    from .spindles import measure_spindle_file
 
-    axis, geometry, contours = sp.read_process_dir(process_dir)
-    vox = geometry["voxel_size_um"]
-    table = sp.read_spindles(job.spindles_path, fmt=job.spindle_format, units=job.spindle_units,
-                             voxel_size_um=vox)
-    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    summary = sp.angle_summary(angles)
-    meta = {
-        "version": __version__,
-        "process_dir": str(process_dir),
-        "spindles_file": str(job.spindles_path),
-        "format": table.attrs.get("format", job.spindle_format),
-        "units": job.spindle_units,
-        "voxel_size_um": [float(v) for v in vox],
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-    }
+    angles, summary = measure_spindle_file(process_dir, job.spindles_path,
+                                           fmt=job.spindle_format, units=job.spindle_units)
     files = [angles_dir / "angles.csv", angles_dir / "angles_summary.json"]
     with OutputBatch() as batch:
         write_csv(angles, batch.path(files[0]), float_format="%.10g")
-        write_json({**meta, **summary}, batch.path(files[1]))
+        write_json(summary, batch.path(files[1]))
     return files
 
 
