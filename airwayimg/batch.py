@@ -7,7 +7,8 @@ their output folders, maps one plain function (:func:`run_stack_job`) over them 
 
 Layout of ``DIR`` (``--out``)::
 
-    DIR/<id>/process/       contours.csv, axis.csv, geometry.json  (as 'airwayimg process')
+    DIR/<id>/process/       contours.csv, axis.csv, geometry.json, surfaces.vtu
+                            (as 'airwayimg process' writes them)
     DIR/<id>/angles/        angles.csv, angles_summary.json         (when a spindle file is given)
     DIR/<id>/batch_record.json                                      (the resume record)
     DIR/batch_summary.csv   one row per finished stack
@@ -599,9 +600,11 @@ def run_stack_job(job: StackJob) -> dict:
             with contextlib.suppress(FileNotFoundError):
                 record_path.unlink()
             process_dir = stack_dir / "process"
-            process_stack(job.input_path, out_dir=process_dir, voxel_size_um=job.voxel_size_um,
-                          channel=job.channel, params=job.params, seed=job.seed, workers=1)
-            outputs = [process_dir / n for n in ("contours.csv", "axis.csv", "geometry.json")]
+            res = process_stack(job.input_path, out_dir=process_dir,
+                                voxel_size_um=job.voxel_size_um, channel=job.channel,
+                                params=job.params, seed=job.seed, workers=1)
+            outputs = [Path(f) for v in res.files.values()
+                       for f in (v if isinstance(v, list) else [v])]
             if job.spindles_path is not None:
                 outputs += _write_angles(process_dir, stack_dir / "angles", job)
             else:  # no spindles this time: an earlier run's angles are not this result

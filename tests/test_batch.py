@@ -113,8 +113,13 @@ def test_batch_matches_sequential_process(study, first_run, tmp_path):
         seq = tmp_path / f"seq{i}"
         process_stack(root / f"lung{i}" / "stack.tif", out_dir=seq)
         got = out / f"L{i}" / "process"
+        assert sorted(p.name for p in got.iterdir()) == sorted(p.name for p in seq.iterdir())
         for name in ("contours.csv", "axis.csv"):
             assert (got / name).read_bytes() == (seq / name).read_bytes(), name
+        record = json.loads((out / f"L{i}" / "batch_record.json").read_text())
+        assert sorted(record["outputs"]) == sorted(
+            [f"process/{p.name}" for p in got.iterdir()] + ["angles/angles.csv",
+                                                            "angles/angles_summary.json"])
         assert _same(_geometry(got / "geometry.json"), _geometry(seq / "geometry.json"))
         # the angles are those of 'airwayimg angles' on the sequential result
         assert main(["angles", str(seq), str(root / f"lung{i}" / "spindles.csv"),
