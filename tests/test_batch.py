@@ -1,9 +1,9 @@
 """``airwayimg batch`` on a real 2-worker Dask LocalCluster (processes, no dashboard).
 
 Four small synthetic stacks (straight tubes at 10, 20, 60 and 70 deg, 16 x 128 x 128 at
-4.5 x 1.2 x 1.2 um, each named ``stack.tif`` in its own folder) and one corrupt TIFF.  The cluster is
-started once for the module and handed to :func:`run_batch`; one test goes through
-``main([...])``, which starts its own cluster.
+4.5 x 1.2 x 1.2 um, each named ``stack.tif`` in its own folder) and one corrupt TIFF.  The
+cluster is started once for the module and handed to :func:`run_batch`; one test goes
+through ``main([...])``, which starts its own cluster.
 """
 
 from __future__ import annotations
@@ -113,8 +113,13 @@ def test_batch_matches_sequential_process(study, first_run, tmp_path):
         seq = tmp_path / f"seq{i}"
         process_stack(root / f"lung{i}" / "stack.tif", out_dir=seq)
         got = out / f"L{i}" / "process"
+        assert sorted(p.name for p in got.iterdir()) == sorted(p.name for p in seq.iterdir())
         for name in ("contours.csv", "axis.csv"):
             assert (got / name).read_bytes() == (seq / name).read_bytes(), name
+        record = json.loads((out / f"L{i}" / "batch_record.json").read_text())
+        assert sorted(record["outputs"]) == sorted(
+            [f"process/{p.name}" for p in got.iterdir()] + ["angles/angles.csv",
+                                                            "angles/angles_summary.json"])
         assert _same(_geometry(got / "geometry.json"), _geometry(seq / "geometry.json"))
         # the angles are those of 'airwayimg angles' on the sequential result
         assert main(["angles", str(seq), str(root / f"lung{i}" / "spindles.csv"),
@@ -212,11 +217,17 @@ def test_rerun_skips_finished_and_redoes_changed(study, client, tmp_path):
     record = json.loads((out / "L1" / "batch_record.json").read_text())
     assert record["input_sha256"] == content_sha256(manifest.parent / "lung1" / "stack.tif")
 
-    # a damaged output is not a complete result: that stack is redone
+    # a damaged output is not a complete result, nor one of another airwayimg version
     (out / "L3" / "process" / "axis.csv").write_text("station\n")
+    rec_path = out / "L0" / "batch_record.json"
+    rec = json.loads(rec_path.read_text())
+    rec_path.write_text(json.dumps({**rec, "airwayimg_version": "0.0.1"}))
     fourth = run_batch([manifest], out, client=client)
-    assert fourth.n_done == 1 and fourth.n_reused == 3
+    assert fourth.n_done == 2 and fourth.n_reused == 2
+    assert fourth.summary.set_index("id")["reused"].to_dict() == {
+        "L0": False, "L1": True, "L2": True, "L3": False}
     assert len(pd.read_csv(out / "L3" / "process" / "axis.csv")) > 10
+    assert json.loads(rec_path.read_text())["airwayimg_version"] == rec["airwayimg_version"]
 
     # other parameters: every stack is redone
     params = ReconstructionParams()
@@ -364,3 +375,32 @@ def test_missing_dask_is_one_sentence(monkeypatch, tmp_path, study, capsys):
     err = capsys.readouterr().err
     assert "airwayimg batch needs distributed, which is not installed" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_zarr_folder_is_one_stack_and_hashed_whole(tmp_path):
+    z = tmp_path / "lungs" / "lung1.zarr"
+    (z / "0" / "0").mkdir(parents=True)
+    (z / ".zattrs").write_text("{}")
+    (z / "0" / ".zarray").write_text("{}")
+    (z / "0" / "0" / "0").write_bytes(b"chunk")
+    (tmp_path / "lungs" / "lung2.tif").write_bytes(b"")
+    frame = collect_stacks([tmp_path / "lungs"])
+    assert frame["id"].tolist() == ["lung1", "lung2"]
+    before = content_sha256(z)
+    (z / "0" / "0" / "0").write_bytes(b"chunk2")
+    assert content_sha256(z) != before
+    (z / "0" / "0" / "0").write_bytes(b"chunk")
+    assert content_sha256(z) == before
+    (z / "0" / ".zarray").write_text('{"a": 1}')  # metadata counts too (hidden file)
+    assert content_sha256(z) != before
+
+
+def test_slice_folder_hash_follows_slices(tmp_path):
+    from airwayimg.io import write_slice_folder
+
+    d = write_slice_folder(tmp_path / "s", np.arange(3 * 4 * 4, dtype=np.uint8).reshape(3, 4, 4))
+    before = content_sha256(d)
+    (d / "notes.txt").write_text("not a slice")
+    assert content_sha256(d) == before  # read_stack ignores it, so does the hash
+    (d / "z2.bmp").rename(d / "z3.bmp")
+    assert content_sha256(d) != before
