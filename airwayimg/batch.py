@@ -7,7 +7,8 @@ their output folders, maps one plain function (:func:`run_stack_job`) over them 
 
 Layout of ``DIR`` (``--out``)::
 
-    DIR/<id>/process/       contours.csv, axis.csv, geometry.json  (as 'airwayimg process')
+    DIR/<id>/process/       contours.csv, axis.csv, geometry.json, surfaces.vtu
+                            (as 'airwayimg process' writes them)
     DIR/<id>/angles/        angles.csv, angles_summary.json         (when a spindle file is given)
     DIR/<id>/batch_record.json                                      (the resume record)
     DIR/batch_summary.csv   one row per finished stack
@@ -23,11 +24,11 @@ exists and records (1) the SHA-256 of the same input bytes (the file, or every s
 file's name, size and bytes of a slice folder: :func:`airwayimg.io.content_sha256`),
 (2) the SHA-256 of the same spindle file (or none), (3) the same parameters (every
 reconstruction parameter, seed, voxel size override, channel, spindle format and units)
-and (4) the SHA-256 of every output file it lists, each still matching the file on disk.
+(4) the same airwayimg version (a summary table never mixes results of two versions)
+and (5) the SHA-256 of every output file it lists, each still matching the file on disk.
 The record is written last, after the outputs are published, and removed before a stack
 is redone, so a batch killed at any point leaves either a complete matching record or
-none.  The airwayimg version is recorded but is not part of the rule (``--force`` redoes
-every stack).
+none.  ``--force`` redoes every stack.
 
 The four tables are written together at the end (:class:`airwayimg.io.OutputBatch`) from
 this run's stacks only, so they never mix two runs; a run that is interrupted writes none
@@ -56,6 +57,7 @@ from .io import (
     STACK_SUFFIXES,
     OutputBatch,
     content_sha256,
+    is_stack_folder,
     natural_sort_key,
     write_csv,
     write_json,
@@ -145,11 +147,12 @@ def _is_slice_folder(folder: Path) -> bool:
 
 
 def _scan_folder(folder: Path, exclude: Path | None) -> list:
-    """Stacks in ``folder``: the folder itself when it holds slices, else every stack file
-    in it and in its sub-folders (hidden entries and ``exclude`` skipped), natural order."""
+    """Stacks in ``folder``: the folder itself when it is one stack (slices, OME-Zarr),
+    else every stack in it and in its sub-folders (hidden entries and ``exclude`` skipped),
+    in natural order."""
     if exclude is not None and folder.resolve() == exclude:
         return []
-    if _is_slice_folder(folder):
+    if is_stack_folder(folder) or _is_slice_folder(folder):
         return [folder]
     found = []
     entries = sorted(
@@ -159,8 +162,7 @@ def _scan_folder(folder: Path, exclude: Path | None) -> list:
     for p in entries:
         if p.is_file() and p.suffix.lower() in STACK_SUFFIXES:
             found.append(p)
-    for p in entries:
-        if p.is_dir():
+        elif p.is_dir():
             found.extend(_scan_folder(p, exclude))
     return found
 
@@ -328,9 +330,10 @@ def collect_stacks(inputs, *, exclude=None) -> pd.DataFrame:
     Parameters
     ----------
     inputs : sequence of str or Path
-        A ``.csv`` file is a manifest (:func:`read_manifest`).  A folder of 2-D slices is
-        one stack; any other folder is searched (with its sub-folders) for stack files
-        (:data:`airwayimg.io.STACK_SUFFIXES`).  A pattern with ``*``, ``?`` or ``[`` is
+        A ``.csv`` file is a manifest (:func:`read_manifest`).  A folder of 2-D slices or
+        an OME-Zarr folder is one stack; any other folder is searched (with its
+        sub-folders) for stack files (:data:`airwayimg.io.STACK_SUFFIXES`: TIFF, CZI, ND2,
+        LIF, IMS) and OME-Zarr folders.  A pattern with ``*``, ``?`` or ``[`` is
         expanded (``**`` recursive) to files and folders.  A file is a stack.  The same
         stack file named twice (outside manifests) is taken once.
     exclude : str or Path, optional
@@ -576,6 +579,7 @@ def run_stack_job(job: StackJob) -> dict:
     record_path = stack_dir / RECORD_NAME
     try:
         key = {
+            "airwayimg_version": __version__,
             "input_sha256": content_sha256(job.input_path),
             "spindles_sha256": (None if job.spindles_path is None
                                 else content_sha256(job.spindles_path)),
@@ -588,9 +592,11 @@ def run_stack_job(job: StackJob) -> dict:
             with contextlib.suppress(FileNotFoundError):
                 record_path.unlink()
             process_dir = stack_dir / "process"
-            process_stack(job.input_path, out_dir=process_dir, voxel_size_um=job.voxel_size_um,
-                          channel=job.channel, params=job.params, seed=job.seed, workers=1)
-            outputs = [process_dir / n for n in ("contours.csv", "axis.csv", "geometry.json")]
+            res = process_stack(job.input_path, out_dir=process_dir,
+                                voxel_size_um=job.voxel_size_um, channel=job.channel,
+                                params=job.params, seed=job.seed, workers=1)
+            outputs = [Path(f) for v in res.files.values()
+                       for f in (v if isinstance(v, list) else [v])]
             if job.spindles_path is not None:
                 outputs += _write_angles(process_dir, stack_dir / "angles", job)
             else:  # no spindles this time: an earlier run's angles are not this result
@@ -598,7 +604,6 @@ def run_stack_job(job: StackJob) -> dict:
                     with contextlib.suppress(FileNotFoundError):
                         (stack_dir / "angles" / f).unlink()
             record = {
-                "airwayimg_version": __version__,
                 "stack_id": job.stack_id,
                 "input": str(job.input_path),
                 "spindles": job.spindles_path,
@@ -1053,8 +1058,8 @@ def _write_tables(out, stacks, jobs, results, *, group, elapsed_s, cluster, para
                     "status": r["status"]} for j, r in zip(jobs, results, strict=True)],
         "parameters": json.loads(json.dumps(parameters, default=str)),
         "resume_rule": "a stack is reused when DIR/<id>/batch_record.json records the same "
-                       "input SHA-256, spindle-file SHA-256 and parameters, and every output it "
-                       "lists still has its recorded SHA-256",
+                       "input SHA-256, spindle-file SHA-256, parameters and airwayimg version, "
+                       "and every output it lists still has its recorded SHA-256",
     }
     files = {name: out / name for name in BATCH_FILES}
     with OutputBatch() as b:
