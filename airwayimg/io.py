@@ -907,6 +907,16 @@ def open_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     return _open_vendor(entry, path_, str(path), override, channel)
 
 
+def _load(lazy) -> np.ndarray:
+    """A lazy (Dask) array read into one preallocated array, chunk by chunk (peak ~1x, not
+    the 2x of concatenating the chunks)."""
+    import dask.array as da
+
+    out = np.empty(lazy.shape, dtype=lazy.dtype)
+    da.store(lazy, out, lock=False)
+    return out
+
+
 def _check_channel(channel, path):
     if channel is None:
         return None
@@ -981,7 +991,7 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
                 f"{path} is a time series of {stack.n_frames} frames (T axis); 'process' reads "
                 "one time point: export one time point as its own stack"
             )
-        stack.data = np.asarray(stack.data)
+        stack.data = _load(stack.data)
         stack.frames = stack.data[None]
         stack.metadata["lazy"] = False
         return stack

@@ -31,7 +31,7 @@ def _run(argv):
 
 
 # ---------------------------------------------------------------------------- writers
-def write_ome_zarr(path, data, *, axes, scale, units, version):
+def write_ome_zarr(path, data, *, axes, scale, units, version, chunks=None):
     """An OME-Zarr image written by ome-zarr-py (NGFF ``version`` 0.4 or 0.5)."""
     zarr = pytest.importorskip("zarr", reason="zarr is in the [formats] extra")
     ome_writer = pytest.importorskip("ome_zarr.writer", reason="ome-zarr writes the test files")
@@ -42,7 +42,7 @@ def write_ome_zarr(path, data, *, axes, scale, units, version):
     scale = {a: scale.get(a, 1.0) for a in axes}  # channel axes get 1.0 (a writer warning)
     ome_writer.write_image(
         data, group=root, axes=list(axes), scale=scale, axes_units=units, scale_factors=[],
-        fmt=fmt,
+        fmt=fmt, storage_options=None if chunks is None else {"chunks": tuple(chunks)},
     )
     return path
 
@@ -77,9 +77,10 @@ def write_ims(path, data_tczyx, *, voxel_um, unit="um", pad=(0, 3, 2), times=Non
                 g = f.create_group(f"DataSet/ResolutionLevel 0/TimePoint {ti}/Channel {ci}")
                 padded = np.zeros((z + pad[0], y + pad[1], x + pad[2]), data_tczyx.dtype)
                 padded[:z, :y, :x] = data_tczyx[ti, ci]
-                padded[z:, :, :] = 999  # padding must never be read
-                padded[:, y:, :] = 999
-                padded[:, :, x:] = 999
+                fill = np.iinfo(padded.dtype).max  # padding must never be read
+                padded[z:, :, :] = fill
+                padded[:, y:, :] = fill
+                padded[:, :, x:] = fill
                 g.create_dataset("Data", data=padded, chunks=True, compression="gzip")
                 for k, v in {"ImageSizeX": x, "ImageSizeY": y, "ImageSizeZ": z}.items():
                     g.attrs[k] = text(v)
