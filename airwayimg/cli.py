@@ -52,6 +52,10 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """The reconstruction flags shared by process and batch."""
+    from .reconstruct.axis import AXIS_METHODS
+    from .reconstruct.sticks import METHODS as STICK_METHODS
+    from .reconstruct.threshold import THRESHOLD_SCOPES
+
     p.add_argument(
         "--threshold-method",
         default=None,
@@ -59,13 +63,13 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--threshold-scope",
-        choices=["slice", "stack"],
+        choices=THRESHOLD_SCOPES,
         default=None,
         help="threshold computed per slice or once for the stack",
     )
     p.add_argument(
         "--stick-method",
-        choices=["grid", "montecarlo"],
+        choices=STICK_METHODS,
         default=None,
         help="deterministic grid of all sticks (default) or the seeded Monte-Carlo form",
     )
@@ -85,7 +89,7 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--axis-method",
-        choices=["refined", "minwidth"],
+        choices=AXIS_METHODS,
         default=None,
         help="central-axis method (default refined)",
     )
@@ -159,6 +163,8 @@ def _fmt(v) -> str:
 
 # ---------------------------------------------------------------------------- angles
 def _add_angles_args(p: argparse.ArgumentParser) -> None:
+    from .spindles import SPINDLE_FORMATS, SPINDLE_UNITS
+
     p.add_argument(
         "process_dir", metavar="PROCESS_DIR", help="output folder of 'airwayimg process'"
     )
@@ -166,11 +172,11 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         "spindles", metavar="SPINDLES", help="CSV of spindle poles (poles, Fiji or napari)"
     )
     p.add_argument(
-        "--units", choices=["px", "um"], default="um", help="units of the pole coordinates"
+        "--units", choices=SPINDLE_UNITS, default="um", help="units of the pole coordinates"
     )
     p.add_argument(
         "--format",
-        choices=["auto", "poles", "fiji", "napari"],
+        choices=SPINDLE_FORMATS,
         default="auto",
         help="spindle file layout (default: detected from the header)",
     )
@@ -190,37 +196,23 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_angles(args) -> int:
-    from pathlib import Path
+    from .spindles import summary_frame
+    from .spindles.outputs import write_angles
 
-    from . import spindles as sp
-    from .errors import ParameterError
-    from .io import OutputBatch, write_csv, write_json, write_png
-
-    pdir = Path(args.process_dir)
-    out = Path(args.output) if args.output else pdir / "angles.csv"
-    summary_path = out.with_name(out.stem + "_summary.json")
-    src = Path(args.spindles).resolve()
-    targets = [out, summary_path] + ([Path(args.plot)] if args.plot else [])
-    if any(t.resolve() == src for t in targets):
-        raise ParameterError(
-            f"angles: an output path is the spindle file {args.spindles}; pick another -o/--plot"
-        )
-    if args.plot and Path(args.plot).suffix.lower() != ".png":
-        raise ParameterError(f"angles: --plot {args.plot} must end in .png")
-    angles, summary = sp.measure_spindle_file(
-        pdir, args.spindles, fmt=args.format, units=args.units
+    run = write_angles(
+        args.process_dir,
+        args.spindles,
+        fmt=args.format,
+        units=args.units,
+        output=args.output,
+        plot=args.plot,
     )
-    fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(out), float_format="%.10g")
-        write_json(summary, batch.path(summary_path))
-        if fig is not None:
-            write_png(fig, batch.path(args.plot))
     if not args.quiet:
-        table_txt = sp.summary_frame(summary).to_string(
+        summary = run.summary
+        table_txt = summary_frame(summary).to_string(
             index=False, float_format=lambda v: f"{v:.3g}"
         )
-        print(f"{len(angles)} spindles -> {out}")
+        print(f"{len(run.angles)} spindles -> {run.files['angles']}")
         print(table_txt)
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
@@ -230,6 +222,8 @@ def _run_angles(args) -> int:
 
 # ---------------------------------------------------------------------------- model
 def _add_model_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import H_RULES, MODES
+
     p.add_argument(
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
     )
@@ -241,7 +235,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--mode",
-        choices=["oriented", "random"],
+        choices=MODES,
         default="oriented",
         help="division-angle rule (random is the control)",
     )
@@ -269,7 +263,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--h-rule",
-        choices=["signed", "abs"],
+        choices=H_RULES,
         default=None,
         help="H_max update: signed (default) or abs (the text's rule)",
     )
@@ -278,12 +272,12 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
 def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
-    import json
-
+    from .io import read_json
     from .model.generation import params_from_geometry
     from .model.params import ModelParams
 
-    kw = {"mode": args.mode, "seed": args.seed}
+    # model-sweep has no single mode, seed or stretch (its flags fill modes, seeds, stretches)
+    kw = {"mode": getattr(args, "mode", "oriented"), "seed": getattr(args, "seed", 0)}
     for flag, field in (
         ("steps", "steps"),
         ("stretch", "stretch"),
@@ -291,19 +285,11 @@ def _model_params(args):
         ("division_rate", "division_rate"),
         ("h_rule", "h_rule"),
     ):
-        if getattr(args, flag) is not None:
+        if getattr(args, flag, None) is not None:
             kw[field] = getattr(args, flag)
     params = ModelParams(**kw)
     if args.geometry:
-        try:
-            with open(args.geometry, encoding="utf-8") as fh:
-                geometry = json.load(fh)
-        except json.JSONDecodeError as exc:
-            from .errors import ParameterError
-
-            raise ParameterError(
-                f"{args.geometry}: not valid JSON ({exc.msg}, line {exc.lineno})"
-            ) from None
+        geometry = read_json(args.geometry)
         try:
             params = params_from_geometry(geometry, params)
         except AirwayImgError as exc:
@@ -312,46 +298,20 @@ def _model_params(args):
 
 
 def _run_model(args) -> int:
-    from pathlib import Path
-
     from ._progress import ProgressBar
-    from .io import OutputBatch, write_csv, write_json, write_mesh, write_png
-    from .model.figures import timeseries_figure, tissue_figure
-    from .model.run import compare_modes, final_cells_mesh, run_model
+    from .model.outputs import write_model_run
 
     params = _model_params(args)
-    out = Path(args.out)
     bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
-    if args.compare:
-        other = "random" if params.mode == "oriented" else "oriented"
-        results, comparison = compare_modes(params, progress=bar, modes=(params.mode, other))
-        result, control = results[params.mode], results[other]
-    else:
-        result, control, comparison = run_model(params, progress=bar), None, None
-    summary = dict(result.summary)
-    summary["geometry"] = str(args.geometry) if args.geometry else None
-    if comparison is not None:
-        summary["comparison"] = comparison.to_dict(orient="records")
-    figs = {
-        "tissue_final.png": tissue_figure(result),
-        "timeseries.png": timeseries_figure(
-            result, others=({control.params.mode: control} if control is not None else None)
-        ),
-    }
-    mesh = final_cells_mesh(result)
-    with OutputBatch() as batch:
-        write_csv(result.divisions, batch.path(out / "divisions.csv"))
-        write_csv(result.timeseries, batch.path(out / "timeseries.csv"))
-        write_mesh(mesh, out / "cells_final.vtk", tmp_path=batch.path(out / "cells_final.vtk"))
-        for name, fig in figs.items():
-            write_png(fig, batch.path(out / name))
-        if comparison is not None:
-            write_csv(comparison, batch.path(out / "comparison.csv"))
-        write_json(summary, batch.path(out / "summary.json"))
+    run = write_model_run(
+        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar
+    )
     if not args.quiet:
+        summary, comparison = run.summary, run.comparison
+        seed = run.result.params.seed
         f0, f1 = summary["initial"], summary["final"]
         print(
-            f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
+            f"model ({params.mode}, seed {seed}): {summary['steps']} steps, "
             f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}"
         )
         print(
@@ -369,7 +329,7 @@ def _run_model(args) -> int:
                     f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
                     f"to the axis {row.mean_division_to_axis_deg:.1f} deg"
                 )
-        print(f"  outputs in {out}")
+        print(f"  outputs in {args.out}")
     return 0
 
 
@@ -485,6 +445,110 @@ def _run_batch(args) -> int:
             else:
                 print("  no test: fewer than two groups with values")
         print(f"  tables in {res.files['batch_summary.csv'].parent}")
+    return 0 if res.ok else 1
+
+
+# ---------------------------------------------------------------------------- model-sweep
+def _add_sweep_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import MODES
+
+    p.add_argument(
+        "--stretch",
+        dest="stretches",
+        nargs="+",
+        type=float,
+        default=[0.0, 10.0, 20.0, 40.0],
+        metavar="F",
+        help="stretch values: force on each ghost column, model units (default 0 10 20 40)",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=5, metavar="N", help="seeds per stretch and mode (default 5)"
+    )
+    p.add_argument(
+        "--first-seed", type=int, default=0, help="seeds are FIRST .. FIRST + N - 1 (default 0)"
+    )
+    p.add_argument(
+        "--mode",
+        dest="modes",
+        nargs="+",
+        choices=list(MODES),
+        default=list(MODES),
+        help="division modes (default: oriented random)",
+    )
+    p.add_argument(
+        "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="time steps of each run (default 1000)"
+    )
+    p.add_argument(
+        "--division-rate",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="mean division events per time step over the tissue (default 0.1)",
+    )
+    p.add_argument("--dt", type=float, default=None, help="time step (default 0.5)")
+    p.add_argument(
+        "--match-fixed-fraction",
+        type=float,
+        default=None,
+        metavar="F",
+        help="report the stretch at which the oriented runs' fixed-spindle fraction is F",
+    )
+    p.add_argument("--out", metavar="DIR", default="airwayimg_sweep", help="output folder")
+    _add_cluster_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+
+
+def _run_sweep(args) -> int:
+    from ._progress import ProgressBar
+    from .errors import ParameterError
+    from .model.sweep import run_sweep
+
+    if args.seeds < 1:
+        raise ParameterError(f"model-sweep: --seeds must be >= 1, got {args.seeds}")
+    base = _model_params(args)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    bar = ProgressBar("model-sweep", quiet=args.quiet)
+    res = run_sweep(
+        base,
+        stretches=args.stretches,
+        seeds=seeds,
+        modes=args.modes,
+        out_dir=args.out,
+        match_fraction=args.match_fixed_fraction,
+        workers=_default_workers(args),
+        scheduler=args.scheduler,
+        progress=bar,
+        meta={"geometry": str(args.geometry) if args.geometry else None},
+    )
+    for f in res.failed:
+        print(
+            f"airwayimg model-sweep: {f['mode']} stretch {f['stretch']:g} seed {f['seed']} "
+            f"failed: {f['error']}",
+            file=sys.stderr,
+        )
+    if not args.quiet:
+        cols = ["mode", "stretch", "n_seeds", "fraction_fixed_spindle_mean",
+                "fraction_fixed_spindle_ci95_low", "fraction_fixed_spindle_ci95_high",
+                "fraction_elongated_late_mean_mean", "L_over_H_ratio_mean"]
+        print(f"model-sweep: {len(res.runs)} runs ({base.steps} steps each), "
+              "mean and 95 % t-interval across seeds:")
+        print(res.summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+        m = res.match
+        if m is not None:
+            lo, hi = m["stretch_ci95"]
+            fmt = lambda v, side: f"{v:.3g}" if v is not None else side  # noqa: E731
+            if m["stretch"] is None:
+                print(f"fixed-spindle fraction {m['target_fixed_fraction']:g}: {m['direction']}")
+            else:
+                print(
+                    f"fixed-spindle fraction {m['target_fixed_fraction']:g} ({m['mode']}) at "
+                    f"stretch {m['stretch']:.3g} (95 % bootstrap interval over seeds "
+                    f"{fmt(lo, 'below range')} to {fmt(hi, 'above range')})"
+                )
+        print(f"  outputs in {res.files['sweep.csv'].parent}")
     return 0 if res.ok else 1
 
 
@@ -1060,6 +1124,11 @@ _COMMANDS = {
         _add_batch_args,
         _run_batch,
         "process many stacks (files, folders, globs, a manifest) on Dask, resumable",
+    ),
+    "model-sweep": (
+        _add_sweep_args,
+        _run_sweep,
+        "run the model over stretch x seed x mode on Dask: dose-response and matching",
     ),
     "report": (_add_report_args, _run_report, "one HTML report of a process folder"),
     "synth": (_add_synth_args, _run_synth, "write a synthetic stack with ground truth"),

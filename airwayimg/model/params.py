@@ -12,8 +12,7 @@ matter for the trajectory; the defaults give a relaxation time of a few steps.
 
 References
 ----------
-Method text, part 2 (``seed/000_32dca862a0d153b8.txt``) and DESIGN.md, section
-"Tissue model (the unfolded epithelial sheet)".
+Method text, part 2; ``docs/method.md``, "Tissue model".
 """
 
 from __future__ import annotations
@@ -44,7 +43,8 @@ class ModelParams:
     a_um, b_um : float
         Semi-major (along x, the tube axis) and semi-minor axes of every cell's
         ellipse, um (default 6.9 and 4.7, so ``A0 = pi a b = 101.9 um^2``).
-        Daughters get the same ellipse (DESIGN.md: the text's 0.64/0.5 is a units slip).
+        Daughters get the same ellipse (the text's 0.64/0.5 um is read as a units slip:
+        ``docs/method.md``, "Tissue model").
     stiffness_k : float
         ``k`` of the pressure ``p_i = k (A_vor,i - A0) / A0``, F per um (default 1).
     jamming_C : float
@@ -119,7 +119,9 @@ class ModelParams:
         a fixed spindle; with 0.3 about 40 % of the cells are elongated, as in a tissue
         that has grown by divisions.
     seed : int or None
-        Seed of every random draw (initial jitter, division events, angles).
+        Seed of every random draw (initial jitter, division events, angles). None draws
+        a fresh seed when the run starts; the run records the seed it used
+        (``ModelResult.params.seed``, ``summary.json``).
     tessellation : {'curve', 'affine'}
         Distance that defines "nearer to ellipse i" in
         :func:`airwayimg.model.tessellation.tessellate`. ``curve`` (default): the
