@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["arc_length", "polyline_distance", "shoelace_area", "unit_vectors"]
+__all__ = [
+    "arc_length", "polyline_distance", "polyline_projection", "shoelace_area", "unit_vectors",
+]
 
 #: Point-segment pairs evaluated at once by :func:`polyline_distance` (memory only).
 _PAIRS_PER_CHUNK = 1 << 18
@@ -121,19 +123,66 @@ def polyline_distance(points, polyline) -> np.ndarray:
     [5.0, 5.0, 2.0]
     """
     q = np.atleast_2d(np.asarray(points, dtype=float))
-    p = np.atleast_2d(np.asarray(polyline, dtype=float))
     if len(q) == 0:
         return np.zeros(0)
+    foot, _, _, _ = polyline_projection(q, polyline)
+    return np.linalg.norm(q - foot, axis=1)
+
+
+def polyline_projection(points, polyline):
+    """Nearest point of an open polyline to each point, with its arc length and direction.
+
+    Parameters
+    ----------
+    points : (M, D) array_like of float
+    polyline : (K, D) array_like of float, K >= 1
+
+    Returns
+    -------
+    foot : (M, D) ndarray
+        The nearest point of the polyline.
+    arc : (M,) ndarray
+        Arc length of the foot from the first vertex; for a point beyond an end, the
+        arc length continued along the end segment (negative before the start, above
+        the length after the end).
+    tangent : (M, D) ndarray
+        Unit direction of the segment holding the foot (zeros for one vertex).
+    beyond : (M,) ndarray of int
+        -1 before the start, +1 after the end, 0 otherwise.
+
+    Examples
+    --------
+    >>> line = np.array([[0.0, 0.0], [10.0, 0.0]])
+    >>> foot, arc, t, beyond = polyline_projection([[4.0, 2.0], [-3.0, 1.0]], line)
+    >>> foot.tolist(), arc.tolist(), beyond.tolist()
+    ([[4.0, 0.0], [0.0, 0.0]], [4.0, -3.0], [0, -1])
+    """
+    q = np.atleast_2d(np.asarray(points, dtype=float))
+    p = np.atleast_2d(np.asarray(polyline, dtype=float))
+    m = len(q)
     if len(p) == 1:
-        return np.linalg.norm(q - p[0], axis=1)
+        return (np.repeat(p, m, axis=0), np.zeros(m), np.zeros_like(q), np.zeros(m, int))
     a, ab = p[:-1], np.diff(p, axis=0)
-    ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-    out = np.empty(len(q))
+    seg_len = np.sqrt(np.einsum("ij,ij->i", ab, ab))
+    ll = np.maximum(seg_len**2, 1e-300)
+    s = np.concatenate([[0.0], np.cumsum(seg_len)])
+    foot = np.empty_like(q)
+    arc = np.empty(m)
+    tangent = np.empty_like(q)
+    beyond = np.zeros(m, int)
     step = max(1, _PAIRS_PER_CHUNK // len(a))
-    for start in range(0, len(q), step):
+    for start in range(0, m, step):
         qq = q[start : start + step, None, :] - a
-        lam = np.clip(np.einsum("mkd,kd->mk", qq, ab) / ll, 0.0, 1.0)
+        raw = np.einsum("mkd,kd->mk", qq, ab) / ll
+        lam = np.clip(raw, 0.0, 1.0)
         r = qq - lam[..., None] * ab
-        d2 = np.einsum("mkd,mkd->mk", r, r)
-        out[start : start + step] = np.sqrt(d2.min(axis=1))
-    return out
+        j = np.argmin(np.einsum("mkd,mkd->mk", r, r), axis=1)
+        rows = np.arange(len(j))
+        lj, rawj = lam[rows, j], raw[rows, j]
+        sl = slice(start, start + len(j))
+        foot[sl] = a[j] + lj[:, None] * ab[j]
+        tangent[sl] = ab[j] / np.where(seg_len[j] > 0, seg_len[j], 1.0)[:, None]
+        first, last = (j == 0) & (rawj < 0), (j == len(a) - 1) & (rawj > 1)
+        arc[sl] = s[j] + np.where(first | last, rawj, lj) * seg_len[j]
+        beyond[sl] = np.where(first, -1, np.where(last, 1, 0))
+    return foot, arc, tangent, beyond

@@ -45,8 +45,25 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         metavar="Z",
         help="slice indices for --qc (default: three spread through the stack)",
     )
+    p.add_argument(
+        "--frames",
+        metavar="START:STOP",
+        help="time series: the frames to process (0-based, STOP excluded; default all)",
+    )
+    p.add_argument(
+        "--frame-interval",
+        type=float,
+        metavar="MIN",
+        help="time series: minutes between frames, overrides the file's metadata",
+    )
     _add_stage_args(p)
-    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="slices processed in parallel threads; for a time series, frames processed "
+        "in parallel processes (default 1)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -119,41 +136,70 @@ def _process_params(args):
 
 
 def _run_process(args) -> int:
+    import warnings
     from pathlib import Path
 
     from ._progress import ProgressBar
-    from .process import process_stack
+    from .process import process_input
 
     params = _process_params(args)
     bar = ProgressBar(f"process {Path(args.input).name}", quiet=args.quiet)
-    res = process_stack(
-        args.input,
-        out_dir=args.out,
-        export=args.export,
-        voxel_size_um=args.voxel_size,
-        channel=args.channel,
-        params=params,
-        seed=args.seed,
-        workers=args.workers,
-        qc_dir=args.qc,
-        qc_slices=args.qc_slices,
-        progress=bar,
-    )
-    if not args.quiet:
-        g = res.geometry
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = process_input(
+            args.input,
+            out_dir=args.out,
+            export=args.export,
+            voxel_size_um=args.voxel_size,
+            channel=args.channel,
+            frames=args.frames,
+            frame_interval_min=args.frame_interval,
+            params=params,
+            seed=args.seed,
+            workers=args.workers,
+            qc_dir=args.qc,
+            qc_slices=args.qc_slices,
+            progress=bar,
+        )
+    for w in caught:  # one line each (warnings may come from the library or a reader)
+        print(f"airwayimg process: warning: {w.message}", file=sys.stderr)
+    if args.quiet:
+        return 0
+    if hasattr(res, "timeseries"):
+        ts = res.timeseries
+        first, last = ts.iloc[0], ts.iloc[-1]
+        span = (f"{len(ts)} frames" if res.frame_interval_min is None
+                else f"{len(ts)} frames over {last['time_min'] - first['time_min']:g} min")
         print(
-            f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
-            f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
-            f"wall {_fmt(g['wall_thickness_um'])} um, "
-            f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+            f"time series: {span}; axis {first['axis_length_um']:.1f} -> "
+            f"{last['axis_length_um']:.1f} um, lumen radius {_fmt(first['lumen_radius_um'])} -> "
+            f"{_fmt(last['lumen_radius_um'])} um, shape index rho "
+            f"{first['shape_index_rho']:.3f} -> {last['shape_index_rho']:.3f}; drift of the "
+            f"last frame ({last['drift_x_um']:.2f}, {last['drift_y_um']:.2f}, "
+            f"{last['drift_z_um']:.2f}) um"
         )
         for note in res.notes:
             print(f"note: {note}")
+        dirs = res.files["frames"]
+        print(f"wrote {len(dirs)} frame folders: {dirs[0]} ... {dirs[-1].name}")
         for name, path in res.files.items():
-            if isinstance(path, list):
-                print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
-            else:
+            if name != "frames":
                 print(f"wrote {name}: {path}")
+        return 0
+    g = res.geometry
+    print(
+        f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
+        f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
+        f"wall {_fmt(g['wall_thickness_um'])} um, "
+        f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+    )
+    for note in res.notes:
+        print(f"note: {note}")
+    for name, path in res.files.items():
+        if isinstance(path, list):
+            print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
+        else:
+            print(f"wrote {name}: {path}")
     return 0
 
 

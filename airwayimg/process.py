@@ -19,6 +19,7 @@ from .reconstruct.types import SliceResult
 
 __all__ = [
     "ProcessResult",
+    "process_input",
     "process_stack",
     "default_output_dir",
     "default_qc_slices",
@@ -149,6 +150,8 @@ def process_stack(
     qc_dir=None,
     qc_slices=None,
     progress=None,
+    batch: OutputBatch | None = None,
+    extra_geometry: dict | None = None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
     ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels) atomically.
@@ -178,11 +181,19 @@ def process_stack(
     qc_slices : list of int, optional
         Slices for the QC panels (default: three spread through the tissue).
     progress : callable(done, total), optional
+    batch : OutputBatch, optional
+        Register the outputs in this batch instead of publishing them (the caller
+        publishes them, with others: the frames of a time series).
+    extra_geometry : dict, optional
+        Entries recorded in ``geometry.json`` after ``channel`` (a frame's ``frame``,
+        ``time_min`` and ``series``); none by default.
 
     Returns
     -------
     ProcessResult
     """
+    import contextlib
+
     from .io import MESH_FORMATS
 
     params = ReconstructionParams() if params is None else params
@@ -224,6 +235,7 @@ def process_stack(
         "voxel_size_source": stack.voxel_size_source,
         "reader": stack.reader,
         "channel": stack.metadata.get("channel"),
+        **(extra_geometry or {}),
         **geometry,
     }
     if qc_dir is not None and qc_slices is None:
@@ -232,7 +244,7 @@ def process_stack(
 
     from .reconstruct.surfaces import build_mesh
 
-    with OutputBatch() as batch:
+    with OutputBatch() if batch is None else contextlib.nullcontext(batch) as batch:
         files = {
             "contours": out / "contours.csv",
             "axis": out / "axis.csv",
@@ -283,3 +295,53 @@ def process_stack(
         write_json(geometry, batch.path(files["geometry"]))
     result.files = files
     return result
+
+
+def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_size_um=None,
+                  channel=None, out_dir=None, **kwargs):
+    """``airwayimg process``: a single stack as :func:`process_stack`, a time series as
+    :func:`~airwayimg.timelapse.process_series`.
+
+    The input is opened once (:func:`~airwayimg.io.open_stack`, lazily for a series);
+    a stack without a T axis gives exactly what :func:`process_stack` gives.
+
+    Parameters
+    ----------
+    input_path : str or Path
+    frames : str, slice or (int, int), optional
+        Time series only: the frames to process (``'START:STOP'``, 0-based).
+    frame_interval_min : float, optional
+        Time series only: overrides the file's frame interval, minutes.
+    voxel_size_um, channel, out_dir
+        As :func:`process_stack`.
+    **kwargs
+        The other keywords of :func:`process_stack` (``export``, ``params``, ``seed``,
+        ``workers``, ``qc_dir``, ``qc_slices``, ``progress``).
+
+    Returns
+    -------
+    ProcessResult or SeriesResult
+
+    Raises
+    ------
+    ParameterError
+        ``frames`` or ``frame_interval_min`` for a single stack.
+    """
+    from .errors import ParameterError
+    from .io import open_stack
+
+    stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
+                       frame_interval_min=frame_interval_min)
+    if stack.n_frames > 1:
+        from .timelapse import process_series
+
+        return process_series(input_path, stack=stack, frames=frames, out_dir=out_dir,
+                              **kwargs)
+    if frames is not None or frame_interval_min is not None:
+        flag = "--frames" if frames is not None else "--frame-interval"
+        raise ParameterError(
+            f"process: {input_path} is a single stack (no T axis); {flag} applies to a "
+            "time series"
+        )
+    out = out_dir if out_dir is not None else default_output_dir(input_path)
+    return process_stack(stack, out_dir=out, **kwargs)

@@ -13,6 +13,7 @@ import types
 import xml.etree.ElementTree as ET
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from airwayimg.cli import main
@@ -362,10 +363,17 @@ def test_process_reads_a_vendor_file_and_records_the_reader(tmp_path):
     rc, _, err = _run(["process", str(tif), "--out", str(tmp_path / "out_tif"), "--quiet"])
     assert rc == 0, err
     assert (out / "axis.csv").read_bytes() == (tmp_path / "out_tif" / "axis.csv").read_bytes()
-    # a time series is refused in one sentence, with no output folder
+    # a time series is processed frame by frame (each frame as the TIFF above), with the
+    # frame interval of the file (60 s)
     t2 = write_ome_zarr(tmp_path / "t2.zarr", np.stack([img, img]), axes="tzyx",
                         scale={"t": 60.0, "z": 2.0, "y": 0.8, "x": 0.8},
                         units={"t": "second", **{a: "micrometer" for a in "zyx"}}, version="0.4")
-    rc, _, err = _run(["process", str(t2), "--out", str(tmp_path / "o2")])
-    assert rc == 2 and "time series of 2 frames" in err and not (tmp_path / "o2").exists()
+    rc, _, err = _run(["process", str(t2), "--out", str(tmp_path / "o2"), "--quiet"])
+    assert rc == 0, err
+    ts = pd.read_csv(tmp_path / "o2" / "timeseries.csv")
+    assert ts["time_min"].tolist() == [0.0, 1.0]
+    assert ts[["drift_x_um", "drift_y_um", "drift_z_um"]].abs().to_numpy().max() < 1e-6
+    for t in (0, 1):
+        frame_axis = tmp_path / "o2" / "frames" / f"t000{t}" / "axis.csv"
+        assert frame_axis.read_bytes() == (tmp_path / "out_tif" / "axis.csv").read_bytes()
     shutil.rmtree(out)

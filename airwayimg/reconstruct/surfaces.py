@@ -235,13 +235,12 @@ def _crop_box(mask, margin_yx=2):
 
 
 def _distance_to(zeros: np.ndarray, dy: float, dx: float) -> np.ndarray:
-    """In-plane Euclidean distance (um, float32) of every pixel to the nearest True pixel."""
-    if dy == dx:
-        import cv2
+    """In-plane Euclidean distance (um, float32) of every pixel to the nearest True pixel.
 
-        free = np.logical_not(zeros).view(np.uint8)
-        d = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        return d * np.float32(dx)
+    SciPy's exact transform, not OpenCV's: ``cv2.distanceTransform`` rounds differently
+    with the number of threads its pool gives the call, so the same mask gave surfaces
+    differing by ~1e-7 um from run to run.
+    """
     from scipy import ndimage as ndi
 
     return ndi.distance_transform_edt(~zeros, sampling=(dy, dx)).astype(np.float32)

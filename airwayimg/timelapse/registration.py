@@ -1,0 +1,277 @@
+"""Drift between the frames of a time series: where the tissue moved, in um.
+
+Two measurements, combined by :func:`series_drift`:
+
+- **Cells (consecutive frames).** Each frame gives a *registration volume*
+  (:func:`registration_volume`): the image band-passed (minus a 3 um gaussian blur,
+  then a 1 um blur) and weighted by its tissue mask, softly eroded, so what it holds is
+  the texture of the cells inside the wall, not the wall's outline. Consecutive
+  volumes are registered by cross-correlation with sub-voxel precision
+  (``skimage.registration.phase_cross_correlation``, upsampled DFT, no spectral
+  whitening) and the steps are summed to frame 0. The outline is left out on
+  purpose: as the tube widens its walls move outwards on every side, and a straight
+  tube that leaves the field looks the same wherever it slid along its axis; its
+  cells do not.
+- **Centre line (each frame against frame 0).** Growth moves the tissue too (a
+  longer tube, a wider lumen), so we fix the tissue frame by the centre line, which
+  growth about its middle leaves in place: where the axis of both frames ends at
+  closed bud tips inside the stack, the drift is the displacement of the axis'
+  centroid (arc-length weighted); otherwise the axis fixes the drift across the
+  tube (the mean perpendicular offset of the stations to frame 0's axis, iterated
+  as in ICP) and the cells fix it along the tube, where the axis cannot.
+
+Measured on synthetic series (growth about the tissue's centroid, cells fixed to the
+tissue): see ``benchmarks/bench_timelapse.py`` and the README.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from .._geometry import arc_length, polyline_projection
+
+__all__ = [
+    "REGISTRATION",
+    "axis_centroid_um",
+    "axis_end_types",
+    "register_translation",
+    "registration_bin",
+    "registration_volume",
+    "series_drift",
+]
+
+#: How the drift is measured (recorded in ``series.json``).
+REGISTRATION = {
+    "volume": "image minus its 3 um gaussian blur, blurred 1 um, times the tissue mask "
+    "blurred 1.5 um and thresholded at half (soft erosion), binned in x and y to ~1.6 um",
+    "cells": "consecutive frames: cross-correlation of the volumes, upsampled DFT 1/20 "
+    "voxel (skimage.registration.phase_cross_correlation, normalization=None), summed "
+    "to frame 0",
+    "axis": "each frame against frame 0: closed tubes (both axis ends at bud tips inside "
+    "the stack in both frames): displacement of the arc-length centroid of the axis; "
+    "otherwise the mean perpendicular offset of the axis stations to frame 0's axis "
+    "(ICP, 5 iterations) across the tube, the cells along it",
+}
+
+_HIGHPASS_UM = 3.0
+_LOWPASS_UM = 1.0
+_ERODE_UM = 1.5
+_UPSAMPLE = 20
+
+
+def registration_bin(voxel_size_um) -> int:
+    """In-plane binning of the registration volume: pixels of about 1.6 um."""
+    pixel = float(np.sqrt(float(voxel_size_um[1]) * float(voxel_size_um[2])))
+    return max(1, int(round(1.6 / pixel)))
+
+
+def registration_volume(image, tissue, *, voxel_size_um) -> np.ndarray:
+    """The volume a frame is registered by: the cells' texture inside its tissue.
+
+    Parameters
+    ----------
+    image : (Z, Y, X) ndarray
+        The frame's grey values.
+    tissue : (Z, Y, X) ndarray of bool
+        Its tissue (wall) mask.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)``, um.
+
+    Returns
+    -------
+    (Z, Y // b, X // b) ndarray of float32
+        Binned by ``b = registration_bin(voxel_size_um)`` in y and x (see the module
+        notes for the filters).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> img = rng.random((6, 16, 16)).astype(np.float32)
+    >>> registration_volume(img, img > 0.3, voxel_size_um=(2, 0.8, 0.8)).shape
+    (6, 8, 8)
+    """
+    b = registration_bin(voxel_size_um)
+    img = np.asarray(image, dtype=np.float32)
+    nz, ny, nx = img.shape
+    spacing = np.array([voxel_size_um[0], voxel_size_um[1] * b, voxel_size_um[2] * b], float)
+
+    def binned(v):
+        v = v[:, : ny // b * b, : nx // b * b]
+        return v.reshape(nz, ny // b, b, nx // b, b).mean(axis=(2, 4), dtype=np.float32)
+
+    grey = binned(img)
+    mask = binned(np.asarray(tissue, dtype=np.float32))
+    band = grey - ndimage.gaussian_filter(grey, _HIGHPASS_UM / spacing)
+    weight = ndimage.gaussian_filter((mask > 0.5).astype(np.float32), _ERODE_UM / spacing)
+    weight = np.clip(2.0 * weight - 1.0, 0.0, 1.0)
+    out = ndimage.gaussian_filter(band * weight, _LOWPASS_UM / spacing)
+    scale = float(np.std(out[weight > 0])) if np.any(weight > 0) else 0.0
+    return (out / scale if scale > 0 else out).astype(np.float32)
+
+
+def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
+    """How far the content moved from ``reference`` to ``moving``, (x, y, z) um.
+
+    Cross-correlation with 1/20-voxel precision on the bounding box of both volumes'
+    content (padded), so an empty field costs nothing.
+
+    Parameters
+    ----------
+    reference, moving : (Z, Y, X) ndarray
+        Registration volumes of the same shape.
+    spacing_um : tuple of 3 float
+        Voxel size of the volumes ``(dz, dy, dx)``, um.
+
+    Returns
+    -------
+    (3,) ndarray
+        Position in ``moving`` minus position in ``reference``, x, y, z in um.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> a = np.zeros((16, 32, 32), np.float32)
+    >>> a[4:12, 8:24, 8:24] = rng.random((8, 16, 16))
+    >>> b = np.roll(a, 3, axis=2)
+    >>> np.round(register_translation(a, b, spacing_um=(2, 1, 1)), 2).tolist()
+    [3.0, 0.0, 0.0]
+    """
+    from skimage.registration import phase_cross_correlation
+
+    ref = np.asarray(reference, dtype=np.float32)
+    mov = np.asarray(moving, dtype=np.float32)
+    content = (ref != 0) | (mov != 0)
+    if not content.any():
+        return np.zeros(3)
+    idx = np.nonzero(content.any(axis=(1, 2)))[0], np.nonzero(content.any(axis=(0, 2)))[0], \
+        np.nonzero(content.any(axis=(0, 1)))[0]
+    box = tuple(slice(max(int(i[0]) - 4, 0), int(i[-1]) + 5) for i in idx)
+    ref, mov = ref[box], mov[box]
+    pad = [(max(2, n // 8), max(2, n // 8)) for n in ref.shape]
+    ref, mov = np.pad(ref, pad), np.pad(mov, pad)
+    shift, _, _ = phase_cross_correlation(ref, mov, upsample_factor=_UPSAMPLE,
+                                          normalization=None)
+    dz, dy, dx = (-np.asarray(shift, float) * np.asarray(spacing_um, float))
+    return np.array([dx, dy, dz])
+
+
+def axis_end_types(points_um, *, box_hi_um, tolerance_um) -> tuple:
+    """``('face' | 'tip', 'face' | 'tip')``: whether each end of an axis is at the stack's
+    faces (the tube leaves the stack) or inside it (a closed bud tip).
+
+    Parameters
+    ----------
+    points_um : (K, 3) array_like
+        Axis stations (x, y, z), um.
+    box_hi_um : (3,) array_like
+        The far corner of the box of pixel centres (x, y, z), um (the near one is 0).
+    tolerance_um : float
+        An end closer than this to a face is at the face.
+
+    Examples
+    --------
+    >>> axis_end_types([[0.0, 5, 5], [6, 5, 5]], box_hi_um=[10, 10, 10], tolerance_um=1)
+    ('face', 'tip')
+    """
+    p = np.asarray(points_um, float)
+    hi = np.asarray(box_hi_um, float)
+
+    def kind(q):
+        gap = min(float(np.min(q)), float(np.min(hi - q)))
+        return "face" if gap <= tolerance_um else "tip"
+
+    return kind(p[0]), kind(p[-1])
+
+
+def axis_centroid_um(points_um) -> np.ndarray:
+    """Arc-length-weighted centroid of a polyline (x, y, z), um."""
+    p = np.asarray(points_um, float)
+    if len(p) < 2:
+        return p.mean(axis=0)
+    seg = np.diff(arc_length(p))
+    mid = 0.5 * (p[1:] + p[:-1])
+    return (mid * seg[:, None]).sum(axis=0) / max(seg.sum(), 1e-12)
+
+
+def _axis_offset(ref_points, points, drift, *, face_gap_um, n_iter=5, rank_tol=0.15):
+    """ICP of ``points - drift`` onto the ``ref_points`` polyline, across the tube only.
+
+    Returns the corrected drift: each iteration moves it by the mean perpendicular
+    residual of the stations, restricted to the directions the residuals constrain
+    (eigenvalues of the summed normal projectors above ``rank_tol`` of the count);
+    along a straight tube the drift stays as given. Stations whose foot falls past an
+    end of the reference, or within ``face_gap_um`` of an end of their own axis (the
+    straight run to the face), are left out.
+    """
+    d = np.asarray(drift, float).copy()
+    s = arc_length(points)
+    keep = (s > face_gap_um) & (s < s[-1] - face_gap_um)
+    pts = np.asarray(points, float)[keep]
+    if len(pts) < 3:
+        return d
+    for _ in range(n_iter):
+        foot, _, tan, beyond = polyline_projection(pts - d, ref_points)
+        ok = beyond == 0
+        if ok.sum() < 3:
+            return d
+        resid = foot[ok] - (pts[ok] - d)
+        tt = tan[ok]
+        proj = np.eye(3)[None] - tt[:, :, None] * tt[:, None, :]
+        a = proj.sum(axis=0)
+        b = np.einsum("nij,nj->i", proj, resid)
+        w, v = np.linalg.eigh(a)
+        good = w > rank_tol * ok.sum()
+        step = v[:, good] @ ((v[:, good].T @ b) / w[good])
+        d -= step
+        if np.abs(step).max() < 1e-3:
+            break
+    return d
+
+
+def series_drift(axes, end_types, cells_um, *, face_gap_um):
+    """The drift of every frame from frame 0, (T, 3) um, and how each was measured.
+
+    Parameters
+    ----------
+    axes : list of (K, 3) ndarray
+        Each frame's axis stations in its own image coordinates, um.
+    end_types : list of (str, str)
+        :func:`axis_end_types` of each frame.
+    cells_um : (T, 3) array_like
+        The cells' estimate: consecutive :func:`register_translation` steps summed
+        from frame 0 (x, y, z), um.
+    face_gap_um : float
+        Stations this close to an end of their axis are left out of the axis fit.
+
+    Returns
+    -------
+    drift : (T, 3) ndarray
+        Position in frame t minus position in frame 0 (x, y, z), um.
+    method : list of str
+        ``'reference'`` (frame 0), ``'axis centroid'`` or ``'cells + axis'`` per frame.
+
+    Examples
+    --------
+    A closed tube (both ends inside the stack) moved by (1, 2, 0.5) um:
+
+    >>> a = np.column_stack([np.linspace(10, 30, 21), np.full(21, 20.0), np.full(21, 8.0)])
+    >>> d, how = series_drift([a, a + [1, 2, 0.5]], [("tip", "tip")] * 2, np.zeros((2, 3)),
+    ...                       face_gap_um=2.0)
+    >>> np.round(d[1], 6).tolist(), how
+    ([1.0, 2.0, 0.5], ['reference', 'axis centroid'])
+    """
+    cells = np.asarray(cells_um, float)
+    n = len(axes)
+    drift = np.zeros((n, 3))
+    method = ["reference"] + [""] * (n - 1)
+    closed0 = tuple(end_types[0]) == ("tip", "tip")
+    c0 = axis_centroid_um(axes[0])
+    for t in range(1, n):
+        if closed0 and tuple(end_types[t]) == ("tip", "tip"):
+            drift[t] = axis_centroid_um(axes[t]) - c0
+            method[t] = "axis centroid"
+        else:
+            drift[t] = _axis_offset(axes[0], axes[t], cells[t], face_gap_um=face_gap_um)
+            method[t] = "cells + axis"
+    return drift, method

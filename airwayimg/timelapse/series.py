@@ -1,0 +1,532 @@
+"""``airwayimg process`` on a time series: every frame as a single stack, then the series.
+
+Layout of the output folder::
+
+    frames/t0000/   contours.csv, axis.csv, geometry.json, surfaces.vtu (and the --export
+                    mesh): what 'airwayimg process' writes for that frame alone, in the
+                    frame's own image coordinates
+    frames/t0001/   ...
+    timeseries.csv  one row per frame (TIMESERIES_COLUMNS)
+    kymograph.csv   one row per frame and axis station (KYMOGRAPH_COLUMNS)
+    surfaces.pvd    the surfaces of every frame as one ParaView time series (series/
+                    surfaces_t0000.vtu ..., drift-corrected: the tissue stays put)
+    series.json     input, frames, frame interval and its source, drift and how it was
+                    measured, the kymograph's landmark, parameters, files
+
+A frame's ``geometry.json`` differs from a single-stack run on the same pixels only in
+``input`` (the series), ``reader`` (the series' reader, with the frame-interval field),
+``outputs`` (its own paths) and three added entries: ``frame``, ``time_min`` and
+``series`` (``{"input", "n_frames"}``).
+
+Frames run in parallel in worker processes (``concurrent.futures.ProcessPoolExecutor``,
+at most ``workers`` frames at a time, each worker reading only its own frame); the
+outputs of every frame and of the series are published together or not at all.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..errors import AirwayImgError, ParameterError
+from ..io import OutputBatch, Stack, open_stack, write_bytes, write_csv, write_json, write_mesh
+from .measures import (
+    TIMESERIES_COLUMNS,
+    kymograph_arclength,
+    kymograph_frame,
+    timeseries_row,
+)
+from .registration import (
+    REGISTRATION,
+    axis_end_types,
+    register_translation,
+    registration_bin,
+    registration_volume,
+    series_drift,
+)
+
+__all__ = [
+    "FRAMES_DIR",
+    "SERIES_FILE",
+    "NoFrameIntervalWarning",
+    "SeriesResult",
+    "frame_dir_name",
+    "parse_frame_range",
+    "process_series",
+]
+
+#: Where the frames' folders go, and the record of the series run.
+FRAMES_DIR = "frames"
+SERIES_FILE = "series.json"
+_SERIES_MESH_DIR = "series"
+
+
+def frame_dir_name(frame: int) -> str:
+    """``t0003`` for frame 3 (0-based, the frame's index in the input)."""
+    return f"t{int(frame):04d}"
+
+
+class NoFrameIntervalWarning(UserWarning):
+    """A time series without a frame interval: ``time_min`` is left empty."""
+
+
+@dataclass
+class SeriesResult:
+    """What :func:`process_series` produced.
+
+    Attributes
+    ----------
+    timeseries, kymograph : DataFrame
+    drift_um : (T, 3) ndarray
+    frames : list of int
+        The frames processed (indices in the input).
+    frame_interval_min : float or None
+    series : dict
+        ``series.json``.
+    files : dict
+        Name -> path of the series files; ``frames`` -> list of frame folders.
+    notes : list of str
+    """
+
+    timeseries: pd.DataFrame
+    kymograph: pd.DataFrame
+    drift_um: np.ndarray
+    frames: list
+    frame_interval_min: float | None
+    series: dict
+    files: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+
+
+def parse_frame_range(frames, n_frames: int) -> range:
+    """The frames to process: ``'START:STOP'`` (0-based, STOP excluded, either may be
+    empty), a ``slice``, a ``(start, stop)`` pair, or None for all.
+
+    Raises
+    ------
+    ParameterError
+        Not a range, outside ``0..n_frames``, or empty.
+
+    Examples
+    --------
+    >>> list(parse_frame_range("2:5", 10)), list(parse_frame_range(":2", 10))
+    ([2, 3, 4], [0, 1])
+    """
+    what = f"--frames {frames!r}" if isinstance(frames, str) else f"frames={frames!r}"
+    if frames is None:
+        return range(n_frames)
+    if isinstance(frames, str):
+        parts = frames.split(":")
+        if len(parts) != 2:
+            raise ParameterError(
+                f"process: {what} must be START:STOP (0-based, STOP excluded, e.g. 0:10)"
+            )
+        try:
+            start, stop = (int(p) if p.strip() else None for p in parts)
+        except ValueError:
+            raise ParameterError(
+                f"process: {what} must be START:STOP with whole numbers (e.g. 0:10)"
+            ) from None
+    elif isinstance(frames, slice):
+        if frames.step not in (None, 1):
+            raise ParameterError(f"process: {what} must not have a step")
+        start, stop = frames.start, frames.stop
+    else:
+        try:
+            start, stop = frames
+        except (TypeError, ValueError):
+            raise ParameterError(f"process: {what} must be (start, stop)") from None
+    start = 0 if start is None else int(start)
+    stop = n_frames if stop is None else int(stop)
+    if not 0 <= start < stop <= n_frames:
+        raise ParameterError(
+            f"process: {what} does not select frames of a series of {n_frames} frames "
+            f"(0-based START < STOP <= {n_frames})"
+        )
+    return range(start, stop)
+
+
+@dataclass
+class _FrameJob:
+    """Everything a worker needs for one frame (small and picklable)."""
+
+    source: object  # LazyFrame or a lazy Dask array of the frame
+    frame: int
+    time_min: float | None
+    voxel_size_um: tuple
+    voxel_size_source: str | None
+    reader: dict
+    metadata: dict
+    input_path: str
+    out_dir: str
+    export_name: str | None
+    qc_dir: str | None
+    qc_slices: list | None
+    params: object
+    seed: int
+    threads: int
+    n_frames: int
+
+
+@dataclass
+class _FrameOutcome:
+    frame: int
+    geometry: dict
+    axis: pd.DataFrame
+    volume: np.ndarray
+    pending: list
+    surfaces_tmp: str
+    notes: list
+
+
+def _run_frame(job: _FrameJob) -> _FrameOutcome:
+    """Process one frame into a detached batch (module level: worker processes import it)."""
+    from ..process import process_stack
+
+    data = np.asarray(job.source)
+    stack = Stack(
+        data=data,
+        voxel_size_um=tuple(job.voxel_size_um),
+        source=job.input_path,
+        voxel_size_source=job.voxel_size_source,
+        metadata=dict(job.metadata),
+        reader=dict(job.reader),
+    )
+    batch = OutputBatch()
+    out = Path(job.out_dir)
+    try:
+        res = process_stack(
+            stack,
+            out_dir=out,
+            export=None if job.export_name is None else out / job.export_name,
+            params=job.params,
+            seed=job.seed,
+            workers=job.threads,
+            qc_dir=job.qc_dir,
+            qc_slices=job.qc_slices,
+            batch=batch,
+            extra_geometry={
+                "frame": job.frame,
+                "time_min": job.time_min,
+                "series": {"input": job.input_path, "n_frames": job.n_frames},
+            },
+        )
+        rec = res.reconstruction
+        volume = registration_volume(data, rec.tissue, voxel_size_um=job.voxel_size_um)
+        axis = rec.axis.to_frame()
+    except AirwayImgError as exc:
+        batch.discard()
+        msg = str(exc)
+        prefix = f"{job.input_path}: "
+        if msg.startswith(prefix):
+            msg = msg[len(prefix):]
+        raise type(exc)(f"{job.input_path}, frame {job.frame}: {msg}") from None
+    except BaseException:
+        batch.discard()
+        raise
+    pending = batch.detach()
+    surfaces = next(str(tmp) for tmp, final in pending if Path(final).name == "surfaces.vtu")
+    return _FrameOutcome(
+        frame=job.frame,
+        geometry=res.geometry,
+        axis=axis,
+        volume=volume,
+        pending=pending,
+        surfaces_tmp=surfaces,
+        notes=list(res.notes),
+    )
+
+
+def _discard_pending(pending) -> None:
+    scratch = OutputBatch()
+    scratch.adopt(pending)
+    scratch.discard()
+
+
+def _map_frames(jobs, workers: int):
+    """Yield each job's outcome in order, at most ``workers`` frames at a time."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield _run_frame(job)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    context = multiprocessing.get_context("spawn")  # no fork of a threaded parent
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    todo = iter(jobs)
+    running = deque()
+    try:
+        for job in todo:
+            running.append(pool.submit(_run_frame, job))
+            if len(running) >= workers:
+                break
+        while running:
+            outcome = running.popleft().result()
+            nxt = next(todo, None)
+            if nxt is not None:
+                running.append(pool.submit(_run_frame, nxt))
+            yield outcome
+    finally:
+        for fut in running:
+            fut.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+        for fut in running:  # frames that finished after a failure: drop their files
+            if fut.done() and not fut.cancelled() and fut.exception() is None:
+                _discard_pending(fut.result().pending)
+
+
+def _shifted_mesh(path, drift_um):
+    """The mesh at ``path`` with its points moved by ``-drift_um`` (into the tissue frame)."""
+    import meshio
+
+    mesh = meshio.read(path)
+    mesh.points = mesh.points - np.asarray(drift_um, float)[None, :]
+    return mesh
+
+
+def _pvd_text(entries) -> str:
+    """A ParaView collection: ``entries`` of (time, relative file)."""
+    lines = ['<?xml version="1.0"?>',
+             '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+             "  <Collection>"]
+    for time, name in entries:
+        lines.append(f'    <DataSet timestep="{time:.10g}" group="" part="0" file="{name}"/>')
+    lines += ["  </Collection>", "</VTKFile>", ""]
+    return "\n".join(lines)
+
+
+def process_series(
+    input_path,
+    *,
+    out_dir=None,
+    export=None,
+    voxel_size_um=None,
+    channel=None,
+    params=None,
+    seed: int = 0,
+    workers: int = 1,
+    frames=None,
+    frame_interval_min=None,
+    qc_dir=None,
+    qc_slices=None,
+    stack: Stack | None = None,
+    progress=None,
+) -> SeriesResult:
+    """Reconstruct every frame of a time series and measure the tube over time.
+
+    Parameters
+    ----------
+    input_path : str or Path
+        A (T, Z, Y, X) input :func:`~airwayimg.io.open_stack` reads: ImageJ hyperstack,
+        OME-TIFF with T, a folder of per-frame stacks or slice folders, a vendor file.
+    out_dir : str or Path, optional
+        Default :func:`~airwayimg.process.default_output_dir`.
+    export : str or Path, optional
+        Mesh file name written into every frame's folder (its extension picks the
+        format, as ``process --export``).
+    voxel_size_um, channel
+        As :func:`~airwayimg.io.open_stack`.
+    params : ReconstructionParams, optional
+        The same for every frame.
+    seed : int
+        The same for every frame.
+    workers : int
+        Frames processed at once, each in its own process (and reading only its own
+        frame); 1 processes them one after the other here.
+    frames : str, slice or (int, int), optional
+        ``'START:STOP'`` (0-based, STOP excluded); default every frame.
+    frame_interval_min : float, optional
+        Overrides the file's frame interval, minutes.
+    qc_dir : str or Path, optional
+        QC panels of every frame, in ``qc_dir/t0000/`` ...
+    qc_slices : list of int, optional
+    stack : Stack, optional
+        The input already opened with :func:`~airwayimg.io.open_stack` (lazy).
+    progress : callable(done, total, item), optional
+        Called after each frame.
+
+    Returns
+    -------
+    SeriesResult
+
+    Raises
+    ------
+    AirwayImgError
+        A bad input or parameter, or a frame that cannot be reconstructed (the message
+        names the frame); nothing is written then.
+
+    Warns
+    -----
+    NoFrameIntervalWarning
+        No frame interval in the file and none given: ``time_min`` is empty.
+    """
+    from .._validate import check_choice
+    from ..io import MESH_FORMATS
+    from ..process import default_output_dir
+    from ..reconstruct.pipeline import ReconstructionParams
+
+    params = ReconstructionParams() if params is None else params
+    if export is not None:
+        check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
+        if Path(export).name == "surfaces.vtu":
+            raise ParameterError(
+                "process: --export surfaces.vtu is every frame's own surfaces.vtu; pick "
+                "another name"
+            )
+    if isinstance(workers, bool) or int(workers) != workers or int(workers) < 1:
+        raise ParameterError(f"process: --workers must be an integer >= 1, got {workers!r}")
+    if stack is None:
+        stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
+                           frame_interval_min=frame_interval_min)
+    src = str(input_path)
+    selected = list(parse_frame_range(frames, stack.n_frames))
+    interval = stack.frame_interval_min
+    interval_source = stack.reader.get("metadata_used", {}).get("frame_interval")
+    notes = []
+    if interval is None:
+        msg = (f"{src} gives no frame interval and none was passed (--frame-interval MIN): "
+               "time_min is left empty")
+        warnings.warn(msg, NoFrameIntervalWarning, stacklevel=2)
+        notes.append(msg)
+    out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
+    n_proc = max(1, min(int(workers), len(selected)))
+    threads = max(1, int(workers) // n_proc)
+    from ..io import FrameSequence
+
+    def source(t):
+        return stack.frames.lazy(t) if isinstance(stack.frames, FrameSequence) \
+            else stack.frames[t]
+
+    jobs = [
+        _FrameJob(
+            source=source(t),
+            frame=t,
+            time_min=None if interval is None else t * interval,
+            voxel_size_um=tuple(stack.voxel_size_um),
+            voxel_size_source=stack.voxel_size_source,
+            reader=stack.reader,
+            metadata={k: v for k, v in stack.metadata.items() if k == "channel"},
+            input_path=src,
+            out_dir=str(out / FRAMES_DIR / frame_dir_name(t)),
+            export_name=None if export is None else Path(export).name,
+            qc_dir=None if qc_dir is None else str(Path(qc_dir) / frame_dir_name(t)),
+            qc_slices=qc_slices,
+            params=params,
+            seed=seed,
+            threads=threads,
+            n_frames=stack.n_frames,
+        )
+        for t in selected
+    ]
+    dz, dy, dx = stack.voxel_size_um
+    nz, ny, nx = stack.frames.shape[1:]
+    box_hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
+    b = registration_bin(stack.voxel_size_um)
+    vol_spacing = (dz, dy * b, dx * b)
+    face_tol = 2.0 * max(dz, dy, dx)
+
+    geometries, axis_frames, axes, ends, tmp_meshes = [], [], [], [], []
+    cells = np.zeros((len(selected), 3))
+    prev = None
+    batch = OutputBatch()
+    outcomes = _map_frames(jobs, n_proc)
+    try:
+        for i, outcome in enumerate(outcomes):
+            batch.adopt(outcome.pending)
+            geometries.append(outcome.geometry)
+            axis_frames.append(outcome.axis)
+            pts = outcome.axis[["x_um", "y_um", "z_um"]].to_numpy(float)
+            axes.append(pts)
+            ends.append(axis_end_types(pts, box_hi_um=box_hi, tolerance_um=face_tol))
+            tmp_meshes.append(outcome.surfaces_tmp)
+            notes.extend(f"frame {outcome.frame}: {n}" for n in outcome.notes)
+            if prev is not None:
+                cells[i] = cells[i - 1] + register_translation(prev, outcome.volume,
+                                                               spacing_um=vol_spacing)
+            prev = outcome.volume
+            if progress is not None:
+                progress(i + 1, len(selected), f"frame {outcome.frame}")
+        del prev
+        outer = [g.get("outer_radius_um") or 0.0 for g in geometries]
+        drift, how = series_drift(axes, ends, cells, face_gap_um=max(float(np.nanmax(outer)),
+                                                                     face_tol))
+        times = [None if interval is None else t * interval for t in selected]
+        rows = [timeseries_row(t, tm, g, ax, d)
+                for t, tm, g, ax, d in zip(selected, times, geometries, axis_frames, drift,
+                                           strict=True)]
+        timeseries = pd.DataFrame(rows, columns=TIMESERIES_COLUMNS)
+        s_um, landmark = kymograph_arclength([a - d for a, d in zip(axes, drift, strict=True)],
+                                             ends)
+        kymograph = kymograph_frame(selected, times, axis_frames, s_um)
+        files = {
+            "timeseries": out / "timeseries.csv",
+            "kymograph": out / "kymograph.csv",
+            "surfaces_series": out / "surfaces.pvd",
+            "series": out / SERIES_FILE,
+        }
+        write_csv(timeseries, batch.path(files["timeseries"]), float_format="%.8g")
+        write_csv(kymograph, batch.path(files["kymograph"]), float_format="%.8g")
+        entries = []
+        for t, tm, tmp, d in zip(selected, times, tmp_meshes, drift, strict=True):
+            name = f"{_SERIES_MESH_DIR}/surfaces_{frame_dir_name(t)}.vtu"
+            final = out / name
+            write_mesh(_shifted_mesh(tmp, d), final, tmp_path=batch.path(final))
+            entries.append((t if tm is None else tm, name))
+        write_bytes(_pvd_text(entries).encode("utf-8"), batch.path(files["surfaces_series"]))
+        frame_dirs = [out / FRAMES_DIR / frame_dir_name(t) for t in selected]
+        series = {
+            "version": __version__,
+            "kind": "time series",
+            "input": str(Path(src).resolve()) if Path(src).exists() else src,
+            "reader": stack.reader,
+            "voxel_size_um": [float(v) for v in stack.voxel_size_um],
+            "voxel_size_source": stack.voxel_size_source,
+            "channel": stack.metadata.get("channel"),
+            "n_frames_in_input": int(stack.n_frames),
+            "frames": [int(t) for t in selected],
+            "frame_interval_min": interval,
+            "frame_interval_source": interval_source if interval is not None else None,
+            "time_unit": "min",
+            "drift": {
+                "definition": "position in frame t minus position in frame 0 (the first "
+                "frame processed) of the tissue, x, y, z in um",
+                "method": REGISTRATION,
+                "per_frame": [
+                    {"frame": int(t), "drift_um": [float(v) for v in d], "measured_by": m,
+                     "cells_only_um": [float(v) for v in c], "axis_ends": list(e)}
+                    for t, d, m, c, e in zip(selected, drift, how, cells, ends, strict=True)
+                ],
+            },
+            "kymograph_landmark": landmark,
+            "seed": int(seed),
+            "workers": int(workers),
+            "parameters": params.to_dict(),
+            "frame_dirs": [str(p) for p in frame_dirs],
+            "outputs": {k: str(v) for k, v in files.items()},
+            "notes": notes,
+        }
+        write_json(series, batch.path(files["series"]))
+    except BaseException:
+        outcomes.close()  # stop the workers now, dropping what they wrote
+        batch.discard()
+        raise
+    with batch:
+        pass  # publish every frame's files and the series' together
+    files["frames"] = frame_dirs
+    return SeriesResult(
+        timeseries=timeseries,
+        kymograph=kymograph,
+        drift_um=drift,
+        frames=selected,
+        frame_interval_min=interval,
+        series=series,
+        files=files,
+        notes=notes,
+    )

@@ -1,0 +1,226 @@
+"""``airwayimg process`` on a time series: frames, drift, time series, kymograph, meshes."""
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from airwayimg.cli import main
+from airwayimg.errors import ParameterError
+from airwayimg.io import open_stack, write_hyperstack_tiff, write_stack_tiff
+from airwayimg.synthetic_timelapse import make_synthetic_series, write_synthetic_series
+from airwayimg.timelapse import NoFrameIntervalWarning, parse_frame_range, process_series
+
+#: Small, quick frames: thick slices as the shared test stacks use (default radii).
+SERIES = dict(shape=(24, 160, 160), voxel_size_um=(4.0, 0.8, 0.8))
+
+
+@pytest.fixture(scope="module")
+def series_run(tmp_path_factory):
+    """A 3-frame straight tube drifting and widening, processed with 2 worker processes."""
+    d = tmp_path_factory.mktemp("series")
+    s = make_synthetic_series("straight", n_frames=3, n_tracks=12, seed=5,
+                              drift_um_per_frame=(1.5, -1.0, 0.6), **SERIES)
+    write_synthetic_series(s, d / "syn")
+    out = d / "out"
+    rc = main(["process", str(d / "syn" / "stack.tif"), "--out", str(out), "--workers", "2",
+               "--export", "mesh.vtk", "--quiet"])
+    assert rc == 0
+    return s, d, out
+
+
+def test_series_layout_and_tables(series_run):
+    s, _, out = series_run
+    for t in range(3):
+        f = out / "frames" / f"t{t:04d}"
+        for name in ("contours.csv", "axis.csv", "geometry.json", "surfaces.vtu", "mesh.vtk"):
+            assert (f / name).is_file(), (t, name)
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert list(ts.columns) == [
+        "frame", "time_min", "axis_length_um", "lumen_radius_um", "outer_radius_um",
+        "wall_thickness_um", "mid_wall_circumference_um", "shape_index_rho",
+        "lumen_volume_um3", "wall_volume_um3", "drift_x_um", "drift_y_um", "drift_z_um"]
+    np.testing.assert_allclose(ts["time_min"], [0, 5, 10])
+    truth = s.truth
+    drift = ts[["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy()
+    true_drift = truth[["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy()
+    assert np.abs(drift - true_drift).max() < 0.75
+    # the lumen widens by 0.25 um per frame: measured within 0.5 um, and increasing
+    assert np.abs(ts["lumen_radius_um"] - truth["lumen_radius_um"]).max() < 0.5
+    assert ts["lumen_radius_um"].iloc[-1] > ts["lumen_radius_um"].iloc[0]
+    np.testing.assert_allclose(ts["shape_index_rho"],
+                               ts["mid_wall_circumference_um"] / ts["axis_length_um"])
+    assert np.abs(ts["shape_index_rho"] / truth["shape_index_rho"] - 1).max() < 0.05
+    ky = pd.read_csv(out / "kymograph.csv")
+    assert list(ky.columns) == ["frame", "time_min", "s_um", "lumen_radius_um",
+                                "outer_radius_um", "station"]
+    assert sorted(ky["frame"].unique()) == [0, 1, 2]
+    series = json.loads((out / "series.json").read_text())
+    assert series["kymograph_landmark"]["kind"] == "reference end"
+    assert series["frame_interval_min"] == 5.0 and "finterval" in series["frame_interval_source"]
+    assert [p["measured_by"] for p in series["drift"]["per_frame"]] == [
+        "reference", "cells + axis", "cells + axis"]
+
+
+def test_kymograph_stations_correspond(series_run):
+    """Drift-corrected, stations at the same s are the same tissue: a straight tube's
+    station positions in the tissue frame agree between frames at equal s."""
+    _, _, out = series_run
+    ky = pd.read_csv(out / "kymograph.csv")
+    ts = pd.read_csv(out / "timeseries.csv")
+    pos = {}
+    for t in (0, 2):
+        ax = pd.read_csv(out / "frames" / f"t{t:04d}" / "axis.csv")
+        k = ky[ky["frame"] == t].set_index("station")
+        d = ts.loc[t, ["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy(float)
+        p = ax[["x_um", "y_um", "z_um"]].to_numpy(float) - d
+        pos[t] = (k.loc[ax["station"], "s_um"].to_numpy(), p)
+    s0, p0 = pos[0]
+    s2, p2 = pos[2]
+    common = (s2 > s0.min() + 20) & (s2 < s0.max() - 20)
+    interp = np.column_stack([np.interp(s2[common], s0, p0[:, i]) for i in range(3)])
+    assert np.abs(interp - p2[common]).max() < 1.5
+
+
+def test_series_meshes_are_drift_corrected(series_run):
+    import meshio
+
+    _, _, out = series_run
+    root = ET.parse(out / "surfaces.pvd").getroot()
+    entries = [(float(e.get("timestep")), e.get("file")) for e in root.iter("DataSet")]
+    assert [t for t, _ in entries] == [0, 5, 10]
+    ts = pd.read_csv(out / "timeseries.csv")
+    for t, (_, name) in enumerate(entries):
+        shifted = meshio.read(out / name)
+        raw = meshio.read(out / "frames" / f"t{t:04d}" / "surfaces.vtu")
+        d = ts.loc[t, ["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy(float)
+        np.testing.assert_allclose(shifted.points, raw.points - d, atol=1e-5)
+
+
+def test_frame_is_a_single_stack_run(series_run, tmp_path):
+    """frames/t0001 holds exactly what 'process' writes for that frame alone."""
+    _, d, out = series_run
+    stack = open_stack(d / "syn" / "stack.tif")
+    alone = write_stack_tiff(tmp_path / "frame1.tif", stack.frames[1],
+                             voxel_size_um=stack.voxel_size_um)
+    rc = main(["process", str(alone), "--out", str(tmp_path / "alone"), "--export",
+               str(tmp_path / "alone" / "mesh.vtk"), "--quiet"])
+    assert rc == 0
+    frame = out / "frames" / "t0001"
+    for name in ("axis.csv", "contours.csv", "surfaces.vtu", "mesh.vtk"):
+        assert (tmp_path / "alone" / name).read_bytes() == (frame / name).read_bytes(), name
+    a = json.loads((tmp_path / "alone" / "geometry.json").read_text())
+    b = json.loads((frame / "geometry.json").read_text())
+    differ = {k for k in set(a) | set(b) if a.get(k) != b.get(k)}
+    assert differ == {"input", "reader", "outputs", "frame", "time_min", "series"}
+    assert b["frame"] == 1 and b["time_min"] == 5.0
+    assert b["series"]["n_frames"] == 3
+
+
+def test_single_stack_outputs_unchanged(tmp_path):
+    """A ZYX input through the command line: byte for byte what process_stack writes."""
+    from airwayimg.process import process_stack
+    from airwayimg.synthetic import make_synthetic_stack
+
+    syn = make_synthetic_stack("straight", seed=2, **SERIES)
+    p = write_stack_tiff(tmp_path / "s.tif", syn.image, voxel_size_um=syn.voxel_size_um)
+    assert main(["process", str(p), "--out", str(tmp_path / "cli"), "--quiet"]) == 0
+    process_stack(p, out_dir=tmp_path / "lib")
+    for name in ("axis.csv", "contours.csv", "surfaces.vtu"):
+        assert (tmp_path / "cli" / name).read_bytes() == (tmp_path / "lib" / name).read_bytes()
+    a = json.loads((tmp_path / "cli" / "geometry.json").read_text())
+    b = json.loads((tmp_path / "lib" / "geometry.json").read_text())
+    a.pop("outputs")
+    b.pop("outputs")
+    assert a == b and "frame" not in a
+    assert sorted(p.name for p in (tmp_path / "cli").iterdir()) == sorted(
+        ["axis.csv", "contours.csv", "geometry.json", "surfaces.vtu"])
+    rc = main(["process", str(p), "--out", str(tmp_path / "x"), "--frames", "0:1", "--quiet"])
+    assert rc == 2 and not (tmp_path / "x").exists()
+
+
+def test_frames_range_workers_and_no_interval(series_run, tmp_path, capsys):
+    s, d, out = series_run
+    stack = open_stack(d / "syn" / "stack.tif")
+    # the same frames without an interval (a hyperstack without finterval)
+    p = write_hyperstack_tiff(tmp_path / "noint.tif", (stack.frames[t] for t in range(3)),
+                              shape=stack.frames.shape, dtype=stack.frames.dtype,
+                              voxel_size_um=stack.voxel_size_um)
+    rc = main(["process", str(p), "--out", str(tmp_path / "r"), "--frames", "1:3", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert err.count("\n") == 1 and "warning" in err and "no frame interval" in err
+    assert sorted(x.name for x in (tmp_path / "r" / "frames").iterdir()) == ["t0001", "t0002"]
+    ts = pd.read_csv(tmp_path / "r" / "timeseries.csv")
+    assert ts["frame"].tolist() == [1, 2] and ts["time_min"].isna().all()
+    assert ts.loc[0, ["drift_x_um", "drift_y_um", "drift_z_um"]].abs().max() == 0
+    # one worker process or two: the same frames, byte for byte
+    for name in ("axis.csv", "contours.csv", "surfaces.vtu"):
+        assert ((tmp_path / "r" / "frames" / "t0002" / name).read_bytes()
+                == (out / "frames" / "t0002" / name).read_bytes())
+    # relative drift from frame 1 equals the difference of the full run's
+    full = pd.read_csv(out / "timeseries.csv")
+    cols = ["drift_x_um", "drift_y_um", "drift_z_um"]
+    rel = full.loc[2, cols].to_numpy(float) - full.loc[1, cols].to_numpy(float)
+    assert np.abs(ts.loc[1, cols].to_numpy(float) - rel).max() < 0.5
+    # --frame-interval gives the times
+    rc = main(["process", str(p), "--out", str(tmp_path / "r2"), "--frames", "2:3",
+               "--frame-interval", "7.5", "--quiet"])
+    assert rc == 0
+    assert pd.read_csv(tmp_path / "r2" / "timeseries.csv")["time_min"].tolist() == [15.0]
+    with pytest.warns(NoFrameIntervalWarning):
+        res = process_series(p, out_dir=tmp_path / "r3", frames=(0, 2))
+    assert res.frames == [0, 1]
+
+
+def test_folder_of_slice_folders(tmp_path):
+    s = make_synthetic_series("straight", n_frames=2, n_tracks=0, seed=1, **SERIES)
+    write_synthetic_series(s, tmp_path / "syn", bmp=True)
+    rc = main(["process", str(tmp_path / "syn" / "slices"), "--out", str(tmp_path / "o"),
+               "--voxel-size", "4", "0.8", "0.8", "--frame-interval", "5", "--quiet"])
+    assert rc == 0
+    ts = pd.read_csv(tmp_path / "o" / "timeseries.csv")
+    assert len(ts) == 2 and ts["time_min"].tolist() == [0.0, 5.0]
+
+
+def test_bad_series_no_output(series_run, tmp_path, capsys):
+    _, d, out = series_run
+    stack = open_stack(d / "syn" / "stack.tif")
+    frames = tmp_path / "frames"
+    for t in range(3):
+        data = stack.frames[t] if t != 2 else stack.frames[t][:-2]
+        write_stack_tiff(frames / f"t{t:03d}.tif", data, voxel_size_um=stack.voxel_size_um)
+    rc = main(["process", str(frames), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "frame 2 (t002.tif) is 22 slices" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+    # a frame that cannot be reconstructed (all black): named, nothing written, and an
+    # earlier result in the folder is left as it was
+    (frames / "t002.tif").unlink()
+    write_stack_tiff(frames / "t002.tif", np.zeros_like(stack.frames[0]),
+                     voxel_size_um=stack.voxel_size_um)
+    target = tmp_path / "earlier"
+    target.mkdir()
+    (target / "timeseries.csv").write_text("earlier\n")
+    rc = main(["process", str(frames), "--out", str(target), "--workers", "2", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "frame 2" in err and "constant" in err
+    assert sorted(p.name for p in target.rglob("*") if p.is_file()) == ["timeseries.csv"]
+    assert (target / "timeseries.csv").read_text() == "earlier\n"
+    for bad in (["--frames", "5:9"], ["--frames", "2:1"], ["--frames", "a:b"],
+                ["--frame-interval", "-1"], ["--workers", "0"]):
+        rc = main(["process", str(d / "syn" / "stack.tif"), "--out", str(tmp_path / "b"),
+                   *bad, "--quiet"])
+        assert rc == 2, bad
+        assert not (tmp_path / "b").exists()
+
+
+def test_parse_frame_range():
+    assert list(parse_frame_range(None, 3)) == [0, 1, 2]
+    assert list(parse_frame_range("1:", 3)) == [1, 2]
+    assert list(parse_frame_range(slice(0, 2), 3)) == [0, 1]
+    for bad in ("3", "0:4", "2:2", "x:1", (0, 5), slice(0, 3, 2)):
+        with pytest.raises(ParameterError):
+            parse_frame_range(bad, 3)
