@@ -369,3 +369,32 @@ def test_process_reads_a_vendor_file_and_records_the_reader(tmp_path):
     rc, _, err = _run(["process", str(t2), "--out", str(tmp_path / "o2")])
     assert rc == 2 and "time series of 2 frames" in err and not (tmp_path / "o2").exists()
     shutil.rmtree(out)
+
+
+def test_czi_metadata_parsing_time_channels_and_units():
+    from airwayimg.formats.zeiss import parse_czi_metadata
+
+    md = {"ImageDocument": {"Metadata": {
+        "Scaling": {"Items": {"Distance": {"@Id": "X", "Value": "4E-07"}}},
+        "Information": {"Image": {"Dimensions": {
+            "Channels": {"Channel": {"@Id": "Channel:0", "@Name": "EGFP"}},
+            "T": {"Positions": {"Interval": {"Start": "0", "Increment": "120"}}}}}}}}}
+    info = parse_czi_metadata(md, "a.czi")
+    assert info["voxel_size_um"] == (None, None, pytest.approx(0.4))
+    assert info["channel_names"] == ["EGFP"] and info["frame_interval_min"] == pytest.approx(2.0)
+    assert info["voxel_error"] is None
+    bad = parse_czi_metadata({"ImageDocument": {"Metadata": {"Scaling": {"Items": {
+        "Distance": [{"@Id": "X", "Value": "0.4"}]}}}}}, "b.czi")
+    assert "looks like micrometres" in bad["voxel_error"]
+
+
+def test_ims_info_without_extent_has_no_voxel_size():
+    from airwayimg.formats.imaris import parse_ims_info
+
+    def text(v):
+        return np.array(list(str(v)), dtype="S1")
+
+    info = parse_ims_info({"X": text(8), "Y": text(6), "Z": text(4)}, None, "a.ims")
+    assert info["size_zyx"] == (4, 6, 8) and info["voxel_size_um"] == (None, None, None)
+    with pytest.raises(StackReadError, match="image size Z"):
+        parse_ims_info({"X": text(8), "Y": text(6)}, None, "a.ims")
