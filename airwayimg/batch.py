@@ -51,6 +51,7 @@ import pandas as pd
 
 from . import __version__
 from ._optional import import_optional
+from ._validate import check_spacing
 from .errors import AirwayImgError, ParameterError
 from .io import (
     STACK_SUFFIXES,
@@ -247,12 +248,7 @@ def read_manifest(path) -> pd.DataFrame:
                     "or none (then the file's metadata or --voxel-size is used)"
                 )
             if all(given):
-                if not all(math.isfinite(v) and v > 0 for v in vals):
-                    raise ParameterError(
-                        f"{path}: line {line}: voxel sizes must be positive numbers in um, "
-                        f"got {vals}"
-                    )
-                vox = tuple(vals)
+                vox = check_spacing(f"{path}: line {line}", "voxel_size_z/y/x", vals)
         row["voxel_size_um"] = vox
         ch = rec.get("channel")
         if isinstance(ch, str) and ch.strip():
@@ -512,17 +508,13 @@ def _record_matches(rec: dict | None, stack_dir: Path, key: dict) -> bool:
 
 
 def _write_angles(process_dir: Path, angles_dir: Path, job: StackJob) -> list:
-    """``angles.csv`` and ``angles_summary.json`` of one stack, exactly as ``airwayimg
-    angles`` writes them (:func:`~airwayimg.spindles.measure_spindle_file`)."""
-    from .spindles import measure_spindle_file
+    """``angles.csv`` and ``angles_summary.json`` of one stack, as ``airwayimg angles``
+    writes them."""
+    from .spindles import write_angles
 
-    angles, summary = measure_spindle_file(process_dir, job.spindles_path,
-                                           fmt=job.spindle_format, units=job.spindle_units)
-    files = [angles_dir / "angles.csv", angles_dir / "angles_summary.json"]
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(files[0]), float_format="%.10g")
-        write_json(summary, batch.path(files[1]))
-    return files
+    run = write_angles(process_dir, job.spindles_path, fmt=job.spindle_format,
+                       units=job.spindle_units, output=angles_dir / "angles.csv")
+    return [run.files["angles"], run.files["summary"]]
 
 
 def stack_row(stack_dir) -> dict:

@@ -25,12 +25,11 @@ import airwayimg
 from airwayimg.cli import main
 from airwayimg.io import write_slice_folder, write_stack_tiff
 from airwayimg.reconstruct.types import AXIS_COLUMNS
-from airwayimg.synthetic import make_synthetic_stack
 
 VOXEL = (2.0, 0.8, 0.8)
 SHAPE = (30, 256, 256)
 CONTOUR_COLUMNS = ["z_index", "z_um", "loop_id", "kind", "point_index", "x_um", "y_um"]
-AXIS_DESIGN_COLUMNS = ["station", "s_um", "x_um", "y_um", "z_um", "tx", "ty", "tz", "n_points",
+AXIS_CONTRACT_COLUMNS = ["station", "s_um", "x_um", "y_um", "z_um", "tx", "ty", "tz", "n_points",
                        "lumen_radius_um", "outer_radius_um"]
 STAGES = ["threshold", "sticks", "smoothing", "selection", "contours", "lumen", "surfaces", "axis"]
 GEOMETRY_KEYS = ["version", "input", "voxel_size_um", "parameters", "axis_length_um",
@@ -42,9 +41,9 @@ MC = ["--stick-method", "montecarlo", "--n-sticks", "2e6"]
 
 # ---------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
-def inputs(tmp_path_factory):
+def inputs(tmp_path_factory, synthetic_stack):
     root = tmp_path_factory.mktemp("inputs")
-    stack = make_synthetic_stack("straight", shape=SHAPE, voxel_size_um=VOXEL, seed=2)
+    stack = synthetic_stack("straight", shape=SHAPE, voxel_size_um=VOXEL, seed=2)
     tif = write_stack_tiff(root / "stack.tif", stack.image, voxel_size_um=VOXEL)
     bmp = write_slice_folder(root / "slices", stack.image, fmt="bmp")
     return {"tif": tif, "bmp": bmp, "stack": stack}
@@ -150,7 +149,7 @@ def test_contours_csv(base, inputs):
 def test_axis_csv(base):
     df = pd.read_csv(base["out"] / "axis.csv")
     cols = list(df.columns)
-    assert cols[: len(AXIS_DESIGN_COLUMNS)] == AXIS_DESIGN_COLUMNS
+    assert cols[: len(AXIS_CONTRACT_COLUMNS)] == AXIS_CONTRACT_COLUMNS
     assert cols == AXIS_COLUMNS
     assert list(df["station"]) == list(range(len(df)))
     assert np.all(np.diff(df["s_um"]) > 0)

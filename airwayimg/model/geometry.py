@@ -4,18 +4,18 @@ Polygons are ``(m, 2)`` arrays of ``(x, y)`` vertices in um, closed implicitly
 (the last vertex is not repeated).  Counter-clockwise (CCW) polygons have a
 positive signed area; the moment functions are orientation-independent.
 
-Shape of a cell (DESIGN.md, "Tissue model"): with the second moment of area
+Shape of a cell (``docs/method.md``, "Tissue model"): with the second moment of area
 about the centroid ``S = integral r r^T da`` and the moment-of-inertia tensor
 ``I = integral (r.r Id - r r^T) da = tr(S) Id - S``, the aspect ratio is
 ``q = sqrt(l1 / l2)`` with ``l1 >= l2`` the eigenvalues of ``I`` (for a 2-D
 region ``I`` and ``S`` have the same eigenvalues, swapped eigenvectors), so an
 ellipse gives ``q = a / b``.  The long axis is the eigenvector of the LARGEST
 eigenvalue of ``S`` (the direction of largest extent; the method text's
-"eigenvector of l1 of I" is the short axis, a slip DESIGN.md says not to copy).
+"eigenvector of l1 of I" is the short axis, a slip we do not copy).
 
 References
 ----------
-Method text, part 2 "Computing the aspect ratio" (``seed/000_32dca862a0d153b8.txt``).
+Method text, part 2 "Computing the aspect ratio"; ``docs/method.md``, "Tissue model".
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .._geometry import shoelace_area
 from .._validate import check_positive
 from ..errors import ParameterError
 
@@ -52,12 +53,6 @@ def _as_polygon(func: str, poly) -> np.ndarray:
     return p
 
 
-def _signed_area(p: np.ndarray) -> float:
-    x, y = p[:, 0], p[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    return 0.5 * float(np.sum(x * yn - xn * y))
-
-
 def polygon_area(poly) -> float:
     """Signed area of a simple polygon (shoelace formula).
 
@@ -82,8 +77,7 @@ def polygon_area(poly) -> float:
     2.0
     """
     p = _as_polygon("polygon_area", poly)
-    # Shift to the first vertex: same area, better rounding far from the origin.
-    return _signed_area(p - p[0])
+    return shoelace_area(p)
 
 
 def _centroid(p: np.ndarray) -> np.ndarray:
@@ -167,7 +161,7 @@ def second_moment(poly, *, about=None) -> np.ndarray:
     c = _centroid(p) if about is None else np.asarray(about, dtype=float).reshape(2)
     sxx, syy, sxy = _raw_moments(p - c)
     s = np.array([[sxx, sxy], [sxy, syy]])
-    return s if _signed_area(p - p[0]) > 0 else -s
+    return s if shoelace_area(p) > 0 else -s
 
 
 def moment_tensor(poly) -> np.ndarray:
