@@ -31,11 +31,13 @@ __all__ = [
     "OutputBatch",
     "write_mesh",
     "MESH_FORMATS",
+    "SURFACES_FILE",
     "Stack",
     "StackReader",
     "STACK_READERS",
     "read_stack",
     "open_stack",
+    "find_surfaces_mesh",
     "FrameSequence",
     "LazyFrame",
     "check_frame_interval",
@@ -51,6 +53,10 @@ __all__ = [
     "read_json",
     "read_process_dir",
 ]
+
+#: The apical and basal surfaces and the axis, written into every process folder (VTU,
+#: cell data ``surface``: 1 apical, 2 basal, 0 axis lines; coordinates x, y, z in um).
+SURFACES_FILE = "surfaces.vtu"
 
 #: Mesh file extensions we write, and the meshio format name of each.
 MESH_FORMATS = {
@@ -1823,6 +1829,35 @@ def read_json(path) -> dict:
     if not isinstance(data, dict):
         raise AirwayImgError(f"{path}: expected a JSON object, got {type(data).__name__}")
     return data
+
+
+def find_surfaces_mesh(folder, geometry: dict | None = None) -> Path | None:
+    """The mesh of a process folder: its ``surfaces.vtu``, else the ``--export`` mesh.
+
+    Parameters
+    ----------
+    folder : str or Path
+        An ``airwayimg process`` output folder.
+    geometry : dict, optional
+        Its ``geometry.json`` (``outputs.mesh`` is looked up as recorded, then by name in
+        the folder, for folders written before ``surfaces.vtu`` existed or moved since).
+
+    Returns
+    -------
+    Path or None
+        ``surfaces.vtu`` (both surfaces with their ids, and the axis), else a recorded
+        .vtu/.vtk/.xdmf mesh (which keep the ids), else any recorded mesh, else None.
+    """
+    d = Path(folder)
+    own = d / SURFACES_FILE
+    if own.is_file():
+        return own
+    rec = ((geometry or {}).get("outputs") or {}).get("mesh")
+    if not rec:
+        return None
+    found = [c for c in (Path(rec), d / Path(rec).name) if c.is_file()]
+    rich = [c for c in found if c.suffix.lower() in (".vtu", ".vtk", ".xdmf")]
+    return (rich or found or [None])[0]
 
 
 def read_process_dir(path):

@@ -13,7 +13,16 @@ import numpy as np
 
 from . import __version__
 from .errors import AirwayImgError
-from .io import OutputBatch, Stack, read_stack, write_csv, write_json, write_mesh, write_png
+from .io import (
+    SURFACES_FILE,
+    OutputBatch,
+    Stack,
+    read_stack,
+    write_csv,
+    write_json,
+    write_mesh,
+    write_png,
+)
 from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
 
@@ -22,13 +31,10 @@ __all__ = [
     "process_stack",
     "default_output_dir",
     "default_qc_slices",
-    "SURFACES_FILE",
     "process_params",
 ]
 
-#: The apical and basal surfaces and the axis, written into every process folder (VTU,
-#: cell data ``surface``: 1 apical, 2 basal, 0 axis lines; coordinates x, y, z in um).
-SURFACES_FILE = "surfaces.vtu"
+
 
 
 @dataclass

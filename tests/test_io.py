@@ -360,3 +360,20 @@ def test_write_json_is_strict_nan_and_inf_become_null(tmp_path):
     with pytest.raises(TypeError, match="write_json: cannot encode object"):
         write_json({"x": object()}, tmp_path / "t.json")
     assert not (tmp_path / "t.json").exists()
+
+
+def test_find_surfaces_mesh_prefers_the_folder_surfaces(tmp_path):
+    from airwayimg.io import SURFACES_FILE, find_surfaces_mesh
+
+    d = tmp_path / "run"
+    d.mkdir()
+    assert find_surfaces_mesh(d, {}) is None
+    elsewhere = tmp_path / "export.vtk"
+    elsewhere.write_text("x")
+    g = {"outputs": {"mesh": str(elsewhere)}}
+    assert find_surfaces_mesh(d, g) == elsewhere  # an old folder: the --export mesh
+    moved = {"outputs": {"mesh": str(tmp_path / "gone" / "m.stl")}}
+    (d / "m.stl").write_text("x")
+    assert find_surfaces_mesh(d, moved) == d / "m.stl"  # found by name in the folder
+    (d / SURFACES_FILE).write_text("x")
+    assert find_surfaces_mesh(d, g) == d / SURFACES_FILE

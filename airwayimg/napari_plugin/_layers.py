@@ -142,21 +142,6 @@ def is_process_dir(path) -> bool:
     return p.is_dir() and (p / "geometry.json").is_file() and (p / "axis.csv").is_file()
 
 
-def _mesh_path(folder: Path, geometry: dict):
-    """The folder's ``surfaces.vtu``, else a rich mesh recorded by ``--export``, else None."""
-    from ..process import SURFACES_FILE
-
-    own = folder / SURFACES_FILE
-    if own.is_file():
-        return own
-    rec = (geometry.get("outputs") or {}).get("mesh")
-    if rec:
-        for cand in (Path(rec), folder / Path(rec).name):
-            if cand.is_file() and cand.suffix.lower() in (".vtu", ".vtk", ".xdmf"):
-                return cand
-    return None
-
-
 def surface_layers(mesh_path, *, metadata=None) -> list:
     """Apical and basal Surface layers from a mesh with cell data ``surface`` (1, 2).
 
@@ -437,7 +422,7 @@ def process_dir_layers(path, *, with_image: bool = True) -> list:
     AirwayImgError
         Not a process folder, or a malformed file in it (named in the message).
     """
-    from ..io import read_process_dir  # the one reader of process folders
+    from ..io import find_surfaces_mesh, read_process_dir  # the one reader of process folders
 
     folder = Path(path)
     _axis, geometry, contours = read_process_dir(folder)
@@ -458,7 +443,9 @@ def process_dir_layers(path, *, with_image: bool = True) -> list:
                 (s.data, {"name": Path(src).name.split(".")[0], "scale": tuple(vox),
                           "metadata": {**meta, "airwayimg_source": src}}, "image")
             )
-    mesh = _mesh_path(folder, geometry)
+    mesh = find_surfaces_mesh(folder, geometry)
+    if mesh is not None and mesh.suffix.lower() not in (".vtu", ".vtk", ".xdmf"):
+        mesh = None  # an .stl/.ply/.obj/.off export has no apical/basal ids
     if mesh is not None:
         out.extend(reversed(surface_layers(mesh, metadata=meta)))  # basal first, apical on top
     else:

@@ -7,11 +7,10 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import ParameterError
-from ..io import OutputBatch, read_process_dir, write_bytes
+from ..io import OutputBatch, find_surfaces_mesh, read_process_dir, write_bytes
 from .page import report_html
 from .results import SECTION_IDS, Report, ReportResult
 from .sections import (
-    _locate,
     _qc_paths,
     _section_angles,
     _section_axis,
@@ -60,7 +59,7 @@ def collect_report(
         "geometry.json": True,
         "axis.csv": True,
         "contours.csv": (d / "contours.csv").is_file(),
-        "mesh": _locate(d, geometry.get("outputs", {}).get("mesh")) is not None,
+        "mesh": find_surfaces_mesh(d, geometry) is not None,
         "QC panels": bool(_qc_paths(d, geometry)),
         "angles.csv": (d / "angles.csv").is_file(),
         "model/": (d / "model").is_dir(),

@@ -13,7 +13,7 @@ import pandas as pd
 from .. import __version__
 from .._tables import finite_numbers
 from ..errors import AirwayImgError
-from ..io import read_json
+from ..io import find_surfaces_mesh, read_json
 from ..model.figures import (
     DIVISION_BINS_DEG,
     bin_fractions,
@@ -243,7 +243,7 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
         ("lumen volume (um^3)", geometry.get("lumen_volume_um3")),
         ("wall volume (um^3)", geometry.get("wall_volume_um3")),
     ]
-    mesh = _locate(d, geometry.get("outputs", {}).get("mesh"))
+    mesh = find_surfaces_mesh(d, geometry)
     contours = d / "contours.csv"
     rows.append(
         (
