@@ -67,7 +67,7 @@ class ProgressBar:
             self._closed = done >= total
             self.stream.flush()
             return
-        if done < total and now - self._last < 0.1:
+        if item is None and done < total and now - self._last < 0.1:
             return
         self._last = now
         n = int(round(frac * self.width))
