@@ -579,15 +579,16 @@ def _run_sweep(args) -> int:
         print(res.summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
         m = res.match
         if m is not None:
-            lo, hi = m["stretch_ci95"]
-            fmt = lambda v, side: f"{v:.3g}" if v is not None else side  # noqa: E731
+            lo, hi = (
+                f"{v:.3g}" if v is not None else side
+                for v, side in zip(m["stretch_ci95"], ("below range", "above range"), strict=True)
+            )
             if m["stretch"] is None:
                 print(f"fixed-spindle fraction {m['target_fixed_fraction']:g}: {m['direction']}")
             else:
                 print(
                     f"fixed-spindle fraction {m['target_fixed_fraction']:g} ({m['mode']}) at "
-                    f"stretch {m['stretch']:.3g} (95 % bootstrap interval over seeds "
-                    f"{fmt(lo, 'below range')} to {fmt(hi, 'above range')})"
+                    f"stretch {m['stretch']:.3g} (95 % bootstrap interval over seeds {lo} to {hi})"
                 )
         print(f"  outputs in {res.files['sweep.csv'].parent}")
     return 0 if res.ok else 1
