@@ -530,12 +530,19 @@ def _add_sweep_args(p: argparse.ArgumentParser) -> None:
         help="mean division events per time step over the tissue (default 0.1)",
     )
     p.add_argument("--dt", type=float, default=None, help="time step (default 0.5)")
-    p.add_argument(
+    match = p.add_mutually_exclusive_group()
+    match.add_argument(
         "--match-fixed-fraction",
         type=float,
         default=None,
         metavar="F",
         help="report the stretch at which the oriented runs' fixed-spindle fraction is F",
+    )
+    match.add_argument(
+        "--match-angles",
+        metavar="JSON",
+        help="the same for the fixed-spindle fraction estimated from measured spindles "
+        "(angles_summary.json of 'airwayimg angles': in-plane angles in 0-30 deg)",
     )
     p.add_argument("--out", metavar="DIR", default="airwayimg_sweep", help="output folder")
     _add_cluster_args(p)
@@ -543,6 +550,8 @@ def _add_sweep_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_sweep(args) -> int:
+    import json
+
     from ._progress import ProgressBar
     from .errors import ParameterError
     from .model.sweep import run_sweep
@@ -550,6 +559,21 @@ def _run_sweep(args) -> int:
     if args.seeds < 1:
         raise ParameterError(f"model-sweep: --seeds must be >= 1, got {args.seeds}")
     base = _model_params(args)
+    measured = None
+    if args.match_angles:
+        from .model.sweep import measured_fixed_fraction
+
+        try:
+            with open(args.match_angles, encoding="utf-8") as fh:
+                summary = json.load(fh)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(
+                f"{args.match_angles}: not valid JSON ({exc.msg}, line {exc.lineno})"
+            ) from None
+        try:
+            measured = measured_fixed_fraction(summary, sigma_deg=base.sigma_deg)
+        except AirwayImgError as exc:
+            raise type(exc)(f"{args.match_angles}: {exc}") from None
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     bar = ProgressBar("model-sweep", quiet=args.quiet)
     res = run_sweep(
@@ -559,10 +583,12 @@ def _run_sweep(args) -> int:
         modes=args.modes,
         out_dir=args.out,
         match_fraction=args.match_fixed_fraction,
+        measured=measured,
         workers=_default_workers(args),
         scheduler=args.scheduler,
         progress=bar,
-        meta={"geometry": str(args.geometry) if args.geometry else None},
+        meta={"geometry": str(args.geometry) if args.geometry else None,
+              "angles_summary": str(args.match_angles) if args.match_angles else None},
     )
     for f in res.failed:
         print(
@@ -583,13 +609,27 @@ def _run_sweep(args) -> int:
                 f"{v:.3g}" if v is not None else side
                 for v, side in zip(m["stretch_ci95"], ("below range", "above range"), strict=True)
             )
+            if "measured" in m:
+                me = m["measured"]
+                flo, fhi = me["fixed_fraction_ci95"]
+                print(
+                    f"measured: {me['in_plane_frac_0_30']:.3g} of {me['n_spindles']} in-plane "
+                    f"angles in 0-30 deg -> fixed-spindle fraction {me['fixed_fraction']:.3g} "
+                    f"(95 % {flo:.3g} to {fhi:.3g})"
+                )
             if m["stretch"] is None:
-                print(f"fixed-spindle fraction {m['target_fixed_fraction']:g}: {m['direction']}")
+                print(f"fixed-spindle fraction {m['target_fixed_fraction']:.3g}: {m['direction']}")
             else:
                 print(
-                    f"fixed-spindle fraction {m['target_fixed_fraction']:g} ({m['mode']}) at "
+                    f"fixed-spindle fraction {m['target_fixed_fraction']:.3g} ({m['mode']}) at "
                     f"stretch {m['stretch']:.3g} (95 % bootstrap interval over seeds {lo} to {hi})"
                 )
+            if "stretch_at_measured_ci95" in m:
+                slo, shi = (
+                    f"{v:.3g}" if v is not None else "outside the swept range"
+                    for v in m["stretch_at_measured_ci95"]
+                )
+                print(f"  the measured interval's ends match stretch {slo} and {shi}")
         print(f"  outputs in {res.files['sweep.csv'].parent}")
     return 0 if res.ok else 1
 

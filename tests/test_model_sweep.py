@@ -27,6 +27,7 @@ from airwayimg.model.sweep import (  # noqa: E402
     SUMMARY_METRICS,
     SWEEP_COLUMNS,
     match_fixed_fraction,
+    measured_fixed_fraction,
     run_sweep,
     run_sweep_point,
     summarise_sweep,
@@ -126,12 +127,16 @@ def test_cli_on_a_scheduler_address(client, tmp_path, capsys):
     geo = tmp_path / "geometry.json"
     geo.write_text(json.dumps(GEOMETRY))
     out = tmp_path / "out"
+    measured = tmp_path / "angles_summary.json"  # 45 of 50 in-plane angles below 30 deg
+    measured.write_text(json.dumps({"angles": {"in_plane_angle_deg": {"n": 50,
+                                                                      "frac_0_30": 0.9}}}))
     rc = main(["model-sweep", "--scheduler", client.scheduler.address, "--geometry", str(geo),
                "--steps", "30", "--division-rate", "0.5", "--stretch", "0", "20", "--seeds", "2",
-               "--mode", "random", "--match-fixed-fraction", "0.99", "--out", str(out)])
+               "--mode", "random", "--match-angles", str(measured), "--out", str(out)])
     cap = capsys.readouterr()
     assert rc == 0
     assert len([ln for ln in cap.err.splitlines() if ln.startswith("model-sweep: ")]) == 4
+    assert "0.9 of 50 in-plane angles in 0-30 deg -> fixed-spindle fraction 0.912" in cap.out
     assert "above the largest stretch" in cap.out
     runs = pd.read_csv(out / "sweep.csv")
     pairs = sorted(zip(runs["stretch"], runs["seed"], strict=True))
@@ -139,6 +144,7 @@ def test_cli_on_a_scheduler_address(client, tmp_path, capsys):
     assert (runs["mode"] == "random").all() and (runs["steps"] == 30).all()
     m = json.loads((out / "sweep.json").read_text())["match"]
     assert m["stretch"] is None and m["mode"] == "random"
+    assert m["target_fixed_fraction"] == pytest.approx(m["measured"]["fixed_fraction"])
 
 
 @pytest.mark.parametrize(
@@ -209,3 +215,29 @@ def test_summary_of_a_known_table():
     assert o["fraction_fixed_spindle_ci95_low"] == pytest.approx(2.0 - 4.302652729911275 / 3**0.5)
     r = s.iloc[1]
     assert r["L_over_H_ratio_mean"] == 5.0 and np.isnan(r["L_over_H_ratio_ci95_low"])
+
+
+def test_measured_fixed_fraction_recovers_a_known_mixture():
+    """Angles drawn from the mixture the estimator assumes: f |N(0, 15 deg)| + (1 - f) U(0, 90)."""
+    rng = np.random.default_rng(5)
+    n = 4000
+    for f in (0.0, 0.3, 0.6, 0.9):
+        fixed = rng.random(n) < f
+        a = np.where(fixed, np.abs(rng.normal(0.0, 15.0, n)), rng.uniform(0.0, 90.0, n))
+        a = np.minimum(a, 180.0 - a)  # fold a rare |eta| > 90 back into [0, 90]
+        summary = {"angles": {"in_plane_angle_deg": {"n": n, "frac_0_30": float(np.mean(a < 30))}}}
+        m = measured_fixed_fraction(summary, sigma_deg=15.0)
+        lo, hi = m["fixed_fraction_ci95"]
+        assert m["fixed_fraction"] == pytest.approx(f, abs=0.04)
+        assert lo <= f <= hi or f == 0.0
+    # the ends of the mapping, and a wider interval for fewer spindles
+    c = math.erf(30 / (15 * math.sqrt(2)))
+    top = measured_fixed_fraction({"angles": {"in_plane_angle_deg": {"n": 40, "frac_0_30": c}}})
+    assert top["fixed_fraction"] == pytest.approx(1.0)
+    few = measured_fixed_fraction({"angles": {"in_plane_angle_deg": {"n": 20, "frac_0_30": 0.6}}})
+    many = measured_fixed_fraction({"angles": {"in_plane_angle_deg": {"n": 800, "frac_0_30": 0.6}}})
+    assert np.ptp(few["fixed_fraction_ci95"]) > 3 * np.ptp(many["fixed_fraction_ci95"])
+    with pytest.raises(ParameterError, match="no in_plane_angle_deg"):
+        measured_fixed_fraction({"angles": {}})
+    with pytest.raises(ParameterError, match="no spindle"):
+        measured_fixed_fraction({"angles": {"in_plane_angle_deg": {"n": 0, "frac_0_30": None}}})

@@ -39,6 +39,7 @@ __all__ = [
     "SWEEP_COLUMNS",
     "SweepResult",
     "match_fixed_fraction",
+    "measured_fixed_fraction",
     "run_sweep",
     "run_sweep_point",
     "summarise_sweep",
@@ -225,6 +226,81 @@ def _first_crossing(stretches: np.ndarray, curve: np.ndarray, target: float) -> 
     return math.inf
 
 
+def measured_fixed_fraction(angles_summary: dict, *, sigma_deg: float = 15.0,
+                            confidence: float = 0.95) -> dict:
+    """The fixed-spindle fraction of measured spindles, from their in-plane angles.
+
+    The model's rule read backwards: a fixed spindle lies along the cell's long axis with
+    Gaussian noise of ``sigma_deg``, any other spindle at a uniform angle; with the cells'
+    long axes along the tube axis (as in the model, whose ellipses lie along x, and in a
+    stretched tube) the in-plane angle to the axis (0-90 deg) is a mixture
+    ``f |N(0, sigma)| + (1 - f) U(0, 90)``.  Its fraction in [0, 30) deg is
+    ``p = f c + (1 - f) / 3`` with ``c = erf(30 / (sigma sqrt 2))`` (0.954 for 15 deg),
+    so ``f = (p - 1/3) / (c - 1/3)``, clipped to [0, 1]; the interval maps the Wilson
+    score interval of ``p`` (``n`` spindles) the same way.  On the model's own divisions
+    (1000 steps, stretch 0, 10, 20, 40) this gives 0.27, 0.51, 0.60, 0.71 for true fixed
+    fractions of 0.25, 0.44, 0.59, 0.68.
+
+    Parameters
+    ----------
+    angles_summary : dict
+        ``angles_summary.json`` of ``airwayimg angles`` (``angles.in_plane_angle_deg``
+        with ``frac_0_30`` and ``n``).
+    sigma_deg : float
+        The fixed-spindle noise (:attr:`ModelParams.sigma_deg`).
+    confidence : float
+
+    Returns
+    -------
+    dict
+        ``fixed_fraction``, ``fixed_fraction_ci95`` ``[low, high]``, ``in_plane_frac_0_30``,
+        ``n_spindles``, ``sigma_deg``, ``method``.
+
+    Raises
+    ------
+    ParameterError
+        The summary lacks the in-plane angle's ``frac_0_30`` or ``n``, or has no spindle.
+
+    Examples
+    --------
+    >>> s = {"angles": {"in_plane_angle_deg": {"n": 100, "frac_0_30": 1 / 3}}}
+    >>> measured_fixed_fraction(s)["fixed_fraction"]
+    0.0
+    """
+    from scipy import stats
+
+    try:
+        e = angles_summary["angles"]["in_plane_angle_deg"]
+        n = int(e["n"])
+        p = float(e["frac_0_30"]) if n > 0 else math.nan
+    except (KeyError, TypeError, ValueError):
+        raise ParameterError(
+            "the angles summary has no in_plane_angle_deg frac_0_30 and n (expected the "
+            "angles_summary.json of 'airwayimg angles')"
+        ) from None
+    if n < 1 or not 0.0 <= p <= 1.0:
+        raise ParameterError("the angles summary has no spindle with an in-plane angle")
+    c = math.erf(30.0 / (sigma_deg * math.sqrt(2.0))) if sigma_deg > 0 else 1.0
+    z = float(stats.norm.ppf(0.5 + confidence / 2))
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+
+    def to_f(q):
+        return float(min(1.0, max(0.0, (q - 1.0 / 3.0) / (c - 1.0 / 3.0))))
+
+    return {
+        "fixed_fraction": to_f(p),
+        f"fixed_fraction_ci{round(100 * confidence):d}": [to_f(centre - half),
+                                                         to_f(centre + half)],
+        "in_plane_frac_0_30": p,
+        "n_spindles": n,
+        "sigma_deg": float(sigma_deg),
+        "method": "f = (p - 1/3) / (erf(30 / (sigma sqrt 2)) - 1/3) from the fraction p of "
+                  "in-plane angles in [0, 30) deg (fixed spindles along the tube axis with "
+                  "N(0, sigma) noise, the others uniform); interval: Wilson score interval of p",
+    }
+
+
 def match_fixed_fraction(runs: pd.DataFrame, target: float, *, mode: str = "oriented",
                          n_boot: int = 2000, seed: int = 0,
                          confidence: float = 0.95) -> dict:
@@ -407,7 +483,8 @@ class SweepResult:
 
 
 def run_sweep(base: ModelParams, *, stretches, seeds, modes=MODES, out_dir,
-              match_fraction: float | None = None, workers: int = 2,
+              match_fraction: float | None = None, measured: dict | None = None,
+              workers: int = 2,
               scheduler: str | None = None, client=None, progress=None,
               meta: dict | None = None) -> SweepResult:
     """Run the model over stretch x seed x mode on Dask and write the sweep files.
@@ -423,6 +500,9 @@ def run_sweep(base: ModelParams, *, stretches, seeds, modes=MODES, out_dir,
     match_fraction : float, optional
         Report the stretch at which the oriented runs' fixed-spindle fraction equals it
         (:func:`match_fixed_fraction`; the first mode swept when 'oriented' is not).
+    measured : dict, optional
+        :func:`measured_fixed_fraction` of measured spindles: match its ``fixed_fraction``
+        and also report the stretches at the ends of its interval.
     workers : int
         Worker processes of the LocalCluster.
     scheduler : str, optional
@@ -450,6 +530,11 @@ def run_sweep(base: ModelParams, *, stretches, seeds, modes=MODES, out_dir,
     from ..io import OutputBatch, write_csv, write_json, write_png
 
     import_optional("distributed", extra="dask", needed_for="airwayimg model-sweep")
+    if measured is not None:
+        if match_fraction is not None:
+            raise ParameterError("model-sweep: give a fixed fraction or a measured summary, "
+                                 "not both")
+        match_fraction = measured["fixed_fraction"]
     if match_fraction is not None:
         check_range("model-sweep", "--match-fixed-fraction", match_fraction, 0.0, 1.0)
     grid = sweep_params(base, stretches=stretches, seeds=seeds, modes=modes)
@@ -481,6 +566,12 @@ def run_sweep(base: ModelParams, *, stretches, seeds, modes=MODES, out_dir,
     if match_fraction is not None:
         mode = "oriented" if "oriented" in set(runs["mode"]) else str(runs["mode"].iloc[0])
         match = match_fixed_fraction(runs, match_fraction, mode=mode)
+        if measured is not None:
+            match["measured"] = measured
+            match["stretch_at_measured_ci95"] = [
+                match_fixed_fraction(runs, f, mode=mode, n_boot=1)["stretch"]
+                for f in measured["fixed_fraction_ci95"]
+            ]
     fig = sweep_figure(summary, runs, match=match)
     record = {
         "airwayimg_version": __version__,
