@@ -52,6 +52,10 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """The reconstruction flags shared by process and batch."""
+    from .reconstruct.axis import AXIS_METHODS
+    from .reconstruct.sticks import METHODS as STICK_METHODS
+    from .reconstruct.threshold import THRESHOLD_SCOPES
+
     p.add_argument(
         "--threshold-method",
         default=None,
@@ -59,13 +63,13 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--threshold-scope",
-        choices=["slice", "stack"],
+        choices=THRESHOLD_SCOPES,
         default=None,
         help="threshold computed per slice or once for the stack",
     )
     p.add_argument(
         "--stick-method",
-        choices=["grid", "montecarlo"],
+        choices=STICK_METHODS,
         default=None,
         help="deterministic grid of all sticks (default) or the seeded Monte-Carlo form",
     )
@@ -85,7 +89,7 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--axis-method",
-        choices=["refined", "minwidth"],
+        choices=AXIS_METHODS,
         default=None,
         help="central-axis method (default refined)",
     )
@@ -159,6 +163,8 @@ def _fmt(v) -> str:
 
 # ---------------------------------------------------------------------------- angles
 def _add_angles_args(p: argparse.ArgumentParser) -> None:
+    from .spindles import SPINDLE_FORMATS, SPINDLE_UNITS
+
     p.add_argument(
         "process_dir", metavar="PROCESS_DIR", help="output folder of 'airwayimg process'"
     )
@@ -166,11 +172,11 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         "spindles", metavar="SPINDLES", help="CSV of spindle poles (poles, Fiji or napari)"
     )
     p.add_argument(
-        "--units", choices=["px", "um"], default="um", help="units of the pole coordinates"
+        "--units", choices=SPINDLE_UNITS, default="um", help="units of the pole coordinates"
     )
     p.add_argument(
         "--format",
-        choices=["auto", "poles", "fiji", "napari"],
+        choices=SPINDLE_FORMATS,
         default="auto",
         help="spindle file layout (default: detected from the header)",
     )
@@ -190,37 +196,23 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_angles(args) -> int:
-    from pathlib import Path
+    from .spindles import summary_frame
+    from .spindles.outputs import write_angles
 
-    from . import spindles as sp
-    from .errors import ParameterError
-    from .io import OutputBatch, write_csv, write_json, write_png
-
-    pdir = Path(args.process_dir)
-    out = Path(args.output) if args.output else pdir / "angles.csv"
-    summary_path = out.with_name(out.stem + "_summary.json")
-    src = Path(args.spindles).resolve()
-    targets = [out, summary_path] + ([Path(args.plot)] if args.plot else [])
-    if any(t.resolve() == src for t in targets):
-        raise ParameterError(
-            f"angles: an output path is the spindle file {args.spindles}; pick another -o/--plot"
-        )
-    if args.plot and Path(args.plot).suffix.lower() != ".png":
-        raise ParameterError(f"angles: --plot {args.plot} must end in .png")
-    angles, summary = sp.measure_spindle_file(
-        pdir, args.spindles, fmt=args.format, units=args.units
+    run = write_angles(
+        args.process_dir,
+        args.spindles,
+        fmt=args.format,
+        units=args.units,
+        output=args.output,
+        plot=args.plot,
     )
-    fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(out), float_format="%.10g")
-        write_json(summary, batch.path(summary_path))
-        if fig is not None:
-            write_png(fig, batch.path(args.plot))
     if not args.quiet:
-        table_txt = sp.summary_frame(summary).to_string(
+        summary = run.summary
+        table_txt = summary_frame(summary).to_string(
             index=False, float_format=lambda v: f"{v:.3g}"
         )
-        print(f"{len(angles)} spindles -> {out}")
+        print(f"{len(run.angles)} spindles -> {run.files['angles']}")
         print(table_txt)
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
@@ -230,6 +222,8 @@ def _run_angles(args) -> int:
 
 # ---------------------------------------------------------------------------- model
 def _add_model_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import H_RULES, MODES
+
     p.add_argument(
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
     )
@@ -241,7 +235,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--mode",
-        choices=["oriented", "random"],
+        choices=MODES,
         default="oriented",
         help="division-angle rule (random is the control)",
     )
@@ -269,7 +263,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--h-rule",
-        choices=["signed", "abs"],
+        choices=H_RULES,
         default=None,
         help="H_max update: signed (default) or abs (the text's rule)",
     )
@@ -278,8 +272,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
 def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
-    import json
-
+    from .io import read_json
     from .model.generation import params_from_geometry
     from .model.params import ModelParams
 
@@ -296,15 +289,7 @@ def _model_params(args):
             kw[field] = getattr(args, flag)
     params = ModelParams(**kw)
     if args.geometry:
-        try:
-            with open(args.geometry, encoding="utf-8") as fh:
-                geometry = json.load(fh)
-        except json.JSONDecodeError as exc:
-            from .errors import ParameterError
-
-            raise ParameterError(
-                f"{args.geometry}: not valid JSON ({exc.msg}, line {exc.lineno})"
-            ) from None
+        geometry = read_json(args.geometry)
         try:
             params = params_from_geometry(geometry, params)
         except AirwayImgError as exc:
@@ -313,46 +298,20 @@ def _model_params(args):
 
 
 def _run_model(args) -> int:
-    from pathlib import Path
-
     from ._progress import ProgressBar
-    from .io import OutputBatch, write_csv, write_json, write_mesh, write_png
-    from .model.figures import timeseries_figure, tissue_figure
-    from .model.run import compare_modes, final_cells_mesh, run_model
+    from .model.outputs import write_model_run
 
     params = _model_params(args)
-    out = Path(args.out)
     bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
-    if args.compare:
-        other = "random" if params.mode == "oriented" else "oriented"
-        results, comparison = compare_modes(params, progress=bar, modes=(params.mode, other))
-        result, control = results[params.mode], results[other]
-    else:
-        result, control, comparison = run_model(params, progress=bar), None, None
-    summary = dict(result.summary)
-    summary["geometry"] = str(args.geometry) if args.geometry else None
-    if comparison is not None:
-        summary["comparison"] = comparison.to_dict(orient="records")
-    figs = {
-        "tissue_final.png": tissue_figure(result),
-        "timeseries.png": timeseries_figure(
-            result, others=({control.params.mode: control} if control is not None else None)
-        ),
-    }
-    mesh = final_cells_mesh(result)
-    with OutputBatch() as batch:
-        write_csv(result.divisions, batch.path(out / "divisions.csv"))
-        write_csv(result.timeseries, batch.path(out / "timeseries.csv"))
-        write_mesh(mesh, out / "cells_final.vtk", tmp_path=batch.path(out / "cells_final.vtk"))
-        for name, fig in figs.items():
-            write_png(fig, batch.path(out / name))
-        if comparison is not None:
-            write_csv(comparison, batch.path(out / "comparison.csv"))
-        write_json(summary, batch.path(out / "summary.json"))
+    run = write_model_run(
+        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar
+    )
     if not args.quiet:
+        summary, comparison = run.summary, run.comparison
+        seed = run.result.params.seed
         f0, f1 = summary["initial"], summary["final"]
         print(
-            f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
+            f"model ({params.mode}, seed {seed}): {summary['steps']} steps, "
             f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}"
         )
         print(
@@ -370,7 +329,7 @@ def _run_model(args) -> int:
                     f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
                     f"to the axis {row.mean_division_to_axis_deg:.1f} deg"
                 )
-        print(f"  outputs in {out}")
+        print(f"  outputs in {args.out}")
     return 0
 
 
@@ -848,7 +807,60 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         help="ybranch: the daughter's plane turned out of the horizontal about the parent (0)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
+    p.add_argument(
+        "--n-spindles",
+        type=int,
+        default=40,
+        help="example spindles (default 40); with --frames, spindle tracks",
+    )
+    t = p.add_argument_group(
+        "time-lapse (with --frames: a tube that grows and drifts, spindle tracks)"
+    )
+    t.add_argument(
+        "--frames", type=int, metavar="N", help="write a (T, Z, Y, X) series of N frames"
+    )
+    t.add_argument(
+        "--frame-interval",
+        type=float,
+        metavar="MIN",
+        help="minutes between frames, written as ImageJ finterval (default 5)",
+    )
+    t.add_argument(
+        "--no-frame-interval",
+        action="store_true",
+        help="write the series without a frame interval",
+    )
+    t.add_argument(
+        "--length-growth",
+        type=float,
+        metavar="F",
+        help="relative lengthening per frame (default 0.01: +1 %% of frame 0's length)",
+    )
+    t.add_argument(
+        "--radius-growth",
+        type=float,
+        metavar="UM",
+        help="lumen radius gained per frame, um (default 0.25)",
+    )
+    t.add_argument(
+        "--drift",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="rigid drift per frame, um (default 1.2 -0.8 0.4)",
+    )
+    t.add_argument(
+        "--fixed-fraction",
+        type=float,
+        metavar="F",
+        help="fraction of fixed spindles among the tracks (default 0.5)",
+    )
+    t.add_argument(
+        "--angle-noise",
+        type=float,
+        metavar="DEG",
+        help="measurement noise of each spindle direction, deg per component (default 2)",
+    )
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
     p.add_argument(
         "--dtype",
@@ -892,6 +904,128 @@ def _non_default_flags(args) -> list:
     return out
 
 
+#: Time-lapse flags of synth: (flag, attribute, default, library keyword).
+_SYNTH_SERIES_FLAGS = (
+    ("--frame-interval", "frame_interval", 5.0, "frame_interval_min"),
+    ("--length-growth", "length_growth", 0.01, "length_growth_per_frame"),
+    ("--radius-growth", "radius_growth", 0.25, "radius_growth_um_per_frame"),
+    ("--drift", "drift", [1.2, -0.8, 0.4], "drift_um_per_frame"),
+    ("--fixed-fraction", "fixed_fraction", 0.5, "fixed_fraction"),
+    ("--angle-noise", "angle_noise", 2.0, "angle_noise_deg"),
+)
+
+
+def _synth_series_kwargs(args) -> dict | None:
+    """The make_synthetic_series keywords of the time-lapse flags (None without --frames)."""
+    from .errors import ParameterError
+
+    given = [f for f, a, _, _ in _SYNTH_SERIES_FLAGS if getattr(args, a) is not None]
+    if args.no_frame_interval:
+        given.append("--no-frame-interval")
+    if args.frames is None:
+        if given:
+            raise ParameterError(f"synth: {given[0]} applies to a time series; add --frames N")
+        return None
+    if args.frames < 2:
+        raise ParameterError(f"synth: --frames must be >= 2, got {args.frames}")
+    if args.no_frame_interval and args.frame_interval is not None:
+        raise ParameterError("synth: give either --frame-interval or --no-frame-interval")
+    kw = {}
+    for _, attr, default, key in _SYNTH_SERIES_FLAGS:
+        value = getattr(args, attr)
+        kw[key] = default if value is None else value
+    if args.no_frame_interval:
+        kw["frame_interval_min"] = None
+    return kw
+
+
+def _synth_command(args) -> str:
+    """The synth command line that gives the same output (recorded in truth.json)."""
+    parts = (
+        [
+            f"--geometry {args.geometry}",
+            "--shape " + " ".join(map(str, args.shape)),
+            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
+            f"--lumen-radius {args.lumen_radius:g}",
+            f"--wall-thickness {args.wall_thickness:g}",
+        ]
+        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
+        + _non_default_flags(args)
+        + [
+            f"--noise {args.noise:g}",
+            f"--noise-model {args.noise_model}",
+            f"--background {args.background:g}",
+            f"--photons {args.photons:g}",
+            f"--seed {args.seed}",
+            f"--n-spindles {args.n_spindles}",
+            f"--dtype {args.dtype}",
+        ]
+        + (["--bmp"] if args.bmp else [])
+    )
+    if args.frames is not None:
+        parts.append(f"--frames {args.frames}")
+        for flag, attr, _, _ in _SYNTH_SERIES_FLAGS:
+            value = getattr(args, attr)
+            if value is not None:
+                values = value if isinstance(value, list) else [value]
+                parts.append(flag + " " + " ".join(f"{v:g}" for v in values))
+        if args.no_frame_interval:
+            parts.append("--no-frame-interval")
+    return "airwayimg synth " + " ".join(parts)
+
+
+def _run_synth_series(args, margins, series_kw) -> int:
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
+
+    series = make_synthetic_series(
+        args.geometry,
+        n_frames=args.frames,
+        n_tracks=args.n_spindles,
+        seed=args.seed,
+        shape=tuple(args.shape),
+        voxel_size_um=tuple(args.voxel_size),
+        lumen_radius_um=args.lumen_radius,
+        wall_thickness_um=args.wall_thickness,
+        angle_deg=args.angle,
+        azimuth_deg=args.azimuth,
+        elevation_deg=args.elevation,
+        arc_span_deg=args.arc_span,
+        noise=args.noise,
+        noise_model=args.noise_model,
+        background=args.background,
+        photons=args.photons,
+        dark_cell_fraction=args.dark_cell_fraction,
+        psf_sigma_um=tuple(args.psf_sigma),
+        margin_slices=margins,
+        background_gradient=args.background_gradient,
+        gradient_azimuth_deg=args.gradient_azimuth,
+        vignetting=args.vignetting,
+        attenuation_length_um=args.attenuation_length,
+        n_wall_specks=args.wall_specks,
+        n_lumen_specks=args.lumen_specks,
+        dtype=args.dtype,
+        **series_kw,
+    )
+    bar = ProgressBar(f"synth {args.frames} frames", quiet=args.quiet)
+    written = write_synthetic_series(
+        series, Path(args.out), command=_synth_command(args), bmp=args.bmp, progress=bar
+    )
+    if not args.quiet:
+        fi = series.frame_interval_min
+        print(
+            f"airwayimg synth: {args.geometry} tube, {series.n_frames} frames of "
+            f"{series.shape[1:]} at {series.voxel_size_um} um (z, y, x), "
+            f"{'no frame interval' if fi is None else f'{fi:g} min apart'}, seed {args.seed}; "
+            "wrote:"
+        )
+        for p in written:
+            print(f"  {p}")
+    return 0
+
+
 def _run_synth(args) -> int:
     from pathlib import Path
 
@@ -904,6 +1038,9 @@ def _run_synth(args) -> int:
             f"synth: --margin-slices takes one or two numbers, got {len(args.margin_slices)}"
         )
     margins = tuple(args.margin_slices) if len(args.margin_slices) == 2 else args.margin_slices[0]
+    series_kw = _synth_series_kwargs(args)
+    if series_kw is not None:
+        return _run_synth_series(args, margins, series_kw)
     stack = make_synthetic_stack(
         args.geometry,
         shape=tuple(args.shape),
@@ -938,27 +1075,7 @@ def _run_synth(args) -> int:
     out = Path(args.out)
     truth = stack.truth_dict()
     truth["spindles"] = {"n": int(args.n_spindles), "seed": args.seed}
-    truth["command"] = "airwayimg synth " + " ".join(
-        [
-            f"--geometry {args.geometry}",
-            "--shape " + " ".join(map(str, args.shape)),
-            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
-            f"--lumen-radius {args.lumen_radius:g}",
-            f"--wall-thickness {args.wall_thickness:g}",
-        ]
-        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
-        + _non_default_flags(args)
-        + [
-            f"--noise {args.noise:g}",
-            f"--noise-model {args.noise_model}",
-            f"--background {args.background:g}",
-            f"--photons {args.photons:g}",
-            f"--seed {args.seed}",
-            f"--n-spindles {args.n_spindles}",
-            f"--dtype {args.dtype}",
-        ]
-        + (["--bmp"] if args.bmp else [])
-    )
+    truth["command"] = _synth_command(args)
     vs = stack.voxel_size_um
     written = []
     with io.OutputBatch() as batch:
