@@ -9,8 +9,8 @@ input     input stack, voxel size, stack size, versions,     ``geometry.json``
           every stage parameter
 stages    per-slice stage panels (raw, threshold, sticks,    the QC PNGs of ``process --qc``
           smoothed, selected, contours)
-surfaces  3-D rendering of the apical and basal surfaces     the mesh of ``process --export``
-          with the axis (pyvista, off-screen)                (else contour polylines)
+surfaces  3-D rendering of the apical and basal surfaces     ``surfaces.vtu`` or the ``--export``
+          with the axis (pyvista, off-screen)                mesh (else contour polylines)
 axis      projected apical contours, the two minimal-width   ``contours.csv``, ``axis.csv``
           lines, the cutting lines, the axis points
 profile   lumen radius and wall thickness along the axis     ``axis.csv``
