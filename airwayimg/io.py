@@ -198,7 +198,7 @@ def write_rgba_png(image, path) -> Path:
     return write_bytes(buf.tobytes(), path)
 
 
-def write_mesh(mesh, path, *, tmp_path=None) -> Path:
+def write_mesh(mesh, path, *, tmp_path=None, compress=True) -> Path:
     """Write a ``meshio.Mesh`` atomically, the format chosen from the extension.
 
     Parameters
@@ -208,6 +208,9 @@ def write_mesh(mesh, path, *, tmp_path=None) -> Path:
         Destination; its extension must be one of :data:`MESH_FORMATS`.
     tmp_path : Path, optional
         Write here instead (used by :class:`OutputBatch`, which renames later).
+    compress : bool
+        .vtu only: zlib-compress the arrays (meshio's default; about 3x smaller and
+        10x slower to write than raw binary).
 
     Raises
     ------
@@ -226,6 +229,8 @@ def write_mesh(mesh, path, *, tmp_path=None) -> Path:
     kwargs = {"data_format": "XML"} if fmt == "xdmf" else {}
     if fmt == "stl":
         kwargs = {"binary": True}  # ~5x smaller than ASCII, and reads back without warnings
+    if fmt == "vtu" and not compress:
+        kwargs = {"compression": None}
     if tmp_path is not None:
         meshio.write(tmp_path, mesh, file_format=fmt, **kwargs)
         return path

@@ -142,6 +142,17 @@ def slice_result(reconstruction: Reconstruction, raw_stack, z: int) -> SliceResu
     )
 
 
+def _lean_mesh(mesh):
+    """The mesh with float32 points, int32 cells and cell data only (no point normals)."""
+    import meshio
+
+    return meshio.Mesh(
+        np.asarray(mesh.points, dtype=np.float32),
+        [(block.type, np.asarray(block.data, dtype=np.int32)) for block in mesh.cells],
+        cell_data={k: [np.asarray(v) for v in vals] for k, vals in mesh.cell_data.items()},
+    )
+
+
 def process_stack(
     input_path,
     *,
@@ -247,11 +258,16 @@ def process_stack(
         }
         write_csv(rec.contours_frame(), batch.path(files["contours"]))
         write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
-        # Both surfaces and the axis, always in the folder (napari and the report read it).
+        # Both surfaces and the axis, always in the folder (napari and the report read it),
+        # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
+        # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).
         surfaces_mesh, _ = build_mesh(
             rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
         )
-        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=batch.path(files["surfaces"]))
+        write_mesh(
+            _lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=batch.path(files["surfaces"]),
+            compress=False,
+        )
         if export is not None:
             export = Path(export)
             if export.resolve() == files["surfaces"].resolve():
