@@ -13,7 +13,16 @@ import numpy as np
 
 from . import __version__
 from .errors import AirwayImgError
-from .io import OutputBatch, Stack, read_stack, write_csv, write_json, write_mesh, write_png
+from .io import (
+    SURFACES_FILE,
+    OutputBatch,
+    Stack,
+    read_stack,
+    write_csv,
+    write_json,
+    write_mesh,
+    write_png,
+)
 from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
 
@@ -23,13 +32,10 @@ __all__ = [
     "process_stack",
     "default_output_dir",
     "default_qc_slices",
-    "SURFACES_FILE",
     "process_params",
 ]
 
-#: The apical and basal surfaces and the axis, written into every process folder (VTU,
-#: cell data ``surface``: 1 apical, 2 basal, 0 axis lines; coordinates x, y, z in um).
-SURFACES_FILE = "surfaces.vtu"
+
 
 
 @dataclass
@@ -134,6 +140,17 @@ def slice_result(reconstruction: Reconstruction, raw_stack, z: int) -> SliceResu
         lumen=r.lumen[z],
         loops=list(r.loops_by_slice[z]),
         threshold_value=float(r.threshold_values[z]),
+    )
+
+
+def _lean_mesh(mesh):
+    """The mesh with float32 points, int32 cells and cell data only (no point normals)."""
+    import meshio
+
+    return meshio.Mesh(
+        np.asarray(mesh.points, dtype=np.float32),
+        [(block.type, np.asarray(block.data, dtype=np.int32)) for block in mesh.cells],
+        cell_data={k: [np.asarray(v) for v in vals] for k, vals in mesh.cell_data.items()},
     )
 
 
@@ -253,11 +270,16 @@ def process_stack(
         }
         write_csv(rec.contours_frame(), batch.path(files["contours"]))
         write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
-        # Both surfaces and the axis, always in the folder (napari and the report read it).
+        # Both surfaces and the axis, always in the folder (napari and the report read it),
+        # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
+        # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).
         surfaces_mesh, _ = build_mesh(
             rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
         )
-        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=batch.path(files["surfaces"]))
+        write_mesh(
+            _lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=batch.path(files["surfaces"]),
+            compress=False,
+        )
         if export is not None:
             export = Path(export)
             if export.resolve() == files["surfaces"].resolve():
