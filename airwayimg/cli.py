@@ -238,6 +238,14 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         metavar="PNG",
         help="write histograms of the three angles with the random-orientation density",
     )
+    p.add_argument(
+        "--rotation-threshold",
+        type=float,
+        metavar="DEG",
+        default=None,
+        help="time series: a spindle turning more than this between its first and last "
+        "observation is rotating, else fixed (default 17.5, ours)",
+    )
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
 
 
@@ -252,6 +260,7 @@ def _run_angles(args) -> int:
         units=args.units,
         output=args.output,
         plot=args.plot,
+        rotation_threshold_deg=args.rotation_threshold,
     )
     if not args.quiet:
         summary = run.summary
@@ -263,7 +272,28 @@ def _run_angles(args) -> int:
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
         )
+        if run.dynamics_summary is not None:
+            _print_dynamics(run)
     return 0
+
+
+def _print_dynamics(run) -> None:
+    from .spindles.dynamics import dynamics_summary_frame
+
+    d = run.dynamics_summary
+    print(
+        f"spindle tracks: {d['n_spindles']} ({d['n_classified']} with >= 2 observations), "
+        f"rotating above {d['rotation_threshold_deg']:g} deg -> {run.files['dynamics']}"
+    )
+    print(dynamics_summary_frame(d).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print("angles at each track's last observation; KS p against random orientation")
+    m = d.get("model")
+    if m is not None:
+        print(
+            f"fixed spindles: measured {_fmt(d['fixed_fraction'])}, model "
+            f"({m['mode']}) fraction of fixed-spindle divisions "
+            f"{_fmt(m['fraction_fixed_spindle_divisions'])}"
+        )
 
 
 # ---------------------------------------------------------------------------- model

@@ -52,6 +52,10 @@ __all__ = [
     "content_sha256",
     "read_json",
     "read_process_dir",
+    "SERIES_FILE",
+    "FRAMES_DIR",
+    "frame_dir",
+    "read_series_dir",
 ]
 
 #: The apical and basal surfaces and the axis, written into every process folder (VTU,
@@ -1930,3 +1934,50 @@ def read_process_dir(path):
         if missing:
             raise AirwayImgError(f"{cont_path}: lacks column(s) {', '.join(missing)}")
     return axis, geometry, contours
+
+
+#: The record of a time-series run of ``process``, and where its frames' folders are.
+SERIES_FILE = "series.json"
+FRAMES_DIR = "frames"
+
+
+def frame_dir(series_dir, frame: int) -> Path:
+    """The folder of frame ``frame`` (0-based, its index in the input) of a series run:
+    ``series_dir/frames/t0003``."""
+    return Path(series_dir) / FRAMES_DIR / f"t{int(frame):04d}"
+
+
+def read_series_dir(path):
+    """``series.json`` of an ``airwayimg process`` run on a time series, checked.
+
+    Returns
+    -------
+    dict
+        ``series.json``; ``frames`` is the list of processed frames (0-based input
+        indices), ``frame_interval_min`` a number or None.
+
+    Raises
+    ------
+    AirwayImgError
+        ``path`` holds no readable ``series.json``, or it lacks the frames, or a frame's
+        folder is missing (named in the message).
+    """
+    d = Path(path)
+    f = d / SERIES_FILE
+    if not f.is_file():
+        raise AirwayImgError(f"{d}: has no {SERIES_FILE} (not the output of 'airwayimg process' "
+                             "on a time series)")
+    series = read_json(f)
+    frames = series.get("frames")
+    if not isinstance(frames, list) or not frames or not all(
+        isinstance(t, int) and t >= 0 for t in frames
+    ):
+        raise AirwayImgError(f"{f}: 'frames' must be a non-empty list of frame numbers")
+    interval = series.get("frame_interval_min")
+    if interval is not None and not (isinstance(interval, (int, float)) and interval > 0):
+        raise AirwayImgError(f"{f}: 'frame_interval_min' must be a number > 0 or null")
+    check_spacing(str(f), "'voxel_size_um'", series.get("voxel_size_um"), error=AirwayImgError)
+    for t in frames:
+        if not (frame_dir(d, t) / "axis.csv").is_file():
+            raise AirwayImgError(f"{d}: frame {t} has no folder {frame_dir(d, t)} with axis.csv")
+    return series

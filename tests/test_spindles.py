@@ -474,11 +474,12 @@ def test_napari_parses_px_and_um(tmp_path):
     np.testing.assert_allclose(a.iloc[:, 1:7].to_numpy(), b.iloc[:, 1:7].to_numpy(), rtol=1e-10)
 
 
-def test_napari_4d_carries_leading_axis(tmp_path):
+def test_napari_4d_leading_axis_is_the_frame(tmp_path):
+    # a 4-D points layer of a time-lapse: axis-0 = t (frames), then z, y, x
     f = _write(tmp_path / "n4.csv", "index,axis-0,axis-1,axis-2,axis-3\n0,7,1,2,3\n1,7,1,2,9\n")
     df = read_spindles(f)
     assert df[["x1_um", "y1_um", "z1_um", "x2_um"]].to_numpy().tolist() == [[3, 2, 1, 9]]
-    assert list(df["axis-0"]) == [7]
+    assert list(df["frame"]) == [7] and "axis-0" not in df
 
 
 BAD = [

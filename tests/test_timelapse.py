@@ -224,3 +224,127 @@ def test_parse_frame_range():
     for bad in ("3", "0:4", "2:2", "x:1", (0, 5), slice(0, 3, 2)):
         with pytest.raises(ParameterError):
             parse_frame_range(bad, 3)
+
+
+# ---------------------------------------------------------------------------- spindle tracks
+def test_angles_of_tracks(series_run, capsys):
+    from airwayimg.io import read_process_dir
+    from airwayimg.spindles import read_spindles, spindle_angles
+
+    s, d, out = series_run
+    tracks = d / "syn" / "spindle_tracks.csv"
+    rc = main(["angles", str(out), str(tracks)])
+    printed = capsys.readouterr().out
+    assert rc == 0 and "spindle tracks: 12" in printed and "rotating above 17.5 deg" in printed
+    ang = pd.read_csv(out / "angles.csv")
+    assert {"frame", "time_min"} <= set(ang.columns)
+    np.testing.assert_allclose(ang["time_min"], ang["frame"] * 5.0)
+    # every observation against the axis of its own frame
+    table = read_spindles(tracks)
+    for t in range(3):
+        axis, geometry, contours = read_process_dir(out / "frames" / f"t{t:04d}")
+        sel = (table["frame"] == t).to_numpy()
+        own = spindle_angles(table[sel], axis, contours=contours, z_step_um=4.0)
+        np.testing.assert_allclose(ang.loc[sel, "angle_to_axis_deg"], own["angle_to_axis_deg"])
+    # measured against the truth of each observation (2 deg noise per component)
+    truth = s.tracks_truth
+    err = ang["angle_to_axis_deg"].to_numpy() - truth["angle_to_axis_deg"].to_numpy()
+    assert np.sqrt(np.mean(err**2)) < 6.0
+    dyn = pd.read_csv(out / "spindle_dynamics.csv")
+    assert list(dyn.columns[:4]) == ["spindle_id", "n_observations", "first_frame",
+                                     "last_frame"]
+    per = truth.groupby("spindle_id").first()
+    joined = dyn.set_index("spindle_id").join(per[["class"]].rename(columns={"class": "true"}))
+    classified = joined[joined["true"] != "unclassified"]
+    assert (classified["class"] == classified["true"]).mean() >= 0.9
+    assert (joined.loc[joined["true"] == "unclassified", "class"] == "unclassified").all()
+    summary = json.loads((out / "spindle_dynamics_summary.json").read_text())
+    assert summary["rotation_threshold_deg"] == 17.5 and summary["model"] is None
+    counts = {k: v["n"] for k, v in summary["classes"].items()}
+    assert sum(counts.values()) == 12 == len(dyn)
+    assert summary["classes"]["fixed"]["angles"] is None or \
+        "p_value" in summary["classes"]["fixed"]["angles"]["angles"]["angle_to_axis_deg"]
+    angles_summary = json.loads((out / "angles_summary.json").read_text())
+    assert angles_summary["n_spindles"] == 12 and angles_summary["n_observations"] == len(ang)
+
+
+def test_tracks_threshold_model_and_bad_tables(series_run, tmp_path, capsys):
+    s, d, out = series_run
+    tracks = d / "syn" / "spindle_tracks.csv"
+    # a model run in the folder: its fraction of fixed-spindle divisions beside ours
+    (out / "model").mkdir(exist_ok=True)
+    (out / "model" / "summary.json").write_text(json.dumps(
+        {"fraction_fixed_spindle": 0.4, "parameters": {"mode": "oriented"}}))
+    try:
+        rc = main(["angles", str(out), str(tracks), "-o", str(tmp_path / "a.csv"),
+                   "--rotation-threshold", "90"])
+        assert rc == 0 and "model (oriented) fraction of fixed-spindle divisions 0.40" in \
+            capsys.readouterr().out
+        summary = json.loads((tmp_path / "spindle_dynamics_summary.json").read_text())
+        assert summary["model"]["fraction_fixed_spindle_divisions"] == 0.4
+        assert summary["fixed_fraction"] == 1.0  # nothing turns more than 90 degrees
+    finally:
+        import shutil
+
+        shutil.rmtree(out / "model")
+    no_time = tmp_path / "no_time.csv"
+    pd.read_csv(tracks).drop(columns="frame").to_csv(no_time, index=False)
+    with pytest.warns(UserWarning, match="appears more than once"):  # ids repeat over frames
+        rc = main(["angles", str(out), str(no_time), "-o", str(tmp_path / "b.csv")])
+    assert rc == 2 and "has no frame of each spindle" in capsys.readouterr().err
+    late = tmp_path / "late.csv"
+    pd.read_csv(tracks).assign(frame=lambda f: f["frame"] + 2).to_csv(late, index=False)
+    rc = main(["angles", str(out), str(late), "-o", str(tmp_path / "c.csv")])
+    assert rc == 2 and "no result for (frames 0-2)" in capsys.readouterr().err
+    for bad in ("-1", "91"):
+        rc = main(["angles", str(out), str(tracks), "-o", str(tmp_path / "d.csv"),
+                   "--rotation-threshold", bad])
+        assert rc == 2
+    assert not any(tmp_path.glob("[bcd].csv"))
+
+
+def test_time_in_fiji_and_napari_tables(tmp_path):
+    from airwayimg.errors import SpindleFileError
+    from airwayimg.spindles import read_spindles
+
+    fiji = tmp_path / "fiji.csv"
+    fiji.write_text(" ,X,Y,Ch,Slice,Frame,Counter,Count\n1,10,10,1,3,2,0,1\n2,14,10,1,3,2,0,2\n"
+                    "3,10,20,1,5,3,0,3\n4,10,25,1,6,3,0,4\n")
+    t = read_spindles(fiji, voxel_size_um=(2.0, 1.0, 1.0))
+    assert t["frame"].tolist() == [1, 2]  # Fiji's Frame is 1-based, ours 0-based
+    assert "Frame" not in t and t["z1_um"].tolist() == [4.0, 8.0]
+    bad = tmp_path / "bad.csv"
+    bad.write_text(" ,X,Y,Slice,Frame\n1,10,10,3,2\n2,14,10,3,3\n")
+    with pytest.raises(SpindleFileError, match="in different frames"):
+        read_spindles(bad, voxel_size_um=(2.0, 1.0, 1.0))
+    nap = tmp_path / "napari.csv"
+    nap.write_text("index,axis-0,axis-1,axis-2,axis-3,track_id\n0,0,1,2,3,7\n1,0,1,2,9,7\n"
+                   "2,1.0,1,2,3,7\n3,1.0,1,5,3,7\n")
+    t = read_spindles(nap)
+    assert t["frame"].tolist() == [0, 1] and t["spindle_id"].tolist() == [7, 7]
+    half = tmp_path / "half.csv"
+    half.write_text("spindle_id,t,x1,y1,z1,x2,y2,z2\n1,0.5,0,0,0,1,1,1\n")
+    with pytest.raises(SpindleFileError, match="is not a frame number"):
+        read_spindles(half)
+    poles = tmp_path / "p.csv"
+    poles.write_text("spindle_id,t,x1,y1,z1,x2,y2,z2\n1,0,0,0,0,1,1,1\n1,1,0,0,0,1,1,2\n")
+    assert read_spindles(poles)["frame"].tolist() == [0, 1]  # no duplicate warning
+
+
+def test_single_stack_is_frame_zero_for_angles(series_run, tmp_path, capsys):
+    _, d, out = series_run
+    one = out / "frames" / "t0000"
+    table = pd.read_csv(d / "syn" / "spindle_tracks.csv")
+    first = tmp_path / "f0.csv"
+    table[table["frame"] == 0].to_csv(first, index=False)
+    rc = main(["angles", str(one), str(first), "-o", str(tmp_path / "a.csv"), "--quiet"])
+    assert rc == 0
+    a = pd.read_csv(tmp_path / "a.csv")
+    assert (a["frame"] == 0).all() and a["time_min"].isna().all()
+    assert not (tmp_path / "spindle_dynamics.csv").exists()
+    rc = main(["angles", str(one), str(d / "syn" / "spindle_tracks.csv"), "-o",
+               str(tmp_path / "b.csv")])
+    assert rc == 2 and "holds one stack (frame 0)" in capsys.readouterr().err
+    rc = main(["angles", str(one), str(first), "-o", str(tmp_path / "c.csv"),
+               "--rotation-threshold", "20"])
+    assert rc == 2 and "applies to a time series" in capsys.readouterr().err

@@ -9,10 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
-from ..errors import ParameterError
-from ..io import OutputBatch, read_process_dir, write_csv, write_json, write_png
+from .._validate import check_range
+from ..errors import ParameterError, SpindleFileError
+from ..io import OutputBatch, read_json, read_process_dir, write_csv, write_json, write_png
 from .figures import angle_histogram_figure
 from .geometry import spindle_angles
 from .reading import read_spindles
@@ -39,12 +41,66 @@ class AnglesRun:
         ``<stem>_summary.json``: the run's inputs and counts, then
         :func:`~.statistics.angle_summary`.
     files : dict of str -> Path
-        ``'angles'``, ``'summary'`` and (with ``plot``) ``'plot'``.
+        ``'angles'``, ``'summary'`` and (with ``plot``) ``'plot'``; for a time series
+        also ``'dynamics'`` and ``'dynamics_summary'``.
+    dynamics : DataFrame or None
+        Time series: ``spindle_dynamics.csv`` (:func:`~.dynamics.spindle_dynamics`).
+    dynamics_summary : dict or None
+        Time series: ``spindle_dynamics_summary.json``
+        (:func:`~.dynamics.dynamics_summary`).
     """
 
     angles: pd.DataFrame
     summary: dict
     files: dict = field(default_factory=dict)
+    dynamics: pd.DataFrame | None = None
+    dynamics_summary: dict | None = None
+
+
+def _time_min(frames, interval):
+    frames = np.asarray(frames, float)
+    return frames * interval if interval is not None else np.full(len(frames), np.nan)
+
+
+def _with_time(angles, frames, interval):
+    """``angles`` with ``time_min`` right after its ``frame`` column."""
+    out = angles.copy()
+    out.insert(int(out.columns.get_loc("frame")) + 1, "time_min", _time_min(frames, interval))
+    return out
+
+
+def _measure_series(pdir, spindles_path, fmt, units):
+    """Angles of every observation against the axis of its own frame (a series folder)."""
+    from ..io import frame_dir, read_series_dir
+
+    series = read_series_dir(pdir)
+    vox = series["voxel_size_um"]
+    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+    if "frame" not in table.columns:
+        raise SpindleFileError(
+            f"{spindles_path}: has no frame of each spindle (a 'frame' or 't' column, Fiji's "
+            f"'Frame', napari's axis-0), but {pdir} is a time series of "
+            f"{len(series['frames'])} frames"
+        )
+    known = set(series["frames"])
+    frames = table["frame"].to_numpy(int)
+    unknown = np.flatnonzero(~np.isin(frames, sorted(known)))
+    if unknown.size:
+        i = int(unknown[0])
+        raise SpindleFileError(
+            f"{spindles_path}: spindle {table['spindle_id'].iloc[i]!s} (row {i + 1}) is in frame "
+            f"{frames[i]}, which {pdir} has no result for (frames {min(known)}-{max(known)})"
+        )
+    parts = []
+    for f in sorted(set(frames.tolist())):
+        rows = np.flatnonzero(frames == f)
+        axis, geometry, contours = read_process_dir(frame_dir(pdir, f))
+        part = spindle_angles(table.iloc[rows], axis, contours=contours,
+                              z_step_um=float(geometry["voxel_size_um"][0]))
+        part.index = rows
+        parts.append(part)
+    angles = pd.concat(parts).sort_index().reset_index(drop=True)
+    return table, angles, series, contours is not None
 
 
 def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
@@ -73,13 +129,43 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
     AirwayImgError
         A bad folder or spindle file (one sentence naming it).
     """
+    angles, summary, _, _ = _measure(process_dir, spindles_path, fmt=fmt, units=units)
+    return angles, summary
+
+
+def _measure(process_dir, spindles_path, *, fmt, units):
+    """(angles, summary, spindle table, series record or None) of a process folder."""
     from .. import __version__
+    from ..io import SERIES_FILE
 
     pdir = Path(process_dir)
-    axis, geometry, contours = read_process_dir(pdir)
-    vox = geometry["voxel_size_um"]
-    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
-    angles = spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
+    series = None
+    if (pdir / SERIES_FILE).is_file():
+        table, angles, series, has_contours = _measure_series(pdir, spindles_path, fmt, units)
+        vox = series["voxel_size_um"]
+        angles = _with_time(angles, table["frame"], series["frame_interval_min"])
+        # each track once: its last observation (observations of one spindle are not
+        # independent samples)
+        last = angles.assign(_f=table["frame"].to_numpy()).sort_values("_f", kind="stable")
+        sample = last.drop_duplicates("spindle_id", keep="last").drop(columns="_f")
+        contours = True if has_contours else None
+    else:
+        axis, geometry, contours = read_process_dir(pdir)
+        vox = geometry["voxel_size_um"]
+        table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+        if "frame" in table.columns:
+            bad = np.flatnonzero(table["frame"].to_numpy(int) != 0)
+            if bad.size:
+                i = int(bad[0])
+                raise SpindleFileError(
+                    f"{spindles_path}: spindle {table['spindle_id'].iloc[i]!s} (row {i + 1}) is "
+                    f"in frame {int(table['frame'].iloc[i])}, but {pdir} holds one stack "
+                    "(frame 0)"
+                )
+        angles = spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
+        if "frame" in table.columns:
+            angles = _with_time(angles, table["frame"], None)
+        sample = angles
     meta = {
         "version": __version__,
         "process_dir": str(pdir),
@@ -93,11 +179,27 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
         "n_radial_undefined": int((~angles["radial_defined"]).sum()),
         "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
     }
-    return angles, {**meta, **angle_summary(angles)}
+    if series is not None:
+        meta.update(
+            time_series=True,
+            n_observations=len(angles),
+            frames=sorted({int(f) for f in table["frame"]}),
+            frame_interval_min=series["frame_interval_min"],
+            measured_against="the axis of each observation's own frame",
+            summary_of="the last observation of each spindle",
+        )
+    return angles, {**meta, **angle_summary(sample)}, table, series
 
 
 def write_angles(
-    process_dir, spindles_file, *, fmt: str = "auto", units: str = "um", output=None, plot=None
+    process_dir,
+    spindles_file,
+    *,
+    fmt: str = "auto",
+    units: str = "um",
+    output=None,
+    plot=None,
+    rotation_threshold_deg=None,
 ) -> AnglesRun:
     """Measure the spindles of a file against the axis of a process folder; write the tables.
 
@@ -115,10 +217,16 @@ def write_angles(
         ``<stem>_summary.json`` is written beside it.
     plot : str or Path, optional
         A ``.png`` of the angle histograms with the random-orientation density.
+    rotation_threshold_deg : float, optional
+        Time series: the threshold between fixed and rotating spindles (default
+        :data:`~.dynamics.ROTATION_THRESHOLD_DEG`, ours).
 
     Returns
     -------
     AnglesRun
+        For a process folder of a time series, also ``dynamics``
+        (``spindle_dynamics.csv``) and ``dynamics_summary``
+        (``spindle_dynamics_summary.json``), written beside the angles table.
 
     Raises
     ------
@@ -140,11 +248,39 @@ def write_angles(
         )
     if plot and Path(plot).suffix.lower() != ".png":
         raise ParameterError(f"angles: --plot {plot} must end in .png")
-    angles, summary = measure_spindle_file(pdir, spindles_file, fmt=fmt, units=units)
+    from ..io import SERIES_FILE
+    from .dynamics import ROTATION_THRESHOLD_DEG, dynamics_summary, spindle_dynamics
+
+    threshold = ROTATION_THRESHOLD_DEG if rotation_threshold_deg is None \
+        else rotation_threshold_deg
+    check_range("angles", "--rotation-threshold (deg)", threshold, 0.0, 90.0)
+    if rotation_threshold_deg is not None and not (pdir / SERIES_FILE).is_file():
+        raise ParameterError(
+            f"angles: --rotation-threshold applies to a time series; {pdir} holds one stack"
+        )
+    angles, summary, table, series = _measure(pdir, spindles_file, fmt=fmt, units=units)
     figure = angle_histogram_figure(angles, summary=summary) if plot else None
+    dynamics = dyn_summary = None
+    if series is not None:
+        dynamics = spindle_dynamics(table, angles, rotation_threshold_deg=threshold,
+                                    frame_interval_min=series["frame_interval_min"])
+        model = pdir / "model" / "summary.json"
+        dyn_summary = dynamics_summary(
+            dynamics, rotation_threshold_deg=threshold,
+            model=read_json(model) if model.is_file() else None,
+        )
+        dyn_summary = {"version": summary["version"], "process_dir": str(pdir),
+                       "spindles_file": str(spindles_file),
+                       "frame_interval_min": series["frame_interval_min"], **dyn_summary}
+        files["dynamics"] = out.with_name("spindle_dynamics.csv")
+        files["dynamics_summary"] = out.with_name("spindle_dynamics_summary.json")
     with OutputBatch() as batch:
         write_csv(angles, batch.path(files["angles"]), float_format="%.10g")
         write_json(summary, batch.path(files["summary"]))
         if figure is not None:
             write_png(figure, batch.path(files["plot"]))
-    return AnglesRun(angles=angles, summary=summary, files=files)
+        if dynamics is not None:
+            write_csv(dynamics, batch.path(files["dynamics"]), float_format="%.10g")
+            write_json(dyn_summary, batch.path(files["dynamics_summary"]))
+    return AnglesRun(angles=angles, summary=summary, files=files, dynamics=dynamics,
+                     dynamics_summary=dyn_summary)

@@ -146,6 +146,33 @@ def _voxel(voxel_size_um, why, path):
     return check_spacing("read_spindles", "voxel_size_um", voxel_size_um)
 
 
+def _frame_numbers(path, frame, column, *, first: int) -> np.ndarray:
+    """A time column as 0-based frame numbers (``first`` is the file's first frame: 0 or 1)."""
+    values = _numeric(path, frame, column)
+    whole = np.rint(values)
+    bad = np.flatnonzero((np.abs(values - whole) > 1e-6) | (whole < first))
+    if bad.size:
+        i = int(bad[0])
+        raise SpindleFileError(
+            f"{path}: data row {i + 1}, column '{column}': {values[i]:g} is not a frame "
+            f"number (whole numbers from {first})"
+        )
+    return whole.astype(int) - first
+
+
+def _pair_frames(path, frames, first_rows, second_rows, column):
+    """The frame of each pair; both points of a pair must be in the same frame."""
+    a, b = frames[first_rows], frames[second_rows]
+    bad = np.flatnonzero(a != b)
+    if bad.size:
+        k = int(bad[0])
+        raise SpindleFileError(
+            f"{path}: the poles of spindle {k + 1} (data rows {first_rows[k] + 1} and "
+            f"{second_rows[k] + 1}) are in different frames ({column} {a[k]} and {b[k]})"
+        )
+    return a
+
+
 def _pair_rows(path, n_rows, groups=None):
     """Consecutive rows pair up (within each group); return (first, second) row indices."""
     if groups is None:
@@ -196,8 +223,14 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
           size). With more than three ``axis-*`` columns the last three are
           z, y, x and the leading ones are carried. Consecutive points pair up.
 
-        Other columns (time, genotype, label, ...) are carried into the output;
-        for the paired layouts they are taken from the first point of a pair.
+        Time (a time-lapse): a ``frame`` column (0-based; or ``t``) in ``poles``;
+        ``Frame`` (1-based, as Fiji numbers the frames of a hyperstack) in ``fiji``;
+        ``axis-0`` of a 4-D napari layer (``axis-0`` = t in frames, then z, y, x). Both
+        poles of a pair must be in the same frame. Rows of one ``spindle_id`` over
+        frames form a track; ``fiji`` and ``napari`` tables may carry the track in a
+        ``spindle_id`` or ``track_id`` column (else each pair is its own spindle).
+        Other columns (genotype, label, ...) are carried into the output; for the
+        paired layouts they are taken from the first point of a pair.
     fmt : {'auto', 'poles', 'fiji', 'napari'}
         Layout; 'auto' detects it from the header.
     units : {'px', 'um'}
@@ -209,9 +242,11 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
     Returns
     -------
     DataFrame
-        One row per spindle: ``spindle_id`` (for Fiji/napari the 1-based pair
-        number), ``x1_um, y1_um, z1_um, x2_um, y2_um, z2_um``, then the carried
-        columns. ``frame.attrs['format']`` holds the layout that was read.
+        One row per spindle (per spindle and frame for a time-lapse): ``spindle_id``
+        (for Fiji/napari without an id column the 1-based pair number), ``frame``
+        (0-based, only when the file has time), ``x1_um, y1_um, z1_um, x2_um, y2_um,
+        z2_um``, then the carried columns. ``frame.attrs['format']`` holds the layout
+        that was read.
 
     Raises
     ------
@@ -271,6 +306,11 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         else:
             ids = pd.Series(np.arange(1, len(frame) + 1))
         used = set(mapping.values()) | {id_col}
+        time_col = _find(cols, ["frame"], case=True)["frame"] or _find(cols, ["t"], case=True)["t"]
+        frames = None
+        if time_col is not None:
+            frames = _frame_numbers(path, frame, time_col, first=0)
+            used.add(time_col)
         carried = {c: _carry(frame[c]) for c in cols if c not in used and not _is_index_column(c)}
         if units == "px":
             dz, dy, dx = _voxel(voxel_size_um, "units='px'", path)
@@ -298,6 +338,11 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
             if counter_col is not None:
                 groups = frame[counter_col].astype(str).str.strip().to_numpy()
             used = set(mapping.values())
+            time_col = _find(cols, ["Frame"], case=True)["Frame"]
+            point_frames = None
+            if time_col is not None:  # Fiji numbers frames from 1
+                point_frames = _frame_numbers(path, frame, time_col, first=1)
+                used.add(time_col)
         else:  # napari
             axis_cols = sorted(
                 (c for c in cols if c.startswith("axis-") and c[5:].isdigit()),
@@ -314,10 +359,33 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
                 x, y, z = x * dx, y * dy, z * dz
             groups = None
             used = {zc, yc, xc, "index"}
+            time_col, point_frames = None, None
+            if len(axis_cols) == 4:  # a 4-D layer: axis-0 is time, in frames
+                time_col = axis_cols[0]
+                point_frames = _frame_numbers(path, frame, time_col, first=0)
+                used.add(time_col)
         first, second = _pair_rows(path, len(frame), groups)
         pts = np.column_stack([x, y, z])
         xyz = np.column_stack([pts[first], pts[second]])
         ids = pd.Series(np.arange(1, len(first) + 1))
+        frames = None
+        if point_frames is not None:
+            frames = _pair_frames(path, point_frames, first, second, time_col)
+        id_col = next((c for c in (_find(cols, [n], case=True)[n]
+                                   for n in ("spindle_id", "track_id")) if c is not None), None)
+        if id_col is not None:  # tracks: the id of each pair's first point (both must agree)
+            a = frame[id_col].iloc[first].astype(str).str.strip().to_numpy()
+            b = frame[id_col].iloc[second].astype(str).str.strip().to_numpy()
+            bad = np.flatnonzero((a != b) | (a == ""))
+            if bad.size:
+                k = int(bad[0])
+                raise SpindleFileError(
+                    f"{path}: the poles of spindle {k + 1} (data rows {first[k] + 1} and "
+                    f"{second[k] + 1}) have {id_col} {a[k]!r} and {b[k]!r}; both poles of a "
+                    "spindle need the same, non-empty id"
+                )
+            ids = _carry(frame[id_col].iloc[first])
+            used.add(id_col)
         carried = {
             c: _carry(frame[c].iloc[first])
             for c in cols
@@ -335,15 +403,19 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         raise SpindleFileError(f"{path}: {labels[k]} has coincident poles (a zero-length spindle)")
 
     out = pd.DataFrame({"spindle_id": ids.to_numpy()})
+    if frames is not None:
+        out["frame"] = frames
     for j, name in enumerate(POLE_COLUMNS_UM):
         out[name] = xyz[:, j]
     for name, series in carried.items():
         out[name if name not in out.columns else f"input_{name}"] = series.to_numpy()
-    dup = out["spindle_id"].duplicated(keep=False)
+    key = ["spindle_id"] if frames is None else ["spindle_id", "frame"]
+    dup = out.duplicated(key, keep=False)
     if dup.any():
+        where = "" if frames is None else f" in frame {out['frame'][dup].iloc[0]}"
         warnings.warn(
             f"read_spindles: {path}: spindle_id {out['spindle_id'][dup].iloc[0]!r} appears more "
-            "than once",
+            f"than once{where}",
             stacklevel=2,
         )
     out.attrs["format"] = fmt

@@ -35,7 +35,18 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import AirwayImgError, ParameterError
-from ..io import OutputBatch, Stack, open_stack, write_bytes, write_csv, write_json, write_mesh
+from ..io import (
+    FRAMES_DIR,
+    SERIES_FILE,
+    OutputBatch,
+    Stack,
+    frame_dir,
+    open_stack,
+    write_bytes,
+    write_csv,
+    write_json,
+    write_mesh,
+)
 from .measures import (
     TIMESERIES_COLUMNS,
     kymograph_arclength,
@@ -61,15 +72,12 @@ __all__ = [
     "process_series",
 ]
 
-#: Where the frames' folders go, and the record of the series run.
-FRAMES_DIR = "frames"
-SERIES_FILE = "series.json"
 _SERIES_MESH_DIR = "series"
 
 
 def frame_dir_name(frame: int) -> str:
     """``t0003`` for frame 3 (0-based, the frame's index in the input)."""
-    return f"t{int(frame):04d}"
+    return frame_dir(".", frame).name
 
 
 class NoFrameIntervalWarning(UserWarning):
