@@ -1,6 +1,6 @@
 """Drift between the frames of a time series: where the tissue moved, in um.
 
-Two measurements, combined by :func:`series_drift`:
+Two measurements, combined by :func:`frame_drift`:
 
 - **Cells (consecutive frames).** Each frame gives a *registration volume*
   (:func:`registration_volume`): the image band-passed (minus a 3 um gaussian blur,
@@ -38,7 +38,7 @@ __all__ = [
     "register_translation",
     "registration_bin",
     "registration_volume",
-    "series_drift",
+    "frame_drift",
 ]
 
 #: How the drift is measured (recorded in ``series.json``).
@@ -153,7 +153,7 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     shift, _, _ = phase_cross_correlation(ref, mov, upsample_factor=_UPSAMPLE,
                                           normalization=None)
     dz, dy, dx = (-np.asarray(shift, float) * np.asarray(spacing_um, float))
-    return np.array([dx, dy, dz])
+    return np.array([dx, dy, dz]) + 0.0  # + 0.0: no negative zeros
 
 
 def axis_end_types(points_um, *, box_hi_um, tolerance_um) -> tuple:
@@ -229,49 +229,41 @@ def _axis_offset(ref_points, points, drift, *, face_gap_um, n_iter=5, rank_tol=0
     return d
 
 
-def series_drift(axes, end_types, cells_um, *, face_gap_um):
-    """The drift of every frame from frame 0, (T, 3) um, and how each was measured.
+def frame_drift(axis0, ends0, axis_t, ends_t, cells_um, *, face_gap_um) -> tuple:
+    """The drift of one frame from frame 0, (x, y, z) um, and how it was measured.
 
     Parameters
     ----------
-    axes : list of (K, 3) ndarray
-        Each frame's axis stations in its own image coordinates, um.
-    end_types : list of (str, str)
-        :func:`axis_end_types` of each frame.
-    cells_um : (T, 3) array_like
-        The cells' estimate: consecutive :func:`register_translation` steps summed
-        from frame 0 (x, y, z), um.
+    axis0, axis_t : (K, 3) array_like
+        Axis stations of frame 0 and of frame t, each in its own image coordinates, um.
+    ends0, ends_t : (str, str)
+        :func:`axis_end_types` of each.
+    cells_um : (3,) array_like
+        The cells' estimate for frame t: consecutive :func:`register_translation` steps
+        summed from frame 0 (x, y, z), um.
     face_gap_um : float
         Stations this close to an end of their axis are left out of the axis fit.
 
     Returns
     -------
-    drift : (T, 3) ndarray
-        Position in frame t minus position in frame 0 (x, y, z), um.
-    method : list of str
-        ``'reference'`` (frame 0), ``'axis centroid'`` or ``'cells + axis'`` per frame.
+    drift : (3,) ndarray
+        Position in frame t minus position in frame 0, um.
+    method : str
+        ``'axis centroid'`` (both axes end at closed tips inside the stack) or
+        ``'cells + axis'``.
 
     Examples
     --------
     A closed tube (both ends inside the stack) moved by (1, 2, 0.5) um:
 
     >>> a = np.column_stack([np.linspace(10, 30, 21), np.full(21, 20.0), np.full(21, 8.0)])
-    >>> d, how = series_drift([a, a + [1, 2, 0.5]], [("tip", "tip")] * 2, np.zeros((2, 3)),
-    ...                       face_gap_um=2.0)
-    >>> np.round(d[1], 6).tolist(), how
-    ([1.0, 2.0, 0.5], ['reference', 'axis centroid'])
+    >>> d, how = frame_drift(a, ("tip", "tip"), a + [1, 2, 0.5], ("tip", "tip"), [0, 0, 0],
+    ...                      face_gap_um=2.0)
+    >>> np.round(d, 6).tolist(), how
+    ([1.0, 2.0, 0.5], 'axis centroid')
     """
-    cells = np.asarray(cells_um, float)
-    n = len(axes)
-    drift = np.zeros((n, 3))
-    method = ["reference"] + [""] * (n - 1)
-    closed0 = tuple(end_types[0]) == ("tip", "tip")
-    c0 = axis_centroid_um(axes[0])
-    for t in range(1, n):
-        if closed0 and tuple(end_types[t]) == ("tip", "tip"):
-            drift[t] = axis_centroid_um(axes[t]) - c0
-            method[t] = "axis centroid"
-        else:
-            drift[t] = _axis_offset(axes[0], axes[t], cells[t], face_gap_um=face_gap_um)
-            method[t] = "cells + axis"
-    return drift, method
+    if tuple(ends0) == ("tip", "tip") and tuple(ends_t) == ("tip", "tip"):
+        return axis_centroid_um(axis_t) - axis_centroid_um(axis0), "axis centroid"
+    d = _axis_offset(np.asarray(axis0, float), np.asarray(axis_t, float),
+                     np.asarray(cells_um, float), face_gap_um=face_gap_um)
+    return d, "cells + axis"

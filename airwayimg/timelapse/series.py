@@ -56,10 +56,10 @@ from .measures import (
 from .registration import (
     REGISTRATION,
     axis_end_types,
+    frame_drift,
     register_translation,
     registration_bin,
     registration_volume,
-    series_drift,
 )
 
 __all__ = [
@@ -440,8 +440,10 @@ def process_series(
     vol_spacing = (dz, dy * b, dx * b)
     face_tol = 2.0 * max(dz, dy, dx)
 
-    geometries, axis_frames, axes, ends, tmp_meshes = [], [], [], [], []
+    geometries, axis_frames, axes, ends, drift, how = [], [], [], [], [], []
     cells = np.zeros((len(selected), 3))
+    times = [None if interval is None else t * interval for t in selected]
+    entries = []  # the .pvd: (time, relative file) of each frame's drift-corrected surfaces
     prev = None
     batch = OutputBatch()
     outcomes = _map_frames(jobs, n_proc)
@@ -453,19 +455,25 @@ def process_series(
             pts = outcome.axis[["x_um", "y_um", "z_um"]].to_numpy(float)
             axes.append(pts)
             ends.append(axis_end_types(pts, box_hi_um=box_hi, tolerance_um=face_tol))
-            tmp_meshes.append(outcome.surfaces_tmp)
             notes.extend(f"frame {outcome.frame}: {n}" for n in outcome.notes)
             if prev is not None:
                 cells[i] = cells[i - 1] + register_translation(prev, outcome.volume,
                                                                spacing_um=vol_spacing)
             prev = outcome.volume
+            gap = max(float(geometries[0].get("outer_radius_um") or 0.0), face_tol)
+            d, m = (np.zeros(3), "reference") if i == 0 else frame_drift(
+                axes[0], ends[0], pts, ends[-1], cells[i], face_gap_um=gap)
+            drift.append(d)
+            how.append(m)
+            # this frame's surfaces in the tissue frame, written while the workers go on
+            name = f"{_SERIES_MESH_DIR}/surfaces_{frame_dir_name(outcome.frame)}.vtu"
+            write_mesh(_shifted_mesh(outcome.surfaces_tmp, d), out / name,
+                       tmp_path=batch.path(out / name))
+            entries.append((outcome.frame if times[i] is None else times[i], name))
             if progress is not None:
                 progress(i + 1, len(selected), f"frame {outcome.frame}")
         del prev
-        outer = [g.get("outer_radius_um") or 0.0 for g in geometries]
-        drift, how = series_drift(axes, ends, cells, face_gap_um=max(float(np.nanmax(outer)),
-                                                                     face_tol))
-        times = [None if interval is None else t * interval for t in selected]
+        drift = np.array(drift)
         rows = [timeseries_row(t, tm, g, ax, d)
                 for t, tm, g, ax, d in zip(selected, times, geometries, axis_frames, drift,
                                            strict=True)]
@@ -481,12 +489,6 @@ def process_series(
         }
         write_csv(timeseries, batch.path(files["timeseries"]), float_format="%.8g")
         write_csv(kymograph, batch.path(files["kymograph"]), float_format="%.8g")
-        entries = []
-        for t, tm, tmp, d in zip(selected, times, tmp_meshes, drift, strict=True):
-            name = f"{_SERIES_MESH_DIR}/surfaces_{frame_dir_name(t)}.vtu"
-            final = out / name
-            write_mesh(_shifted_mesh(tmp, d), final, tmp_path=batch.path(final))
-            entries.append((t if tm is None else tm, name))
         write_bytes(_pvd_text(entries).encode("utf-8"), batch.path(files["surfaces_series"]))
         frame_dirs = [out / FRAMES_DIR / frame_dir_name(t) for t in selected]
         series = {
