@@ -120,11 +120,9 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
 
 
-def _process_params(args):
-    """ReconstructionParams from the defaults and the stage flags that were given."""
-    from .process import process_params
-
-    return process_params(
+def _stage_options(args) -> dict:
+    """The stage flags as the keywords of ``process.process_params``."""
+    return dict(
         threshold_method=args.threshold_method,
         threshold_scope=args.threshold_scope,
         stick_method=args.stick_method,
@@ -135,6 +133,13 @@ def _process_params(args):
     )
 
 
+def _process_params(args):
+    """ReconstructionParams from the defaults and the stage flags that were given."""
+    from .process import process_params
+
+    return process_params(**_stage_options(args))
+
+
 def _run_process(args) -> int:
     import warnings
     from pathlib import Path
@@ -142,7 +147,7 @@ def _run_process(args) -> int:
     from ._progress import ProgressBar
     from .process import process_input
 
-    params = _process_params(args)
+    params = _stage_options(args)  # built where the frames are reconstructed
     bar = ProgressBar(f"process {Path(args.input).name}", quiet=args.quiet)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

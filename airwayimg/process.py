@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,8 +24,11 @@ from .io import (
     write_mesh,
     write_png,
 )
-from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
+
+if TYPE_CHECKING:  # the pipeline (numba, matplotlib...) is imported where it runs, so a
+    # time series' parent process, which reconstructs nothing, stays small
+    from .reconstruct.pipeline import Reconstruction, ReconstructionParams
 
 __all__ = [
     "ProcessResult",
@@ -85,6 +89,8 @@ def process_params(
     'montecarlo'
     """
     from dataclasses import replace
+
+    from .reconstruct.pipeline import ReconstructionParams
 
     p = ReconstructionParams()
     th = {}
@@ -212,6 +218,7 @@ def process_stack(
     import contextlib
 
     from .io import MESH_FORMATS
+    from .reconstruct.pipeline import ReconstructionParams, reconstruct_stack
 
     params = ReconstructionParams() if params is None else params
     if export is not None:
@@ -320,7 +327,7 @@ def process_stack(
 
 
 def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_size_um=None,
-                  channel=None, out_dir=None, **kwargs):
+                  channel=None, out_dir=None, params=None, **kwargs):
     """``airwayimg process``: a single stack as :func:`process_stack`, a time series as
     :func:`~airwayimg.timelapse.process_series`.
 
@@ -336,9 +343,12 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
         Time series only: overrides the file's frame interval, minutes.
     voxel_size_um, channel, out_dir
         As :func:`process_stack`.
+    params : ReconstructionParams or dict, optional
+        The parameters, or the keywords of :func:`process_params` (a dict: a time series'
+        parent process then never imports the reconstruction stages).
     **kwargs
-        The other keywords of :func:`process_stack` (``export``, ``params``, ``seed``,
-        ``workers``, ``qc_dir``, ``qc_slices``, ``progress``).
+        The other keywords of :func:`process_stack` (``export``, ``seed``, ``workers``,
+        ``qc_dir``, ``qc_slices``, ``progress``).
 
     Returns
     -------
@@ -358,12 +368,14 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
         from .timelapse import process_series
 
         return process_series(input_path, stack=stack, frames=frames, out_dir=out_dir,
-                              **kwargs)
+                              params=params, **kwargs)
     if frames is not None or frame_interval_min is not None:
         flag = "--frames" if frames is not None else "--frame-interval"
         raise ParameterError(
             f"process: {input_path} is a single stack (no T axis); {flag} applies to a "
             "time series"
         )
+    if isinstance(params, dict):
+        params = process_params(**params)
     out = out_dir if out_dir is not None else default_output_dir(input_path)
-    return process_stack(stack, out_dir=out, **kwargs)
+    return process_stack(stack, out_dir=out, params=params, **kwargs)

@@ -6,9 +6,9 @@ Two measurements, combined by :func:`frame_drift`:
   (:func:`registration_volume`): the image band-passed (minus a 3 um gaussian blur,
   then a 1 um blur) and weighted by its tissue mask, softly eroded, so what it holds is
   the texture of the cells inside the wall, not the wall's outline. Consecutive
-  volumes are registered by cross-correlation with sub-voxel precision
-  (``skimage.registration.phase_cross_correlation``, upsampled DFT, no spectral
-  whitening) and the steps are summed to frame 0. The outline is left out on
+  volumes are registered by cross-correlation with sub-voxel precision (upsampled
+  DFT, no spectral whitening: :func:`register_translation`) and the steps are summed
+  to frame 0. The outline is left out on
   purpose: as the tube widens its walls move outwards on every side, and a straight
   tube that leaves the field looks the same wherever it slid along its axis; its
   cells do not.
@@ -45,9 +45,8 @@ __all__ = [
 REGISTRATION = {
     "volume": "image minus its 3 um gaussian blur, blurred 1 um, times the tissue mask "
     "blurred 1.5 um and thresholded at half (soft erosion), binned in x and y to ~1.6 um",
-    "cells": "consecutive frames: cross-correlation of the volumes, upsampled DFT 1/20 "
-    "voxel (skimage.registration.phase_cross_correlation, normalization=None), summed "
-    "to frame 0",
+    "cells": "consecutive frames: cross-correlation of the volumes (no spectral whitening), "
+    "the peak refined to 1/20 voxel by the upsampled DFT, summed to frame 0",
     "axis": "each frame against frame 0: closed tubes (both axis ends at bud tips inside "
     "the stack in both frames): displacement of the arc-length centroid of the axis; "
     "otherwise the mean perpendicular offset of the axis stations to frame 0's axis "
@@ -58,6 +57,7 @@ _HIGHPASS_UM = 3.0
 _LOWPASS_UM = 1.0
 _ERODE_UM = 1.5
 _UPSAMPLE = 20
+_PAD = 6  # voxels of zeros around the content: more than a frame's drift
 
 
 def registration_bin(voxel_size_um) -> int:
@@ -92,16 +92,19 @@ def registration_volume(image, tissue, *, voxel_size_um) -> np.ndarray:
     (6, 8, 8)
     """
     b = registration_bin(voxel_size_um)
-    img = np.asarray(image, dtype=np.float32)
+    img = np.asarray(image)
     nz, ny, nx = img.shape
     spacing = np.array([voxel_size_um[0], voxel_size_um[1] * b, voxel_size_um[2] * b], float)
 
-    def binned(v):
-        v = v[:, : ny // b * b, : nx // b * b]
-        return v.reshape(nz, ny // b, b, nx // b, b).mean(axis=(2, 4), dtype=np.float32)
+    def binned(v):  # block means, slice by slice: no full-size float copy of the frame
+        out = np.empty((nz, ny // b, nx // b), np.float32)
+        for k in range(nz):
+            block = v[k, : ny // b * b, : nx // b * b].reshape(ny // b, b, nx // b, b)
+            out[k] = block.mean(axis=(1, 3), dtype=np.float32)
+        return out
 
     grey = binned(img)
-    mask = binned(np.asarray(tissue, dtype=np.float32))
+    mask = binned(np.asarray(tissue))
     band = grey - ndimage.gaussian_filter(grey, _HIGHPASS_UM / spacing)
     weight = ndimage.gaussian_filter((mask > 0.5).astype(np.float32), _ERODE_UM / spacing)
     weight = np.clip(2.0 * weight - 1.0, 0.0, 1.0)
@@ -113,8 +116,12 @@ def registration_volume(image, tissue, *, voxel_size_um) -> np.ndarray:
 def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     """How far the content moved from ``reference`` to ``moving``, (x, y, z) um.
 
-    Cross-correlation with 1/20-voxel precision on the bounding box of both volumes'
-    content (padded), so an empty field costs nothing.
+    Cross-correlation of the two volumes on the bounding box of their content (plus 6
+    voxels), the integer peak refined to 1/20 voxel by evaluating the correlation's
+    Fourier series on a fine grid around it (the upsampled-DFT method of Guizar-Sicairos
+    et al., Opt. Lett. 33, 156 (2008), that ``skimage.registration.phase_cross_correlation``
+    also uses), in single precision and with the spectra freed as soon as used, so
+    it needs about three complex copies of the box.
 
     Parameters
     ----------
@@ -137,22 +144,43 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     >>> np.round(register_translation(a, b, spacing_um=(2, 1, 1)), 2).tolist()
     [3.0, 0.0, 0.0]
     """
-    from skimage.registration import phase_cross_correlation
+    from scipy import fft
 
     ref = np.asarray(reference, dtype=np.float32)
     mov = np.asarray(moving, dtype=np.float32)
     content = (ref != 0) | (mov != 0)
     if not content.any():
         return np.zeros(3)
-    idx = np.nonzero(content.any(axis=(1, 2)))[0], np.nonzero(content.any(axis=(0, 2)))[0], \
-        np.nonzero(content.any(axis=(0, 1)))[0]
-    box = tuple(slice(max(int(i[0]) - 4, 0), int(i[-1]) + 5) for i in idx)
-    ref, mov = ref[box], mov[box]
-    pad = [(max(2, n // 8), max(2, n // 8)) for n in ref.shape]
-    ref, mov = np.pad(ref, pad), np.pad(mov, pad)
-    shift, _, _ = phase_cross_correlation(ref, mov, upsample_factor=_UPSAMPLE,
-                                          normalization=None)
-    dz, dy, dx = (-np.asarray(shift, float) * np.asarray(spacing_um, float))
+    box, pad = [], []
+    for ax in range(3):
+        hit = np.flatnonzero(content.any(axis=tuple(k for k in range(3) if k != ax)))
+        lo, hi = int(hit[0]) - _PAD, int(hit[-1]) + _PAD + 1
+        box.append(slice(max(lo, 0), min(hi, ref.shape[ax])))
+        pad.append((max(0, -lo), max(0, hi - ref.shape[ax])))  # zeros beyond the volume
+    box = tuple(box)
+
+    def spectrum(v):
+        return fft.fftn(np.pad(v[box], pad), workers=1)
+
+    cross = spectrum(ref)
+    shape = cross.shape
+    cross *= np.conj(spectrum(mov))
+    peak = np.unravel_index(int(np.argmax(np.abs(fft.ifftn(cross, workers=1)))), shape)
+    n = np.array(shape, float)
+    shift = np.where(np.array(peak) > n // 2, np.array(peak) - n, np.array(peak)).astype(float)
+    # the correlation near the peak, on a grid 1/_UPSAMPLE voxel apart
+    size = int(np.ceil(1.5 * _UPSAMPLE))
+    grid = (np.arange(size) - size // 2) / _UPSAMPLE
+    fine = cross
+    for ax in range(3):
+        freq = fft.fftfreq(shape[ax])  # cycles per voxel
+        pos = shift[ax] + grid
+        kernel = np.exp(2j * np.pi * np.outer(freq, pos)).astype(np.complex64)
+        fine = np.moveaxis(np.tensordot(fine, kernel, axes=([ax], [0])), -1, ax)
+    best = np.unravel_index(int(np.argmax(np.abs(fine))), fine.shape)
+    shift = shift + grid[list(best)]
+    # content that moved by +d correlates best at a lag of -d
+    dz, dy, dx = -shift * np.asarray(spacing_um, float)
     return np.array([dx, dy, dz]) + 0.0  # + 0.0: no negative zeros
 
 

@@ -184,19 +184,21 @@ class _FrameJob:
 
 @dataclass
 class _FrameOutcome:
+    params: dict
     frame: int
     geometry: dict
     axis: pd.DataFrame
     volume: np.ndarray
     pending: list
-    surfaces_tmp: str
+    surfaces: object  # the frame's surfaces.vtu as a meshio.Mesh (int32 cells)
     notes: list
 
 
 def _run_frame(job: _FrameJob) -> _FrameOutcome:
     """Process one frame into a detached batch (module level: worker processes import it)."""
-    from ..process import process_stack
+    from ..process import process_params, process_stack
 
+    params = process_params(**job.params) if isinstance(job.params, dict) else job.params
     data = np.asarray(job.source)
     stack = Stack(
         data=data,
@@ -213,7 +215,7 @@ def _run_frame(job: _FrameJob) -> _FrameOutcome:
             stack,
             out_dir=out,
             export=None if job.export_name is None else out / job.export_name,
-            params=job.params,
+            params=params,
             seed=job.seed,
             workers=job.threads,
             qc_dir=job.qc_dir,
@@ -239,14 +241,16 @@ def _run_frame(job: _FrameJob) -> _FrameOutcome:
         batch.discard()
         raise
     pending = batch.detach()
-    surfaces = next(str(tmp) for tmp, final in pending if Path(final).name == "surfaces.vtu")
+    surfaces = _read_surfaces(next(tmp for tmp, final in pending
+                                   if Path(final).name == "surfaces.vtu"))
     return _FrameOutcome(
+        params=params.to_dict(),
         frame=job.frame,
         geometry=res.geometry,
         axis=axis,
         volume=volume,
         pending=pending,
-        surfaces_tmp=surfaces,
+        surfaces=surfaces,
         notes=list(res.notes),
     )
 
@@ -265,21 +269,34 @@ def _map_frames(jobs, workers: int):
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")  # no fork of a threaded parent
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
     todo = iter(jobs)
     running = deque()
     try:
+        def submit(job):
+            fut = pool.submit(_run_frame, job)
+            fut.frame = job.frame
+            running.append(fut)
+
         for job in todo:
-            running.append(pool.submit(_run_frame, job))
+            submit(job)
             if len(running) >= workers:
                 break
         while running:
-            outcome = running.popleft().result()
+            fut = running.popleft()
+            try:
+                outcome = fut.result()
+            except BrokenProcessPool:
+                raise AirwayImgError(
+                    f"process: a worker process stopped abruptly while processing frame "
+                    f"{fut.frame} (out of memory?); try fewer --workers"
+                ) from None
             nxt = next(todo, None)
             if nxt is not None:
-                running.append(pool.submit(_run_frame, nxt))
+                submit(nxt)
             yield outcome
     finally:
         for fut in running:
@@ -290,12 +307,19 @@ def _map_frames(jobs, workers: int):
                 _discard_pending(fut.result().pending)
 
 
-def _shifted_mesh(path, drift_um):
-    """The mesh at ``path`` with its points moved by ``-drift_um`` (into the tissue frame)."""
+def _read_surfaces(path):
+    """A frame's surfaces file as a compact meshio.Mesh (read in the worker, which has the
+    memory to spare, so the parent only shifts and writes it)."""
     import meshio
 
     mesh = meshio.read(path)
-    mesh.points = mesh.points - np.asarray(drift_um, float)[None, :]
+    cells = [meshio.CellBlock(c.type, c.data.astype(np.int32)) for c in mesh.cells]
+    return meshio.Mesh(mesh.points, cells, cell_data=mesh.cell_data)
+
+
+def _shifted_mesh(mesh, drift_um):
+    """``mesh`` with its points moved by ``-drift_um`` (into the tissue frame)."""
+    mesh.points = (mesh.points - np.asarray(drift_um, float)[None, :]).astype(mesh.points.dtype)
     return mesh
 
 
@@ -341,8 +365,10 @@ def process_series(
         format, as ``process --export``).
     voxel_size_um, channel
         As :func:`~airwayimg.io.open_stack`.
-    params : ReconstructionParams, optional
-        The same for every frame.
+    params : ReconstructionParams or dict, optional
+        The same for every frame; a dict holds the keywords of
+        :func:`~airwayimg.process.process_params` (then this process never imports the
+        reconstruction stages: only the workers do).
     seed : int
         The same for every frame.
     workers : int
@@ -378,9 +404,8 @@ def process_series(
     from .._validate import check_choice
     from ..io import MESH_FORMATS
     from ..process import default_output_dir
-    from ..reconstruct.pipeline import ReconstructionParams
 
-    params = ReconstructionParams() if params is None else params
+    params = {} if params is None else params
     if export is not None:
         check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
         if Path(export).name == "surfaces.vtu":
@@ -450,6 +475,8 @@ def process_series(
     try:
         for i, outcome in enumerate(outcomes):
             batch.adopt(outcome.pending)
+            if i == 0:
+                first_params = outcome.params
             geometries.append(outcome.geometry)
             axis_frames.append(outcome.axis)
             pts = outcome.axis[["x_um", "y_um", "z_um"]].to_numpy(float)
@@ -467,7 +494,7 @@ def process_series(
             how.append(m)
             # this frame's surfaces in the tissue frame, written while the workers go on
             name = f"{_SERIES_MESH_DIR}/surfaces_{frame_dir_name(outcome.frame)}.vtu"
-            write_mesh(_shifted_mesh(outcome.surfaces_tmp, d), out / name,
+            write_mesh(_shifted_mesh(outcome.surfaces, d), out / name,
                        tmp_path=batch.path(out / name))
             entries.append((outcome.frame if times[i] is None else times[i], name))
             if progress is not None:
@@ -517,7 +544,7 @@ def process_series(
             "kymograph_landmark": landmark,
             "seed": int(seed),
             "workers": int(workers),
-            "parameters": params.to_dict(),
+            "parameters": first_params,
             "frame_dirs": [str(p) for p in frame_dirs],
             "outputs": {k: str(v) for k, v in files.items()},
             "notes": notes,
