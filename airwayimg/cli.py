@@ -234,6 +234,14 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
     )
     p.add_argument(
+        "--branch",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="branch of a branched axis (branches.csv branch_id) whose length and "
+        "circumference set L and H (default: the longest)",
+    )
+    p.add_argument(
         "--steps",
         type=int,
         default=None,
@@ -280,7 +288,7 @@ def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
     import json
 
-    from .model.generation import params_from_geometry
+    from .model.generation import branch_geometry, params_from_geometry
     from .model.params import ModelParams
 
     kw = {"mode": args.mode, "seed": args.seed}
@@ -305,7 +313,8 @@ def _model_params(args):
                 f"{args.geometry}: not valid JSON ({exc.msg}, line {exc.lineno})"
             ) from None
         try:
-            params = params_from_geometry(geometry, params)
+            params = params_from_geometry(geometry, params, branch_id=args.branch)
+            args.branch_used = branch_geometry(geometry, args.branch)["branch_id"]
         except AirwayImgError as exc:
             raise type(exc)(f"{args.geometry}: {exc}") from None
     return params
@@ -330,6 +339,7 @@ def _run_model(args) -> int:
         result, control, comparison = run_model(params, progress=bar), None, None
     summary = dict(result.summary)
     summary["geometry"] = str(args.geometry) if args.geometry else None
+    summary["branch_id"] = getattr(args, "branch_used", None)
     if comparison is not None:
         summary["comparison"] = comparison.to_dict(orient="records")
     figs = {

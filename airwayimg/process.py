@@ -151,7 +151,8 @@ def process_stack(
     progress=None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
-    ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels) atomically.
+    ``branches.csv``, ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels)
+    atomically.
 
     Parameters
     ----------
@@ -236,14 +237,17 @@ def process_stack(
         files = {
             "contours": out / "contours.csv",
             "axis": out / "axis.csv",
+            "branches": out / "branches.csv",
             "geometry": out / "geometry.json",
             "surfaces": out / SURFACES_FILE,
         }
         write_csv(rec.contours_frame(), batch.path(files["contours"]))
         write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
+        write_csv(rec.axis.branches_frame(), batch.path(files["branches"]))
         # Both surfaces and the axis, always in the folder (napari and the report read it).
         surfaces_mesh, _ = build_mesh(
-            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
+            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu",
+            axis_branch_id=rec.axis.branch_ids,
         )
         write_mesh(surfaces_mesh, files["surfaces"], tmp_path=batch.path(files["surfaces"]))
         if export is not None:
@@ -256,7 +260,8 @@ def process_stack(
                     "another name"
                 )
             mesh, note = build_mesh(
-                rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
+                rec.apical, rec.basal, axis_points_um=rec.axis.points_um,
+                fmt=export.suffix.lower(), axis_branch_id=rec.axis.branch_ids,
             )
             write_mesh(mesh, export, tmp_path=batch.path(export))
             files["mesh"] = export

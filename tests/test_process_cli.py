@@ -107,7 +107,7 @@ def test_base_run_files(base):
     files = _all_files(out)
     qc = [f for f in files if f.startswith("qc")]
     assert sorted(set(files) - set(qc)) == [
-        "axis.csv", "contours.csv", "geometry.json", "surfaces.vtu", "tube.vtu"
+        "axis.csv", "branches.csv", "contours.csv", "geometry.json", "surfaces.vtu", "tube.vtu"
     ]
     assert len(qc) == 3, qc
     for f in qc:

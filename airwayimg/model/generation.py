@@ -321,7 +321,68 @@ def _number(geometry: dict, key: str):
     return v
 
 
-def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7) -> dict:
+def branch_geometry(geometry: dict, branch_id: int | None = None) -> dict:
+    """The length and circumferences of one branch of a ``geometry.json``'s axis tree.
+
+    Parameters
+    ----------
+    geometry : dict
+        Parsed ``geometry.json``.
+    branch_id : int, optional
+        The branch (``branches.csv``'s ``branch_id``); default the longest branch
+        (``main_branch_id``). A ``geometry.json`` written before axis trees is one
+        tube: branch 0.
+
+    Returns
+    -------
+    dict
+        ``axis_length_um`` (the branch's length), ``mid_wall_circumference_um``,
+        ``apical_circumference_um``, ``basal_circumference_um`` (its medians away from
+        branch points) and ``branch_id``.
+
+    Raises
+    ------
+    ParameterError
+        No such branch (the message lists the ones there are).
+
+    Examples
+    --------
+    >>> g = {"axis_length_um": 300, "mid_wall_circumference_um": 150, "main_branch_id": 1,
+    ...      "tree": {"branches": [{"branch_id": 0, "length_um": 100,
+    ...                             "mid_wall_circumference_um": 120},
+    ...                            {"branch_id": 1, "length_um": 200,
+    ...                             "mid_wall_circumference_um": 160}]}}
+    >>> branch_geometry(g)["axis_length_um"], branch_geometry(g, 0)["axis_length_um"]
+    (200, 100)
+    """
+    if not isinstance(geometry, dict):
+        raise ParameterError("geometry: expected a JSON object (dict)")
+    tree = geometry.get("tree")
+    rows = tree.get("branches") if isinstance(tree, dict) else None
+    if not rows:
+        if branch_id not in (None, 0):
+            raise ParameterError(f"geometry: branch {branch_id} asked for, but the axis is one "
+                                 "tube (branch 0)")
+        return {**geometry, "branch_id": 0}
+    ids = [int(r.get("branch_id", -1)) for r in rows]
+    if branch_id is None:
+        branch_id = int(geometry.get("main_branch_id", ids[int(np.argmax(
+            [float(r.get("length_um") or 0) for r in rows]))]))
+    if int(branch_id) not in ids:
+        raise ParameterError(f"geometry: no branch {branch_id}; the axis tree has branches "
+                             f"{', '.join(map(str, ids))}")
+    row = rows[ids.index(int(branch_id))]
+    return {
+        "axis_length_um": row.get("length_um"),
+        "mid_wall_circumference_um": row.get("mid_wall_circumference_um"),
+        "apical_circumference_um": row.get("apical_circumference_um"),
+        "basal_circumference_um": row.get("basal_circumference_um"),
+        "branch_id": int(branch_id),
+    }
+
+
+def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7,
+                        branch_id: int | None = None) -> dict:
     """L, H and the cell count of the model from a ``geometry.json`` of ``process``.
 
     Parameters
@@ -329,9 +390,13 @@ def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7)
     geometry : dict
         Parsed ``geometry.json``: ``axis_length_um`` gives L; ``mid_wall_circumference_um``
         gives H, or, when it is missing, the mean of ``apical_circumference_um`` and
-        ``basal_circumference_um``.
+        ``basal_circumference_um``. For an axis tree these are the chosen branch's
+        (:func:`branch_geometry`).
     a_um, b_um : float
         Ellipse semi-axes (``A0 = pi a b``), um.
+    branch_id : int, optional
+        Branch of the axis tree whose length and circumference are used (default: the
+        longest).
 
     Returns
     -------
@@ -348,8 +413,7 @@ def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7)
     >>> geometry_dimensions({"axis_length_um": 200, "mid_wall_circumference_um": 180})
     {'length_um': 200.0, 'height_um': 180.0, 'n_cells': 353}
     """
-    if not isinstance(geometry, dict):
-        raise ParameterError("geometry: expected a JSON object (dict)")
+    geometry = branch_geometry(geometry, branch_id)
     length = _number(geometry, "axis_length_um")
     if length is None:
         raise ParameterError("geometry: key 'axis_length_um' (section length L) is missing")
@@ -371,10 +435,13 @@ def geometry_dimensions(geometry: dict, *, a_um: float = 6.9, b_um: float = 4.7)
     return {"length_um": length, "height_um": height, "n_cells": n}
 
 
-def params_from_geometry(geometry: dict, params: ModelParams | None = None) -> ModelParams:
-    """``params`` (default :class:`ModelParams`) with L, H and n_cells from a geometry dict."""
+def params_from_geometry(geometry: dict, params: ModelParams | None = None, *,
+                         branch_id: int | None = None) -> ModelParams:
+    """``params`` (default :class:`ModelParams`) with L, H and n_cells from a geometry dict
+    (of branch ``branch_id`` of an axis tree; default the longest branch)."""
     params = ModelParams() if params is None else params
-    dims = geometry_dimensions(geometry, a_um=params.a_um, b_um=params.b_um)
+    dims = geometry_dimensions(geometry, a_um=params.a_um, b_um=params.b_um,
+                               branch_id=branch_id)
     return replace(params, **dims)
 
 

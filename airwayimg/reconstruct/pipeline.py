@@ -224,12 +224,15 @@ class Reconstruction:
                 "n": int(v.size),
             }
 
-        lumen_r = stat(ax.lumen_radius_um)
-        outer_r = stat(ax.outer_radius_um)
-        wall = stat(ax.wall_thickness_um)
-        apical_c = stat(ax.apical_circumference_um)
-        basal_c = stat(ax.basal_circumference_um)
-        mid_c = stat(0.5 * (ax.apical_circumference_um + ax.basal_circumference_um))
+        # a tree: the stations of every branch, except those near a branch point
+        # (where a perpendicular cut meets two branches)
+        keep = ~ax.near_branch_points
+        lumen_r = stat(ax.lumen_radius_um[keep])
+        outer_r = stat(ax.outer_radius_um[keep])
+        wall = stat(ax.wall_thickness_um[keep])
+        apical_c = stat(ax.apical_circumference_um[keep])
+        basal_c = stat(ax.basal_circumference_um[keep])
+        mid_c = stat(0.5 * (ax.apical_circumference_um + ax.basal_circumference_um)[keep])
         lumen_vol = lumen_volume_um3(self.lumen_areas_um2, voxel_size_um=self.voxel_size_um)
         outer_vol = lumen_volume_um3(self.outer_areas_um2, voxel_size_um=self.voxel_size_um)
         direction = getattr(self.minwidth, "direction", None)
@@ -241,6 +244,8 @@ class Reconstruction:
             "minimal_width_um": _maybe_float(getattr(self.minwidth, "width_um", None)),
             "axis_length_um": float(ax.length_um),
             "n_stations": int(len(ax.points_um)),
+            "n_branches": int(ax.n_branches),
+            "main_branch_id": int(ax.longest_branch),
             "lumen_radius_um": lumen_r["median"],
             "outer_radius_um": outer_r["median"],
             "wall_thickness_um": wall["median"],
@@ -265,8 +270,37 @@ class Reconstruction:
             "n_basal_loops": int(sum(lp.kind == "basal" for s in self.loops_by_slice for lp in s)),
             "threshold_values": [float(v) for v in self.threshold_values],
             "seed": int(self.seed),
+            "tree": branch_figures(ax),
             "parameters": self.parameters,
         }
+
+
+def branch_figures(axis: Axis) -> dict:
+    """The axis tree for ``geometry.json``: nodes, edges and per-branch figures.
+
+    ``axis_length_um`` at the top level of ``geometry.json`` is the total length of
+    every branch and the radii, circumferences and wall thickness there are medians
+    over the stations of every branch that are not near a branch point;
+    ``main_branch_id`` is the longest branch. Per branch (``branches``): the columns
+    of ``branches.csv`` plus the median apical, basal and mid-wall circumferences.
+    """
+    out = axis.tree.to_dict() if axis.tree is not None else {"nodes": [], "edges": []}
+    frame = axis.branches_frame()
+    rows = []
+    keep = ~axis.near_branch_points
+    for rec in frame.to_dict(orient="records"):
+        sel = (axis.branch_ids == rec["branch_id"]) & keep
+        extra = {}
+        for name, v in (("apical_circumference_um", axis.apical_circumference_um),
+                        ("basal_circumference_um", axis.basal_circumference_um),
+                        ("mid_wall_circumference_um",
+                         0.5 * (axis.apical_circumference_um + axis.basal_circumference_um))):
+            v = np.asarray(v, float)[sel]
+            v = v[np.isfinite(v)]
+            extra[name] = float(np.median(v)) if v.size else None
+        rows.append({**{k: json_value(v) for k, v in rec.items()}, **extra})
+    out["branches"] = rows
+    return out
 
 
 def _pixel_um(voxel_size_um) -> float:

@@ -563,7 +563,8 @@ def wall_volume_um3(lumen, outer, *, voxel_size_um) -> float:
 
 
 # ----------------------------------------------------------------------------- export
-def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fmt: str = ".vtu"):
+def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fmt: str = ".vtu",
+               axis_branch_id=None):
     """Both surfaces (and the central axis) as one ``meshio.Mesh`` for the format ``fmt``.
 
     Parameters
@@ -574,6 +575,10 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
         Central axis polyline (x, y, z) in um; stored as K - 1 ``line`` cells.
     fmt : {'.vtu', '.vtk', '.xdmf', '.stl', '.ply', '.obj', '.off'}
         Target file extension (with or without the dot, any case).
+    axis_branch_id : (K,) array of int, optional
+        The branch of each axis point (a tree's stations run branch by branch): lines
+        join consecutive points of one branch only, and carry cell data
+        ``branch_id`` (-1 on the triangles). Default: one branch, 0.
 
     Returns
     -------
@@ -582,7 +587,8 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
         cells = apical triangles, basal triangles, axis lines; cell data ``surface``
         (1 apical, 2 basal, 0 axis, see :data:`MESH_SURFACE_IDS`; int32, float64 for
         .vtk because VTK's legacy reader rejects meshio's int32 type name); point data
-        ``normals`` (outward unit normals; zero on the axis points). For
+        ``normals`` (outward unit normals; zero on the axis points); with an axis,
+        cell data ``branch_id`` too. For
         .stl/.ply/.obj/.off: the triangles of both surfaces in one block, nothing else.
     note : str
         Empty for the rich formats; otherwise one sentence saying what was left out.
@@ -639,17 +645,25 @@ def build_mesh(apical: TriSurface, basal: TriSurface, *, axis_points_um=None, fm
     id_dtype = np.float64 if ext == ".vtk" else np.int32
     cells = [("triangle", t) for t in tri_blocks]
     cell_ids = [np.full(len(t), sid, id_dtype) for t, sid in zip(tri_blocks, ids, strict=True)]
+    cell_data = {"surface": cell_ids}
     if axis is not None:
         points.append(axis)
         normals.append(np.zeros_like(axis))
         k = len(axis)
-        cells.append(("line", np.column_stack([np.arange(k - 1), np.arange(1, k)]) + n))
-        cell_ids.append(np.full(k - 1, MESH_SURFACE_IDS["axis"], id_dtype))
+        bid = np.zeros(k, int) if axis_branch_id is None else np.asarray(axis_branch_id, int)
+        if bid.shape != (k,):
+            raise ParameterError(f"{func}: axis_branch_id must have one entry per axis point "
+                                 f"({k}), got shape {bid.shape}")
+        same = np.flatnonzero(bid[1:] == bid[:-1])
+        cells.append(("line", np.column_stack([same, same + 1]) + n))
+        cell_ids.append(np.full(len(same), MESH_SURFACE_IDS["axis"], id_dtype))
+        cell_data["branch_id"] = [np.full(len(t), -1, id_dtype) for t in tri_blocks] + [
+            bid[same].astype(id_dtype)]
     mesh = meshio.Mesh(
         np.concatenate(points),
         cells,
         point_data={"normals": np.concatenate(normals)},
-        cell_data={"surface": cell_ids},
+        cell_data=cell_data,
     )
     return mesh, ""
 

@@ -68,6 +68,8 @@ ANGLE_COLUMNS = [
     "spindle_length_um",
     "radial_defined",
     "beyond_axis_end",
+    "branch_id",
+    "near_branch_point",
 ]
 
 _RADIAL_TOL_UM = 1e-6
@@ -270,7 +272,7 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
         As :func:`read_spindles` returns: ``spindle_id`` (optional) and
         ``x1_um, y1_um, z1_um, x2_um, y2_um, z2_um``; other columns are carried.
     axis : Axis
-        The central axis (stations in um, unit tangents).
+        The central axis (stations in um, unit tangents); for a tree, every branch.
     contours : DataFrame, optional
         ``contours.csv`` of the process folder (``z_index, z_um, loop_id, kind,
         point_index, x_um, y_um``), used for ``outside_wall``. Without it that
@@ -292,7 +294,10 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
         and not inside an apical one; also True when that slice has no contours);
         ``spindle_length_um``; ``radial_defined`` False when the midpoint is on
         the axis (see module notes); ``beyond_axis_end`` True when the midpoint
-        projects past the first or last station (the foot is then the end station).
+        projects past the first or last station (the foot is then the end station);
+        ``branch_id`` the branch of the axis tree the spindle is measured against (the
+        nearest; ``station`` and ``s_um`` are that branch's) and ``near_branch_point``
+        whether its station is near a branch point (its angles are less certain there).
 
     Raises
     ------
@@ -345,12 +350,24 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
         raise SpindleFileError(f"spindle {ids[k]!s} has coincident poles (a zero-length spindle)")
     mid = (p1 + p2) * 0.5
 
-    P, T, s = _axis_arrays(axis)
-    if n:
-        foot, t, arc, station, beyond = _project(mid, P, T, s)
-    else:
-        foot, t = np.zeros((0, 3)), np.zeros((0, 3))
-        arc, station, beyond = np.zeros(0), np.zeros(0, int), np.zeros(0, bool)
+    # a tree: each spindle against its nearest branch
+    foot, t = np.zeros((n, 3)), np.zeros((n, 3))
+    arc, station, beyond = np.zeros(n), np.zeros(n, int), np.zeros(n, bool)
+    branch, near_bp = np.zeros(n, int), np.zeros(n, bool)
+    best = np.full(n, np.inf)
+    for bid in range(max(axis.n_branches, 1)):
+        one = axis.branch(bid) if axis.n_branches > 1 else axis
+        P, T, s = _axis_arrays(one)
+        if not n:
+            continue
+        f_b, t_b, a_b, st_b, be_b = _project(mid, P, T, s)
+        d_b = np.linalg.norm(mid - f_b, axis=1)
+        win = d_b < best
+        best[win] = d_b[win]
+        foot[win], t[win], arc[win], station[win], beyond[win] = (
+            f_b[win], t_b[win], a_b[win], st_b[win], be_b[win])
+        branch[win] = bid
+        near_bp[win] = one.near_branch_points[st_b[win]]
     d = mid - foot
     dist = np.linalg.norm(d, axis=1)
     r = d - np.einsum("ij,ij->i", d, t)[:, None] * t
@@ -391,6 +408,8 @@ def spindle_angles(spindles, axis: Axis, *, contours=None, z_step_um=None) -> pd
             "spindle_length_um": length,
             "radial_defined": radial_ok,
             "beyond_axis_end": beyond.astype(bool),
+            "branch_id": branch,
+            "near_branch_point": near_bp,
         },
         columns=ANGLE_COLUMNS,
     )

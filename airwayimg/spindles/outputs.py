@@ -37,7 +37,9 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
         (``angles.csv``).
     summary : dict
         The run's provenance (version, files, format, units, voxel size, counts) and
-        :func:`~.statistics.angle_summary` (``angles_summary.json``).
+        :func:`~.statistics.angle_summary` (``angles_summary.json``) over every spindle,
+        and per branch of the axis tree under ``by_branch`` (a list, one entry per
+        branch holding spindles).
 
     Raises
     ------
@@ -63,5 +65,12 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
         "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
         "n_radial_undefined": int((~angles["radial_defined"]).sum()),
         "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
+        "n_branches": int(axis.n_branches),
+        "n_near_branch_point": int(angles["near_branch_point"].sum()),
     }
-    return angles, {**meta, **angle_summary(angles)}
+    # the summary of every branch's spindles too (each against its own branch)
+    by_branch = []
+    for bid, sub in angles.groupby("branch_id", sort=True):
+        by_branch.append({"branch_id": int(bid), "n_spindles": int(len(sub)),
+                          **angle_summary(sub)})
+    return angles, {**meta, **angle_summary(angles), "by_branch": by_branch}

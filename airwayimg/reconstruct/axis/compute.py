@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from ..._validate import check_choice, check_positive, check_range, check_spacing
 from ...errors import NoLumenError, ParameterError
-from ..types import Axis
+from ..types import Axis, AxisTree
 from .ends import _TipEDT
 from .minwidth import MinWidthResult, minwidth_axis
 from .polyline import _arclength, _tangents
@@ -90,6 +90,10 @@ class AxisDiagnostics(MinWidthResult):
     n_ignored_lumen_components, n_ignored_loops : int
         Lumen components other than the largest one, and apical loops not on the
         largest one, that :func:`compute_axis` ignored.
+    n_branches : int
+        Branches of the axis tree (1 for an unbranched tube).
+    n_pruned_spurs : int
+        Skeleton spurs removed before the topology was read (see :mod:`.skeleton`).
 
     The other attributes are those of :class:`MinWidthResult`.
     """
@@ -99,6 +103,8 @@ class AxisDiagnostics(MinWidthResult):
     final_move_um: float = float("nan")
     n_ignored_lumen_components: int = 0
     n_ignored_loops: int = 0
+    n_branches: int = 1
+    n_pruned_spurs: int = 0
 
 
 def _main_component(loops_by_slice, lumen, outer):
@@ -285,6 +291,28 @@ def compute_axis(
     r_outer = float(np.sqrt(np.count_nonzero(outer | lumen) * vvox / (np.pi * length0)))
     r_outer = max(r_outer, r_lumen)
 
+    graph = None
+    if method == "refined":
+        from .skeleton import skeleton_graph
+
+        graph = skeleton_graph(lumen, voxel)
+    if graph is not None and graph.n_junctions > 0:
+        from .tree import tree_axis
+
+        axis, info = tree_axis(graph, lumen, outer, voxel_size_um=voxel, spacing_um=spacing_um,
+                               smoothing_um=smoothing_um, max_iterations=max_iterations,
+                               tolerance_um=tolerance_um, box_um=box, progress=progress)
+        diagnostics = AxisDiagnostics(
+            **vars(mw),
+            iterations=int(max(info["iterations"])),
+            converged=bool(all(info["converged"])),
+            final_move_um=float("nan"),
+            n_ignored_lumen_components=n_comp,
+            n_ignored_loops=n_loops,
+            n_branches=axis.n_branches,
+            n_pruned_spurs=graph.n_pruned,
+        )
+        return axis, diagnostics
     if method == "refined":
         ref = refine_axis(pts0, f_lumen, edt, box, lumen_radius_um=r_lumen, step_um=step,
                           spacing_um=spacing_um, smoothing_um=smoothing_um,
@@ -315,6 +343,19 @@ def compute_axis(
     r_l = np.sqrt(sec_l.area / np.pi)
     r_o = np.sqrt(sec_o.area / np.pi)
     n_points = sec_l.n_samples if method == "refined" else n_mw
+    from .tree import end_type
+
+    # a face end is extrapolated onto the face; a cap centre lies a radius inside
+    tol = max(float(max(voxel)), spacing_um, 0.5 * r_lumen)
+    ends = stations[[0, -1]] if len(stations) else np.zeros((2, 3))
+    tree = AxisTree(
+        nodes_um=ends.copy(),
+        node_types=[end_type(e, box, tol) for e in ends],
+        start_node=np.array([0]),
+        end_node=np.array([1]),
+        parent_id=np.array([-1]),
+        angle_to_parent_deg=np.array([np.nan]),
+    )
     axis = Axis(
         points_um=stations,
         tangents=tangents,
@@ -324,6 +365,7 @@ def compute_axis(
         apical_circumference_um=sec_l.perimeter,
         basal_circumference_um=sec_o.perimeter,
         method=method,
+        tree=tree,
     )
     diagnostics = AxisDiagnostics(
         **vars(mw),
@@ -332,5 +374,6 @@ def compute_axis(
         final_move_um=ref.final_move_um,
         n_ignored_lumen_components=n_comp,
         n_ignored_loops=n_loops,
+        n_pruned_spurs=0 if graph is None else graph.n_pruned,
     )
     return axis, diagnostics

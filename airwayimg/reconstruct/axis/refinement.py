@@ -72,6 +72,7 @@ def refine_axis(
     max_iterations: int,
     tolerance_um: float,
     progress=None,
+    anchor_start_um=None,
 ) -> Refinement:
     """Iterate perpendicular cross-section centroids from the polyline ``start_um``.
 
@@ -93,6 +94,10 @@ def refine_axis(
         As in :class:`~.compute.AxisParams`.
     progress : callable(done, total), optional
         Called after each iteration.
+    anchor_start_um : (3,) array_like, optional
+        A branch of a tree that starts at a branch point: its first station is pinned
+        there (the end rules close only the other end; centroids within one station
+        spacing of the anchor are dropped).
 
     Returns
     -------
@@ -105,6 +110,7 @@ def refine_axis(
     step = float(step_um)
     it_step = max(step, r_lumen / 12.0)
     p = _dedupe(np.asarray(start_um, float))
+    anchor = None if anchor_start_um is None else np.asarray(anchor_start_um, float)
     best_move, stale = np.inf, 0
     # iterates that are simple curves ordered along the tube, with their move;
     # the start (minimal-width axis) is the fallback of last resort
@@ -135,7 +141,11 @@ def refine_axis(
         cal = (q, radii)
         kw = {"spacing": spacing_um, "r_lumen": r_lumen, "step": step}
         q = _close_end(q, cal, lumen_field, tip_edt, box_um, **kw)
-        q = _close_end(q[::-1], cal, lumen_field, tip_edt, box_um, **kw)[::-1]
+        if anchor is None:
+            q = _close_end(q[::-1], cal, lumen_field, tip_edt, box_um, **kw)[::-1]
+        else:
+            far = np.linalg.norm(q - anchor, axis=1) >= spacing_um
+            q = np.concatenate([anchor[None], q[far]])
         q = _dedupe(q)
         move, end_move = _interior_move(q, p, r_lumen)
         p = q

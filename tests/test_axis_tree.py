@@ -1,0 +1,182 @@
+"""The axis tree of a branched lumen (truth masks of 'ybranch' stacks) and its outputs."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from skimage.measure import find_contours
+
+from airwayimg._geometry import polyline_distance
+from airwayimg.reconstruct.axis import compute_axis
+from airwayimg.reconstruct.axis.skeleton import skeleton_graph
+from airwayimg.reconstruct.types import AXIS_COLUMNS, BRANCH_COLUMNS, Axis, Loop
+from airwayimg.synthetic import make_synthetic_stack
+
+
+def _apical_loops(sl):
+    hi = np.array(sl.shape) - 1
+    out = []
+    for c in find_contours(np.pad(sl, 1).astype(float), 0.5):
+        rc = c[:-1] - 1
+        border = np.any((rc < 0) | (rc > hi), axis=1)
+        out.append(Loop(np.clip(rc, 0, hi), "apical", border))
+    return out
+
+
+def _axis_of(stack):
+    lumen = stack.lumen_mask
+    return compute_axis([_apical_loops(z) for z in lumen], lumen, lumen | stack.wall_mask,
+                        voxel_size_um=stack.voxel_size_um)[0]
+
+
+def _match(axis, stack):
+    """Our branch nearest each truth branch (median distance of our stations)."""
+    out = {}
+    for b in stack.tree["branches"]:
+        tb = stack.branch_points_um(b["branch_id"])
+        med = [np.median(polyline_distance(axis.branch(k).points_um, tb))
+               for k in range(axis.n_branches)]
+        out[b["branch_id"]] = int(np.argmin(med))
+    return out
+
+
+# angle, ratio, voxel size (dz, dy, dx), shape: the corners of the range we claim
+TREES = {
+    "35deg_0.6": (35.0, 0.6, (1.5, 0.6, 0.6), (48, 240, 320)),
+    "70deg_0.9": (70.0, 0.9, (3.0, 1.0, 1.0), (24, 144, 192)),
+    "50deg_0.75_roll": (50.0, 0.75, (2.0, 0.8, 0.8), (40, 180, 240)),
+}
+
+
+@pytest.fixture(scope="module", params=list(TREES))
+def tree_case(request):
+    angle, ratio, voxel, shape = TREES[request.param]
+    roll = 25.0 if "roll" in request.param else 0.0
+    s = make_synthetic_stack("ybranch", shape=shape, voxel_size_um=voxel, lumen_radius_um=8.0,
+                             wall_thickness_um=6.0, branch_angle_deg=angle,
+                             branch_ratio=ratio, branch_roll_deg=roll, angle_deg=20.0, seed=2)
+    return s, _axis_of(s)
+
+
+def test_tree_topology(tree_case):
+    s, ax = tree_case
+    assert ax.n_branches == 3
+    t = ax.tree
+    assert sorted(t.node_types) == ["branch point", "cap", "face", "face"]
+    assert list(t.parent_id) == [-1, 0, 0]
+    assert sorted(t.end_type(b) for b in range(3)) == ["branch point", "cap", "face"]
+    # the root runs into the branch point; both others leave it
+    bp = t.node_types.index("branch point")
+    assert t.end_node[0] == bp and t.start_node[1] == bp and t.start_node[2] == bp
+
+
+def test_branch_point_and_angle(tree_case):
+    s, ax = tree_case
+    t = ax.tree
+    ours = t.nodes_um[t.node_types.index("branch point")]
+    truth = np.asarray(s.tree["nodes"][1]["xyz_um"])
+    assert np.linalg.norm(ours - truth) <= 3.0
+    m = _match(ax, s)
+    assert t.angle_to_parent_deg[m[2]] == pytest.approx(s.params["branch_angle_deg"], abs=3.0)
+    assert t.angle_to_parent_deg[m[1]] < 5.0
+
+
+def test_every_branch_covered_and_accurate(tree_case):
+    s, ax = tree_case
+    bp = np.asarray(s.tree["nodes"][1]["xyz_um"])
+    m = _match(ax, s)
+    assert sorted(m.values()) == [0, 1, 2]
+    for b in s.tree["branches"]:
+        tb = s.branch_points_um(b["branch_id"])
+        ours = ax.branch(m[b["branch_id"]])
+        # coverage: >= 90 % of the truth branch within 5 um of our axis
+        cover = np.mean(np.min([polyline_distance(tb, ax.branch(k).points_um)
+                                for k in range(3)], axis=0) <= 5.0)
+        assert cover >= 0.9, b["branch_id"]
+        zone = np.linalg.norm(ours.points_um - bp, axis=1) > s.outer_radius_um
+        d = polyline_distance(ours.points_um[zone], tb)
+        assert d.mean() <= 1.0 and d.max() <= 3.0, (b["branch_id"], d.mean(), d.max())
+        r = ax.branch_medians(m[b["branch_id"]])["lumen_radius_um"]
+        assert r == pytest.approx(b["lumen_radius_um"], rel=0.03)
+
+
+def test_near_branch_point_flags(tree_case):
+    s, ax = tree_case
+    bp = ax.tree.nodes_um[ax.tree.node_types.index("branch point")]
+    d = np.linalg.norm(ax.points_um - bp, axis=1)
+    outer = np.nanmax(ax.branches_frame()["outer_radius_um"])
+    assert np.all(ax.near_branch_points[d <= 0.95 * outer])
+    assert not np.any(ax.near_branch_points[d > 4 * outer])
+
+
+def test_axis_frame_and_branches_frame(tree_case):
+    _s, ax = tree_case
+    frame = ax.to_frame()
+    assert list(frame.columns) == AXIS_COLUMNS
+    for b, g in frame.groupby("branch_id"):
+        assert g["station"].tolist() == list(range(len(g)))
+        assert g["s_um"].iloc[0] == 0.0
+        assert g["s_um"].iloc[-1] == pytest.approx(ax.branch_length_um(b))
+    back = Axis.from_frame(frame)
+    np.testing.assert_array_equal(back.branch_ids, ax.branch_ids)
+    np.testing.assert_allclose(back.s_um, ax.s_um)
+    br = ax.branches_frame()
+    assert list(br.columns) == BRANCH_COLUMNS and len(br) == 3
+    assert br["length_um"].sum() == pytest.approx(ax.length_um)
+    assert set(br["end_type"]) == {"branch point", "face", "cap"}
+
+
+@pytest.mark.parametrize("geometry", ["straight", "banana", "sshape"])
+def test_unbranched_tube_gives_one_branch(geometry):
+    kw = dict(shape=(24, 128, 128), voxel_size_um=(2.0, 0.8, 0.8), lumen_radius_um=6.0,
+              wall_thickness_um=5.0)
+    s = make_synthetic_stack(geometry, **kw)
+    assert skeleton_graph(s.lumen_mask, s.voxel_size_um).n_junctions == 0
+    ax = _axis_of(s)
+    assert ax.n_branches == 1 and ax.branch_id is None and not ax.near_branch_points.any()
+    want = {"straight": ["face", "face"], "banana": ["cap", "cap"], "sshape": ["cap", "cap"]}
+    assert ax.tree.node_types == want[geometry]
+    frame = ax.to_frame()
+    assert (frame["branch_id"] == 0).all() and not frame["near_branch_point"].any()
+    assert frame["station"].tolist() == list(range(len(frame)))
+
+
+def test_short_bump_is_pruned():
+    """A bud shorter than a lumen radius is a spur, not a branch."""
+    zz, yy, xx = np.mgrid[:30, :80, :160]
+    tube = (zz - 15) ** 2 + (yy - 30) ** 2 < 64
+    bump = ((zz - 15) ** 2 + (xx - 80) ** 2 < 25) & (yy >= 30) & (yy <= 42)
+    g = skeleton_graph(tube | bump, (1.0, 1.0, 1.0))
+    assert g.n_junctions == 0 and len(g.edges) == 1
+    bud = ((zz - 15) ** 2 + (xx - 80) ** 2 < 25) & (yy >= 30) & (yy <= 70)
+    g = skeleton_graph(tube | bud, (1.0, 1.0, 1.0))
+    assert g.n_junctions == 1 and len(g.edges) == 3
+
+
+def test_mesh_axis_lines_carry_branch_id(tree_case):
+    from airwayimg.reconstruct.surfaces import build_mesh, surface_from_masks
+
+    s, ax = tree_case
+    surf = surface_from_masks(s.lumen_mask, voxel_size_um=s.voxel_size_um)
+    mesh, _ = build_mesh(surf, surf, axis_points_um=ax.points_um, axis_branch_id=ax.branch_ids)
+    lines = [c for c in mesh.cells if c.type == "line"][0].data
+    bid = mesh.cell_data["branch_id"][-1]
+    assert len(lines) == len(ax.points_um) - 3  # no line joins two branches
+    n0 = len(mesh.points) - len(ax.points_um)
+    np.testing.assert_array_equal(ax.branch_ids[lines[:, 0] - n0], bid)
+    np.testing.assert_array_equal(ax.branch_ids[lines[:, 1] - n0], bid)
+    assert set(np.unique(mesh.cell_data["branch_id"][0])) == {-1}
+
+
+def test_branches_table_written_by_process(tmp_path):
+    from airwayimg.io import Stack
+    from airwayimg.process import process_stack
+
+    s = make_synthetic_stack("straight", seed=2, shape=(30, 256, 256))
+    stack = Stack(s.image, s.voxel_size_um, source="mem", voxel_size_source="test")
+    res = process_stack(stack, out_dir=tmp_path)
+    br = pd.read_csv(tmp_path / "branches.csv")
+    assert list(br.columns) == BRANCH_COLUMNS and len(br) == 1
+    assert br["end_type"].tolist() == ["face"]
+    assert res.geometry["n_branches"] == 1
+    assert res.geometry["tree"]["branches"][0]["length_um"] == pytest.approx(
+        res.geometry["axis_length_um"])
