@@ -7,7 +7,8 @@ their output folders, maps one plain function (:func:`run_stack_job`) over them 
 
 Layout of ``DIR`` (``--out``)::
 
-    DIR/<id>/process/       contours.csv, axis.csv, geometry.json  (as 'airwayimg process')
+    DIR/<id>/process/       contours.csv, axis.csv, geometry.json, surfaces.vtu
+                            (as 'airwayimg process' writes them)
     DIR/<id>/angles/        angles.csv, angles_summary.json         (when a spindle file is given)
     DIR/<id>/batch_record.json                                      (the resume record)
     DIR/batch_summary.csv   one row per finished stack
@@ -23,11 +24,11 @@ exists and records (1) the SHA-256 of the same input bytes (the file, or every s
 file's name, size and bytes of a slice folder: :func:`airwayimg.io.content_sha256`),
 (2) the SHA-256 of the same spindle file (or none), (3) the same parameters (every
 reconstruction parameter, seed, voxel size override, channel, spindle format and units)
-and (4) the SHA-256 of every output file it lists, each still matching the file on disk.
+(4) the same airwayimg version (a summary table never mixes results of two versions)
+and (5) the SHA-256 of every output file it lists, each still matching the file on disk.
 The record is written last, after the outputs are published, and removed before a stack
 is redone, so a batch killed at any point leaves either a complete matching record or
-none.  The airwayimg version is recorded but is not part of the rule (``--force`` redoes
-every stack).
+none.  ``--force`` redoes every stack.
 
 The four tables are written together at the end (:class:`airwayimg.io.OutputBatch`) from
 this run's stacks only, so they never mix two runs; a run that is interrupted writes none
@@ -50,11 +51,13 @@ import pandas as pd
 
 from . import __version__
 from ._optional import import_optional
+from ._validate import check_spacing
 from .errors import AirwayImgError, ParameterError
 from .io import (
     STACK_SUFFIXES,
     OutputBatch,
     content_sha256,
+    is_stack_folder,
     natural_sort_key,
     write_csv,
     write_json,
@@ -144,11 +147,12 @@ def _is_slice_folder(folder: Path) -> bool:
 
 
 def _scan_folder(folder: Path, exclude: Path | None) -> list:
-    """Stacks in ``folder``: the folder itself when it holds slices, else every stack file
-    in it and in its sub-folders (hidden entries and ``exclude`` skipped), natural order."""
+    """Stacks in ``folder``: the folder itself when it is one stack (slices, OME-Zarr),
+    else every stack in it and in its sub-folders (hidden entries and ``exclude`` skipped),
+    in natural order."""
     if exclude is not None and folder.resolve() == exclude:
         return []
-    if _is_slice_folder(folder):
+    if is_stack_folder(folder) or _is_slice_folder(folder):
         return [folder]
     found = []
     entries = sorted(
@@ -158,8 +162,7 @@ def _scan_folder(folder: Path, exclude: Path | None) -> list:
     for p in entries:
         if p.is_file() and p.suffix.lower() in STACK_SUFFIXES:
             found.append(p)
-    for p in entries:
-        if p.is_dir():
+        elif p.is_dir():
             found.extend(_scan_folder(p, exclude))
     return found
 
@@ -245,12 +248,7 @@ def read_manifest(path) -> pd.DataFrame:
                     "or none (then the file's metadata or --voxel-size is used)"
                 )
             if all(given):
-                if not all(math.isfinite(v) and v > 0 for v in vals):
-                    raise ParameterError(
-                        f"{path}: line {line}: voxel sizes must be positive numbers in um, "
-                        f"got {vals}"
-                    )
-                vox = tuple(vals)
+                vox = check_spacing(f"{path}: line {line}", "voxel_size_z/y/x", vals)
         row["voxel_size_um"] = vox
         ch = rec.get("channel")
         if isinstance(ch, str) and ch.strip():
@@ -332,9 +330,10 @@ def collect_stacks(inputs, *, exclude=None) -> pd.DataFrame:
     Parameters
     ----------
     inputs : sequence of str or Path
-        A ``.csv`` file is a manifest (:func:`read_manifest`).  A folder of 2-D slices is
-        one stack; any other folder is searched (with its sub-folders) for stack files
-        (:data:`airwayimg.io.STACK_SUFFIXES`).  A pattern with ``*``, ``?`` or ``[`` is
+        A ``.csv`` file is a manifest (:func:`read_manifest`).  A folder of 2-D slices or
+        an OME-Zarr folder is one stack; any other folder is searched (with its
+        sub-folders) for stack files (:data:`airwayimg.io.STACK_SUFFIXES`: TIFF, CZI, ND2,
+        LIF, IMS) and OME-Zarr folders.  A pattern with ``*``, ``?`` or ``[`` is
         expanded (``**`` recursive) to files and folders.  A file is a stack.  The same
         stack file named twice (outside manifests) is taken once.
     exclude : str or Path, optional
@@ -510,42 +509,12 @@ def _record_matches(rec: dict | None, stack_dir: Path, key: dict) -> bool:
 
 def _write_angles(process_dir: Path, angles_dir: Path, job: StackJob) -> list:
     """``angles.csv`` and ``angles_summary.json`` of one stack, as ``airwayimg angles``
-    writes them (same tables, a shorter provenance block)."""
-    from . import spindles as sp
+    writes them."""
+    from .spindles import write_angles
 
-    axis, geometry, contours = sp.read_process_dir(process_dir)
-    vox = geometry["voxel_size_um"]
-    table = sp.read_spindles(job.spindles_path, fmt=job.spindle_format, units=job.spindle_units,
-                             voxel_size_um=vox)
-    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    summary = sp.angle_summary(angles)
-    meta = {
-        "version": __version__,
-        "process_dir": str(process_dir),
-        "spindles_file": str(job.spindles_path),
-        "format": table.attrs.get("format", job.spindle_format),
-        "units": job.spindle_units,
-        "voxel_size_um": [float(v) for v in vox],
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-    }
-    files = [angles_dir / "angles.csv", angles_dir / "angles_summary.json"]
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(files[0]), float_format="%.10g")
-        write_json(_nan_to_none({**meta, **summary}), batch.path(files[1]))
-    return files
-
-
-def _nan_to_none(obj):
-    if isinstance(obj, dict):
-        return {k: _nan_to_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_nan_to_none(v) for v in obj]
-    if isinstance(obj, float) and obj != obj:
-        return None
-    return obj
+    run = write_angles(process_dir, job.spindles_path, fmt=job.spindle_format,
+                       units=job.spindle_units, output=angles_dir / "angles.csv")
+    return [run.files["angles"], run.files["summary"]]
 
 
 def stack_row(stack_dir) -> dict:
@@ -610,6 +579,7 @@ def run_stack_job(job: StackJob) -> dict:
     record_path = stack_dir / RECORD_NAME
     try:
         key = {
+            "airwayimg_version": __version__,
             "input_sha256": content_sha256(job.input_path),
             "spindles_sha256": (None if job.spindles_path is None
                                 else content_sha256(job.spindles_path)),
@@ -622,9 +592,11 @@ def run_stack_job(job: StackJob) -> dict:
             with contextlib.suppress(FileNotFoundError):
                 record_path.unlink()
             process_dir = stack_dir / "process"
-            process_stack(job.input_path, out_dir=process_dir, voxel_size_um=job.voxel_size_um,
-                          channel=job.channel, params=job.params, seed=job.seed, workers=1)
-            outputs = [process_dir / n for n in ("contours.csv", "axis.csv", "geometry.json")]
+            res = process_stack(job.input_path, out_dir=process_dir,
+                                voxel_size_um=job.voxel_size_um, channel=job.channel,
+                                params=job.params, seed=job.seed, workers=1)
+            outputs = [Path(f) for v in res.files.values()
+                       for f in (v if isinstance(v, list) else [v])]
             if job.spindles_path is not None:
                 outputs += _write_angles(process_dir, stack_dir / "angles", job)
             else:  # no spindles this time: an earlier run's angles are not this result
@@ -632,7 +604,6 @@ def run_stack_job(job: StackJob) -> dict:
                     with contextlib.suppress(FileNotFoundError):
                         (stack_dir / "angles" / f).unlink()
             record = {
-                "airwayimg_version": __version__,
                 "stack_id": job.stack_id,
                 "input": str(job.input_path),
                 "spindles": job.spindles_path,
@@ -1087,16 +1058,16 @@ def _write_tables(out, stacks, jobs, results, *, group, elapsed_s, cluster, para
                     "status": r["status"]} for j, r in zip(jobs, results, strict=True)],
         "parameters": json.loads(json.dumps(parameters, default=str)),
         "resume_rule": "a stack is reused when DIR/<id>/batch_record.json records the same "
-                       "input SHA-256, spindle-file SHA-256 and parameters, and every output it "
-                       "lists still has its recorded SHA-256",
+                       "input SHA-256, spindle-file SHA-256, parameters and airwayimg version, "
+                       "and every output it lists still has its recorded SHA-256",
     }
     files = {name: out / name for name in BATCH_FILES}
     with OutputBatch() as b:
         write_csv(summary, b.path(files["batch_summary.csv"]), float_format="%.10g")
         write_csv(angles, b.path(files["batch_angles.csv"]), float_format="%.10g")
         write_csv(failures, b.path(files["batch_failures.csv"]))
-        write_json(_nan_to_none(tests), b.path(files["batch_tests.json"]))
-        write_json(_nan_to_none(run), b.path(files["batch_run.json"]))
+        write_json(tests, b.path(files["batch_tests.json"]))
+        write_json(run, b.path(files["batch_run.json"]))
     return BatchResult(summary=summary, angles=angles, failures=failures, tests=tests,
                        files=files, n_done=run["n_done"], n_reused=run["n_reused"],
                        n_failed=len(bad))

@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .._geometry import shoelace_area
+from .._geometry import arc_length, shoelace_area
 
 __all__ = ["Loop", "SliceResult", "Axis", "AxisTree", "AXIS_COLUMNS", "BRANCH_COLUMNS",
            "END_TYPES"]
@@ -85,7 +85,7 @@ class SliceResult:
         return [lp for lp in self.loops if lp.kind == "basal"]
 
 
-#: Column order of ``axis.csv`` (DESIGN.md contract, extended at the end).
+#: Column order of ``axis.csv`` (the file contract of ``docs/method.md``, extended at the end).
 AXIS_COLUMNS = [
     "station",
     "s_um",
@@ -248,9 +248,9 @@ class Axis:
     @cached_property
     def s_um(self) -> np.ndarray:
         """Arc length of each station from the first one of its branch, um."""
-        seg = np.linalg.norm(np.diff(self.points_um, axis=0), axis=1)
         if self.branch_id is None:
-            return np.concatenate([[0.0], np.cumsum(seg)])
+            return arc_length(self.points_um)
+        seg = np.linalg.norm(np.diff(self.points_um, axis=0), axis=1)
         b = self.branch_ids
         seg = np.where(b[1:] == b[:-1], seg, 0.0)
         s = np.concatenate([[0.0], np.cumsum(seg)])
