@@ -180,3 +180,39 @@ def test_branches_table_written_by_process(tmp_path):
     assert res.geometry["n_branches"] == 1
     assert res.geometry["tree"]["branches"][0]["length_um"] == pytest.approx(
         res.geometry["axis_length_um"])
+
+
+def test_tree_round_trips_through_geometry_json(tree_case):
+    from airwayimg.reconstruct.pipeline import branch_figures
+    from airwayimg.reconstruct.types import AxisTree
+
+    _s, ax = tree_case
+    figures = branch_figures(ax)
+    assert [b["branch_id"] for b in figures["branches"]] == [0, 1, 2]
+    assert all(b["mid_wall_circumference_um"] > 0 for b in figures["branches"])
+    back = AxisTree.from_dict(figures)
+    np.testing.assert_allclose(back.nodes_um, ax.tree.nodes_um)
+    assert back.node_types == ax.tree.node_types
+    np.testing.assert_array_equal(back.parent_id, ax.tree.parent_id)
+    np.testing.assert_allclose(back.angle_to_parent_deg, ax.tree.angle_to_parent_deg)
+
+
+def test_figures_show_the_tree(tree_case):
+    from airwayimg.reconstruct.axis import minwidth_axis
+    from airwayimg.reconstruct.figures import axis_figure, branch_colour, profile_figure
+
+    s, ax = tree_case
+    loops = [_apical_loops(z) for z in s.lumen_mask]
+    mw = minwidth_axis(loops, voxel_size_um=s.voxel_size_um, spacing_um=2.0)
+    fig = axis_figure(mw, [], axis=ax)
+    labels = [ln.get_label() for ln in fig.axes[0].lines]
+    assert [lb for lb in labels if lb.startswith("refined axis, branch")] == [
+        f"refined axis, branch {b}" for b in range(3)]
+    marker = [ln for ln in fig.axes[0].lines if ln.get_label() == "branch point"]
+    assert len(marker) == 1 and len(marker[0].get_xdata()) == 1
+    colours = {ln.get_color() for ln in fig.axes[0].lines
+               if ln.get_label().startswith("refined axis, branch")}
+    assert colours == {branch_colour(b) for b in range(3)}
+    prof = profile_figure(ax.to_frame())
+    top = [ln.get_label() for ln in prof.axes[0].lines]
+    assert sum(lb.startswith("branch ") and "lumen" in lb for lb in top) == 3

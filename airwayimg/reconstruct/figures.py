@@ -139,7 +139,9 @@ def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
     loops_xy_um : list of (N, 2) array_like of float
         Projected apical contours, (x, y) um (see :func:`~.axis.loops_xy_um`).
     axis : Axis, optional
-        Refined axis, drawn as a green line.
+        Refined axis, drawn as a green line; a tree's branches in colours of their
+        own (labelled by ``branch_id``), its branch points as black circles (when
+        ``axis.tree`` is known).
 
     Returns
     -------
@@ -162,7 +164,19 @@ def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
     if len(pts):
         ax.plot(pts[:, 0], pts[:, 1], ls="none", marker="*", ms=7, color="hotpink",
                 label="minimal-width axis")
-    if axis is not None and len(axis.points_um):
+    if axis is not None and len(axis.points_um) and axis.n_branches > 1:
+        for b in range(axis.n_branches):
+            p = axis.branch(b).points_um
+            ax.plot(p[:, 0], p[:, 1], color=branch_colour(b), lw=2,
+                    label=f"{axis.method} axis, branch {b}")
+        if axis.tree is not None:
+            bp = [q for q, t in zip(axis.tree.nodes_um, axis.tree.node_types, strict=True)
+                  if t == "branch point"]
+            if bp:
+                bp = np.asarray(bp)
+                ax.plot(bp[:, 0], bp[:, 1], ls="none", marker="o", ms=9, mfc="none",
+                        mec="black", mew=2, label="branch point")
+    elif axis is not None and len(axis.points_um):
         ax.plot(axis.points_um[:, 0], axis.points_um[:, 1], color="tab:green", lw=2,
                 label=f"{axis.method} axis")
     ax.set_aspect("equal")
@@ -182,6 +196,14 @@ def axis_figure(minwidth: MinWidthResult, loops_xy_um, *, axis=None):
     return fig
 
 
+def branch_colour(branch_id: int) -> str:
+    """The colour of one branch in every figure (matplotlib's tab10 cycle, green first:
+    the colour of an unbranched axis)."""
+    cycle = ["tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan",
+             "tab:red", "tab:gray"]
+    return cycle[int(branch_id) % len(cycle)]
+
+
 def profile_figure(axis_frame):
     """Lumen (and outer) radius and wall thickness against arc length, with medians.
 
@@ -195,7 +217,10 @@ def profile_figure(axis_frame):
     -------
     matplotlib.figure.Figure
         Two panels sharing s (um): radii on top, wall thickness below; dashed
-        lines at the medians (NaN stations ignored).
+        lines at the medians (NaN stations ignored). With a ``branch_id`` column of
+        several branches: one line per branch in its colour (lumen radius solid,
+        outer radius dotted), s from each branch's start, stations flagged
+        ``near_branch_point`` as grey dots and left out of the medians.
 
     Examples
     --------
@@ -220,6 +245,33 @@ def profile_figure(axis_frame):
     )
     fig = Figure(figsize=(7.5, 5.5), layout="constrained")
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    bid = numbers(df["branch_id"]) if "branch_id" in df else np.zeros(len(df))
+    if len(np.unique(bid[np.isfinite(bid)])) > 1:
+        near = (df["near_branch_point"].to_numpy(bool) if "near_branch_point" in df
+                else np.zeros(len(df), bool))
+        for b in np.unique(bid[np.isfinite(bid)]).astype(int):
+            sel = bid == b
+            colour = branch_colour(b)
+            for ax, y, ls, label in ((ax1, r_in, "-", "lumen"), (ax1, r_out, ":", "outer"),
+                                     (ax2, wall, "-", "wall")):
+                yb = np.where(near[sel], np.nan, y[sel])
+                ok = np.isfinite(yb)
+                if not ok.any():
+                    continue
+                med = float(np.median(yb[ok]))
+                ax.plot(s[sel], yb, color=colour, ls=ls, lw=1.5,
+                        label=f"branch {b} {label} (median {med:.2f} um)")
+                ax.plot(s[sel][near[sel]], y[sel][near[sel]], ls="none", marker=".",
+                        color="0.6")
+        ax1.set_ylabel("radius (um)")
+        ax2.set_ylabel("wall thickness (um)")
+        ax2.set_xlabel("arc length along each branch s (um); grey: near a branch point")
+        for ax in (ax1, ax2):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="best")
+        ax1.set_ylim(bottom=0)
+        ax2.set_ylim(bottom=0)
+        return fig
     for ax, y, colour, label in (
         (ax1, r_in, "tab:orange", "lumen radius"),
         (ax1, r_out, "tab:blue", "outer radius"),

@@ -158,6 +158,24 @@ class AxisTree:
         """How the branch ends (the type of its end node)."""
         return self.node_types[int(self.end_node[int(branch_id)])]
 
+    @classmethod
+    def from_dict(cls, tree: dict) -> AxisTree:
+        """The inverse of :meth:`to_dict` (``geometry.json``'s ``tree``)."""
+        nodes = tree.get("nodes", [])
+        edges = tree.get("edges", [])
+        angle = {int(b["branch_id"]): b.get("angle_to_parent_deg")
+                 for b in tree.get("branches", [])}
+        return cls(
+            nodes_um=np.array([n["xyz_um"] for n in nodes], float).reshape(-1, 3),
+            node_types=[str(n["type"]) for n in nodes],
+            start_node=np.array([e["start_node"] for e in edges], int),
+            end_node=np.array([e["end_node"] for e in edges], int),
+            parent_id=np.array([e["parent_id"] for e in edges], int),
+            angle_to_parent_deg=np.array(
+                [np.nan if angle.get(int(e["branch_id"])) is None
+                 else angle[int(e["branch_id"])] for e in edges], float),
+        )
+
     def to_dict(self) -> dict:
         """JSON-able nodes and edges (as recorded in ``geometry.json``)."""
         return {

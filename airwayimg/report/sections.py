@@ -344,6 +344,12 @@ def _section_axis(d, geometry, axis):
         ("minimal-width axis points", len(mw.points_um)),
     ]
     s.tables.append(("Axis", _kv(rows)))
+    tree = geometry.get("tree")
+    if axis.n_branches > 1 and isinstance(tree, dict) and tree.get("nodes"):
+        from ..reconstruct.types import AxisTree
+
+        axis.tree = AxisTree.from_dict(tree)
+        s.tables.append(("Branches (branches.csv)", pd.DataFrame(tree.get("branches", []))))
     fig = axis_figure(mw, loops_xy_um(loops, vox), axis=axis)
     s.figures.append(
         ReportFigure(
@@ -352,7 +358,9 @@ def _section_axis(d, geometry, axis):
             "Projected apical contours (blue), the two parallel lines of "
             "minimal separation (black), the cutting lines perpendicular to "
             "them (dashed), the minimal-width axis points (pink asterisks) and "
-            f"the {axis.method} axis of axis.csv (green).",
+            f"the {axis.method} axis of axis.csv (green"
+            + ("; one colour per branch, branch points circled)." if axis.n_branches > 1
+               else ")."),
         )
     )
     return s
@@ -387,7 +395,12 @@ def _section_profile(d, axis_frame):
             "profile.png",
             _fig_png(profile_figure(df)),
             "Lumen (orange) and outer (blue) radius and wall thickness (green) "
-            "against the arc length s along the axis; dashed: medians.",
+            "against the arc length s along the axis; dashed: medians."
+            if df.get("branch_id", pd.Series([0])).nunique() <= 1 else
+            "Per branch (colours as in the axis figure): lumen (solid) and outer "
+            "(dotted) radius and wall thickness against the arc length s from each "
+            "branch's start; grey dots: stations near a branch point, left out of the "
+            "medians in the legend.",
         )
     )
     return s

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..._geometry import unit_vectors
+from ..._geometry import arc_length, unit_vectors
 from ..types import Axis, AxisTree
 from .ends import _TipEDT
-from .polyline import _arclength, _resample, _smooth, _tangents
+from .polyline import _resample, _smooth, _tangents
 from .refinement import refine_axis
 from .sections import _Field, _measure
 from .skeleton import SkeletonGraph
@@ -63,7 +63,7 @@ def end_type(point_um, box_um, tolerance_um) -> str:
 def _edge_direction(path, from_start, reach_um):
     """Unit direction of an edge leaving its node (over ``reach_um`` of arc)."""
     p = path if from_start else path[::-1]
-    s = _arclength(p)
+    s = arc_length(p)
     j = int(np.searchsorted(s, min(reach_um, s[-1])))
     j = min(max(j, 1), len(p) - 1)
     return unit_vectors(p[j] - p[0])[0]
@@ -150,7 +150,7 @@ def _build_paths(graph: SkeletonGraph):
 
 
 def _length(p):
-    return float(_arclength(p)[-1]) if len(p) > 1 else 0.0
+    return float(arc_length(p)[-1]) if len(p) > 1 else 0.0
 
 
 def _dense(line, step):
@@ -219,7 +219,7 @@ def _project(points, line):
 def _fit_line(st, s_from, s_to):
     """Least-squares line (centre, unit direction along the polyline) through the
     stations with arc length in [s_from, s_to] (None when fewer than 3)."""
-    s = _arclength(st)
+    s = arc_length(st)
     sel = (s >= s_from) & (s <= s_to)
     if sel.sum() < 3:
         return None
@@ -271,7 +271,7 @@ def _extrapolate_child(child, parent_line, r_parent, r_child):
     if not behind.any():
         behind[:] = True
     a = dense[int(np.flatnonzero(behind)[np.argmin(perp[behind])])]
-    s = _arclength(child)
+    s = arc_length(child)
     keep = child[s >= s_a]
     return np.concatenate([a[None], keep]), a, s_a
 
@@ -420,11 +420,11 @@ def _assemble(paths, bps, part_l, part_o, voxel, step, spacing_um, box_um, info)
         cuts = []
         for par, a in bps:
             if par == i:
-                s = _arclength(line)
+                s = arc_length(line)
                 j = _project(a, line)[0]
                 cuts.append((float(s[j]), a))
         cuts.sort(key=lambda c: c[0])
-        s = _arclength(line)
+        s = arc_length(line)
         if p.parent >= 0:
             start = node(line[0], "branch point")
         else:

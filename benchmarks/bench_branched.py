@@ -1,0 +1,238 @@
+"""Branched airways: our axis tree against a skeleton tree (scikit-image + skan).
+
+Run:  python benchmarks/bench_branched.py [--mask pipeline|truth] [--quick] [--json out.json]
+
+Needs the ``bench`` extra for the peer (``pip install "airwayimg[bench]"``: skan, BSD-3).
+
+Stacks: ``make_synthetic_stack('ybranch')`` at branch angles 35-70 degrees, daughter /
+parent lumen ratios 0.6-0.9, several seeds and orientations, at the three voxel sizes
+0.6 x 1.5, 0.8 x 2 and 1.0 x 3 um (xy x z), with dim cells, noise and specks. Both
+methods work on the same lumen mask: ``--mask pipeline`` (default) the one
+``reconstruct_stack`` segments from the image (as a user's run), ``--mask truth`` the
+truth lumen (the centre-line methods alone, without the segmentation's losses).
+
+- ours: :func:`airwayimg.reconstruct.axis.compute_axis` (skeleton topology, per-branch
+  refinement by perpendicular cross-sections, branch points by extension);
+- skeleton: ``skimage.morphology.skeletonize`` of the mask, ``skan.Skeleton`` with the
+  voxel size, one pass of pruning of junction-to-end branches shorter than the parent
+  lumen radius (the same rule as ours), junction nodes as branch points.
+
+Printed per stack and method, against the truth tree: per truth branch the coverage
+(fraction of its length within 5 um of the method's axis) and the mean / max distance
+of the method's points nearest that branch, outside the junction zone (one outer radius
+around the true branch point); the branch-point error (nearest junction node, um);
+``spur``: method branches with more than one lumen radius of length farther than 5 um
+from every true branch; ``dR%``: our per-branch lumen radius (median) against the truth
+(the skeleton gives no radius); ``s``: seconds of the centre-line step on the mask
+(the segmentation is not timed). Then, per method, how many stacks meet each target:
+every branch covered >= 90 %, per-branch mean <= 1 um and max <= 3 um, branch point
+within 3 um, no spurious branch, radius within 3 %. Timings are of a shared 2-core
+machine: compare the two methods' columns, not runs on different days.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from airwayimg._geometry import polyline_distance
+from airwayimg.synthetic import make_synthetic_stack
+
+#: (xy, z) voxel size (um) -> stack shape (Z, Y, X): about 100 x 260 x 330 um
+VOXELS = {
+    "0.6x1.5": ((1.5, 0.6, 0.6), (66, 430, 550)),
+    "0.8x2": ((2.0, 0.8, 0.8), (50, 325, 410)),
+    "1.0x3": ((3.0, 1.0, 1.0), (34, 260, 330)),
+}
+
+#: name -> (voxel key, branch angle, ratio, seed, parent direction, roll)
+STACKS = {
+    "a35_r0.6_0.8x2": ("0.8x2", 35.0, 0.6, 1, 10.0, 0.0),
+    "a50_r0.75_0.8x2": ("0.8x2", 50.0, 0.75, 2, -20.0, 15.0),
+    "a70_r0.9_0.8x2": ("0.8x2", 70.0, 0.9, 3, 35.0, 0.0),
+    "a45_r0.9_0.6x1.5": ("0.6x1.5", 45.0, 0.9, 4, 0.0, -20.0),
+    "a60_r0.7_0.6x1.5": ("0.6x1.5", 60.0, 0.7, 5, 25.0, 10.0),
+    "a40_r0.8_1.0x3": ("1.0x3", 40.0, 0.8, 6, -10.0, 0.0),
+    "a65_r0.85_1.0x3": ("1.0x3", 65.0, 0.85, 7, 15.0, 20.0),
+}
+QUICK = ["a50_r0.75_0.8x2", "a45_r0.9_0.6x1.5", "a40_r0.8_1.0x3"]
+
+
+def make_stack(name):
+    vk, angle, ratio, seed, direction, roll = STACKS[name]
+    voxel, shape = VOXELS[vk]
+    return make_synthetic_stack(
+        "ybranch", shape=shape, voxel_size_um=voxel, lumen_radius_um=12.0,
+        wall_thickness_um=9.0, angle_deg=direction, branch_angle_deg=angle, branch_ratio=ratio,
+        branch_roll_deg=roll, dark_cell_fraction=0.1 + 0.02 * seed, n_wall_specks=10,
+        n_lumen_specks=4, seed=seed,
+    )
+
+
+def _truth_loops(lumen):
+    from skimage.measure import find_contours
+
+    from airwayimg.reconstruct.types import Loop
+
+    out = []
+    for sl in lumen:
+        hi = np.array(sl.shape) - 1
+        row = []
+        for c in find_contours(np.pad(sl, 1).astype(float), 0.5):
+            rc = c[:-1] - 1
+            row.append(Loop(np.clip(rc, 0, hi), "apical",
+                            np.any((rc < 0) | (rc > hi), axis=1)))
+        out.append(row)
+    return out
+
+
+def ours(loops, lumen, outer, voxel):
+    from airwayimg.reconstruct.axis import compute_axis
+
+    t0 = time.perf_counter()
+    axis, _ = compute_axis(loops, lumen, outer, voxel_size_um=voxel)
+    sec = time.perf_counter() - t0
+    branches = [axis.branch(b).points_um for b in range(axis.n_branches)]
+    radii = [axis.branch_medians(b)["lumen_radius_um"] for b in range(axis.n_branches)]
+    bps = axis.tree.nodes_um[[t == "branch point" for t in axis.tree.node_types]]
+    return branches, radii, bps, sec
+
+
+def skeleton_tree(lumen, voxel, prune_um):
+    from skan import Skeleton, summarize
+    from skimage.morphology import skeletonize
+
+    t0 = time.perf_counter()
+    skel = skeletonize(lumen)
+    sk = Skeleton(skel, spacing=voxel)
+    table = summarize(sk, separator="_")
+    # one pass: drop junction-to-end spurs shorter than the lumen radius
+    spur = (table["branch_type"] == 1) & (table["branch_distance"] < prune_um)
+    keep = np.flatnonzero(~spur.to_numpy())
+    branches = [sk.path_coordinates(int(i))[:, ::-1] * np.asarray(voxel)[::-1] for i in keep]
+    deg = np.asarray(sk.degrees)
+    junction_px = np.flatnonzero(deg >= 3)
+    coords = np.asarray(sk.coordinates)[junction_px] * np.asarray(voxel)
+    # merge touching junction pixels into one node each
+    bps = []
+    for c in coords[:, ::-1]:
+        if not any(np.linalg.norm(c - q) < 3 * max(voxel) for q in bps):
+            bps.append(c)
+    sec = time.perf_counter() - t0
+    return branches, [float("nan")] * len(branches), np.asarray(bps).reshape(-1, 3), sec
+
+
+def score(stack, branches, radii, bps):
+    truth_bp = np.asarray(stack.tree["nodes"][1]["xyz_um"])
+    zone = stack.outer_radius_um
+    r = stack.lumen_radius_um
+    tb = {b["branch_id"]: stack.branch_points_um(b["branch_id"]) for b in stack.tree["branches"]}
+    pts = np.concatenate(branches) if branches else np.zeros((0, 3))
+    row = {}
+    d_all = np.stack([polyline_distance(pts, tb[k]) for k in tb]) if len(pts) else None
+    for k, line in tb.items():
+        cov = np.min([polyline_distance(line, b) for b in branches], axis=0) if branches \
+            else np.full(len(line), np.inf)
+        row[f"cov{k}"] = float(np.mean(cov <= 5.0))
+        if d_all is None:
+            row[f"mean{k}"] = row[f"max{k}"] = float("nan")
+            continue
+        mine = (np.argmin(d_all, axis=0) == list(tb).index(k)) & (
+            np.linalg.norm(pts - truth_bp, axis=1) > zone)
+        d = d_all[list(tb).index(k)][mine]
+        row[f"mean{k}"] = float(d.mean()) if d.size else float("nan")
+        row[f"max{k}"] = float(d.max()) if d.size else float("nan")
+    row["bp"] = float(np.min(np.linalg.norm(bps - truth_bp, axis=1))) if len(bps) else np.inf
+    spurious = 0
+    for b in branches:
+        far = np.min([polyline_distance(b, tb[k]) for k in tb], axis=0) > 5.0
+        seg = np.linalg.norm(np.diff(b, axis=0), axis=1)
+        if (seg * far[1:]).sum() > r:
+            spurious += 1
+    row["spur"] = spurious
+    dr = []
+    for k, line in tb.items():
+        med = [np.median(polyline_distance(b, line)) for b in branches]
+        j = int(np.argmin(med)) if med else -1
+        truth_r = stack.tree["branches"][k]["lumen_radius_um"]
+        dr.append(100 * (radii[j] / truth_r - 1) if j >= 0 else float("nan"))
+    row["dR%"] = float(np.nanmax(np.abs(dr))) if np.isfinite(dr).any() else float("nan")
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--mask", choices=["pipeline", "truth"], default="pipeline")
+    ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
+    ap.add_argument("--only", nargs="+", choices=list(STACKS))
+    ap.add_argument("--json", metavar="PATH")
+    args = ap.parse_args(argv)
+    try:
+        import skan  # noqa: F401
+    except ImportError:
+        print("bench_branched: the skeleton peer needs skan: pip install \"airwayimg[bench]\"",
+              file=sys.stderr)
+        return 2
+    names = args.only or (QUICK if args.quick else list(STACKS))
+    rows = []
+    cols = ["cov0", "cov1", "cov2", "mean0", "max0", "mean1", "max1", "mean2", "max2", "bp",
+            "spur", "dR%", "s"]
+    print(f"mask: {args.mask}; ours first, then the skeleton tree (skan)")
+    print(f"{'stack':20s} {'method':8s} " + " ".join(f"{c:>6s}" for c in cols))
+    for name in names:
+        stack = make_stack(name)
+        voxel = stack.voxel_size_um
+        if args.mask == "truth":
+            lumen = stack.lumen_mask
+            outer = lumen | stack.wall_mask
+            loops = _truth_loops(lumen)
+        else:
+            from airwayimg.reconstruct.pipeline import reconstruct_stack
+
+            rec = reconstruct_stack(stack.image, voxel_size_um=voxel, seed=0)
+            lumen, outer, loops = rec.lumen, rec.outer, rec.loops_by_slice
+        from scipy import ndimage
+
+        lab, n = ndimage.label(lumen)
+        main_lumen = lab == np.argmax(np.bincount(lab.ravel())[1:]) + 1 if n > 1 else lumen
+        for method in ("ours", "skeleton"):
+            try:
+                if method == "ours":
+                    got = ours(loops, lumen, outer, voxel)
+                else:
+                    got = skeleton_tree(main_lumen, voxel, stack.lumen_radius_um)
+                row = {"stack": name, "method": method, **score(stack, *got[:3]), "s": got[3]}
+            except Exception as exc:  # a failed run is a row, not the end of the table
+                row = {"stack": name, "method": method, "error": str(exc)}
+            rows.append(row)
+            if "error" in row:
+                print(f"{name:20s} {method:8s} failed: {row['error']}")
+                continue
+            print(f"{name:20s} {method:8s} " + " ".join(
+                f"{row[c]:6.2f}" if isinstance(row[c], float) else f"{row[c]:6d}" for c in cols),
+                flush=True)
+    print("\ntargets met (stacks):")
+    for method in ("ours", "skeleton"):
+        mine = [r for r in rows if r["method"] == method and "error" not in r]
+        checks = {
+            "covered>=90%": lambda r: min(r["cov0"], r["cov1"], r["cov2"]) >= 0.9,
+            "mean<=1": lambda r: np.nanmax([r["mean0"], r["mean1"], r["mean2"]]) <= 1.0,
+            "max<=3": lambda r: np.nanmax([r["max0"], r["max1"], r["max2"]]) <= 3.0,
+            "bp<=3": lambda r: r["bp"] <= 3.0,
+            "no spur": lambda r: r["spur"] == 0,
+            "radius<=3%": lambda r: r["dR%"] <= 3.0,
+        }
+        print(f"  {method:8s} " + ", ".join(
+            f"{k} {sum(bool(f(r)) for r in mine)}/{len(names)}" for k, f in checks.items()))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump({"mask": args.mask, "rows": rows}, fh, indent=1, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
