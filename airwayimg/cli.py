@@ -299,8 +299,9 @@ def _model_params(args):
     if args.geometry:
         geometry = read_json(args.geometry)
         try:
-            params = params_from_geometry(geometry, params, branch_id=args.branch)
-            args.branch_used = branch_geometry(geometry, args.branch)["branch_id"]
+            branch = getattr(args, "branch", None)  # model-sweep: the longest branch
+            params = params_from_geometry(geometry, params, branch_id=branch)
+            args.branch_used = branch_geometry(geometry, branch)["branch_id"]
         except AirwayImgError as exc:
             raise type(exc)(f"{args.geometry}: {exc}") from None
     return params
