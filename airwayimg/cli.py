@@ -217,6 +217,12 @@ def _run_angles(args) -> int:
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
         )
+        if summary.get("n_branches", 1) > 1:
+            for entry in summary["by_branch"]:
+                a = entry["angles"]["angle_to_axis_deg"]
+                print(f"branch {entry['branch_id']}: {entry['n_spindles']} spindles, angle to "
+                      f"its own axis mean {a['mean_deg']:.3g}, median {a['median_deg']:.3g} deg, "
+                      f"KS p = {a['p_value']:.3g}")
     return 0
 
 

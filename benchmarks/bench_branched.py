@@ -66,8 +66,8 @@ def make_stack(name):
     vk, angle, ratio, seed, direction, roll = STACKS[name]
     voxel, shape = VOXELS[vk]
     return make_synthetic_stack(
-        "ybranch", shape=shape, voxel_size_um=voxel, lumen_radius_um=12.0,
-        wall_thickness_um=9.0, angle_deg=direction, branch_angle_deg=angle, branch_ratio=ratio,
+        "ybranch", shape=shape, voxel_size_um=voxel, lumen_radius_um=16.0,
+        wall_thickness_um=12.0, angle_deg=direction, branch_angle_deg=angle, branch_ratio=ratio,
         branch_roll_deg=roll, dark_cell_fraction=0.1 + 0.02 * seed, n_wall_specks=10,
         n_lumen_specks=4, seed=seed,
     )
