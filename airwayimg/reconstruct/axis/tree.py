@@ -174,9 +174,12 @@ class _Partition:
         another path only."""
         k = len(lines)
         d = np.empty((k, len(self.xyz)), np.float32)
+        # beyond 1.6 radii of a line a voxel is outside every section of that path:
+        # its distance need not be exact (inf), which keeps the queries cheap
+        bound = 1.6 * float(np.max(radii)) + 2.0 * float(self.voxel.max())
         for i, line in enumerate(lines):
             tree = cKDTree(_dense(line, 0.5 * float(self.voxel.min())))
-            d[i] = tree.query(self.xyz, k=1, workers=1)[0]
+            d[i] = tree.query(self.xyz, k=1, distance_upper_bound=bound, workers=1)[0]
         rel = d / np.asarray(radii, np.float32)[:, None]
         out = []
         for i, line in enumerate(lines):
