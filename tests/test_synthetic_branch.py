@@ -138,3 +138,29 @@ def test_cli_synth_ybranch(tmp_path, capsys):
     assert set(pd.read_csv(out / "spindles_truth.csv")["branch_id"]) <= {0, 1, 2}
     assert main(args[:-1] + ["--branch-angle", "95", "--quiet"]) == 2
     assert "branch_angle_deg" in capsys.readouterr().err
+
+
+def test_ybranch_with_the_hardness_options():
+    s = make_synthetic_stack(
+        "ybranch", shape=(44, 180, 240), voxel_size_um=(1.5, 0.8, 0.8), lumen_radius_um=8.0,
+        wall_thickness_um=6.0, branch_angle_deg=60.0, branch_ratio=0.65, branch_roll_deg=30.0,
+        elevation_deg=10.0, margin_slices=(3, 2), background_gradient=0.8, vignetting=0.3,
+        attenuation_length_um=120.0, n_wall_specks=8, n_lumen_specks=3,
+        dark_cell_fraction=0.3, seed=4)
+    assert not s.lumen_mask[:3].any() and not s.lumen_mask[-2:].any()
+    assert not s.wall_mask[:3].any() and not s.wall_mask[-2:].any()
+    z_lo, z_hi = s.params["tube_z_range_um"]
+    for node in s.tree["nodes"]:
+        assert z_lo - 1e-9 <= node["xyz_um"][2] <= z_hi + 1e-9
+    assert len(s.params["specks_xyzr_um"]["wall"]) == 8
+    assert len(s.params["specks_xyzr_um"]["lumen"]) == 3
+    # the specks keep their distance to the union of the two tubes
+    for x, y, z, r in s.params["specks_xyzr_um"]["lumen"]:
+        assert s.centreline_distance_um([x, y, z])[0] <= 8.0 - r - 1.0 + 1e-6
+    for x, y, z, r in s.params["specks_xyzr_um"]["wall"]:
+        assert s.centreline_distance_um([x, y, z])[0] >= 14.0 + r + 1.0 - 1e-6
+    # the daughter leaves the parent at the asked angle, out of the horizontal plane
+    d = np.asarray(s.params["centreline"]["daughter_direction"])
+    t = np.asarray(s.params["centreline"]["direction"])
+    assert np.degrees(np.arccos(d @ t)) == pytest.approx(60.0)
+    assert abs(d[2]) > 0.1
