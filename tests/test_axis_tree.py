@@ -216,3 +216,26 @@ def test_figures_show_the_tree(tree_case):
     prof = profile_figure(ax.to_frame())
     top = [ln.get_label() for ln in prof.axes[0].lines]
     assert sum(lb.startswith("branch ") and "lumen" in lb for lb in top) == 3
+
+
+def test_report_sections_show_the_tree(tree_case, tmp_path):
+    from airwayimg.reconstruct.contours import loops_frame
+    from airwayimg.reconstruct.pipeline import branch_figures
+    from airwayimg.report.sections import _section_axis, _section_profile
+
+    s, ax = tree_case
+    loops = [_apical_loops(z) for z in s.lumen_mask]
+    loops_frame(loops, voxel_size_um=s.voxel_size_um).to_csv(tmp_path / "contours.csv",
+                                                             index=False)
+    geometry = {"voxel_size_um": list(s.voxel_size_um), "stack_shape": list(s.shape),
+                "axis_method": "refined", "tree": branch_figures(ax)}
+    frame = ax.to_frame()
+    back = Axis.from_frame(frame)  # as the report reads axis.csv: no tree
+    sec = _section_axis(tmp_path, geometry, back)
+    titles = [t for t, _ in sec.tables]
+    assert "Branches (branches.csv)" in titles
+    table = dict(sec.tables)["Branches (branches.csv)"]
+    assert list(table["branch_id"]) == [0, 1, 2]
+    assert "one colour per branch" in sec.figures[0].caption
+    prof = _section_profile(tmp_path, frame)
+    assert "Per branch" in prof.figures[0].caption
