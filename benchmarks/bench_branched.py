@@ -42,11 +42,12 @@ import numpy as np
 from airwayimg._geometry import polyline_distance
 from airwayimg.synthetic import make_synthetic_stack
 
-#: (xy, z) voxel size (um) -> stack shape (Z, Y, X): about 100 x 260 x 330 um
+#: (xy, z) voxel size (um) -> stack shape (Z, Y, X): about 130 x 260 x 330 um (the tube's
+#: wall, 56 um across, clear of the top and bottom slices)
 VOXELS = {
-    "0.6x1.5": ((1.5, 0.6, 0.6), (66, 430, 550)),
-    "0.8x2": ((2.0, 0.8, 0.8), (50, 325, 410)),
-    "1.0x3": ((3.0, 1.0, 1.0), (34, 260, 330)),
+    "0.6x1.5": ((1.5, 0.6, 0.6), (88, 430, 550)),
+    "0.8x2": ((2.0, 0.8, 0.8), (66, 325, 410)),
+    "1.0x3": ((3.0, 1.0, 1.0), (44, 260, 330)),
 }
 
 #: name -> (voxel key, branch angle, ratio, seed, parent direction, roll)
