@@ -1,6 +1,7 @@
 """Batch speed-up: N stacks on a 2-worker Dask LocalCluster vs one after another.
 
-Run as ``python benchmarks/bench_batch.py [--n 8] [--shape 32 256 256] [--workers 2]``.
+Run as ``python benchmarks/bench_batch.py [--n 8] [--shape 32 256 256] [--workers 2]
+[--repeat R]``.
 Target (issue 15): >= 1.7x with 8 stacks on 2 workers.
 
 Three timings of the same N synthetic stacks (straight tubes at different angles):
@@ -13,9 +14,10 @@ Three timings of the same N synthetic stacks (straight tubes at different angles
 - ``batch, end to end``: ``run_batch`` starting and closing its own LocalCluster, as
   ``airwayimg batch --workers 2`` does (cluster start, worker imports included).
 
-The speed-ups are sequential / batch.  The machine's load average is printed before and
-after: other processes on a 2-core machine take cores from the workers, so the figures
-are only meaningful when the load is below ~1.5.
+The speed-ups are sequential / batch; with ``--repeat R`` the sequential and warm-cluster
+runs alternate R times and the fastest of each is used (less sensitive to other jobs). The
+machine's load average is printed before and after: other processes on a 2-core machine
+take cores from the workers, so the figures are only meaningful when the load is below ~1.5.
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shape", type=int, nargs=3, default=[32, 256, 256],
                     metavar=("Z", "Y", "X"), help="stack shape (default 32 256 256)")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--repeat", type=int, default=1, help="alternate runs, keep the fastest")
     args = ap.parse_args(argv)
 
     import distributed
@@ -67,21 +70,24 @@ def main(argv=None) -> int:
 
         process_stack(warm[0], out_dir=root / "warm_seq")
         t0 = time.perf_counter()
-        per_stack = []
-        for i, p in enumerate(paths):
-            t = time.perf_counter()
-            process_stack(p, out_dir=root / "seq" / f"lung{i}")
-            per_stack.append(time.perf_counter() - t)
-        t_seq = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
         with local_cluster(args.workers) as cluster, distributed.Client(cluster) as client:
             t_start = time.perf_counter() - t0
             run_batch(warm, root / "warm_batch", client=client)
-            t0 = time.perf_counter()
-            res = run_batch(paths, root / "batch", client=client)
-            t_warm = time.perf_counter() - t0
-        assert res.ok and res.n_done == len(paths), res.failures
+            seq_runs, warm_runs = [], []
+            for _ in range(max(1, args.repeat)):
+                t0 = time.perf_counter()
+                per_stack = []
+                for i, p in enumerate(paths):
+                    t = time.perf_counter()
+                    process_stack(p, out_dir=root / "seq" / f"lung{i}")
+                    per_stack.append(time.perf_counter() - t)
+                seq_runs.append((time.perf_counter() - t0, per_stack))
+                t0 = time.perf_counter()
+                res = run_batch(paths, root / "batch", client=client, force=True)
+                warm_runs.append(time.perf_counter() - t0)
+                assert res.ok and res.n_done == len(paths), res.failures
+        t_seq, per_stack = min(seq_runs, key=lambda r: r[0])
+        t_warm = min(warm_runs)
 
         t0 = time.perf_counter()
         res2 = run_batch(paths, root / "batch2", workers=args.workers)
@@ -99,6 +105,10 @@ def main(argv=None) -> int:
               f"{args.workers} worker processes")
         print(f"  load average before {load0[0]:.2f}, after {load1[0]:.2f} "
               f"(on {os.cpu_count()} cores; figures are noisy above ~1.5)")
+        if args.repeat > 1:
+            print(f"  fastest of {args.repeat} alternating runs; sequential "
+                  f"{', '.join(f'{r[0]:.1f}' for r in seq_runs)} s, warm batch "
+                  f"{', '.join(f'{t:.1f}' for t in warm_runs)} s")
         print(f"  sequential process_stack:   {t_seq:7.2f} s  "
               f"({t_seq / len(paths):.2f} s per stack, min {min(per_stack):.2f}, "
               f"max {max(per_stack):.2f})")
