@@ -26,7 +26,12 @@ def local_cluster(workers: int, *, command: str = "batch"):
     No dashboard (``dashboard_address=None``); the scheduler's remaining HTTP endpoint
     (health, metrics) listens on a free local port instead of its default 8787, so two
     clusters on one machine (two batches, parallel test runs) neither clash nor warn.
-    Logs below CRITICAL are silenced: failures are recorded by the caller.
+    Logs below CRITICAL are silenced: failures are recorded by the caller.  The workers
+    keep Dask's one thread for OpenMP/BLAS but not its ``MALLOC_TRIM_THRESHOLD_=65536``:
+    that setting returns freed memory to the system at once, and for a reconstruction,
+    which allocates and frees large temporaries all the time, it costs about 20-40 % more
+    CPU (10x the page faults; measured on 32 x 256 x 256 stacks).  Set the variable in the
+    environment to get it back.
 
     Parameters
     ----------
@@ -43,14 +48,30 @@ def local_cluster(workers: int, *, command: str = "batch"):
     distributed = import_optional("distributed", extra="dask", needed_for=f"airwayimg {command}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ParameterError(f"{command}: --workers must be an integer >= 1, got {workers!r}")
-    return distributed.LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-        silence_logs=logging.CRITICAL,
-    )
+    import os
+
+    import dask
+
+    key = "distributed.nanny.pre-spawn-environ"
+    # the nannies run in this process and set their workers' variables in os.environ
+    # before spawning them; put ours back afterwards
+    saved = {k: os.environ.get(k) for k in [*dask.config.get(key), "PYTHONHASHSEED"]}
+    try:
+        with dask.config.set({f"{key}.MALLOC_TRIM_THRESHOLD_": None}):
+            return distributed.LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                silence_logs=logging.CRITICAL,
+            )
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 @contextlib.contextmanager

@@ -24,10 +24,17 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import tempfile
 import time
 from pathlib import Path
+
+
+def cpu_s() -> float:
+    """CPU seconds (user + system) this process has used."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def make_stacks(root: Path, n: int, shape) -> list:
@@ -73,18 +80,22 @@ def main(argv=None) -> int:
         with local_cluster(args.workers) as cluster, distributed.Client(cluster) as client:
             t_start = time.perf_counter() - t0
             run_batch(warm, root / "warm_batch", client=client)
-            seq_runs, warm_runs = [], []
+            seq_runs, warm_runs, seq_cpu, worker_cpu = [], [], [], []
             for _ in range(max(1, args.repeat)):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cpu_s()
                 per_stack = []
                 for i, p in enumerate(paths):
                     t = time.perf_counter()
                     process_stack(p, out_dir=root / "seq" / f"lung{i}")
                     per_stack.append(time.perf_counter() - t)
                 seq_runs.append((time.perf_counter() - t0, per_stack))
+                seq_cpu.append(cpu_s() - c0)
+                before = client.run(cpu_s)
                 t0 = time.perf_counter()
                 res = run_batch(paths, root / "batch", client=client, force=True)
                 warm_runs.append(time.perf_counter() - t0)
+                after = client.run(cpu_s)
+                worker_cpu.append(sum(after[w] - before[w] for w in after))
                 assert res.ok and res.n_done == len(paths), res.failures
         t_seq, per_stack = min(seq_runs, key=lambda r: r[0])
         t_warm = min(warm_runs)
@@ -116,6 +127,8 @@ def main(argv=None) -> int:
               "(target >= 1.7x)")
         print(f"  batch, end to end:          {t_e2e:7.2f} s  speed-up {t_seq / t_e2e:.2f}x "
               f"(cluster start alone {t_start:.2f} s)")
+        print(f"  CPU per stack (load-independent): sequential {min(seq_cpu) / len(paths):.2f} s, "
+              f"batch workers {min(worker_cpu) / len(paths):.2f} s")
         print(f"  contours.csv identical to the sequential run: {same}")
     finally:
         shutil.rmtree(root, ignore_errors=True)

@@ -44,8 +44,20 @@ ANGLES_DEG = (10.0, 20.0, 60.0, 70.0)
 @pytest.fixture(scope="module")
 def client():
     """A real LocalCluster: 2 worker processes, no dashboard (see ``local_cluster``)."""
+    import os
+
+    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+             "MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED")
+    env = {k: os.environ.get(k) for k in names}
     with local_cluster(2) as cluster, distributed.Client(cluster) as c:
-        assert len(c.scheduler_info()["workers"]) == 2
+        # the nannies' variables for their workers did not leak into this process
+        assert {k: os.environ.get(k) for k in names} == env
+        workers_env = c.run(lambda: {k: os.environ.get(k) for k in
+                                     ("OMP_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")})
+        assert len(workers_env) == 2
+        for v in workers_env.values():  # one BLAS/OpenMP thread, no aggressive malloc trim
+            assert v["OMP_NUM_THREADS"] == "1"
+            assert v["MALLOC_TRIM_THRESHOLD_"] == env.get("MALLOC_TRIM_THRESHOLD_")
         yield c
 
 
