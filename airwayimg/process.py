@@ -13,7 +13,16 @@ import numpy as np
 
 from . import __version__
 from .errors import AirwayImgError
-from .io import OutputBatch, Stack, read_stack, write_csv, write_json, write_mesh, write_png
+from .io import (
+    SURFACES_FILE,
+    OutputBatch,
+    Stack,
+    read_stack,
+    write_csv,
+    write_json,
+    write_mesh,
+    write_png,
+)
 from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
 
@@ -22,13 +31,10 @@ __all__ = [
     "process_stack",
     "default_output_dir",
     "default_qc_slices",
-    "SURFACES_FILE",
     "process_params",
 ]
 
-#: The apical and basal surfaces and the axis, written into every process folder (VTU,
-#: cell data ``surface``: 1 apical, 2 basal, 0 axis lines; coordinates x, y, z in um).
-SURFACES_FILE = "surfaces.vtu"
+
 
 
 @dataclass
@@ -136,6 +142,17 @@ def slice_result(reconstruction: Reconstruction, raw_stack, z: int) -> SliceResu
     )
 
 
+def _lean_mesh(mesh):
+    """The mesh with float32 points, int32 cells and cell data only (no point normals)."""
+    import meshio
+
+    return meshio.Mesh(
+        np.asarray(mesh.points, dtype=np.float32),
+        [(block.type, np.asarray(block.data, dtype=np.int32)) for block in mesh.cells],
+        cell_data={k: [np.asarray(v) for v in vals] for k, vals in mesh.cell_data.items()},
+    )
+
+
 def process_stack(
     input_path,
     *,
@@ -151,7 +168,8 @@ def process_stack(
     progress=None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
-    ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels) atomically.
+    ``branches.csv``, ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels)
+    atomically.
 
     Parameters
     ----------
@@ -236,16 +254,24 @@ def process_stack(
         files = {
             "contours": out / "contours.csv",
             "axis": out / "axis.csv",
+            "branches": out / "branches.csv",
             "geometry": out / "geometry.json",
             "surfaces": out / SURFACES_FILE,
         }
         write_csv(rec.contours_frame(), batch.path(files["contours"]))
         write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
-        # Both surfaces and the axis, always in the folder (napari and the report read it).
+        write_csv(rec.axis.branches_frame(), batch.path(files["branches"]))
+        # Both surfaces and the axis, always in the folder (napari and the report read it),
+        # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
+        # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).
         surfaces_mesh, _ = build_mesh(
-            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
+            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu",
+            axis_branch_id=rec.axis.branch_ids,
         )
-        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=batch.path(files["surfaces"]))
+        write_mesh(
+            _lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=batch.path(files["surfaces"]),
+            compress=False,
+        )
         if export is not None:
             export = Path(export)
             if export.resolve() == files["surfaces"].resolve():
@@ -256,7 +282,8 @@ def process_stack(
                     "another name"
                 )
             mesh, note = build_mesh(
-                rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
+                rec.apical, rec.basal, axis_points_um=rec.axis.points_um,
+                fmt=export.suffix.lower(), axis_branch_id=rec.axis.branch_ids,
             )
             write_mesh(mesh, export, tmp_path=batch.path(export))
             files["mesh"] = export

@@ -62,6 +62,7 @@ def write_model_run(
     compare: bool = False,
     geometry_file=None,
     progress=None,
+    branch_id: int | None = None,
 ) -> ModelRun:
     """Run the model and write its folder: tables, final cells, figures, summary.
 
@@ -76,6 +77,9 @@ def write_model_run(
         ``comparison.csv`` (oriented vs random tube elongation L/H).
     geometry_file : str or Path, optional
         The ``geometry.json`` the dimensions came from (recorded in the summary).
+    branch_id : int, optional
+        The branch of that geometry's axis tree the dimensions are of (recorded in the
+        summary as ``branch_id``).
     progress : callable(done, total), optional
         Called after each step (over both runs with ``compare``).
 
@@ -106,6 +110,7 @@ def write_model_run(
         control, comparison = None, None
     summary = dict(result.summary)
     summary["geometry"] = None if geometry_file is None else str(geometry_file)
+    summary["branch_id"] = None if branch_id is None else int(branch_id)
     if comparison is not None:
         summary["comparison"] = comparison.to_dict(orient="records")
     others = {control.params.mode: control} if control is not None else None
