@@ -277,6 +277,12 @@ def _run_angles(args) -> int:
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
         )
+        if summary.get("n_branches", 1) > 1:
+            for entry in summary["by_branch"]:
+                a = entry["angles"]["angle_to_axis_deg"]
+                print(f"branch {entry['branch_id']}: {entry['n_spindles']} spindles, angle to "
+                      f"its own axis mean {a['mean_deg']:.3g}, median {a['median_deg']:.3g} deg, "
+                      f"KS p = {a['p_value']:.3g}")
         if run.dynamics_summary is not None:
             _print_dynamics(run)
     return 0
@@ -307,6 +313,14 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument(
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--branch",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="branch of a branched axis (branches.csv branch_id) whose length and "
+        "circumference set L and H (default: the longest)",
     )
     p.add_argument(
         "--steps",
@@ -354,7 +368,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
     from .io import read_json
-    from .model.generation import params_from_geometry
+    from .model.generation import branch_geometry, params_from_geometry
     from .model.params import ModelParams
 
     # model-sweep has no single mode, seed or stretch (its flags fill modes, seeds, stretches)
@@ -372,7 +386,9 @@ def _model_params(args):
     if args.geometry:
         geometry = read_json(args.geometry)
         try:
-            params = params_from_geometry(geometry, params)
+            branch = getattr(args, "branch", None)  # model-sweep: the longest branch
+            params = params_from_geometry(geometry, params, branch_id=branch)
+            args.branch_used = branch_geometry(geometry, branch)["branch_id"]
         except AirwayImgError as exc:
             raise type(exc)(f"{args.geometry}: {exc}") from None
     return params
@@ -385,7 +401,8 @@ def _run_model(args) -> int:
     params = _model_params(args)
     bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
     run = write_model_run(
-        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar
+        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar,
+        branch_id=getattr(args, "branch_used", None),
     )
     if not args.quiet:
         summary, comparison = run.summary, run.comparison

@@ -91,16 +91,17 @@ def _measure_series(pdir, spindles_path, fmt, units):
             f"{spindles_path}: spindle {table['spindle_id'].iloc[i]!s} (row {i + 1}) is in frame "
             f"{frames[i]}, which {pdir} has no result for (frames {min(known)}-{max(known)})"
         )
-    parts = []
+    parts, n_branches = [], 0
     for f in sorted(set(frames.tolist())):
         rows = np.flatnonzero(frames == f)
         axis, geometry, contours = read_process_dir(frame_dir(pdir, f))
+        n_branches = max(n_branches, int(axis.n_branches))
         part = spindle_angles(table.iloc[rows], axis, contours=contours,
                               z_step_um=float(geometry["voxel_size_um"][0]))
         part.index = rows
         parts.append(part)
     angles = pd.concat(parts).sort_index().reset_index(drop=True)
-    return table, angles, series, contours is not None
+    return table, angles, series, contours is not None, n_branches
 
 
 def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
@@ -122,7 +123,9 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
         (``angles.csv``).
     summary : dict
         The run's provenance (version, files, format, units, voxel size, counts) and
-        :func:`~.statistics.angle_summary` (``angles_summary.json``).
+        :func:`~.statistics.angle_summary` (``angles_summary.json``) over every spindle,
+        and per branch of the axis tree under ``by_branch`` (a list, one entry per
+        branch holding spindles).
 
     Raises
     ------
@@ -141,7 +144,8 @@ def _measure(process_dir, spindles_path, *, fmt, units):
     pdir = Path(process_dir)
     series = None
     if (pdir / SERIES_FILE).is_file():
-        table, angles, series, has_contours = _measure_series(pdir, spindles_path, fmt, units)
+        table, angles, series, has_contours, n_branches = _measure_series(
+            pdir, spindles_path, fmt, units)
         vox = series["voxel_size_um"]
         angles = _with_time(angles, table["frame"], series["frame_interval_min"])
         # each track once: its last observation (observations of one spindle are not
@@ -151,6 +155,7 @@ def _measure(process_dir, spindles_path, *, fmt, units):
         contours = True if has_contours else None
     else:
         axis, geometry, contours = read_process_dir(pdir)
+        n_branches = int(axis.n_branches)
         vox = geometry["voxel_size_um"]
         table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
         if "frame" in table.columns:
@@ -178,6 +183,8 @@ def _measure(process_dir, spindles_path, *, fmt, units):
         "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
         "n_radial_undefined": int((~angles["radial_defined"]).sum()),
         "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
+        "n_branches": n_branches,
+        "n_near_branch_point": int(angles["near_branch_point"].sum()),
     }
     if series is not None:
         meta.update(
@@ -188,7 +195,13 @@ def _measure(process_dir, spindles_path, *, fmt, units):
             measured_against="the axis of each observation's own frame",
             summary_of="the last observation of each spindle",
         )
-    return angles, {**meta, **angle_summary(sample)}, table, series
+    # the summary of every branch's spindles too (each against its own branch)
+    by_branch = []
+    for bid, sub in sample.groupby("branch_id", sort=True):
+        by_branch.append({"branch_id": int(bid), "n_spindles": int(len(sub)),
+                          **angle_summary(sub)})
+    summary = {**meta, **angle_summary(sample), "by_branch": by_branch}
+    return angles, summary, table, series
 
 
 def write_angles(
