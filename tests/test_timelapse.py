@@ -109,7 +109,9 @@ def test_frame_is_a_single_stack_run(series_run, tmp_path):
                str(tmp_path / "alone" / "mesh.vtk"), "--quiet"])
     assert rc == 0
     frame = out / "frames" / "t0001"
-    for name in ("axis.csv", "contours.csv", "surfaces.vtu", "mesh.vtk"):
+    names = sorted(p.name for p in frame.iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir())
+    for name in set(names) - {"geometry.json"}:  # axis, contours, surfaces, the mesh...
         assert (tmp_path / "alone" / name).read_bytes() == (frame / name).read_bytes(), name
     a = json.loads((tmp_path / "alone" / "geometry.json").read_text())
     b = json.loads((frame / "geometry.json").read_text())
@@ -135,8 +137,10 @@ def test_single_stack_outputs_unchanged(tmp_path):
     a.pop("outputs")
     b.pop("outputs")
     assert a == b and "frame" not in a
-    assert sorted(p.name for p in (tmp_path / "cli").iterdir()) == sorted(
-        ["axis.csv", "contours.csv", "geometry.json", "surfaces.vtu"])
+    names = sorted(p.name for p in (tmp_path / "cli").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "lib").iterdir())
+    for name in set(names) - {"geometry.json"}:
+        assert (tmp_path / "cli" / name).read_bytes() == (tmp_path / "lib" / name).read_bytes()
     rc = main(["process", str(p), "--out", str(tmp_path / "x"), "--frames", "0:1", "--quiet"])
     assert rc == 2 and not (tmp_path / "x").exists()
 
