@@ -1177,8 +1177,13 @@ _COMMANDS = {
 }
 
 
-def get_arg_parser() -> argparse.ArgumentParser:
-    """Build the argument parser (a function, so docs and tests can render it)."""
+def get_arg_parser(commands=None) -> argparse.ArgumentParser:
+    """Build the argument parser (a function, so docs and tests can render it).
+
+    ``commands`` (names of subcommands) builds only those subcommands' arguments: the
+    options of some import their choices from the science modules, which ``main``
+    imports only for the command it runs. None builds every subcommand.
+    """
     parser = argparse.ArgumentParser(
         prog="airwayimg",
         description="Reconstruct embryonic airway tubes from two-photon Z-stacks, measure "
@@ -1187,6 +1192,8 @@ def get_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"airwayimg {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (add_args, run, help_text) in _COMMANDS.items():
+        if commands is not None and name not in commands:
+            continue
         sp = sub.add_parser(name, help=help_text, description=help_text)
         add_args(sp)
         sp.set_defaults(_run=run)
@@ -1196,7 +1203,11 @@ def get_arg_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run the command line; return the exit status (0 success, 2 bad input, 1 when
     ``batch`` or ``model-sweep`` ran but some stacks or runs failed)."""
-    parser = get_arg_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the first word that is not an option names the command; an unknown one (a typo,
+    # --help) gets the whole parser, which lists every command
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = get_arg_parser([first] if first in _COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help(sys.stderr)

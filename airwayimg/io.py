@@ -159,11 +159,127 @@ def write_json(data: dict, path) -> Path:
     return write_bytes((text + "\n").encode("utf-8"), path)
 
 
-def write_csv(frame, path, *, float_format: str = "%.6g") -> Path:
-    """Write a pandas DataFrame as CSV without its index, atomically."""
-    with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False, float_format=float_format)
-    return Path(path)
+def write_csv(table, path, *, float_format: str = "%.6g") -> Path:
+    """Write a table as CSV without an index, atomically.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame or dict of str -> 1-D array_like
+        The columns in order (a dict's columns must all have the same length).
+    path : str or Path
+    float_format : str
+        ``%``-format of float cells.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    The text is that of ``DataFrame.to_csv(index=False, float_format=float_format)``:
+    floats through ``float_format`` (``inf``, ``-inf``; NaN as an empty cell), integers
+    and ``True`` / ``False`` as they print, text quoted only where it holds a comma, a
+    quote or a line break. Columns of numbers, bools and text are formatted here
+    (several times faster than pandas, and without importing it for a dict); a frame
+    with other column types (dates, categories, nullable types) is written by pandas.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.csv"
+    >>> _ = write_csv({"z_index": [0, 1], "x_um": [0.5, float("nan")],
+    ...                "kind": ["apical", "a, b"]}, p)
+    >>> print(p.read_text(), end="")
+    z_index,x_um,kind
+    0,0.5,apical
+    1,,"a, b"
+    """
+    text = _csv_text(table, float_format)
+    if text is None:  # column types we do not format: pandas does
+        if isinstance(table, dict):
+            import pandas as pd
+
+            table = pd.DataFrame(table)
+        with atomic_path(path) as tmp:
+            table.to_csv(tmp, index=False, float_format=float_format)
+        return Path(path)
+    return write_bytes(text.encode("utf-8"), path)
+
+
+def _csv_quote(text: str) -> str:
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _csv_cells(values, float_format):
+    """The CSV cells of one column (list of str), or None for a type we do not format.
+
+    Each distinct value is formatted once (floats by bit pattern, so ``-0`` stays).
+    """
+    kind = values.dtype.kind
+    if kind in "fiub":
+        values = np.ascontiguousarray(values)
+        keys = values.view(f"u{values.dtype.itemsize}") if kind == "f" else values
+        distinct, where = np.unique(keys, return_inverse=True)
+        if kind == "f":
+            distinct = distinct.view(values.dtype)
+            text = [float_format % v for v in distinct.tolist()]
+            for i in np.flatnonzero(np.isnan(distinct)).tolist():
+                text[i] = ""
+        else:
+            text = [str(v) for v in distinct.tolist()]
+        return np.array(text, dtype=object)[where.ravel()].tolist()
+    if kind == "O":
+        items = values.tolist()
+        text = {}
+        for v in set(items) - {None}:
+            if isinstance(v, str):
+                text[v] = _csv_quote(v)
+            elif isinstance(v, float) and v != v:
+                text[v] = ""
+            else:
+                return None  # numbers or objects in a text column: as pandas prints them
+        text[None] = ""
+        return [text[v] for v in items]
+    return None
+
+
+def _csv_text(table, float_format):
+    """The CSV text of ``table`` (see :func:`write_csv`), or None to leave it to pandas."""
+    if isinstance(table, dict):
+        names = list(table)
+        columns = [np.asarray(table[n]) for n in names]
+        if any(c.ndim != 1 for c in columns) or len({len(c) for c in columns}) > 1:
+            raise ParameterError(
+                f"write_csv: the columns must be 1-D and of one length, got shapes "
+                f"{[c.shape for c in columns]}"
+            )
+    else:
+        names = list(table.columns)
+        if not table.columns.is_unique or not all(isinstance(n, str) for n in names):
+            return None
+        import pandas as pd
+
+        columns = []
+        for n, d in zip(names, table.dtypes, strict=True):
+            if isinstance(d, np.dtype):
+                columns.append(table[n].to_numpy())
+            elif isinstance(d, pd.StringDtype):  # text columns (pandas >= 3)
+                columns.append(table[n].to_numpy(dtype=object, na_value=None))
+            else:
+                return None  # other extension types (nullable, categorical, dates)
+    if len(names) < 2 or not all(isinstance(n, str) for n in names):
+        return None  # one column: csv quotes an empty cell, leave such rules to pandas
+    cells = []
+    for c in columns:
+        col = _csv_cells(c, float_format)
+        if col is None:
+            return None
+        cells.append(col)
+    lines = [",".join(_csv_quote(n) for n in names)]
+    lines.extend(",".join(row) for row in zip(*cells, strict=True))
+    return "\n".join(lines) + "\n"
 
 
 def write_bytes(data: bytes, path) -> Path:

@@ -23,6 +23,7 @@ from .io import (
     write_mesh,
     write_png,
 )
+from .reconstruct.contours import loops_columns
 from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
 
@@ -256,8 +257,12 @@ def process_stack(
             "geometry": out / "geometry.json",
             "surfaces": out / SURFACES_FILE,
         }
-        write_csv(rec.contours_frame(), batch.path(files["contours"]))
-        write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
+        # from columns: the same text as the frames' to_csv, without importing pandas
+        write_csv(
+            loops_columns(rec.loops_by_slice, voxel_size_um=rec.voxel_size_um),
+            batch.path(files["contours"]),
+        )
+        write_csv(rec.axis.to_columns(), batch.path(files["axis"]))
         # Both surfaces and the axis, always in the folder (napari and the report read it),
         # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
         # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).

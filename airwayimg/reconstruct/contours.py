@@ -24,10 +24,10 @@ Supplement of the airway study, Fig. S1-1.4 (``docs/method.md``, "Stage 5: conto
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import pandas as pd
 from scipy import ndimage as ndi
 from skimage.measure import find_contours
 
@@ -36,12 +36,16 @@ from .._validate import as_mask, check_choice, check_positive, check_spacing, re
 from ..errors import ParameterError
 from .types import Loop
 
+if TYPE_CHECKING:  # pandas is imported where a frame is built (process writes columns)
+    import pandas as pd
+
 __all__ = [
     "CONTOUR_COLUMNS",
     "ContourParams",
     "classify_lumen",
     "find_loops",
     "indicator_field",
+    "loops_columns",
     "loops_frame",
     "loops_from_frame",
 ]
@@ -462,6 +466,56 @@ def find_loops(
     return basal + apical
 
 
+def loops_columns(loops_by_slice, *, voxel_size_um) -> dict:
+    """The columns of :func:`loops_frame` as a dict of arrays (no pandas needed).
+
+    Parameters
+    ----------
+    loops_by_slice : list of list of Loop
+    voxel_size_um : (3,) sequence of float
+
+    Returns
+    -------
+    dict of str -> 1-D ndarray
+        :data:`CONTOUR_COLUMNS` in order (``kind`` an object array of str), what
+        :func:`airwayimg.io.write_csv` writes as ``contours.csv``.
+
+    Examples
+    --------
+    >>> lp = Loop(np.array([[0., 0.], [0., 2.], [2., 2.]]), "basal", np.zeros(3, bool))
+    >>> loops_columns([[lp]], voxel_size_um=(2.0, 0.5, 0.5))["x_um"].tolist()
+    [0.0, 1.0, 1.0]
+    """
+    sp = check_spacing("loops_columns", "voxel_size_um", voxel_size_um)
+    dz, dy, dx = sp
+    cols = {k: [] for k in CONTOUR_COLUMNS}
+    for z, loops in enumerate(loops_by_slice):
+        for i, lp in enumerate(loops):
+            k = len(lp.points_rc)
+            cols["z_index"].append(np.full(k, z, dtype=np.int64))
+            cols["z_um"].append(np.full(k, z * dz, dtype=float))
+            cols["loop_id"].append(np.full(k, i, dtype=np.int64))
+            cols["kind"].append(np.full(k, lp.kind, dtype=object))
+            cols["point_index"].append(np.arange(k, dtype=np.int64))
+            cols["x_um"].append(lp.points_rc[:, 1] * dx)
+            cols["y_um"].append(lp.points_rc[:, 0] * dy)
+            cols["on_border"].append(np.asarray(lp.on_border, dtype=bool))
+    dtypes = {
+        "z_index": np.int64,
+        "z_um": float,
+        "loop_id": np.int64,
+        "kind": object,
+        "point_index": np.int64,
+        "x_um": float,
+        "y_um": float,
+        "on_border": bool,
+    }
+    return {
+        k: (np.concatenate(v) if v else np.empty(0, dtype=dtypes[k])).astype(dtypes[k])
+        for k, v in cols.items()
+    }
+
+
 @renamed_keyword("spacing_um", "voxel_size_um")
 def loops_frame(loops_by_slice, *, voxel_size_um) -> pd.DataFrame:
     """Tidy table of the loops of a stack (the ``contours.csv`` contract).
@@ -492,35 +546,12 @@ def loops_frame(loops_by_slice, *, voxel_size_um) -> pd.DataFrame:
     >>> loops_frame([[lp]], voxel_size_um=(2.0, 0.5, 0.5))["x_um"].tolist()
     [0.0, 1.0, 1.0]
     """
-    sp = check_spacing("loops_frame", "voxel_size_um", voxel_size_um)
-    dz, dy, dx = sp
-    cols = {k: [] for k in CONTOUR_COLUMNS}
-    for z, loops in enumerate(loops_by_slice):
-        for i, lp in enumerate(loops):
-            k = len(lp.points_rc)
-            cols["z_index"].append(np.full(k, z, dtype=np.int64))
-            cols["z_um"].append(np.full(k, z * dz, dtype=float))
-            cols["loop_id"].append(np.full(k, i, dtype=np.int64))
-            cols["kind"].append(np.full(k, lp.kind, dtype=object))
-            cols["point_index"].append(np.arange(k, dtype=np.int64))
-            cols["x_um"].append(lp.points_rc[:, 1] * dx)
-            cols["y_um"].append(lp.points_rc[:, 0] * dy)
-            cols["on_border"].append(np.asarray(lp.on_border, dtype=bool))
-    dtypes = {
-        "z_index": np.int64,
-        "z_um": float,
-        "loop_id": np.int64,
-        "kind": object,
-        "point_index": np.int64,
-        "x_um": float,
-        "y_um": float,
-        "on_border": bool,
-    }
-    data = {
-        k: (np.concatenate(v) if v else np.empty(0, dtype=dtypes[k])).astype(dtypes[k])
-        for k, v in cols.items()
-    }
-    return pd.DataFrame(data, columns=CONTOUR_COLUMNS)
+    import pandas as pd
+
+    check_spacing("loops_frame", "voxel_size_um", voxel_size_um)
+    return pd.DataFrame(
+        loops_columns(loops_by_slice, voxel_size_um=voxel_size_um), columns=CONTOUR_COLUMNS
+    )
 
 
 #: Columns :func:`loops_from_frame` needs (``point_index`` and ``on_border`` are optional).

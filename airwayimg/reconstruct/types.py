@@ -146,30 +146,31 @@ class Axis:
     def wall_thickness_um(self) -> np.ndarray:
         return self.outer_radius_um - self.lumen_radius_um
 
+    def to_columns(self) -> dict:
+        """The axis as a dict of :data:`AXIS_COLUMNS` arrays (``axis.csv``; no pandas)."""
+        p, t = self.points_um, self.tangents
+        return {
+            "station": np.arange(len(p), dtype=int),
+            "s_um": self.s_um,
+            "x_um": p[:, 0],
+            "y_um": p[:, 1],
+            "z_um": p[:, 2],
+            "tx": t[:, 0],
+            "ty": t[:, 1],
+            "tz": t[:, 2],
+            "n_points": np.asarray(self.n_points, dtype=int),
+            "lumen_radius_um": self.lumen_radius_um,
+            "outer_radius_um": self.outer_radius_um,
+            "wall_thickness_um": self.wall_thickness_um,
+            "apical_circumference_um": self.apical_circumference_um,
+            "basal_circumference_um": self.basal_circumference_um,
+        }
+
     def to_frame(self):
         """Return the axis as a DataFrame with :data:`AXIS_COLUMNS`."""
         import pandas as pd
 
-        p, t = self.points_um, self.tangents
-        return pd.DataFrame(
-            {
-                "station": np.arange(len(p), dtype=int),
-                "s_um": self.s_um,
-                "x_um": p[:, 0],
-                "y_um": p[:, 1],
-                "z_um": p[:, 2],
-                "tx": t[:, 0],
-                "ty": t[:, 1],
-                "tz": t[:, 2],
-                "n_points": np.asarray(self.n_points, dtype=int),
-                "lumen_radius_um": self.lumen_radius_um,
-                "outer_radius_um": self.outer_radius_um,
-                "wall_thickness_um": self.wall_thickness_um,
-                "apical_circumference_um": self.apical_circumference_um,
-                "basal_circumference_um": self.basal_circumference_um,
-            },
-            columns=AXIS_COLUMNS,
-        )
+        return pd.DataFrame(self.to_columns(), columns=AXIS_COLUMNS)
 
     @classmethod
     def from_frame(cls, frame, *, method: str = "refined") -> Axis:

@@ -60,7 +60,7 @@ cross-sections), :mod:`.ends` (face and tip ends), :mod:`.refinement` (the itera
 :func:`airwayimg.reconstruct.figures.axis_figure`.
 """
 
-from ..figures import axis_figure
+from ..._lazy import lazy_attributes
 from .compute import AXIS_METHODS, AxisDiagnostics, AxisParams, compute_axis
 from .minwidth import MinWidthResult, loops_xy_um, minimal_width, minwidth_axis
 from .refinement import Refinement, refine_axis
@@ -78,3 +78,6 @@ __all__ = [
     "minwidth_axis",
     "refine_axis",
 ]
+
+# the figure needs matplotlib, which the reconstruction itself does not: import it on use
+__getattr__, _ = lazy_attributes(__name__, {"axis_figure": "..figures"})
