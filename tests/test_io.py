@@ -377,3 +377,49 @@ def test_find_surfaces_mesh_prefers_the_folder_surfaces(tmp_path):
     assert find_surfaces_mesh(d, moved) == d / "m.stl"  # found by name in the folder
     (d / SURFACES_FILE).write_text("x")
     assert find_surfaces_mesh(d, g) == d / SURFACES_FILE
+
+
+# ---------------------------------------------------------------------------- CSV tables
+def _csv_cases():
+    import pandas as pd
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=200) * 10.0 ** rng.integers(-8, 9, size=200)
+    x[[3, 7]] = np.nan
+    x[[4, 5, 6]] = [np.inf, -np.inf, -0.0]
+    yield "numbers", pd.DataFrame({
+        "i": rng.integers(-5, 5, 200), "u": np.arange(200, dtype=np.uint16),
+        "x": x, "f32": rng.normal(size=200).astype(np.float32),
+        "b": rng.random(200) < 0.5, "kind": rng.choice(["apical", "basal"], 200)})
+    yield "text", pd.DataFrame({
+        "a": ["plain", "com,ma", 'q"uote', "new\nline", "", None, np.nan, "x"],
+        "b": np.arange(8.0) / 3})
+    yield "empty", pd.DataFrame({"a": np.zeros(0), "b": np.zeros(0, int)})
+    # left to pandas: mixed object column, nullable ints, a single column
+    yield "mixed", pd.DataFrame({"a": [1, "x"], "b": [1.5, 2.5]})
+    yield "nullable", pd.DataFrame({"a": pd.array([1, None], dtype="Int64"), "b": [0.1, 0.2]})
+    yield "one", pd.DataFrame({"a": ["", "x"]})
+
+
+@pytest.mark.parametrize("float_format", ["%.6g", "%.10g"])
+def test_write_csv_writes_what_pandas_writes(tmp_path, float_format):
+    from airwayimg.io import write_csv
+
+    for name, frame in _csv_cases():
+        ours = write_csv(frame, tmp_path / f"{name}.csv", float_format=float_format)
+        frame.to_csv(tmp_path / "pd.csv", index=False, float_format=float_format)
+        assert ours.read_bytes() == (tmp_path / "pd.csv").read_bytes(), name
+        # the same table as a dict of columns (no pandas on our side)
+        columns = {k: frame[k].to_numpy(dtype=object if frame[k].dtype.kind in "OT" or
+                                        str(frame[k].dtype) == "str" else None)
+                   for k in frame.columns}
+        write_csv(columns, tmp_path / "d.csv", float_format=float_format)
+        assert (tmp_path / "d.csv").read_bytes() == ours.read_bytes(), name
+
+
+def test_write_csv_columns_of_one_length(tmp_path):
+    from airwayimg.io import write_csv
+
+    with pytest.raises(ParameterError, match="one length"):
+        write_csv({"a": [1, 2], "b": [1.0]}, tmp_path / "x.csv")
+    assert not (tmp_path / "x.csv").exists()

@@ -285,10 +285,12 @@ def branch_figures(axis: Axis) -> dict:
     of ``branches.csv`` plus the median apical, basal and mid-wall circumferences.
     """
     out = axis.tree.to_dict() if axis.tree is not None else {"nodes": [], "edges": []}
-    frame = axis.branches_frame()
+    columns = axis.branches_columns()
     rows = []
     keep = ~axis.near_branch_points
-    for rec in frame.to_dict(orient="records"):
+    for i in range(axis.n_branches):
+        rec = {k: v[i].item() if isinstance(v[i], np.generic) else v[i]
+               for k, v in columns.items()}
         sel = (axis.branch_ids == rec["branch_id"]) & keep
         extra = {}
         for name, v in (("apical_circumference_um", axis.apical_circumference_um),
