@@ -745,3 +745,36 @@ def test_compute_axis_composes_without_mutating_the_minwidth_result(straight):
         st = st[::-1]
     assert len(st) == len(axis.points_um)
     np.testing.assert_allclose(st, axis.points_um, atol=0.05)
+
+
+def test_a_box_of_the_masks_gives_the_whole_stacks_axis(banana_tube, banana_axes):
+    # the masks cut to a box round the tube (the pipeline's tissue box): identical axis
+    lumen, outer = banana_tube.lumen, banana_tube.outer
+    ref = banana_axes[0]
+    idx = np.argwhere(outer)
+    lo, hi = idx.min(0), idx.max(0) + 1
+    box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+    got, _ = compute_axis(banana_tube.loops, lumen[box], outer[box],
+                          voxel_size_um=banana_tube.voxel, origin_px=lo, stack_shape=lumen.shape)
+    for name in ("points_um", "lumen_radius_um", "outer_radius_um", "apical_circumference_um"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(ref[0], name), err_msg=name)
+    with pytest.raises(ParameterError, match="inside the stack"):
+        compute_axis(banana_tube.loops, lumen[box], outer[box],
+                     voxel_size_um=banana_tube.voxel, origin_px=hi, stack_shape=lumen.shape)
+
+
+def test_trilinear_sampler_equals_map_coordinates():
+    from scipy import ndimage
+
+    from airwayimg.reconstruct.axis.sections import _trilinear
+
+    rng = np.random.default_rng(5)
+    for data in ((rng.random((9, 11, 13)) < 0.5).astype(np.float32),
+                 rng.random((9, 11, 13)).astype(np.float32)):
+        n = np.array(data.shape, float)[:, None]
+        idx = rng.uniform(-0.3, 1.3, (3, 20000)) * (n - 1)
+        idx[:, :500] = np.round(idx[:, :500])  # on voxels, faces and corners
+        lo, hi = np.array([-1.0, 0.5, -2.0]), n[:, 0] - np.array([0.5, 1.0, -1.0])
+        want = ndimage.map_coordinates(data, np.clip(idx, lo[:, None], hi[:, None]), order=1,
+                                       mode="constant", cval=0.0, prefilter=False)
+        np.testing.assert_array_equal(_trilinear(data, idx, lo, hi), want)

@@ -239,3 +239,28 @@ def test_report_sections_show_the_tree(tree_case, tmp_path):
     assert "one colour per branch" in sec.figures[0].caption
     prof = _section_profile(tmp_path, frame)
     assert "Per branch" in prof.figures[0].caption
+
+
+def _same_axis(a, b):
+    for name in ("points_um", "tangents", "n_points", "lumen_radius_um", "outer_radius_um",
+                 "apical_circumference_um", "basal_circumference_um", "branch_ids",
+                 "near_branch_points"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name), float),
+                                      np.asarray(getattr(b, name), float), err_msg=name)
+    assert a.tree.node_types == b.tree.node_types
+    np.testing.assert_array_equal(a.tree.nodes_um, b.tree.nodes_um)
+
+
+def test_a_box_of_the_masks_gives_the_whole_stacks_tree(tree_case):
+    # the pipeline hands compute_axis the box of the tissue: same numbers, to the bit
+    s, ax = tree_case
+    lumen, outer = s.lumen_mask, s.lumen_mask | s.wall_mask
+    loops = [_apical_loops(z) for z in lumen]
+    idx = np.argwhere(outer)
+    for margin in (0, 3):
+        lo = np.maximum(idx.min(0) - margin, 0)
+        hi = np.minimum(idx.max(0) + 1 + margin, outer.shape)
+        box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+        got, _ = compute_axis(loops, lumen[box], outer[box], voxel_size_um=s.voxel_size_um,
+                              origin_px=lo, stack_shape=lumen.shape)
+        _same_axis(got, ax)

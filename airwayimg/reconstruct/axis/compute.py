@@ -21,7 +21,7 @@ from .ends import _TipEDT
 from .minwidth import MinWidthResult, minwidth_axis
 from .polyline import _tangents
 from .refinement import Refinement, refine_axis
-from .sections import _IN_PLANE, _box_um, _Field, _measure
+from .sections import _IN_PLANE, _box_um, _Field, _measure, _region
 
 __all__ = ["AXIS_METHODS", "AxisDiagnostics", "AxisParams", "compute_axis"]
 
@@ -108,8 +108,12 @@ class AxisDiagnostics(MinWidthResult):
     n_pruned_spurs: int = 0
 
 
-def _main_component(loops_by_slice, lumen, outer):
-    """Keep the largest 6-connected lumen component, its outer component and its loops."""
+def _main_component(loops_by_slice, lumen, outer, origin, stack_shape):
+    """Keep the largest 6-connected lumen component, its outer component and its loops.
+
+    ``lumen`` and ``outer`` are a box of the stack whose first voxel is at ``origin``;
+    the components returned are in the same box (loops are in stack coordinates).
+    """
     lab, n = ndimage.label(lumen)
     if n <= 1:
         return lumen, outer, loops_by_slice, 0, 0
@@ -124,9 +128,15 @@ def _main_component(loops_by_slice, lumen, outer):
     else:
         outer_main = outer | main
     del lab_o
-    # loops: most vertices within 2 px (in-plane) of the main lumen
-    near = ndimage.binary_dilation(main, structure=_IN_PLANE, iterations=2)
-    m_y, m_x = lumen.shape[1] - 1, lumen.shape[2] - 1
+    # loops: most vertices within 2 px (in-plane) of the main lumen; the box grown by
+    # those 2 px holds every such vertex
+    o = np.asarray(origin, int)
+    grow = np.array([0, 2, 2])
+    n_lo = np.maximum(o - grow, 0)
+    n_hi = np.minimum(o + np.array(main.shape) + grow, stack_shape)
+    near = ndimage.binary_dilation(_region(main, o, n_lo, n_hi), structure=_IN_PLANE,
+                                   iterations=2)
+    m_y, m_x = int(stack_shape[1]) - 1, int(stack_shape[2]) - 1
     kept, dropped = [], 0
     for z, lps in enumerate(loops_by_slice):
         row = []
@@ -134,9 +144,14 @@ def _main_component(loops_by_slice, lumen, outer):
             if lp.kind != "apical":
                 continue
             rc = np.rint(np.asarray(lp.points_rc, float)).astype(int)
-            r = np.clip(rc[:, 0], 0, m_y)
-            c = np.clip(rc[:, 1], 0, m_x)
-            if len(rc) and near[z, r, c].mean() >= 0.5:
+            r = np.clip(rc[:, 0], 0, m_y) - n_lo[1]
+            c = np.clip(rc[:, 1], 0, m_x) - n_lo[2]
+            zb = z - n_lo[0]
+            ok = (r >= 0) & (r < near.shape[1]) & (c >= 0) & (c < near.shape[2])
+            on = np.zeros(len(rc), bool)
+            if 0 <= zb < near.shape[0]:
+                on[ok] = near[zb, r[ok], c[ok]]
+            if len(rc) and on.mean() >= 0.5:
                 row.append(lp)
             else:
                 dropped += 1
@@ -144,6 +159,34 @@ def _main_component(loops_by_slice, lumen, outer):
     if not any(kept):  # loops inconsistent with the mask: keep them all
         return main, outer_main, loops_by_slice, n - 1, 0
     return main, outer_main, kept, n - 1, dropped
+
+
+def _tube_box(mask, origin, stack_shape):
+    """The bounding box of ``mask`` (a box of the stack at ``origin``) plus one voxel,
+    clipped to the stack: (lo, hi) in stack voxels (z, y, x)."""
+    lo, hi = [], []
+    for ax in range(3):
+        idx = np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax)))
+        lo.append(max(int(idx[0]) + int(origin[ax]) - 1, 0))
+        hi.append(min(int(idx[-1]) + int(origin[ax]) + 2, int(stack_shape[ax])))
+    return tuple(lo), tuple(hi)
+
+
+def _check_box(func, origin_px, stack_shape, box_shape):
+    """The origin and the stack shape of a box of masks (defaults: the box is the stack)."""
+    if origin_px is None and stack_shape is None:
+        return (0, 0, 0), tuple(int(v) for v in box_shape)
+    try:
+        origin = tuple(int(v) for v in (origin_px if origin_px is not None else (0, 0, 0)))
+        shape = tuple(int(v) for v in (stack_shape if stack_shape is not None else box_shape))
+    except (TypeError, ValueError):
+        origin, shape = (), ()
+    if (len(origin) != 3 or len(shape) != 3 or min(origin) < 0
+            or any(o + b > n for o, b, n in zip(origin, box_shape, shape, strict=True))):
+        raise ParameterError(
+            f"{func}: origin_px {origin_px!r} and stack_shape {stack_shape!r} must place the "
+            f"masks' box of shape {tuple(box_shape)} inside the stack")
+    return origin, shape
 
 
 def compute_axis(
@@ -158,6 +201,8 @@ def compute_axis(
     max_iterations: int = 20,
     tolerance_um: float = 0.05,
     progress=None,
+    origin_px=None,
+    stack_shape=None,
 ):
     """Central axis of the tube with per-station radii and circumferences.
 
@@ -186,6 +231,14 @@ def compute_axis(
         (``minwidth.converged`` is then False).
     progress : callable(done, total), optional
         Called after each refinement iteration.
+    origin_px : (3,) int, optional
+        ``lumen`` and ``outer`` may be a box of the stack: the stack index (z, y, x) of
+        its first voxel, with ``stack_shape`` the stack's (Z, Y, X) (the loops stay in
+        stack coordinates, one list per stack slice). The result is that of the whole
+        stack's masks (the box must hold every True voxel; the stack's faces, not the
+        box's, are where a tube leaves the stack). Default: the masks are the stack.
+    stack_shape : (3,) int, optional
+        See ``origin_px``.
 
     Returns
     -------
@@ -251,10 +304,11 @@ def compute_axis(
             f"{func}: lumen and outer must have the same shape, got {lumen.shape} and "
             f"{outer.shape}")
     voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
-    if len(apical_loops_by_slice) != lumen.shape[0]:
+    origin, stack_shape = _check_box(func, origin_px, stack_shape, lumen.shape)
+    if len(apical_loops_by_slice) != stack_shape[0]:
         raise ParameterError(
             f"{func}: apical_loops_by_slice must have one list per slice "
-            f"({lumen.shape[0]}), got {len(apical_loops_by_slice)}")
+            f"({stack_shape[0]}), got {len(apical_loops_by_slice)}")
     lumen = lumen.astype(bool, copy=False)
     outer = outer.astype(bool, copy=False)
     if not lumen.any():
@@ -263,25 +317,27 @@ def compute_axis(
     spacing_um, smoothing_um = float(spacing_um), float(smoothing_um)
     tolerance_um, max_iterations = float(tolerance_um), int(max_iterations)
 
+    # everything below works in the box of the tube (its bounding box plus one voxel),
+    # in stack coordinates: the same numbers as on the whole stack, in less time
+    lo, hi = _tube_box(outer | lumen, origin, stack_shape)
+    lumen, outer = _region(lumen, origin, lo, hi), _region(outer, origin, lo, hi)
+    origin = lo
     # the tube's lumen is the largest connected lumen component; other components
     # (holes in unrelated tissue) and their apical loops would drag the axis off
-    lumen, outer, loops, n_comp, n_loops = _main_component(apical_loops_by_slice, lumen, outer)
+    lumen, outer, loops, n_comp, n_loops = _main_component(apical_loops_by_slice, lumen, outer,
+                                                           origin, stack_shape)
     mw = minwidth_axis(loops, voxel_size_um=voxel, spacing_um=spacing_um)
     if len(mw.points_um) == 0:
         raise NoLumenError("no lumen: compute_axis found no cutting line meeting two apical "
                            "contour points (no apical contour in any slice?)")
 
-    shape = lumen.shape
-    nz = np.flatnonzero(outer.any(axis=(1, 2)) | lumen.any(axis=(1, 2)))
-    ny = np.flatnonzero(outer.any(axis=(0, 2)) | lumen.any(axis=(0, 2)))
-    nx = np.flatnonzero(outer.any(axis=(0, 1)) | lumen.any(axis=(0, 1)))
-    lo = (max(nz[0] - 1, 0), max(ny[0] - 1, 0), max(nx[0] - 1, 0))
-    hi = (min(nz[-1] + 2, shape[0]), min(ny[-1] + 2, shape[1]), min(nx[-1] + 2, shape[2]))
-    f_lumen = _Field(lumen, voxel, lo, hi, shape)
-    f_outer = _Field(outer, voxel, lo, hi, shape)
+    shape = stack_shape
+    lo, hi = _tube_box(outer | lumen, origin, shape)
+    f_lumen = _Field(lumen, voxel, lo, hi, shape, origin=origin)
+    f_outer = _Field(outer, voxel, lo, hi, shape, origin=origin)
     box = _box_um(shape, voxel)
     step = min(voxel)
-    edt = _TipEDT(lumen, voxel)
+    edt = _TipEDT(lumen, voxel, origin, shape)
 
     # radius scales for the section grids: volume / length of a cylinder
     pts0 = mw.points_um
@@ -296,13 +352,14 @@ def compute_axis(
     if method == "refined":
         from .skeleton import skeleton_graph
 
-        graph = skeleton_graph(lumen, voxel)
+        graph = skeleton_graph(lumen, voxel, origin_px=origin, stack_shape=shape)
     if graph is not None and graph.n_junctions > 0:
         from .tree import tree_axis
 
         axis, info = tree_axis(graph, lumen, outer, voxel_size_um=voxel, spacing_um=spacing_um,
                                smoothing_um=smoothing_um, max_iterations=max_iterations,
-                               tolerance_um=tolerance_um, box_um=box, progress=progress)
+                               tolerance_um=tolerance_um, box_um=box, progress=progress,
+                               origin_px=origin, stack_shape=shape)
         diagnostics = AxisDiagnostics(
             **vars(mw),
             iterations=int(max(info["iterations"])),

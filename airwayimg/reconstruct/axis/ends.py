@@ -14,7 +14,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..._geometry import arc_length, polyline_distance, unit_vectors
-from .sections import _cross_sections
+from .sections import _cross_sections, _region
 
 
 def _ray_box_exit(p, t, lo, hi):
@@ -39,11 +39,17 @@ def _end_tangent(q, back_um):
 
 
 class _TipEDT:
-    """Anisotropic distance transform of the lumen in boxes around the tips (cached)."""
+    """Anisotropic distance transform of the lumen in boxes around the tips (cached).
 
-    def __init__(self, lumen, voxel):
+    ``lumen`` is the stack's mask or a box of it whose first voxel is at ``origin``
+    (z, y, x) in a stack of ``shape`` (default: the box is the stack).
+    """
+
+    def __init__(self, lumen, voxel, origin=(0, 0, 0), shape=None):
         self.lumen = lumen
         self.voxel = np.asarray(voxel, float)
+        self.origin = np.asarray(origin, int)
+        self.shape = np.array(lumen.shape if shape is None else shape)
         self.boxes = []  # (lo, hi, edt)
 
     def sample(self, xyz, seg_a, seg_b, margin_um):
@@ -52,7 +58,7 @@ class _TipEDT:
         Values up to ``margin_um`` are exact for points on the segment (their nearest
         background voxel lies inside the box).
         """
-        shape = np.array(self.lumen.shape)
+        shape = self.shape
         ends = np.array([seg_a, seg_b], float)[:, ::-1] / self.voxel
         half = np.ceil(margin_um / self.voxel).astype(int) + 2
         lo = np.clip(np.floor(ends.min(0)).astype(int) - half, 0, shape)
@@ -65,7 +71,7 @@ class _TipEDT:
             # voxel or two) reuse it
             grow = np.ceil(0.1 * margin_um / self.voxel).astype(int) + 1
             blo, bhi = np.clip(lo - grow, 0, shape), np.clip(hi + grow, 0, shape)
-            crop = self.lumen[blo[0]:bhi[0], blo[1]:bhi[1], blo[2]:bhi[2]]
+            crop = _region(self.lumen, self.origin, blo, bhi)
             edt = ndimage.distance_transform_edt(crop, sampling=self.voxel)
             self.boxes.append((blo, bhi, edt))
         idx = (np.asarray(xyz, float).reshape(-1, 3)[:, ::-1] / self.voxel - blo).T

@@ -10,20 +10,41 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import ndimage
 
 from ..._geometry import unit_vectors
 
 
-class _Field:
-    """A bool stack as a float field in a cropped box, sampled in um."""
+def _region(mask, origin, lo, hi):
+    """The stack region [lo, hi) (z, y, x voxels) of ``mask``, a box of the stack whose
+    first voxel is at ``origin``: a view when the box covers the region, else a copy
+    that is False (0) outside the box."""
+    o = np.asarray(origin, int)
+    a = np.asarray(lo, int) - o
+    b = np.asarray(hi, int) - o
+    if np.all(a >= 0) and np.all(b <= mask.shape):
+        return mask[a[0]:b[0], a[1]:b[1], a[2]:b[2]]
+    out = np.zeros(tuple(np.maximum(b - a, 0)), mask.dtype)
+    sa, sb = np.maximum(a, 0), np.minimum(b, mask.shape)
+    if np.all(sb > sa):
+        out[tuple(slice(p - q, r - q) for p, q, r in zip(sa, a, sb, strict=True))] = \
+            mask[sa[0]:sb[0], sa[1]:sb[1], sa[2]:sb[2]]
+    return out
 
-    def __init__(self, mask, voxel, lo, hi, shape):
+
+class _Field:
+    """A bool stack as a float field in a cropped box, sampled in um.
+
+    ``mask`` is the stack or a box of it whose first voxel is at ``origin`` (z, y, x);
+    the field holds the stack region [lo, hi); ``shape`` is the stack's shape.
+    """
+
+    def __init__(self, mask, voxel, lo, hi, shape, origin=(0, 0, 0)):
         self.voxel = np.asarray(voxel, float)  # (dz, dy, dx)
         self.lo = np.asarray(lo, float)
-        self.data = np.ascontiguousarray(mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]],
-                                         dtype=np.float32)
+        self.data = np.ascontiguousarray(_region(mask, origin, lo, hi), dtype=np.float32)
         self.shape = np.asarray(shape, float)
 
     def index(self, xyz):
@@ -41,11 +62,40 @@ class _Field:
     def sample(self, idx):
         """Trilinear samples; points outside the stack take the value at its face
         (callers mask them with :meth:`inbox`), so round-off at a face is harmless."""
-        lo = (-self.lo)[:, None]
-        hi = (self.shape - 1 - self.lo)[:, None]
-        idx = np.clip(idx, lo, hi)
-        return ndimage.map_coordinates(self.data, idx, order=1, mode="constant", cval=0.0,
-                                       prefilter=False)
+        idx = np.asarray(idx, np.float64).reshape(3, -1)
+        return _trilinear(self.data, idx, -self.lo, self.shape - 1 - self.lo)
+
+
+@numba.njit(cache=True, nogil=True)
+def _trilinear(data, idx, lo, hi):  # pragma: no cover - compiled
+    """Trilinear samples of a float32 volume at (3, N) index coordinates, each first
+    clipped to [lo, hi] per axis; 0 outside the volume. The same numbers as
+    ``ndimage.map_coordinates(data, np.clip(idx, lo, hi), order=1, mode='constant',
+    prefilter=False)`` (float64 sums of the eight corners, rounded to float32), about
+    3x faster: the cross-sections of the refinement sample millions of points."""
+    nz, ny, nx = data.shape
+    out = np.empty(idx.shape[1], np.float32)
+    for p in range(idx.shape[1]):
+        cz = min(max(idx[0, p], lo[0]), hi[0])
+        cy = min(max(idx[1, p], lo[1]), hi[1])
+        cx = min(max(idx[2, p], lo[2]), hi[2])
+        if not (0.0 <= cz <= nz - 1 and 0.0 <= cy <= ny - 1 and 0.0 <= cx <= nx - 1):
+            out[p] = 0.0  # outside the volume (NaN coordinates too)
+            continue
+        z0, y0, x0 = int(np.floor(cz)), int(np.floor(cy)), int(np.floor(cx))
+        fz, fy, fx = cz - z0, cy - y0, cx - x0
+        # the far corner of a point on the last plane has weight 0: any voxel will do
+        z1, y1, x1 = min(z0 + 1, nz - 1), min(y0 + 1, ny - 1), min(x0 + 1, nx - 1)
+        t = 0.0
+        for a in range(2):
+            zi, wa = (z0, 1.0 - fz) if a == 0 else (z1, fz)
+            for b in range(2):
+                yi, wb = (y0, 1.0 - fy) if b == 0 else (y1, fy)
+                for c in range(2):
+                    xi, wc = (x0, 1.0 - fx) if c == 0 else (x1, fx)
+                    t += float(data[zi, yi, xi]) * wa * wb * wc
+        out[p] = t
+    return out
 
 
 def _box_um(shape, voxel):

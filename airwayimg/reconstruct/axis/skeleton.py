@@ -23,6 +23,8 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
+from .sections import _region
+
 __all__ = ["SkeletonGraph", "skeleton_graph"]
 
 
@@ -69,23 +71,53 @@ _OFFSETS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in 
                      if (a, b, c) != (0, 0, 0)])
 
 
-def _coarse_mask(lumen, voxel, h):
-    """Trilinear resampling of the mask on the grid j * h (um) of every axis."""
+def _coarse_mask(lumen, voxel, h, origin=None, shape=None):
+    """Trilinear resampling of the mask on the grid j * h (um) of every axis.
+
+    ``lumen`` may be a box of the stack: ``origin`` is the stack index (z, y, x) of its
+    first voxel, ``shape`` the stack's shape. The grid is the stack's; only its points
+    whose lower interpolation voxel lies in the box are sampled (the others sample
+    False voxels when the box keeps a one-voxel False margin round the mask, or ends at
+    the stack's face). Returns that part of the coarse mask, the grid index of its first
+    point and the number of grid points of the stack, per axis.
+    """
     voxel = np.asarray(voxel, float)
-    extent = (np.array(lumen.shape) - 1) * voxel
+    box = np.array(lumen.shape)
+    origin = np.zeros(3, int) if origin is None else np.asarray(origin, int)
+    shape = box if shape is None else np.asarray(shape, int)
+    extent = (shape - 1) * voxel
     n = np.floor(extent / h + 1e-9).astype(int) + 1
-    axes = [np.arange(k) * h / v for k, v in zip(n, voxel, strict=True)]
     f = lumen.astype(np.float32)
+    first = np.zeros(3, int)
     # separable linear interpolation, one axis at a time (small temporaries)
-    for ax, coords in enumerate(axes):
-        i0 = np.clip(np.floor(coords).astype(int), 0, f.shape[ax] - 1)
-        i1 = np.clip(i0 + 1, 0, f.shape[ax] - 1)
+    for ax in range(3):
+        coords = np.arange(n[ax]) * h / voxel[ax]
+        i0 = np.clip(np.floor(coords).astype(int), 0, shape[ax] - 1)
+        i1 = np.clip(i0 + 1, 0, shape[ax] - 1)
         w = (coords - i0).astype(np.float32)
-        shape = [1, 1, 1]
-        shape[ax] = -1
-        w = w.reshape(shape)
+        sel = np.flatnonzero((i0 >= origin[ax]) & (i0 < origin[ax] + box[ax]))
+        first[ax] = sel[0] if sel.size else 0
+        i0 = i0[sel] - origin[ax]
+        i1 = np.minimum(i1[sel] - origin[ax], box[ax] - 1)
+        w = w[sel]
+        wshape = [1, 1, 1]
+        wshape[ax] = -1
+        w = w.reshape(wshape)
         f = np.take(f, i0, axis=ax) * (1 - w) + np.take(f, i1, axis=ax) * w
-    return f >= 0.5
+    return f >= 0.5, first, n
+
+
+def _pad_in_stack(mask, first, n, pad):
+    """``mask`` (grid points ``first`` .. of a grid of ``n`` points per axis) padded by
+    ``pad`` points: repeating its face where it reaches the grid's face (the tube goes on
+    beyond the stack), False elsewhere (the rest of the grid there is False)."""
+    out = mask
+    for ax in range(3):
+        for side, at_face in ((0, first[ax] == 0), (1, first[ax] + mask.shape[ax] == n[ax])):
+            widths = [(0, 0)] * 3
+            widths[ax] = (pad, 0) if side == 0 else (0, pad)
+            out = np.pad(out, widths, mode="edge" if at_face and out.shape[ax] else "constant")
+    return out
 
 
 def _neighbour_graph(coords, shape):
@@ -159,19 +191,26 @@ def _trace_edges(adj, is_node, node_of):
     return edges
 
 
-def skeleton_graph(lumen, voxel_size_um, *, radius_um=None) -> SkeletonGraph:
+def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
+                   stack_shape=None) -> SkeletonGraph:
     """Pruned skeleton tree of the lumen (see the module notes).
 
     Parameters
     ----------
     lumen : (Z, Y, X) ndarray of bool
-        One connected lumen.
+        One connected lumen: the stack's mask, or a box of it (``origin_px``).
     voxel_size_um : (3,) sequence of float
         (dz, dy, dx) um.
     radius_um : float, optional
         Lumen radius used to choose the grid and prune spurs; default estimated from
         the distance transform (three times its mean over the lumen, exact for a
         cylinder).
+    origin_px : (3,) int, optional
+        When ``lumen`` is a box of the stack: the stack index (z, y, x) of its first
+        voxel (with ``stack_shape``, the stack's shape). The graph is the one of the
+        whole stack's mask (the coarse grid is the stack's, and the tube continues
+        beyond the stack's faces only). The box is cut down to the lumen's bounding box
+        here anyway: only the lumen's neighbourhood is resampled and thinned.
 
     Returns
     -------
@@ -192,20 +231,36 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None) -> SkeletonGraph:
 
     voxel = np.asarray(voxel_size_um, float)
     lumen = np.asarray(lumen, bool)
+    origin = np.zeros(3, int) if origin_px is None else np.asarray(origin_px, int)
+    shape = np.array(lumen.shape) if stack_shape is None else np.asarray(stack_shape, int)
+    # work on the lumen's bounding box plus one False voxel (clipped to the stack): the
+    # grid points outside it are False, so every result is the whole stack's
+    if lumen.any():
+        lo = np.array([int(np.flatnonzero(lumen.any(axis=tuple(a for a in range(3) if a != ax)))
+                           [0]) for ax in range(3)])
+        hi = np.array([int(np.flatnonzero(lumen.any(axis=tuple(a for a in range(3) if a != ax)))
+                           [-1]) + 1 for ax in range(3)])
+        lo = np.maximum(lo + origin - 1, 0)
+        hi = np.minimum(hi + origin + 1, shape)
+        lumen = _region(lumen, origin, lo, hi)
+        origin = lo
     if radius_um is None:
         h0 = float(max(voxel.max(), 0.5 * voxel.min()))
-        m0 = _coarse_mask(lumen, voxel, h0) if not np.allclose(voxel, h0) else lumen
-        edt0 = ndimage.distance_transform_edt(np.pad(m0, 1, mode="edge"), sampling=h0)
+        if not np.allclose(voxel, h0):
+            m0, first0, n0 = _coarse_mask(lumen, voxel, h0, origin, shape)
+        else:
+            m0, first0, n0 = lumen, origin, shape
+        edt0 = ndimage.distance_transform_edt(_pad_in_stack(m0, first0, n0, 1), sampling=h0)
         radius_um = 3.0 * float(edt0[1:-1, 1:-1, 1:-1][m0].mean()) if m0.any() else h0
     r = float(radius_um)
     h = float(max(voxel.max(), r / 5.0))
-    mask = _coarse_mask(lumen, voxel, h)
+    mask, first, n = _coarse_mask(lumen, voxel, h, origin, shape)
     pad = int(np.ceil(2.0 * r / h)) + 2
-    big = np.pad(mask, pad, mode="edge")
+    big = _pad_in_stack(mask, first, n, pad)
+    edt = ndimage.distance_transform_edt(big, sampling=h)[pad:-pad, pad:-pad, pad:-pad]
     skel = skeletonize(big)
+    del big
     skel = skel[pad:-pad, pad:-pad, pad:-pad] & mask
-    edt = ndimage.distance_transform_edt(np.pad(mask, pad, mode="edge"), sampling=h)
-    edt = edt[pad:-pad, pad:-pad, pad:-pad]
     coords = np.argwhere(skel)
     if len(coords) == 0:
         return SkeletonGraph(np.zeros((0, 3)), np.zeros(0, int), [], [], r, h)
@@ -227,7 +282,7 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None) -> SkeletonGraph:
     sub = sub.multiply(coo_matrix(np.outer(jn, jn))).tocsr() if len(nvox) else sub
     n_nodes, nlab = connected_components(sub, directed=False) if len(nvox) else (0, [])
     node_of[nvox] = nlab
-    xyz = coords[:, ::-1] * h  # (x, y, z) um
+    xyz = (coords + first)[:, ::-1] * h  # (x, y, z) um
     if n_nodes == 0:
         # a closed skeleton loop without ends: take its two farthest voxels as nodes
         return SkeletonGraph(np.zeros((0, 3)), np.zeros(0, int), [], [], r, h)

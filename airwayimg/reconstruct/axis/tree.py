@@ -161,12 +161,13 @@ def _dense(line, step):
 class _Partition:
     """Each path's own part of a mask (see the module notes), as sampled fields."""
 
-    def __init__(self, mask, voxel, shape, margin_um):
+    def __init__(self, mask, voxel, shape, margin_um, origin=(0, 0, 0)):
+        # mask: the stack's, or a box of it whose first voxel is at origin (z, y, x)
         self.mask = mask
         self.voxel = np.asarray(voxel, float)
         self.shape = shape
         self.margin_um = margin_um
-        self.idx = np.argwhere(mask)
+        self.idx = np.argwhere(mask) + np.asarray(origin, int)
         self.xyz = self.idx[:, ::-1] * self.voxel[::-1]
 
     def fields(self, lines, radii, tol_um):
@@ -280,7 +281,8 @@ def _extrapolate_child(child, parent_line, r_parent, r_child):
 
 
 def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, smoothing_um,
-              max_iterations, tolerance_um, box_um, progress=None):
+              max_iterations, tolerance_um, box_um, progress=None, origin_px=(0, 0, 0),
+              stack_shape=None):
     """Refined, measured axis tree of a branched lumen (see the module notes).
 
     Parameters
@@ -295,6 +297,9 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
     box_um : (lo, hi)
         The box of pixel centres, (x, y, z) um.
     progress : callable(done, total), optional
+    origin_px, stack_shape : optional
+        ``lumen`` and ``outer`` are a box of the stack whose first voxel is at
+        ``origin_px`` (z, y, x), in a stack of ``stack_shape`` (default: the stack).
 
     Returns
     -------
@@ -304,7 +309,8 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
         ``n_paths``, per-path refinement iterations and convergence, ``n_pruned``.
     """
     voxel = np.asarray(voxel_size_um, float)
-    shape = lumen.shape
+    shape = tuple(lumen.shape if stack_shape is None else stack_shape)
+    origin = tuple(int(v) for v in origin_px)
     step = float(voxel.min())
     paths = _build_paths(graph)
     r0 = graph.radius_um
@@ -314,8 +320,8 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
         p.line_um = _smooth(_resample(p.guide_um, spacing_um), max(smoothing_um, r0 / 2),
                             spacing_um)
     margin = 3.0 * max(r0, 1.0) + 4 * float(voxel.max())
-    part_l = _Partition(lumen, voxel, shape, margin)
-    part_o = _Partition(outer, voxel, shape, margin)
+    part_l = _Partition(lumen, voxel, shape, margin, origin)
+    part_o = _Partition(outer, voxel, shape, margin, origin)
     info = {"n_paths": len(paths), "iterations": [], "converged": [],
             "n_pruned": graph.n_pruned}
     n_rounds = 2
@@ -377,7 +383,7 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
 
     # outer radii: each path's own part of the outer mask (outer radius = lumen radius
     # + the path's wall, estimated from unrestricted sections first)
-    wall0 = _wall_estimate(outer, voxel, paths, step)
+    wall0 = _wall_estimate(outer, voxel, paths, step, origin, shape)
     for p in paths:
         p.outer_radius_um = p.radius_um + wall0
     # the children start at their branch points
@@ -386,11 +392,12 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
     return _assemble(paths, bps, part_l, part_o, voxel, step, spacing_um, box_um, info)
 
 
-def _wall_estimate(outer, voxel, paths, step):
+def _wall_estimate(outer, voxel, paths, step, origin, shape):
     """Median wall thickness from unrestricted outer sections of the root path."""
     p = paths[0]
     st = p.line_um
-    fld = _Field(outer, voxel, (0, 0, 0), outer.shape, outer.shape)
+    hi = tuple(o + n for o, n in zip(origin, outer.shape, strict=True))
+    fld = _Field(outer, voxel, origin, hi, shape, origin=origin)
     sec = _measure(fld, st, _tangents(st), half_um=3.0 * p.radius_um + 2 * step,
                    step_um=max(step, p.radius_um / 12), search_um=p.radius_um, smooth_um=0.0,
                    max_half_um=6 * p.radius_um)
