@@ -352,3 +352,39 @@ def test_single_stack_is_frame_zero_for_angles(series_run, tmp_path, capsys):
     rc = main(["angles", str(one), str(first), "-o", str(tmp_path / "c.csv"),
                "--rotation-threshold", "20"])
     assert rc == 2 and "applies to a time series" in capsys.readouterr().err
+
+
+def test_report_of_a_series(series_run, tmp_path):
+    from airwayimg.report import SERIES_SECTION_IDS, build_report
+
+    _, d, out = series_run
+    assert main(["angles", str(out), str(d / "syn" / "spindle_tracks.csv"), "--quiet"]) == 0
+    res = build_report(out, output=tmp_path / "r.html", render_3d=False)
+    assert [s.id for s in res.report.sections] == list(SERIES_SECTION_IDS)
+    time = res.report.section("time")
+    assert not time.absent
+    assert {f.name for f in time.figures} == {"time_tube.png", "time_kymograph.png",
+                                              "time_spindles.png"}
+    titles = [t for t, _ in time.tables]
+    assert titles[0] == "Per frame (timeseries.csv)"
+    fractions = dict(time.tables)[titles[1]]
+    assert list(fractions["class"]) == ["fixed", "rotating", "unclassified"]
+    assert fractions["n"].sum() == 12
+    text = (tmp_path / "r.html").read_text()
+    assert '<section id="time">' in text and "Frame 0 of the time-lapse" in text
+    for name in ("time_tube.png", "time_kymograph.png", "time_spindles.png"):
+        assert (tmp_path / "r_figures" / name).read_bytes().startswith(b"\x89PNG")
+    # a model run in the folder: the fractions side by side
+    (out / "model").mkdir(exist_ok=True)
+    (out / "model" / "summary.json").write_text(json.dumps(
+        {"fraction_fixed_spindle": 0.35, "parameters": {"mode": "oriented"}}))
+    try:
+        assert main(["angles", str(out), str(d / "syn" / "spindle_tracks.csv"),
+                     "--quiet"]) == 0
+        res = build_report(out, output=tmp_path / "r2.html", render_3d=False)
+        side = dict(res.report.section("time").tables)["Measured vs model"]
+        assert side["value"].tolist()[1] == 0.35
+    finally:
+        import shutil
+
+        shutil.rmtree(out / "model")

@@ -19,7 +19,14 @@ angles    spindle angle histograms with the random-          ``angles.csv`` (``a
 model     L/H and fraction elongated against the step, the   ``model/`` (``airwayimg model
           final tissue, measured vs modelled division        --out DIR/model``)
           angles in the same 0-90 degree bins
+time      a time-lapse folder only: axis length, radii and   ``timeseries.csv``,
+          shape index over time, the radius kymograph, each  ``kymograph.csv``,
+          spindle's angle over time by class, fixed vs       ``spindle_dynamics.csv``
+          rotating fractions (beside the model's)            (``airwayimg angles``)
 ========  =================================================  ==============================
+
+For a time-lapse folder (``series.json``) the first five sections show its first frame
+(``frames/t0000/``); ``angles`` and ``model`` read the folder itself.
 
 A missing optional file is reported in its section as ``absent: <file> (run ... to add
 it)``, never as an error; only a folder without ``geometry.json`` and ``axis.csv`` is
@@ -52,12 +59,21 @@ from ..model.figures import DIVISION_BINS_DEG, division_angles_figure
 from ..reconstruct.figures import profile_figure
 from .build import build_report, collect_report
 from .page import report_html
-from .results import SECTION_IDS, SECTION_TITLES, Report, ReportFigure, ReportResult, Section
+from .results import (
+    SECTION_IDS,
+    SECTION_TITLES,
+    SERIES_SECTION_IDS,
+    Report,
+    ReportFigure,
+    ReportResult,
+    Section,
+)
 
 __all__ = [
     "DIVISION_BINS_DEG",
     "SECTION_IDS",
     "SECTION_TITLES",
+    "SERIES_SECTION_IDS",
     "Report",
     "ReportFigure",
     "ReportResult",

@@ -7,9 +7,17 @@ from pathlib import Path
 import pandas as pd
 
 from ..errors import ParameterError
-from ..io import OutputBatch, find_surfaces_mesh, read_process_dir, write_bytes
+from ..io import (
+    SERIES_FILE,
+    OutputBatch,
+    find_surfaces_mesh,
+    frame_dir,
+    read_process_dir,
+    read_series_dir,
+    write_bytes,
+)
 from .page import report_html
-from .results import SECTION_IDS, Report, ReportResult
+from .results import SECTION_IDS, SERIES_SECTION_IDS, Report, ReportResult
 from .sections import (
     _qc_paths,
     _section_angles,
@@ -19,6 +27,7 @@ from .sections import (
     _section_profile,
     _section_stages,
     _section_surfaces,
+    _section_time,
 )
 
 __all__ = ["build_report", "collect_report"]
@@ -34,7 +43,9 @@ def collect_report(
     process_dir : str or Path
         Output folder of ``airwayimg process`` (``geometry.json`` and ``axis.csv``
         required; ``contours.csv``, the mesh, QC panels, ``angles.csv`` and
-        ``model/`` optional).
+        ``model/`` optional). For a time series (``series.json``): the sections of its
+        first frame, the angles and model of the folder, and the time section
+        (``timeseries.csv``, ``kymograph.csv``, ``spindle_dynamics.csv``).
     render_3d : bool
         Render the 3-D surfaces with pyvista (off-screen, in a child process).
     render_timeout_s : float
@@ -51,20 +62,30 @@ def collect_report(
         The folder is not a process output folder (named file missing or malformed).
     """
     d = Path(process_dir)
-    axis, geometry, _ = read_process_dir(d)  # validates the folder; one-sentence errors
-    axis_frame = pd.read_csv(d / "axis.csv")
+    series = None
+    frame_d = d  # where the single-stack sections read: the folder, or a series' frame
+    if (d / SERIES_FILE).is_file():
+        series = read_series_dir(d)  # one-sentence errors
+        frame_d = frame_dir(d, series["frames"][0])
+    axis, geometry, _ = read_process_dir(frame_d)  # validates the folder; one-sentence errors
+    axis_frame = pd.read_csv(frame_d / "axis.csv")
     if "s_um" not in axis_frame.columns:
         axis_frame["s_um"] = axis.s_um
     files = {
         "geometry.json": True,
         "axis.csv": True,
-        "contours.csv": (d / "contours.csv").is_file(),
-        "mesh": find_surfaces_mesh(d, geometry) is not None,
-        "QC panels": bool(_qc_paths(d, geometry)),
+        "contours.csv": (frame_d / "contours.csv").is_file(),
+        "mesh": find_surfaces_mesh(frame_d, geometry) is not None,
+        "QC panels": bool(_qc_paths(frame_d, geometry)),
         "angles.csv": (d / "angles.csv").is_file(),
         "model/": (d / "model").is_dir(),
     }
-    total = len(SECTION_IDS)
+    if series is not None:
+        files = {f"{k} (frame {series['frames'][0]})" if k in ("geometry.json", "axis.csv",
+                 "contours.csv", "mesh", "QC panels") else k: v for k, v in files.items()}
+        for name in (SERIES_FILE, "timeseries.csv", "kymograph.csv", "spindle_dynamics.csv"):
+            files[name] = (d / name).is_file()
+    total = len(SECTION_IDS if series is None else SERIES_SECTION_IDS)
     done = 0
 
     def tick():
@@ -73,21 +94,35 @@ def collect_report(
         if progress is not None:
             progress(done, total)
 
-    sections = [_section_input(d, geometry, files)]
+    sections = [_section_input(frame_d, geometry, files)]
     tick()
-    sections.append(_section_stages(d, geometry))
+    sections.append(_section_stages(frame_d, geometry))
     tick()
-    sections.append(_section_surfaces(d, geometry, render_3d, render_timeout_s))
+    sections.append(_section_surfaces(frame_d, geometry, render_3d, render_timeout_s))
     tick()
-    sections.append(_section_axis(d, geometry, axis))
+    sections.append(_section_axis(frame_d, geometry, axis))
     tick()
-    sections.append(_section_profile(d, axis_frame))
+    sections.append(_section_profile(frame_d, axis_frame))
     tick()
     ang_section, angles = _section_angles(d)
     sections.append(ang_section)
     tick()
     sections.append(_section_model(d, angles))
     tick()
+    if series is not None:
+        frame = series["frames"][0]
+        for sec in sections[:5]:
+            sec.notes.insert(0, f"Frame {frame} of the time-lapse ({frame_d}).")
+        for sec in sections:  # hints name the series' folder and frame 0's geometry
+            sec.absent = [
+                a.replace(f"--out {frame_d} ", f"--out {d} ")
+                .replace(f"--qc {frame_d / 'qc'}", f"--qc {d / 'qc'}")
+                .replace(f"--geometry {d / 'geometry.json'}",
+                         f"--geometry {frame_d / 'geometry.json'}")
+                for a in sec.absent
+            ]
+        sections.append(_section_time(d, series))
+        tick()
     return Report(process_dir=d, sections=sections)
 
 

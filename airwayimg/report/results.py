@@ -5,10 +5,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["SECTION_IDS", "SECTION_TITLES", "Report", "ReportFigure", "ReportResult", "Section"]
+__all__ = [
+    "SECTION_IDS",
+    "SERIES_SECTION_IDS",
+    "SECTION_TITLES",
+    "Report",
+    "ReportFigure",
+    "ReportResult",
+    "Section",
+]
 
 #: Section ids of the HTML, in order.
 SECTION_IDS = ("input", "stages", "surfaces", "axis", "profile", "angles", "model")
+#: Section ids of the report of a time-lapse folder: the same, and the time section.
+SERIES_SECTION_IDS = (*SECTION_IDS, "time")
 
 #: Heading of each section.
 SECTION_TITLES = {
@@ -19,6 +29,7 @@ SECTION_TITLES = {
     "profile": "Lumen radius and wall thickness along the axis",
     "angles": "Spindle angles",
     "model": "Tissue model",
+    "time": "Time-lapse: the tube and its spindles over time",
 }
 
 

@@ -623,3 +623,100 @@ def _section_model(d, angles):
         if not len(model_a):
             s.notes.append("The model run had no divisions.")
     return s
+
+
+def _section_time(d, series):
+    """The time section of a time-lapse folder: the tube over time, the kymograph, the
+    spindle tracks by class and the fixed/rotating fractions (beside the model's)."""
+    from ..timelapse.figures import kymograph_figure, spindle_tracks_figure, tube_over_time_figure
+
+    s = Section("time", SECTION_TITLES["time"])
+    interval = series.get("frame_interval_min")
+    frames = series.get("frames", [])
+    s.notes.append(
+        f"{len(frames)} frames ({frames[0]}-{frames[-1]} of the input's "
+        f"{series.get('n_frames_in_input', '?')}), "
+        + ("no frame interval (times are frame numbers)" if interval is None
+           else f"{_num(interval)} min apart ({series.get('frame_interval_source')})")
+        + ". Every frame was reconstructed alone (frames/t0000/ ...); the sections above "
+        f"show frame {frames[0]}. Drift: position of the tissue in each frame minus its "
+        "position in the first; the kymograph and the surfaces.pvd animation are drift-"
+        "corrected."
+    )
+    ts = None
+    if (d / "timeseries.csv").is_file():
+        ts, reason = _read_csv(d / "timeseries.csv", ("frame", "time_min", "axis_length_um",
+                                                       "lumen_radius_um", "outer_radius_um",
+                                                       "shape_index_rho"))
+        if ts is None:
+            s.absent.append(reason)
+    else:
+        s.absent.append("absent: timeseries.csv (run `airwayimg process` on the series)")
+    if ts is not None:
+        s.tables.append(("Per frame (timeseries.csv)", ts.map(_num)))
+        s.figures.append(ReportFigure(
+            "time_tube.png", _fig_png(tube_over_time_figure(ts)),
+            "Axis length, mean lumen and outer radius, and the shape index rho (mean mid-wall "
+            "circumference / axis length) against time."))
+    if (d / "kymograph.csv").is_file():
+        ky, reason = _read_csv(d / "kymograph.csv", ("frame", "time_min", "s_um",
+                                                      "lumen_radius_um", "outer_radius_um"))
+        if ky is None:
+            s.absent.append(reason)
+        else:
+            lm = series.get("kymograph_landmark", {}).get("kind", "landmark")
+            s.figures.append(ReportFigure(
+                "time_kymograph.png", _fig_png(kymograph_figure(ky)),
+                f"Radius kymograph: lumen and outer radius along the axis (s from the {lm}, "
+                "in the drift-corrected tissue frame) in every frame."))
+    else:
+        s.absent.append("absent: kymograph.csv (run `airwayimg process` on the series)")
+    dyn_path, ang_path = d / "spindle_dynamics.csv", d / "angles.csv"
+    hint = f"run `airwayimg angles {d} TRACKS.csv` to add it"
+    if dyn_path.is_file() and ang_path.is_file():
+        dyn, reason = _read_csv(dyn_path, ("spindle_id", "class", "total_rotation_deg"))
+        ang, reason2 = _read_csv(ang_path, ("spindle_id", "frame", "time_min",
+                                            "angle_to_axis_deg", "in_plane_angle_deg"))
+        if dyn is None or ang is None:
+            s.absent.append(reason or reason2)
+        else:
+            summary, _ = (_read_json(d / "spindle_dynamics_summary.json")
+                          if (d / "spindle_dynamics_summary.json").is_file() else (None, None))
+            rows = []
+            classified = int((dyn["class"] != "unclassified").sum())
+            for cls in ("fixed", "rotating", "unclassified"):
+                sel = dyn[dyn["class"] == cls]
+                rows.append({
+                    "class": cls,
+                    "n": len(sel),
+                    "fraction of all": _num(len(sel) / len(dyn)) if len(dyn) else "n/a",
+                    "fraction of classified": (_num(len(sel) / classified)
+                                               if classified and cls != "unclassified"
+                                               else ""),
+                    "total rotation, median (deg)": _num(sel["total_rotation_deg"].median())
+                    if len(sel) else "n/a",
+                })
+            thr = (summary or {}).get("rotation_threshold_deg")
+            s.tables.append((
+                "Spindle tracks: fixed vs rotating"
+                + (f" (rotating above {_num(thr)} deg)" if thr is not None else ""),
+                pd.DataFrame(rows)))
+            model = (summary or {}).get("model")
+            if model is not None:
+                s.tables.append(("Measured vs model", _kv([
+                    ("measured fraction of fixed spindles (of the classified tracks)",
+                     model.get("measured_fixed_fraction")),
+                    (f"model ({model.get('mode')}): fraction of fixed-spindle divisions",
+                     model.get("fraction_fixed_spindle_divisions")),
+                ])))
+            elif (d / "model" / "summary.json").is_file():
+                s.notes.append("A model run is in model/: run `airwayimg angles` again to "
+                               "put its fraction of fixed-spindle divisions beside ours.")
+            s.figures.append(ReportFigure(
+                "time_spindles.png", _fig_png(spindle_tracks_figure(ang, dyn)),
+                "Each spindle's angle to the axis and in-plane angle over time, measured "
+                "against the axis of its own frame; blue fixed, red rotating, grey seen "
+                "once."))
+    else:
+        s.absent.append(f"absent: spindle_dynamics.csv ({hint})")
+    return s
