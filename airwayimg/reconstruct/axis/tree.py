@@ -345,9 +345,8 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
             if progress is not None:
                 progress(done, total)
         info["iterations"], info["converged"] = iters, conv
-        # radii of each path from its sections away from the junctions
-        flds = part_l.fields([p.line_um for p in paths], [p.radius_um for p in paths],
-                             0.25 * step)
+        # radii of each path from its sections away from the junctions (there the
+        # partition of this round is exact enough: it only cuts near junctions)
         junctions = [p.line_um[0] for p in paths if p.parent >= 0]
         for i, p in enumerate(paths):
             st = p.line_um
