@@ -239,3 +239,37 @@ def test_report_sections_show_the_tree(tree_case, tmp_path):
     assert "one colour per branch" in sec.figures[0].caption
     prof = _section_profile(tmp_path, frame)
     assert "Per branch" in prof.figures[0].caption
+
+
+def test_two_buds_give_five_branches():
+    """A parent with two side buds (an axis-aligned tube: a discretisation on which
+    Lee's thinning can erase a tube end, so the skeleton grid is retried)."""
+    zz, yy, xx = np.mgrid[:40, :120, :260].astype(float)
+
+    def bud(x0, angle_deg, length):
+        d = np.array([np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))])
+        px, py = xx - x0, yy - 30
+        lam = np.clip(px * d[0] + py * d[1], 0, length)
+        return np.sqrt((px - lam * d[0]) ** 2 + (py - lam * d[1]) ** 2 + (zz - 20) ** 2)
+
+    d_tube = np.hypot(zz - 20, yy - 30)
+    d1, d2 = bud(70, 55, 70), bud(170, 120, 60)
+    lumen = (d_tube < 8) | (d1 < 6) | (d2 < 6)
+    outer = (d_tube < 13) | (d1 < 11) | (d2 < 11)
+    ax, _ = compute_axis([_apical_loops(z) for z in lumen], lumen, outer,
+                         voxel_size_um=(1.0, 1.0, 1.0))
+    assert ax.n_branches == 5
+    t = ax.tree
+    bps = t.nodes_um[[k for k, ty in enumerate(t.node_types) if ty == "branch point"]]
+    for truth in ([70, 30, 20], [170, 30, 20]):
+        assert np.min(np.linalg.norm(bps - truth, axis=1)) <= 3.0
+    caps = t.nodes_um[[k for k, ty in enumerate(t.node_types) if ty == "cap"]]
+    for truth in ([70 + 70 * np.cos(np.radians(55)), 30 + 70 * np.sin(np.radians(55)), 20],
+                  [170 + 60 * np.cos(np.radians(120)), 30 + 60 * np.sin(np.radians(120)), 20]):
+        assert np.min(np.linalg.norm(caps - truth, axis=1)) <= 1.5
+    assert sorted(t.node_types).count("face") == 2
+    br = ax.branches_frame()
+    buds = br[br["end_type"] == "cap"]
+    assert np.allclose(buds["lumen_radius_um"], 6.0, rtol=0.03)
+    acute = np.sort(np.minimum(buds["angle_to_parent_deg"], 180 - buds["angle_to_parent_deg"]))
+    np.testing.assert_allclose(acute, [55.0, 60.0], atol=3.0)

@@ -198,12 +198,28 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None) -> SkeletonGraph:
         edt0 = ndimage.distance_transform_edt(np.pad(m0, 1, mode="edge"), sampling=h0)
         radius_um = 3.0 * float(edt0[1:-1, 1:-1, 1:-1][m0].mean()) if m0.any() else h0
     r = float(radius_um)
-    h = float(max(voxel.max(), r / 5.0))
-    mask = _coarse_mask(lumen, voxel, h)
+    h0 = float(max(voxel.max(), r / 5.0))
+    # Lee's thinning occasionally erases a whole tube end on some discretisations (a
+    # segment from a face to a junction vanishes): a skeleton must come within 2.5
+    # radii of every lumen voxel, else the grid is shifted in scale and thinned again
+    best = None
+    for f in (1.0, 1.13, 0.89, 1.27):
+        h = h0 * f
+        mask = _coarse_mask(lumen, voxel, h)
+        pad = int(np.ceil(2.0 * r / h)) + 2
+        skel = skeletonize(np.pad(mask, pad, mode="edge"))
+        skel = skel[pad:-pad, pad:-pad, pad:-pad] & mask
+        if not skel.any():
+            continue
+        gap = float(ndimage.distance_transform_edt(~skel, sampling=h)[mask].max())
+        if best is None or gap < best[0]:
+            best = (gap, h, mask, skel)
+        if gap <= 2.5 * r:
+            break
+    if best is None:
+        return SkeletonGraph(np.zeros((0, 3)), np.zeros(0, int), [], [], r, h0)
+    _, h, mask, skel = best
     pad = int(np.ceil(2.0 * r / h)) + 2
-    big = np.pad(mask, pad, mode="edge")
-    skel = skeletonize(big)
-    skel = skel[pad:-pad, pad:-pad, pad:-pad] & mask
     edt = ndimage.distance_transform_edt(np.pad(mask, pad, mode="edge"), sampling=h)
     edt = edt[pad:-pad, pad:-pad, pad:-pad]
     coords = np.argwhere(skel)
