@@ -245,6 +245,7 @@ class Reconstruction:
             "axis_length_um": float(ax.length_um),
             "n_stations": int(len(ax.points_um)),
             "n_branches": int(ax.n_branches),
+            "axis_tree_failure": getattr(self.minwidth, "tree_failure", None),
             "main_branch_id": int(ax.longest_branch),
             "lumen_radius_um": lumen_r["median"],
             "outer_radius_um": outer_r["median"],

@@ -95,6 +95,9 @@ class AxisDiagnostics(MinWidthResult):
         Branches of the axis tree (1 for an unbranched tube).
     n_pruned_spurs : int
         Skeleton spurs removed before the topology was read (see :mod:`.skeleton`).
+    tree_failure : str or None
+        Why a branched lumen's tree could not be refined (the axis is then the
+        one-tube axis); None otherwise.
 
     The other attributes are those of :class:`MinWidthResult`.
     """
@@ -106,6 +109,7 @@ class AxisDiagnostics(MinWidthResult):
     n_ignored_loops: int = 0
     n_branches: int = 1
     n_pruned_spurs: int = 0
+    tree_failure: str | None = None
 
 
 def _main_component(loops_by_slice, lumen, outer):
@@ -297,12 +301,21 @@ def compute_axis(
         from .skeleton import skeleton_graph
 
         graph = skeleton_graph(lumen, voxel)
+    tree_failure = None
     if graph is not None and graph.n_junctions > 0:
         from .tree import tree_axis
 
-        axis, info = tree_axis(graph, lumen, outer, voxel_size_um=voxel, spacing_um=spacing_um,
-                               smoothing_um=smoothing_um, max_iterations=max_iterations,
-                               tolerance_um=tolerance_um, box_um=box, progress=progress)
+        try:
+            axis, info = tree_axis(graph, lumen, outer, voxel_size_um=voxel,
+                                   spacing_um=spacing_um, smoothing_um=smoothing_um,
+                                   max_iterations=max_iterations, tolerance_um=tolerance_um,
+                                   box_um=box, progress=progress)
+        except (ValueError, IndexError, np.linalg.LinAlgError) as exc:
+            # a degenerate tree (a branch that collapses to a stub while refined): the
+            # one-tube axis instead, with the reason recorded
+            tree_failure = f"{type(exc).__name__}: {exc}"
+            graph = None
+    if graph is not None and graph.n_junctions > 0:
         diagnostics = AxisDiagnostics(
             **vars(mw),
             iterations=int(max(info["iterations"])),
@@ -376,5 +389,6 @@ def compute_axis(
         n_ignored_lumen_components=n_comp,
         n_ignored_loops=n_loops,
         n_pruned_spurs=0 if graph is None else graph.n_pruned,
+        tree_failure=tree_failure,
     )
     return axis, diagnostics

@@ -145,6 +145,8 @@ def refine_axis(
             q = _close_end(q[::-1], cal, lumen_field, tip_edt, box_um, **kw)[::-1]
         else:
             far = np.linalg.norm(q - anchor, axis=1) >= spacing_um
+            if not far.any():  # nothing left beyond the anchor: a stub, stop here
+                break
             q = np.concatenate([anchor[None], q[far]])
         q = _dedupe(q)
         move, end_move = _interior_move(q, p, r_lumen)

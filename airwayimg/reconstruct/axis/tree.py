@@ -61,12 +61,17 @@ def end_type(point_um, box_um, tolerance_um) -> str:
 
 
 def _edge_direction(path, from_start, reach_um):
-    """Unit direction of an edge leaving its node (over ``reach_um`` of arc)."""
+    """Unit direction of an edge leaving its node: the chord of its part between
+    ``4/3 reach_um`` and ``4 reach_um`` of arc from the node (2 and 6 lumen radii: a
+    skeleton's junction node sits off the tubes' axes, up to a few radii into the side
+    branch, and the first stretch of every edge bends towards it)."""
     p = path if from_start else path[::-1]
     s = arc_length(p)
-    j = int(np.searchsorted(s, min(reach_um, s[-1])))
+    i = int(np.searchsorted(s, min(4.0 * reach_um / 3.0, 0.5 * s[-1])))
+    j = int(np.searchsorted(s, min(4.0 * reach_um, s[-1])))
     j = min(max(j, 1), len(p) - 1)
-    return unit_vectors(p[j] - p[0])[0]
+    i = min(i, j - 1)
+    return unit_vectors(p[j] - p[i])[0]
 
 
 def _build_paths(graph: SkeletonGraph):
@@ -379,6 +384,19 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
     wall0 = _wall_estimate(outer, voxel, paths, step)
     for p in paths:
         p.outer_radius_um = p.radius_um + wall0
+    # a child that, refined, stands out of its parent by less than a lumen radius is a
+    # spur after all (its skeleton edge ran along the parent's wall): drop it
+    parents = {p.parent for p in paths}
+    keep = [i for i, p in enumerate(paths)
+            if p.parent < 0 or i in parents
+            or _length(p.line_um) - paths[p.parent].radius_um >= max(r0, p.radius_um)]
+    if len(keep) < len(paths):
+        remap = {old: new for new, old in enumerate(keep)}
+        info["n_pruned"] += len(paths) - len(keep)
+        paths = [paths[i] for i in keep]
+        for p in paths:
+            p.parent = remap[p.parent] if p.parent >= 0 else -1
+        info["n_paths"] = len(paths)
     # the children start at their branch points
     bps = [(p.parent, p.anchor_um) for p in paths if p.parent >= 0]
     # split the paths at their branch points into branches
