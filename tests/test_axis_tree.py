@@ -273,3 +273,28 @@ def test_two_buds_give_five_branches():
     assert np.allclose(buds["lumen_radius_um"], 6.0, rtol=0.03)
     acute = np.sort(np.minimum(buds["angle_to_parent_deg"], 180 - buds["angle_to_parent_deg"]))
     np.testing.assert_allclose(acute, [55.0, 60.0], atol=3.0)
+
+
+def _same_axis(a, b):
+    for name in ("points_um", "tangents", "n_points", "lumen_radius_um", "outer_radius_um",
+                 "apical_circumference_um", "basal_circumference_um", "branch_ids",
+                 "near_branch_points"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name), float),
+                                      np.asarray(getattr(b, name), float), err_msg=name)
+    assert a.tree.node_types == b.tree.node_types
+    np.testing.assert_array_equal(a.tree.nodes_um, b.tree.nodes_um)
+
+
+def test_a_box_of_the_masks_gives_the_whole_stacks_tree(tree_case):
+    # the pipeline hands compute_axis the box of the tissue: same numbers, to the bit
+    s, ax = tree_case
+    lumen, outer = s.lumen_mask, s.lumen_mask | s.wall_mask
+    loops = [_apical_loops(z) for z in lumen]
+    idx = np.argwhere(outer)
+    for margin in (0, 3):
+        lo = np.maximum(idx.min(0) - margin, 0)
+        hi = np.minimum(idx.max(0) + 1 + margin, outer.shape)
+        box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+        got, _ = compute_axis(loops, lumen[box], outer[box], voxel_size_um=s.voxel_size_um,
+                              origin_px=lo, stack_shape=lumen.shape)
+        _same_axis(got, ax)

@@ -310,10 +310,9 @@ class Axis:
             out[name] = float(np.median(v)) if v.size else float("nan")
         return out
 
-    def branches_frame(self):
-        """One row per branch, :data:`BRANCH_COLUMNS` (``branches.csv``)."""
-        import pandas as pd
-
+    def branches_columns(self) -> dict:
+        """One entry per branch in each :data:`BRANCH_COLUMNS` array (``branches.csv``;
+        no pandas)."""
         rows = []
         for b in range(self.n_branches):
             med = self.branch_medians(b)
@@ -326,41 +325,52 @@ class Axis:
             rows.append([b, parent, start, end, etype, self.branch_length_um(b),
                          med["lumen_radius_um"], med["outer_radius_um"],
                          med["wall_thickness_um"], ang])
-        return pd.DataFrame(rows, columns=BRANCH_COLUMNS)
+        types = [np.int64] * 4 + [object] + [np.float64] * 5
+        return {
+            name: np.array([r[i] for r in rows], dtype=types[i])
+            for i, name in enumerate(BRANCH_COLUMNS)
+        }
+
+    def branches_frame(self):
+        """One row per branch, :data:`BRANCH_COLUMNS` (``branches.csv``)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.branches_columns(), columns=BRANCH_COLUMNS)
 
     @property
     def wall_thickness_um(self) -> np.ndarray:
         return self.outer_radius_um - self.lumen_radius_um
 
-    def to_frame(self):
-        """Return the axis as a DataFrame with :data:`AXIS_COLUMNS`."""
-        import pandas as pd
-
+    def to_columns(self) -> dict:
+        """The axis as a dict of :data:`AXIS_COLUMNS` arrays (``axis.csv``; no pandas)."""
         p, t = self.points_um, self.tangents
         b = self.branch_ids
         first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]]) if len(b) else np.zeros(0, int)
         station = np.arange(len(p)) - np.repeat(first, np.diff(np.r_[first, len(b)]))
-        return pd.DataFrame(
-            {
-                "station": station.astype(int),
-                "s_um": self.s_um,
-                "x_um": p[:, 0],
-                "y_um": p[:, 1],
-                "z_um": p[:, 2],
-                "tx": t[:, 0],
-                "ty": t[:, 1],
-                "tz": t[:, 2],
-                "n_points": np.asarray(self.n_points, dtype=int),
-                "lumen_radius_um": self.lumen_radius_um,
-                "outer_radius_um": self.outer_radius_um,
-                "wall_thickness_um": self.wall_thickness_um,
-                "apical_circumference_um": self.apical_circumference_um,
-                "basal_circumference_um": self.basal_circumference_um,
-                "branch_id": b,
-                "near_branch_point": self.near_branch_points,
-            },
-            columns=AXIS_COLUMNS,
-        )
+        return {
+            "station": station.astype(int),
+            "s_um": self.s_um,
+            "x_um": p[:, 0],
+            "y_um": p[:, 1],
+            "z_um": p[:, 2],
+            "tx": t[:, 0],
+            "ty": t[:, 1],
+            "tz": t[:, 2],
+            "n_points": np.asarray(self.n_points, dtype=int),
+            "lumen_radius_um": self.lumen_radius_um,
+            "outer_radius_um": self.outer_radius_um,
+            "wall_thickness_um": self.wall_thickness_um,
+            "apical_circumference_um": self.apical_circumference_um,
+            "basal_circumference_um": self.basal_circumference_um,
+            "branch_id": b,
+            "near_branch_point": self.near_branch_points,
+        }
+
+    def to_frame(self):
+        """Return the axis as a DataFrame with :data:`AXIS_COLUMNS`."""
+        import pandas as pd
+
+        return pd.DataFrame(self.to_columns(), columns=AXIS_COLUMNS)
 
     @classmethod
     def from_frame(cls, frame, *, method: str = "refined") -> Axis:
