@@ -388,3 +388,28 @@ def test_report_of_a_series(series_run, tmp_path):
         import shutil
 
         shutil.rmtree(out / "model")
+
+
+def test_napari_points_without_ids_are_linked_into_tracks(series_run, tmp_path):
+    """A napari 4-D points layer (t, z, y, x) has no track ids: consecutive frames'
+    observations are joined by their drift-corrected midpoints."""
+    s, d, out = series_run
+    tr = pd.read_csv(d / "syn" / "spindle_tracks.csv").sample(frac=1.0, random_state=1)
+    rows = []
+    for r in tr.sort_values("frame", kind="stable").itertuples():
+        rows.append((r.frame, r.z1, r.y1, r.x1))
+        rows.append((r.frame, r.z2, r.y2, r.x2))
+    pts = pd.DataFrame(rows, columns=["axis-0", "axis-1", "axis-2", "axis-3"])
+    pts.insert(0, "index", np.arange(len(pts)))
+    f = tmp_path / "points.csv"
+    pts.to_csv(f, index=False)
+    rc = main(["angles", str(out), str(f), "-o", str(tmp_path / "angles.csv"), "--quiet"])
+    assert rc == 0
+    dyn = pd.read_csv(tmp_path / "spindle_dynamics.csv")
+    assert len(dyn) == 12  # the 12 synthetic tracks, found again
+    summary = json.loads((tmp_path / "angles_summary.json").read_text())
+    assert "joined by the nearest midpoint" in summary["tracks"]
+    truth = s.tracks_truth.groupby("spindle_id").agg(n=("frame", "size"),
+                                                      cls=("class", "first"))
+    assert sorted(dyn["n_observations"]) == sorted(truth["n"])
+    assert sorted(dyn["class"]) == sorted(truth["cls"])

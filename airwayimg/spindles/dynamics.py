@@ -37,13 +37,20 @@ from .reading import POLE_COLUMNS_UM
 from .statistics import angle_summary
 
 __all__ = [
+    "LINK_DISTANCE_UM",
     "DYNAMICS_COLUMNS",
     "ROTATION_THRESHOLD_DEG",
     "SPINDLE_CLASSES",
     "dynamics_summary",
     "dynamics_summary_frame",
+    "link_tracks",
     "spindle_dynamics",
 ]
+
+#: Largest distance (um) between a spindle's midpoints in consecutive frames, in the
+#: tissue frame, for :func:`link_tracks` to join them (ours: well below the spacing of
+#: dividing cells, well above a frame's drift residual and growth).
+LINK_DISTANCE_UM = 5.0
 
 #: Our default rotation threshold, degrees (see the module notes for why).
 ROTATION_THRESHOLD_DEG = 17.5
@@ -264,3 +271,68 @@ def dynamics_summary_frame(summary: dict) -> pd.DataFrame:
             row[f"{short}_ks_p"] = v.get("p_value", float("nan"))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def link_tracks(spindles, drift_um=None, *, max_distance_um=LINK_DISTANCE_UM) -> pd.DataFrame:
+    """Join observations of consecutive frames into tracks, for tables without track ids.
+
+    A Fiji multipoint table or a napari points layer of a hyperstack says where each
+    spindle is in each frame, not which observations are the same spindle. Each
+    observation is joined to one of the previous frame by the optimal one-to-one
+    assignment of their midpoints in the tissue frame (midpoint minus the frame's
+    drift; ``scipy.optimize.linear_sum_assignment``), when the two are at most
+    ``max_distance_um`` apart; an observation without a partner starts a new track.
+
+    Parameters
+    ----------
+    spindles : DataFrame
+        ``frame`` and the pole columns (um), one row per observation.
+    drift_um : dict of int -> (3,) array_like, optional
+        The drift of each frame (``timeseries.csv``); none means no drift.
+    max_distance_um : float
+
+    Returns
+    -------
+    DataFrame
+        ``spindles`` with ``spindle_id`` set to the track number (1-based, in order of
+        first appearance); the file's pair number is kept as ``pair_id``.
+
+    Examples
+    --------
+    Two spindles seen in two frames, the tissue drifting 2 um in x:
+
+    >>> sp = pd.DataFrame({"frame": [0, 0, 1, 1], "x1_um": [0.0, 30, 32, 2],
+    ...     "y1_um": 0.0, "z1_um": 0.0, "x2_um": [0.0, 30, 32, 2], "y2_um": 8.0, "z2_um": 0.0})
+    >>> link_tracks(sp, {0: [0, 0, 0], 1: [2, 0, 0]})["spindle_id"].tolist()
+    [1, 2, 2, 1]
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    check_range("link_tracks", "max_distance_um", max_distance_um, 0.0, None)
+    poles = spindles[POLE_COLUMNS_UM].to_numpy(float)
+    mid = 0.5 * (poles[:, :3] + poles[:, 3:])
+    frames = spindles["frame"].to_numpy(int)
+    if drift_um:
+        mid = mid - np.array([np.asarray(drift_um.get(int(f), (0, 0, 0)), float)
+                              for f in frames])
+    track = np.zeros(len(spindles), int)
+    n_tracks = 0
+    prev_rows = np.zeros(0, int)
+    prev_frame = None
+    for f in sorted(set(frames.tolist())):
+        rows = np.flatnonzero(frames == f)
+        if prev_frame is not None and f == prev_frame + 1 and prev_rows.size:
+            cost = np.linalg.norm(mid[rows][:, None] - mid[prev_rows][None], axis=2)
+            r, c = linear_sum_assignment(cost)
+            ok = cost[r, c] <= max_distance_um
+            track[rows[r[ok]]] = track[prev_rows[c[ok]]]
+        for i in rows:
+            if track[i] == 0:
+                n_tracks += 1
+                track[i] = n_tracks
+        prev_rows, prev_frame = rows, f
+    out = spindles.copy()
+    if "spindle_id" in out.columns:
+        out.insert(int(out.columns.get_loc("spindle_id")) + 1, "pair_id", out["spindle_id"])
+    out["spindle_id"] = track
+    return out

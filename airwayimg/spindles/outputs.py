@@ -91,6 +91,23 @@ def _measure_series(pdir, spindles_path, fmt, units):
             f"{spindles_path}: spindle {table['spindle_id'].iloc[i]!s} (row {i + 1}) is in frame "
             f"{frames[i]}, which {pdir} has no result for (frames {min(known)}-{max(known)})"
         )
+    linked = None
+    if table.attrs.get("format") in ("fiji", "napari") and not table.attrs.get("ids_from_file"):
+        # no track ids in the file: join consecutive frames' observations into tracks
+        from .dynamics import LINK_DISTANCE_UM, link_tracks
+
+        drift = {}
+        ts_path = Path(pdir) / "timeseries.csv"
+        if ts_path.is_file():
+            ts = pd.read_csv(ts_path)
+            drift = {int(r.frame): (r.drift_x_um, r.drift_y_um, r.drift_z_um)
+                     for r in ts.itertuples()}
+        attrs = dict(table.attrs)
+        table = link_tracks(table, drift)
+        table.attrs.update(attrs)
+        linked = (f"the file has no track ids: observations of consecutive frames joined by "
+                  f"the nearest midpoint in the tissue frame, within {LINK_DISTANCE_UM:g} um "
+                  "(spindle_id = track, pair_id = the file's pair)")
     parts, n_branches = [], 0
     for f in sorted(set(frames.tolist())):
         rows = np.flatnonzero(frames == f)
@@ -101,6 +118,7 @@ def _measure_series(pdir, spindles_path, fmt, units):
         part.index = rows
         parts.append(part)
     angles = pd.concat(parts).sort_index().reset_index(drop=True)
+    series = {**series, "_tracks_linked": linked}
     return table, angles, series, contours is not None, n_branches
 
 
@@ -194,6 +212,7 @@ def _measure(process_dir, spindles_path, *, fmt, units):
             frame_interval_min=series["frame_interval_min"],
             measured_against="the axis of each observation's own frame",
             summary_of="the last observation of each spindle",
+            tracks=series.get("_tracks_linked") or "rows of one spindle_id over frames",
         )
     # the summary of every branch's spindles too (each against its own branch)
     by_branch = []

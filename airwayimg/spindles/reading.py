@@ -419,4 +419,5 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
             stacklevel=2,
         )
     out.attrs["format"] = fmt
+    out.attrs["ids_from_file"] = id_col is not None
     return out
