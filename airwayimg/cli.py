@@ -69,9 +69,7 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """The reconstruction flags shared by process and batch."""
-    from .reconstruct.axis import AXIS_METHODS
-    from .reconstruct.sticks import METHODS as STICK_METHODS
-    from .reconstruct.threshold import THRESHOLD_SCOPES
+    from .reconstruct.choices import AXIS_METHODS, STICK_METHODS, THRESHOLD_SCOPES
 
     p.add_argument(
         "--threshold-method",
@@ -150,7 +148,7 @@ def _run_process(args) -> int:
     params = _stage_options(args)  # built where the frames are reconstructed
     bar = ProgressBar(f"process {Path(args.input).name}", quiet=args.quiet)
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+        warnings.simplefilter("always", UserWarning)  # ours and the readers' (RGB -> grey)
         res = process_input(
             args.input,
             out_dir=args.out,

@@ -44,12 +44,17 @@ __all__ = [
 
 @dataclass
 class ProcessResult:
-    """What :func:`process_stack` produced: the reconstruction and the files written."""
+    """What :func:`process_stack` produced: the reconstruction and the files written.
+
+    ``surfaces`` is the meshio.Mesh written as ``surfaces.vtu`` (float32 points, int32
+    cells), so a caller need not read the file back.
+    """
 
     reconstruction: Reconstruction
     geometry: dict
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    surfaces: object = None
 
 
 def process_params(
@@ -292,8 +297,9 @@ def process_stack(
             rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu",
             axis_branch_id=rec.axis.branch_ids,
         )
+        result.surfaces = _lean_mesh(surfaces_mesh)
         write_mesh(
-            _lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=batch.path(files["surfaces"]),
+            result.surfaces, files["surfaces"], tmp_path=batch.path(files["surfaces"]),
             compress=False,
         )
         if export is not None:

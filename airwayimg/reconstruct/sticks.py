@@ -52,8 +52,7 @@ from ..errors import ParameterError
 
 __all__ = ["METHODS", "StickParams", "rasterize_stick", "stick_filter", "stick_offsets"]
 
-#: Valid values of ``method``.
-METHODS = ("grid", "montecarlo")
+from .choices import STICK_METHODS as METHODS  # noqa: E402 (valid values of ``method``)
 
 #: Sticks drawn per Monte-Carlo chunk (memory only: the output does not depend on it).
 _MC_CHUNK = 1 << 18

@@ -75,8 +75,7 @@ _METHODS = {
 #: Named threshold methods (any number, or a string parsing as one, is a fixed value).
 THRESHOLD_METHODS = tuple(_METHODS)
 
-#: Where the threshold is computed: per slice, or once for the stack.
-THRESHOLD_SCOPES = ("slice", "stack")
+from .choices import THRESHOLD_SCOPES  # noqa: E402 (where the threshold is computed)
 
 
 def _fixed_value(method):

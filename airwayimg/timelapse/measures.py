@@ -7,7 +7,6 @@ Both are tidy (a ``frame`` column), built from each frame's own ``geometry.json`
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 
 from .._geometry import arc_length, polyline_projection
 
@@ -15,7 +14,7 @@ __all__ = [
     "KYMOGRAPH_COLUMNS",
     "TIMESERIES_COLUMNS",
     "kymograph_arclength",
-    "kymograph_frame",
+    "kymograph_columns",
     "timeseries_row",
 ]
 
@@ -62,8 +61,8 @@ def timeseries_row(frame: int, time_min, geometry: dict, axis_frame, drift_um) -
     time_min : float or None
     geometry : dict
         The frame's ``geometry.json``.
-    axis_frame : DataFrame
-        The frame's ``axis.csv``.
+    axis_frame : DataFrame or dict of arrays
+        The frame's ``axis.csv`` (columns by name).
     drift_um : (3,) array_like
         Position in this frame minus position in frame 0 (x, y, z), um.
 
@@ -74,18 +73,18 @@ def timeseries_row(frame: int, time_min, geometry: dict, axis_frame, drift_um) -
 
     Examples
     --------
-    >>> ax = pd.DataFrame({"lumen_radius_um": [10.0, 12.0], "outer_radius_um": [20.0, 22.0],
-    ...                    "apical_circumference_um": [60.0, 70.0],
-    ...                    "basal_circumference_um": [120.0, 130.0]})
+    >>> ax = {"lumen_radius_um": [10.0, 12.0], "outer_radius_um": [20.0, 22.0],
+    ...       "apical_circumference_um": [60.0, 70.0], "basal_circumference_um": [120.0, 130.0]}
     >>> g = {"axis_length_um": 100.0, "lumen_volume_um3": 1.0, "wall_volume_um3": 2.0}
     >>> row = timeseries_row(0, 0.0, g, ax, [0, 0, 0])
     >>> row["mid_wall_circumference_um"], row["shape_index_rho"], row["wall_thickness_um"]
     (95.0, 0.95, 10.0)
     """
-    lumen = axis_frame["lumen_radius_um"].to_numpy(float)
-    outer = axis_frame["outer_radius_um"].to_numpy(float)
-    mid = 0.5 * (axis_frame["apical_circumference_um"].to_numpy(float)
-                 + axis_frame["basal_circumference_um"].to_numpy(float))
+    def col(name):
+        return np.asarray(axis_frame[name], dtype=float)
+
+    lumen, outer = col("lumen_radius_um"), col("outer_radius_um")
+    mid = 0.5 * (col("apical_circumference_um") + col("basal_circumference_um"))
     length = float(geometry["axis_length_um"])
     circ = _mean(mid)
     d = np.asarray(drift_um, float)
@@ -167,34 +166,34 @@ def kymograph_arclength(axes_tissue, end_types) -> tuple:
     return out, landmark
 
 
-def kymograph_frame(frames, times_min, axis_frames, s_um) -> pd.DataFrame:
-    """``kymograph.csv``: one row per frame and axis station, ordered by frame and ``s_um``.
+def kymograph_columns(frames, times_min, axis_frames, s_um) -> dict:
+    """``kymograph.csv`` as columns: one row per frame and axis station, ordered by frame
+    and ``s_um``.
 
     Parameters
     ----------
     frames : sequence of int
     times_min : sequence of float or None
-    axis_frames : sequence of DataFrame
+    axis_frames : sequence of DataFrame or dict of arrays
         Each frame's ``axis.csv``.
     s_um : sequence of ndarray
         :func:`kymograph_arclength` of each frame.
 
     Returns
     -------
-    DataFrame
+    dict of str -> ndarray
         :data:`KYMOGRAPH_COLUMNS`.
     """
-    parts = []
+    parts = {c: [] for c in KYMOGRAPH_COLUMNS}
     for f, tm, ax, s in zip(frames, times_min, axis_frames, s_um, strict=True):
-        part = pd.DataFrame({
-            "frame": int(f),
-            "time_min": np.nan if tm is None else float(tm),
-            "s_um": np.asarray(s, float),
-            "lumen_radius_um": ax["lumen_radius_um"].to_numpy(float),
-            "outer_radius_um": ax["outer_radius_um"].to_numpy(float),
-            "station": ax["station"].to_numpy(int) if "station" in ax else np.arange(len(ax)),
-        }, columns=KYMOGRAPH_COLUMNS)
-        parts.append(part.sort_values("s_um", kind="stable"))
-    if not parts:
-        return pd.DataFrame(columns=KYMOGRAPH_COLUMNS)
-    return pd.concat(parts, ignore_index=True)
+        s = np.asarray(s, float)
+        order = np.argsort(s, kind="stable")
+        n = len(s)
+        station = np.asarray(ax["station"], int) if "station" in ax else np.arange(n)
+        parts["frame"].append(np.full(n, int(f)))
+        parts["time_min"].append(np.full(n, np.nan if tm is None else float(tm)))
+        parts["s_um"].append(s[order])
+        parts["lumen_radius_um"].append(np.asarray(ax["lumen_radius_um"], float)[order])
+        parts["outer_radius_um"].append(np.asarray(ax["outer_radius_um"], float)[order])
+        parts["station"].append(station[order])
+    return {c: (np.concatenate(v) if v else np.zeros(0)) for c, v in parts.items()}

@@ -33,6 +33,7 @@ from .._geometry import arc_length, polyline_projection
 
 __all__ = [
     "REGISTRATION",
+    "CroppedVolume",
     "axis_centroid_um",
     "axis_end_types",
     "register_translation",
@@ -66,7 +67,26 @@ def registration_bin(voxel_size_um) -> int:
     return max(1, int(round(1.6 / pixel)))
 
 
-def registration_volume(image, tissue, *, voxel_size_um) -> np.ndarray:
+class CroppedVolume:
+    """A registration volume kept only where it holds content: ``data`` at ``offset``.
+
+    ``data`` is the box of the full (Z, Y', X') volume starting at voxel ``offset``
+    (z, y, x); everything outside it is zero. Small to send from a worker process.
+    """
+
+    def __init__(self, data, offset):
+        self.data = np.asarray(data, dtype=np.float32)
+        self.offset = tuple(int(v) for v in offset)
+
+    @property
+    def shape(self) -> tuple:
+        return self.data.shape
+
+    def __array__(self, dtype=None, copy=None):  # the box alone (for inspection)
+        return self.data if dtype is None else self.data.astype(dtype)
+
+
+def registration_volume(image, tissue, *, voxel_size_um) -> CroppedVolume:
     """The volume a frame is registered by: the cells' texture inside its tissue.
 
     Parameters
@@ -80,16 +100,18 @@ def registration_volume(image, tissue, *, voxel_size_um) -> np.ndarray:
 
     Returns
     -------
-    (Z, Y // b, X // b) ndarray of float32
+    CroppedVolume
         Binned by ``b = registration_bin(voxel_size_um)`` in y and x (see the module
-        notes for the filters).
+        notes for the filters), cropped to the box of its non-zero voxels.
 
     Examples
     --------
     >>> rng = np.random.default_rng(0)
-    >>> img = rng.random((6, 16, 16)).astype(np.float32)
-    >>> registration_volume(img, img > 0.3, voxel_size_um=(2, 0.8, 0.8)).shape
-    (6, 8, 8)
+    >>> img = rng.random((8, 64, 64)).astype(np.float32)
+    >>> tissue = np.zeros(img.shape, bool); tissue[2:6, 20:40, 24:44] = True
+    >>> v = registration_volume(img, tissue, voxel_size_um=(2, 0.8, 0.8))
+    >>> v.shape < (8, 32, 32), v.offset > (0, 0, 0)
+    (True, True)
     """
     b = registration_bin(voxel_size_um)
     img = np.asarray(image)
@@ -103,30 +125,56 @@ def registration_volume(image, tissue, *, voxel_size_um) -> np.ndarray:
             out[k] = block.mean(axis=(1, 3), dtype=np.float32)
         return out
 
-    grey = binned(img)
-    mask = binned(np.asarray(tissue))
-    band = grey - ndimage.gaussian_filter(grey, _HIGHPASS_UM / spacing)
-    weight = ndimage.gaussian_filter((mask > 0.5).astype(np.float32), _ERODE_UM / spacing)
-    weight = np.clip(2.0 * weight - 1.0, 0.0, 1.0)
-    out = ndimage.gaussian_filter(band * weight, _LOWPASS_UM / spacing)
-    scale = float(np.std(out[weight > 0])) if np.any(weight > 0) else 0.0
-    return (out / scale if scale > 0 else out).astype(np.float32)
+    weight = binned(np.asarray(tissue)) > 0.5
+    if not weight.any():
+        return CroppedVolume(np.zeros((0, 0, 0), np.float32), (0, 0, 0))
+    # work in the box of the tissue (plus the filters' reach), then crop to the content
+    reach = np.ceil(4.0 * max(_HIGHPASS_UM, _ERODE_UM, _LOWPASS_UM) / spacing).astype(int)
+    lo = [max(int(np.flatnonzero(weight.any(axis=tuple(k for k in range(3) if k != a)))[0])
+              - reach[a], 0) for a in range(3)]
+    hi = [min(int(np.flatnonzero(weight.any(axis=tuple(k for k in range(3) if k != a)))[-1])
+              + reach[a] + 1, weight.shape[a]) for a in range(3)]
+    box = tuple(slice(a, z) for a, z in zip(lo, hi, strict=True))
+    grey = binned(img)[box]
+    weight = ndimage.gaussian_filter(weight[box].astype(np.float32), _ERODE_UM / spacing)
+    np.clip(2.0 * weight - 1.0, 0.0, 1.0, out=weight)
+    grey -= ndimage.gaussian_filter(grey, _HIGHPASS_UM / spacing)
+    grey *= weight
+    out = ndimage.gaussian_filter(grey, _LOWPASS_UM / spacing)
+    inside = weight > 0
+    scale = float(np.std(out[inside])) if inside.any() else 0.0
+    if scale > 0:
+        out /= scale
+    nonzero = np.abs(out) > 1e-4 * float(np.abs(out).max())  # the blurs' far tails: nothing
+    if not nonzero.any():
+        return CroppedVolume(np.zeros((0, 0, 0), np.float32), (0, 0, 0))
+    lo2 = [int(np.flatnonzero(nonzero.any(axis=tuple(k for k in range(3) if k != a)))[0])
+           for a in range(3)]
+    hi2 = [int(np.flatnonzero(nonzero.any(axis=tuple(k for k in range(3) if k != a)))[-1]) + 1
+           for a in range(3)]
+    crop = tuple(slice(a, z) for a, z in zip(lo2, hi2, strict=True))
+    return CroppedVolume(out[crop].copy(), [a + c for a, c in zip(lo, lo2, strict=True)])
+
+
+def _as_cropped(v) -> CroppedVolume:
+    return v if isinstance(v, CroppedVolume) else CroppedVolume(v, (0, 0, 0))
 
 
 def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     """How far the content moved from ``reference`` to ``moving``, (x, y, z) um.
 
-    Cross-correlation of the two volumes on the bounding box of their content (plus 6
-    voxels), the integer peak refined to 1/20 voxel by evaluating the correlation's
+    Cross-correlation of the two volumes on the union of their boxes (plus 6 voxels of
+    zeros), the integer peak refined to 1/20 voxel by evaluating the correlation's
     Fourier series on a fine grid around it (the upsampled-DFT method of Guizar-Sicairos
     et al., Opt. Lett. 33, 156 (2008), that ``skimage.registration.phase_cross_correlation``
-    also uses), in single precision and with the spectra freed as soon as used, so
-    it needs about three complex copies of the box.
+    also uses). Real-input transforms in single precision (the half spectrum, with its
+    Hermitian weights in the refinement), so it needs about two half-spectra and one box.
 
     Parameters
     ----------
-    reference, moving : (Z, Y, X) ndarray
-        Registration volumes of the same shape.
+    reference, moving : ndarray or CroppedVolume
+        Registration volumes on the same voxel grid (arrays of one shape, or the
+        cropped volumes of :func:`registration_volume`).
     spacing_um : tuple of 3 float
         Voxel size of the volumes ``(dz, dy, dx)``, um.
 
@@ -146,38 +194,49 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     """
     from scipy import fft
 
-    ref = np.asarray(reference, dtype=np.float32)
-    mov = np.asarray(moving, dtype=np.float32)
-    content = (ref != 0) | (mov != 0)
-    if not content.any():
+    ref, mov = _as_cropped(reference), _as_cropped(moving)
+    if ref.data.size == 0 or mov.data.size == 0:
         return np.zeros(3)
-    box, pad = [], []
-    for ax in range(3):
-        hit = np.flatnonzero(content.any(axis=tuple(k for k in range(3) if k != ax)))
-        lo, hi = int(hit[0]) - _PAD, int(hit[-1]) + _PAD + 1
-        box.append(slice(max(lo, 0), min(hi, ref.shape[ax])))
-        pad.append((max(0, -lo), max(0, hi - ref.shape[ax])))  # zeros beyond the volume
-    box = tuple(box)
+    lo = [min(a, b) - _PAD for a, b in zip(ref.offset, mov.offset, strict=True)]
+    hi = [max(a + n, b + m) + _PAD for a, n, b, m in
+          zip(ref.offset, ref.shape, mov.offset, mov.shape, strict=True)]
+    shape = tuple(h - low for h, low in zip(hi, lo, strict=True))
 
     def spectrum(v):
-        return fft.fftn(np.pad(v[box], pad), workers=1)
+        box = np.zeros(shape, np.float32)
+        at = tuple(slice(o - low, o - low + n) for o, low, n in
+                   zip(v.offset, lo, v.shape, strict=True))
+        box[at] = v.data
+        return fft.rfftn(box, workers=1)
 
     cross = spectrum(ref)
-    shape = cross.shape
     cross *= np.conj(spectrum(mov))
-    peak = np.unravel_index(int(np.argmax(np.abs(fft.ifftn(cross, workers=1)))), shape)
+    corr = fft.irfftn(cross, s=shape, workers=1)
+    peak = np.array(np.unravel_index(int(np.argmax(corr)), shape), float)
+    del corr
     n = np.array(shape, float)
-    shift = np.where(np.array(peak) > n // 2, np.array(peak) - n, np.array(peak)).astype(float)
-    # the correlation near the peak, on a grid 1/_UPSAMPLE voxel apart
+    shift = np.where(peak > n // 2, peak - n, peak)
+    # the correlation near the peak, on a grid 1/_UPSAMPLE voxel apart: the inverse DFT
+    # evaluated there; along the last axis the half spectrum counts twice (Hermitian)
+    # except at 0 and Nyquist
     size = int(np.ceil(1.5 * _UPSAMPLE))
     grid = (np.arange(size) - size // 2) / _UPSAMPLE
     fine = cross
     for ax in range(3):
-        freq = fft.fftfreq(shape[ax])  # cycles per voxel
-        pos = shift[ax] + grid
-        kernel = np.exp(2j * np.pi * np.outer(freq, pos)).astype(np.complex64)
-        fine = np.moveaxis(np.tensordot(fine, kernel, axes=([ax], [0])), -1, ax)
-    best = np.unravel_index(int(np.argmax(np.abs(fine))), fine.shape)
+        if ax < 2:
+            freq, weight = fft.fftfreq(shape[ax]), None
+        else:
+            freq = fft.rfftfreq(shape[ax])
+            weight = np.full(len(freq), 2.0)
+            weight[0] = 1.0
+            if shape[ax] % 2 == 0:
+                weight[-1] = 1.0
+        kernel = np.exp(2j * np.pi * np.outer(freq, shift[ax] + grid))
+        if weight is not None:
+            kernel *= weight[:, None]
+        fine = np.moveaxis(np.tensordot(fine, kernel.astype(np.complex64), axes=([ax], [0])),
+                           -1, ax)
+    best = np.unravel_index(int(np.argmax(fine.real)), fine.shape)
     shift = shift + grid[list(best)]
     # content that moved by +d correlates best at a lag of -d
     dz, dy, dx = -shift * np.asarray(spacing_um, float)

@@ -25,13 +25,13 @@ outputs of every frame and of the series are published together or not at all.
 
 from __future__ import annotations
 
+import os
 import warnings
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from .. import __version__
 from ..errors import AirwayImgError, ParameterError
@@ -50,7 +50,7 @@ from ..io import (
 from .measures import (
     TIMESERIES_COLUMNS,
     kymograph_arclength,
-    kymograph_frame,
+    kymograph_columns,
     timeseries_row,
 )
 from .registration import (
@@ -59,8 +59,8 @@ from .registration import (
     frame_drift,
     register_translation,
     registration_bin,
-    registration_volume,
 )
+from .worker import FrameJob, run_frame
 
 __all__ = [
     "FRAMES_DIR",
@@ -73,6 +73,7 @@ __all__ = [
 ]
 
 _SERIES_MESH_DIR = "series"
+_MMAP_ENV = "MALLOC_MMAP_THRESHOLD_"
 
 
 def frame_dir_name(frame: int) -> str:
@@ -90,7 +91,9 @@ class SeriesResult:
 
     Attributes
     ----------
-    timeseries, kymograph : DataFrame
+    timeseries_columns, kymograph_columns : dict of str -> ndarray
+        ``timeseries.csv`` and ``kymograph.csv`` as columns (:attr:`timeseries` and
+        :attr:`kymograph` give them as DataFrames).
     drift_um : (T, 3) ndarray
     frames : list of int
         The frames processed (indices in the input).
@@ -102,14 +105,34 @@ class SeriesResult:
     notes : list of str
     """
 
-    timeseries: pd.DataFrame
-    kymograph: pd.DataFrame
+    timeseries_columns: dict
+    kymograph_columns: dict
     drift_um: np.ndarray
     frames: list
     frame_interval_min: float | None
     series: dict
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+
+    @property
+    def timeseries(self):
+        """``timeseries.csv`` as a DataFrame."""
+        import pandas as pd
+
+        return pd.DataFrame(self.timeseries_columns)
+
+    @property
+    def kymograph(self):
+        """``kymograph.csv`` as a DataFrame."""
+        import pandas as pd
+
+        return pd.DataFrame(self.kymograph_columns)
+
+
+def _discard_pending(pending) -> None:
+    scratch = OutputBatch()
+    scratch.adopt(pending)
+    scratch.discard()
 
 
 def parse_frame_range(frames, n_frames: int) -> range:
@@ -160,131 +183,38 @@ def parse_frame_range(frames, n_frames: int) -> range:
     return range(start, stop)
 
 
-@dataclass
-class _FrameJob:
-    """Everything a worker needs for one frame (small and picklable)."""
-
-    source: object  # LazyFrame or a lazy Dask array of the frame
-    frame: int
-    time_min: float | None
-    voxel_size_um: tuple
-    voxel_size_source: str | None
-    reader: dict
-    metadata: dict
-    input_path: str
-    out_dir: str
-    export_name: str | None
-    qc_dir: str | None
-    qc_slices: list | None
-    params: object
-    seed: int
-    threads: int
-    n_frames: int
-
-
-@dataclass
-class _FrameOutcome:
-    params: dict
-    frame: int
-    geometry: dict
-    axis: pd.DataFrame
-    volume: np.ndarray
-    pending: list
-    surfaces: object  # the frame's surfaces.vtu as a meshio.Mesh (int32 cells)
-    notes: list
-
-
-def _run_frame(job: _FrameJob) -> _FrameOutcome:
-    """Process one frame into a detached batch (module level: worker processes import it)."""
-    from ..process import process_params, process_stack
-
-    params = process_params(**job.params) if isinstance(job.params, dict) else job.params
-    data = np.asarray(job.source)
-    stack = Stack(
-        data=data,
-        voxel_size_um=tuple(job.voxel_size_um),
-        source=job.input_path,
-        voxel_size_source=job.voxel_size_source,
-        metadata=dict(job.metadata),
-        reader=dict(job.reader),
-    )
-    batch = OutputBatch()
-    out = Path(job.out_dir)
-    try:
-        res = process_stack(
-            stack,
-            out_dir=out,
-            export=None if job.export_name is None else out / job.export_name,
-            params=params,
-            seed=job.seed,
-            workers=job.threads,
-            qc_dir=job.qc_dir,
-            qc_slices=job.qc_slices,
-            batch=batch,
-            extra_geometry={
-                "frame": job.frame,
-                "time_min": job.time_min,
-                "series": {"input": job.input_path, "n_frames": job.n_frames},
-            },
-        )
-        rec = res.reconstruction
-        volume = registration_volume(data, rec.tissue, voxel_size_um=job.voxel_size_um)
-        axis = rec.axis.to_frame()
-    except AirwayImgError as exc:
-        batch.discard()
-        msg = str(exc)
-        prefix = f"{job.input_path}: "
-        if msg.startswith(prefix):
-            msg = msg[len(prefix):]
-        raise type(exc)(f"{job.input_path}, frame {job.frame}: {msg}") from None
-    except BaseException:
-        batch.discard()
-        raise
-    pending = batch.detach()
-    surfaces = _read_surfaces(next(tmp for tmp, final in pending
-                                   if Path(final).name == "surfaces.vtu"))
-    return _FrameOutcome(
-        params=params.to_dict(),
-        frame=job.frame,
-        geometry=res.geometry,
-        axis=axis,
-        volume=volume,
-        pending=pending,
-        surfaces=surfaces,
-        notes=list(res.notes),
-    )
-
-
-def _discard_pending(pending) -> None:
-    scratch = OutputBatch()
-    scratch.adopt(pending)
-    scratch.discard()
-
-
 def _map_frames(jobs, workers: int):
     """Yield each job's outcome in order, at most ``workers`` frames at a time."""
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
-            yield _run_frame(job)
+            yield run_frame(job)
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")  # no fork of a threaded parent
+    # Workers get glibc's MALLOC_MMAP_THRESHOLD_ = 4 MB (unless it is set already): large
+    # arrays then come from and go back to the system, so a worker does not grow frame
+    # after frame (measured: +35-60 MB per worker from its second frame on without it,
+    # at the same CPU time). The variable is set only while the workers start.
+    saved = os.environ.get(_MMAP_ENV)
+    os.environ.setdefault(_MMAP_ENV, str(4 << 20))
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
     todo = iter(jobs)
     running = deque()
     try:
         def submit(job):
-            fut = pool.submit(_run_frame, job)
+            fut = pool.submit(run_frame, job)
             fut.frame = job.frame
             running.append(fut)
 
         for job in todo:
-            submit(job)
+            submit(job)  # starts a worker process while there are fewer than ``workers``
             if len(running) >= workers:
                 break
+        if saved is None:
+            os.environ.pop(_MMAP_ENV, None)
         while running:
             fut = running.popleft()
             try:
@@ -299,22 +229,14 @@ def _map_frames(jobs, workers: int):
                 submit(nxt)
             yield outcome
     finally:
+        if saved is None:
+            os.environ.pop(_MMAP_ENV, None)
         for fut in running:
             fut.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
         for fut in running:  # frames that finished after a failure: drop their files
             if fut.done() and not fut.cancelled() and fut.exception() is None:
                 _discard_pending(fut.result().pending)
-
-
-def _read_surfaces(path):
-    """A frame's surfaces file as a compact meshio.Mesh (read in the worker, which has the
-    memory to spare, so the parent only shifts and writes it)."""
-    import meshio
-
-    mesh = meshio.read(path)
-    cells = [meshio.CellBlock(c.type, c.data.astype(np.int32)) for c in mesh.cells]
-    return meshio.Mesh(mesh.points, cells, cell_data=mesh.cell_data)
 
 
 def _shifted_mesh(mesh, drift_um):
@@ -438,7 +360,7 @@ def process_series(
             else stack.frames[t]
 
     jobs = [
-        _FrameJob(
+        FrameJob(
             source=source(t),
             frame=t,
             time_min=None if interval is None else t * interval,
@@ -479,7 +401,8 @@ def process_series(
                 first_params = outcome.params
             geometries.append(outcome.geometry)
             axis_frames.append(outcome.axis)
-            pts = outcome.axis[["x_um", "y_um", "z_um"]].to_numpy(float)
+            pts = np.column_stack([np.asarray(outcome.axis[c], float)
+                                   for c in ("x_um", "y_um", "z_um")])
             axes.append(pts)
             ends.append(axis_end_types(pts, box_hi_um=box_hi, tolerance_um=face_tol))
             notes.extend(f"frame {outcome.frame}: {n}" for n in outcome.notes)
@@ -504,10 +427,10 @@ def process_series(
         rows = [timeseries_row(t, tm, g, ax, d)
                 for t, tm, g, ax, d in zip(selected, times, geometries, axis_frames, drift,
                                            strict=True)]
-        timeseries = pd.DataFrame(rows, columns=TIMESERIES_COLUMNS)
+        timeseries = {c: np.array([r[c] for r in rows]) for c in TIMESERIES_COLUMNS}
         s_um, landmark = kymograph_arclength([a - d for a, d in zip(axes, drift, strict=True)],
                                              ends)
-        kymograph = kymograph_frame(selected, times, axis_frames, s_um)
+        kymograph = kymograph_columns(selected, times, axis_frames, s_um)
         files = {
             "timeseries": out / "timeseries.csv",
             "kymograph": out / "kymograph.csv",
@@ -558,8 +481,8 @@ def process_series(
         pass  # publish every frame's files and the series' together
     files["frames"] = frame_dirs
     return SeriesResult(
-        timeseries=timeseries,
-        kymograph=kymograph,
+        timeseries_columns=timeseries,
+        kymograph_columns=kymograph,
         drift_um=drift,
         frames=selected,
         frame_interval_min=interval,

@@ -25,8 +25,7 @@ from .sections import _IN_PLANE, _box_um, _Field, _measure, _region
 
 __all__ = ["AXIS_METHODS", "AxisDiagnostics", "AxisParams", "compute_axis"]
 
-#: Valid values of ``AxisParams.method`` (the CLI offers these).
-AXIS_METHODS = ("refined", "minwidth")
+from ..choices import AXIS_METHODS  # noqa: E402 (valid values of AxisParams.method)
 
 
 @dataclass(frozen=True)
