@@ -104,10 +104,18 @@ def _render_scene(spec: dict):
                 )
     ax = pd.read_csv(spec["axis"])
     apts = ax[["x_um", "y_um", "z_um"]].to_numpy(float)
+    bid = ax["branch_id"].to_numpy(int) if "branch_id" in ax else np.zeros(len(ax), int)
+    several = len(np.unique(bid)) > 1
     if len(apts) >= 2:
+        from ..reconstruct.figures import branch_colour
+
         span = float(np.ptp(apts, axis=0).max())
-        line = pv.lines_from_points(apts).tube(radius=max(0.006 * span, 0.5))
-        actors.append((line, {"color": "black"}))
+        for b in np.unique(bid):  # one line per branch (a tree's in its branch colours)
+            pts = apts[bid == b]
+            if len(pts) < 2:
+                continue
+            line = pv.lines_from_points(pts).tube(radius=max(0.006 * span, 0.5))
+            actors.append((line, {"color": branch_colour(b) if several else "black"}))
     w, h = spec.get("window_size", (900, 700))
     images = []
     for view in ("iso", "xy"):

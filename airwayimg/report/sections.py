@@ -286,7 +286,8 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
         strict=True,
     ):
         fig = compose_image(
-            img, f"{what}: apical orange, basal blue (translucent), axis black - {view}"
+            img, f"{what}: apical orange, basal blue (translucent), axis black (a tree: one "
+            f"colour per branch) - {view}"
         )
         s.figures.append(
             ReportFigure(
