@@ -96,8 +96,9 @@ class AxisDiagnostics(MinWidthResult):
     n_pruned_spurs : int
         Skeleton spurs removed before the topology was read (see :mod:`.skeleton`).
     tree_failure : str or None
-        Why a branched lumen's tree could not be refined (the axis is then the
-        one-tube axis); None otherwise.
+        Why a lumen whose skeleton branches gave the one-tube axis: the outer tube's
+        skeleton does not branch (pockets of a noisy lumen mask), or the tree could not
+        be refined; None otherwise.
 
     The other attributes are those of :class:`MinWidthResult`.
     """
@@ -358,6 +359,14 @@ def compute_axis(
 
         graph = skeleton_graph(lumen, voxel, origin_px=origin, stack_shape=shape)
     tree_failure = None
+    if graph is not None and graph.n_junctions > 0:
+        # a branch of the lumen must be a branch of the tube: pockets and crevices of a
+        # noisy lumen mask branch its skeleton, but not the outer tube's
+        outer_graph = skeleton_graph(outer, voxel, origin_px=origin, stack_shape=shape)
+        if outer_graph.n_junctions == 0:
+            tree_failure = ("the lumen's skeleton branches but the outer tube's does not: "
+                            "one tube")
+            graph = None
     if graph is not None and graph.n_junctions > 0:
         from .tree import tree_axis
 

@@ -312,7 +312,13 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
         edges.append((a, b))
         paths.append(pts)
     radius_skel = float(np.median(edt[tuple(coords.T)])) + 0.5 * h
-    graph = _prune(nodes, node_r, edges, paths, radius_skel)
+    top = np.array(edt.shape) - 1
+
+    def radius_at(pts_um):
+        idx = np.clip(np.rint(np.asarray(pts_um)[:, ::-1] / h).astype(int) - first, 0, top)
+        return edt[tuple(idx.T)] + 0.5 * h
+
+    graph = _prune(nodes, node_r, edges, paths, radius_skel, radius_at)
     return SkeletonGraph(*graph[:4], radius_um=radius_skel, spacing_um=h, n_pruned=graph[4],
                          node_radius_um=graph[5])
 
@@ -321,7 +327,19 @@ def _length(p):
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
-def _prune(nodes, node_r, edges, paths, r):
+def _thin(path, base_r, r, radius_at):
+    """True when the part of a terminal edge beyond its junction (``path`` from the
+    junction, whose lumen radius is ``base_r``) is less than 0.45 of the lumen radius
+    ``r`` wide: a crevice or a pocket of a noisy mask, not a branch (daughters of
+    0.6-0.9 of their parent's radius are far wider)."""
+    if radius_at is None or len(path) < 2:
+        return False
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    beyond = path[s > base_r]
+    return bool(len(beyond) and np.median(radius_at(beyond)) < 0.45 * r)
+
+
+def _prune(nodes, node_r, edges, paths, r, radius_at=None):
     """Remove spurs and cycles; merge two-edge nodes. Returns the compacted tree."""
     edges = [tuple(e) for e in edges]
     paths = list(paths)
@@ -362,7 +380,8 @@ def _prune(nodes, node_r, edges, paths, r):
             for tip, base in ((a, b), (b, a)):
                 if deg[tip] == 1 and deg[base] >= 3:
                     protrusion = _length(paths[i]) - node_r[base]
-                    if protrusion < r:
+                    from_base = paths[i] if edges[i][0] == base else paths[i][::-1]
+                    if protrusion < r or _thin(from_base, node_r[base], r, radius_at):
                         spurs.append((protrusion, i))
         if spurs:
             # the shortest spur first: removing it can turn a junction into a chain
