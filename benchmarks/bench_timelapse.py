@@ -1,7 +1,8 @@
 """Time-lapse benchmark: ``airwayimg process`` and ``angles`` on a synthetic series.
 
 Run:  python benchmarks/bench_timelapse.py [--frames 10] [--shape 60 512 512] [--workers 2]
-                                          [--geometry banana] [--tracks 200] [--keep DIR]
+                                          [--geometry banana] [--tracks 200] [--seed 0]
+                                          [--class-seeds 5] [--keep DIR]
 
 It writes a synthetic series with ``airwayimg synth --frames N`` (a tube that lengthens 1 %
 and widens 0.25 um per frame and drifts 1.2, -0.8, 0.4 um per frame, spindle tracks of known
@@ -18,7 +19,8 @@ rotation with 2 degrees of noise per component), then prints:
   stations to the truth centre line; targets 1 / 3 um), drift error (target 1 um),
   ``shape_index_rho`` error (target 2 %), lumen radius error;
 - spindle classification at the default threshold: on the processed series (every track
-  measured end to end), and on 4000 further synthetic tracks (2000 fixed with true
+  measured end to end), and on 4000 further synthetic tracks per seed, for
+  ``--class-seeds`` seeds (2000 fixed with true
   rotation <= 5 deg, 2000 rotating with >= 30 deg, 2 deg noise; directions only), target
   >= 95 % correct.
 
@@ -133,6 +135,8 @@ def main(argv=None) -> int:
     ap.add_argument("--geometry", default="banana")
     ap.add_argument("--tracks", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--class-seeds", type=int, default=5,
+                    help="seeds of the directions-only classification check")
     ap.add_argument("--keep", metavar="DIR", help="work in DIR and keep the files")
     args = ap.parse_args(argv)
 
@@ -204,8 +208,11 @@ def main(argv=None) -> int:
           f"rho: worst {acc['rho_error_pct'].abs().max():.2f} % (target 2)")
     series_json = json.loads((out / "series.json").read_text())
     how = {p["measured_by"] for p in series_json["drift"]["per_frame"]}
+    true_drift = truth[["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy(float)
+    cells_only = max(float(np.linalg.norm(np.subtract(p["cells_only_um"], true_drift[i])))
+                     for i, p in enumerate(series_json["drift"]["per_frame"]))
     print(f"drift measured by: {', '.join(sorted(how))}; cells-only worst error "
-          f"{max(np.linalg.norm(np.subtract(p['cells_only_um'], truth.loc[i, ['drift_x_um', 'drift_y_um', 'drift_z_um']].to_numpy(float))) for i, p in enumerate(series_json['drift']['per_frame'])):.2f} um")
+          f"{cells_only:.2f} um")
 
     # spindle tracks, end to end
     t0 = time.perf_counter()
@@ -220,10 +227,14 @@ def main(argv=None) -> int:
           f"(fixed {100 * (j.loc[j.true == 'fixed', 'class'] == 'fixed').mean():.1f} %, "
           f"rotating {100 * (j.loc[j.true == 'rotating', 'class'] == 'rotating').mean():.1f} %)")
     for noise in (2.0, 3.0):
-        c = _classification_only(2000, noise)
-        print(f"tracks (directions only, {noise:g} deg noise, 2000 + 2000): fixed "
-              f"{100 * c['fixed']:.2f} %, rotating {100 * c['rotating']:.2f} % right "
-              "(target >= 95 %)")
+        per_seed = [_classification_only(2000, noise, seed=seed)
+                    for seed in range(args.seed + 11, args.seed + 11 + args.class_seeds)]
+        fixed = [c["fixed"] for c in per_seed]
+        rotating = [c["rotating"] for c in per_seed]
+        print(f"tracks (directions only, {noise:g} deg noise, 2000 + 2000 per seed, "
+              f"{len(per_seed)} seeds): fixed {100 * min(fixed):.2f}-{100 * max(fixed):.2f} %, "
+              f"rotating {100 * min(rotating):.2f}-{100 * max(rotating):.2f} % right "
+              "(worst to best seed; target >= 95 %)")
     load1 = os.getloadavg()
     print(f"machine load (1, 5, 15 min): before {load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f}, "
           f"after {load1[0]:.1f} {load1[1]:.1f} {load1[2]:.1f} on {os.cpu_count()} cores")
