@@ -105,9 +105,8 @@ def check_spacing(func: str, name: str, value, *, error: type = ParameterError) 
     except (TypeError, ValueError):
         sp = ()
     if len(sp) != 3 or not all(np.isfinite(v) and v > 0 for v in sp):
-        raise error(
-            f"{func}: {name} must be 3 positive numbers (dz, dy, dx) in um, got {value!r}"
-        )
+        head = f"{func}: " if func else ""
+        raise error(f"{head}{name} must be 3 positive numbers (dz, dy, dx) in um, got {value!r}")
     return sp
 
 

@@ -594,7 +594,8 @@ def run_stack_job(job: StackJob) -> dict:
             process_dir = stack_dir / "process"
             res = process_stack(job.input_path, out_dir=process_dir,
                                 voxel_size_um=job.voxel_size_um, channel=job.channel,
-                                params=job.params, seed=job.seed, workers=1)
+                                params=job.params, seed=job.seed, workers=1,
+                                overwrite=True)  # the stack's folder belongs to the batch
             outputs = [Path(f) for v in res.files.values()
                        for f in (v if isinstance(v, list) else [v])]
             if job.spindles_path is not None:
@@ -817,28 +818,13 @@ class BatchResult:
         return self.n_failed == 0
 
 
-@contextlib.contextmanager
 def _batch_lock(out: Path):
-    """Refuse a second batch writing into the same folder at the same time (POSIX flock;
-    released when the process ends, so a killed batch never leaves a stale lock)."""
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - Windows: no lock
-        yield
-        return
-    with open(out / ".airwayimg_batch.lock", "w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise ParameterError(
-                f"batch: another airwayimg batch is writing into {out}; wait for it or pick "
-                "another --out"
-            ) from None
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    """Refuse a second run writing into the same folder at the same time (the shared folder
+    lock: POSIX flock, released when the process ends, so a killed batch never leaves a
+    stale lock)."""
+    from ._publish import folder_lock
+
+    return folder_lock(out, command="batch")
 
 
 def _carry(frame: pd.DataFrame, table: pd.DataFrame, lead: list) -> pd.DataFrame:
@@ -954,15 +940,22 @@ def run_batch(
     results: list = [None] * n
     t_start = time.perf_counter()
     with _batch_lock(out):
-        with dask_client(workers=min(workers, n), scheduler=scheduler, client=client) as c:
-            finished = map_as_completed(c, run_stack_job, jobs)
-            for done, (i, res, exc) in enumerate(finished, start=1):
-                if exc is not None:
-                    res = {"status": "failed", "stack_id": jobs[i].stack_id,
-                           "error": _worker_error(exc), "elapsed_s": float("nan")}
-                results[i] = res
-                if progress is not None:
-                    progress(done, n, _progress_item(res))
+        try:
+            with dask_client(workers=min(workers, n), scheduler=scheduler,
+                             client=client) as c:
+                finished = map_as_completed(c, run_stack_job, jobs)
+                for done, (i, res, exc) in enumerate(finished, start=1):
+                    if exc is not None:
+                        res = {"status": "failed", "stack_id": jobs[i].stack_id,
+                               "error": _worker_error(exc), "elapsed_s": float("nan")}
+                    results[i] = res
+                    if progress is not None:
+                        progress(done, n, _progress_item(res))
+        except BaseException:
+            # interrupted: the workers are gone; what they were staging is removed (the
+            # stacks they finished keep their complete folders and records)
+            _sweep_jobs(jobs)
+            raise
         elapsed = time.perf_counter() - t_start
         run_parameters = {
             "reconstruction": asdict(params), "seed": int(seed),
@@ -973,6 +966,14 @@ def run_batch(
         return _write_tables(out, stacks, jobs, results, group=group, elapsed_s=elapsed,
                              cluster=_cluster_name(client, scheduler, min(workers, n)),
                              parameters=run_parameters)
+
+
+def _sweep_jobs(jobs) -> None:
+    from ._publish import sweep_stale
+
+    for job in jobs:
+        for sub in ("process", "angles"):
+            sweep_stale(job.stack_dir / sub)
 
 
 def _cluster_name(client, scheduler, workers) -> str:
@@ -1062,7 +1063,7 @@ def _write_tables(out, stacks, jobs, results, *, group, elapsed_s, cluster, para
                        "and every output it lists still has its recorded SHA-256",
     }
     files = {name: out / name for name in BATCH_FILES}
-    with OutputBatch() as b:
+    with OutputBatch(out, result="batch", command="batch") as b:
         write_csv(summary, b.path(files["batch_summary.csv"]), float_format="%.10g")
         write_csv(angles, b.path(files["batch_angles.csv"]), float_format="%.10g")
         write_csv(failures, b.path(files["batch_failures.csv"]))

@@ -47,6 +47,12 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
     )
     _add_stage_args(p)
     p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a result in --out made from another input (a result of the same input "
+        "is always replaced as a whole)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -138,6 +144,7 @@ def _run_process(args) -> int:
         qc_dir=args.qc,
         qc_slices=args.qc_slices,
         progress=bar,
+        overwrite=args.overwrite,
     )
     if not args.quiet:
         g = res.geometry
@@ -1031,7 +1038,6 @@ def _run_synth(args) -> int:
 
     from . import io
     from .errors import ParameterError
-    from .synthetic import make_spindles, make_synthetic_stack
 
     if len(args.margin_slices) > 2:
         raise ParameterError(
@@ -1041,6 +1047,24 @@ def _run_synth(args) -> int:
     series_kw = _synth_series_kwargs(args)
     if series_kw is not None:
         return _run_synth_series(args, margins, series_kw)
+    out = Path(args.out)
+    with io.OutputBatch(out, result="synth", command="synth") as batch:
+        written = _synth_stack(args, margins, batch, out)
+    if not args.quiet:
+        print(
+            f"airwayimg synth: {args.geometry} tube, stack {tuple(args.shape)} at "
+            f"{tuple(args.voxel_size)} um (z, y, x), seed {args.seed}; wrote:"
+        )
+        for p in written:
+            print(f"  {p}")
+    return 0
+
+
+def _synth_stack(args, margins, batch, out) -> list:
+    """Generate the stack and its truth of ``synth`` and stage every file in ``batch``."""
+    from . import io
+    from .synthetic import make_spindles, make_synthetic_stack
+
     stack = make_synthetic_stack(
         args.geometry,
         shape=tuple(args.shape),
@@ -1072,46 +1096,37 @@ def _run_synth(args) -> int:
         dtype=args.dtype,
     )
     poles, spindle_truth = make_spindles(stack, n=args.n_spindles, seed=args.seed)
-    out = Path(args.out)
     truth = stack.truth_dict()
     truth["spindles"] = {"n": int(args.n_spindles), "seed": args.seed}
     truth["command"] = _synth_command(args)
     vs = stack.voxel_size_um
     written = []
-    with io.OutputBatch() as batch:
-        for name, image in (
-            ("stack.tif", stack.image),
-            ("truth_lumen.tif", stack.lumen_mask),
-            ("truth_wall.tif", stack.wall_mask),
-        ):
-            io.write_stack_tiff(
-                out / name,
-                image,
-                voxel_size_um=vs,
-                compression="zlib",
-                tmp_path=batch.path(out / name),
-            )
-            written.append(out / name)
-        for name, frame in (
-            ("truth_axis.csv", stack.axis_frame()),
-            ("spindles.csv", poles),
-            ("spindles_truth.csv", spindle_truth),
-        ):
-            io.write_csv(frame, batch.path(out / name))
-            written.append(out / name)
-        io.write_json(truth, batch.path(out / "truth.json"))
-        written.append(out / "truth.json")
-        if args.bmp:
-            io.write_slice_folder(out / "slices", stack.image, fmt="bmp", batch=batch)
-            written.append(out / "slices" / f"z0.bmp ... z{stack.shape[0] - 1}.bmp")
-    if not args.quiet:
-        print(
-            f"airwayimg synth: {args.geometry} tube, stack {stack.shape} at {vs} um "
-            f"(z, y, x), seed {args.seed}; wrote:"
+    for name, image in (
+        ("stack.tif", stack.image),
+        ("truth_lumen.tif", stack.lumen_mask),
+        ("truth_wall.tif", stack.wall_mask),
+    ):
+        io.write_stack_tiff(
+            out / name,
+            image,
+            voxel_size_um=vs,
+            compression="zlib",
+            tmp_path=batch.path(out / name),
         )
-        for p in written:
-            print(f"  {p}")
-    return 0
+        written.append(out / name)
+    for name, frame in (
+        ("truth_axis.csv", stack.axis_frame()),
+        ("spindles.csv", poles),
+        ("spindles_truth.csv", spindle_truth),
+    ):
+        io.write_csv(frame, batch.path(out / name))
+        written.append(out / name)
+    io.write_json(truth, batch.path(out / "truth.json"))
+    written.append(out / "truth.json")
+    if args.bmp:
+        io.write_slice_folder(out / "slices", stack.image, fmt="bmp", batch=batch)
+        written.append(out / "slices" / f"z0.bmp ... z{stack.shape[0] - 1}.bmp")
+    return written
 
 
 # ---------------------------------------------------------------------------- demo
@@ -1126,8 +1141,10 @@ def _add_demo_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_demo(args) -> int:
+    import os
     from pathlib import Path
 
+    from . import io
     from .demo import DEMO_FILES, SAMPLE_SYNTH_ARGS, demo_commands, find_sample
 
     out = Path(args.out)
@@ -1139,18 +1156,40 @@ def _run_demo(args) -> int:
         rc = main(["synth", "--out", str(sample), *SAMPLE_SYNTH_ARGS, "--quiet"])
         if rc:
             return rc
+    sample = sample.resolve()
     print(f"demo: running every command on {sample / 'stack.tif'}")
-    for argv in demo_commands(out, sample, quiet=args.quiet):
-        print("demo: airwayimg " + " ".join(argv))
-        rc = main(argv)
-        if rc:
-            print(f"demo: 'airwayimg {argv[0]}' failed (exit {rc})", file=sys.stderr)
-            return rc
+    # All or nothing: every command runs in a staging folder (relative paths, so what the
+    # files record stays true), and the whole result is published into --out at the end.
+    here = Path.cwd()
+    with io.OutputBatch(out, result="demo", command="demo") as batch:
+        work = batch.work_folder()
+        os.chdir(work)
+        try:
+            for argv in demo_commands(Path("."), sample, quiet=args.quiet):
+                shown = [a.removeprefix("./") for a in argv]
+                print("demo: airwayimg " + " ".join(shown))
+                rc = main(argv)
+                if rc:
+                    print(f"demo: 'airwayimg {argv[0]}' failed (exit {rc}); nothing of the "
+                          "demo was published", file=sys.stderr)
+                    raise _DemoFailed(rc)
+        except _DemoFailed as failed:
+            batch.discard()
+            return failed.rc
+        finally:
+            os.chdir(here)
+        batch.adopt_folder(work)
     print(f"\ndemo: results are in {out.resolve()}")
     for name, what in DEMO_FILES:
         print(f"  {name:<30} {what}")
     print(f"open the report: {(out / 'process' / 'report.html').resolve()}")
     return 0
+
+
+class _DemoFailed(Exception):
+    def __init__(self, rc: int):
+        super().__init__(rc)
+        self.rc = rc
 
 
 _COMMANDS = {
@@ -1177,15 +1216,22 @@ _COMMANDS = {
 }
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``airwayimg process: error: ...`` and exit 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def get_arg_parser() -> argparse.ArgumentParser:
     """Build the argument parser (a function, so docs and tests can render it)."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="airwayimg",
         description="Reconstruct embryonic airway tubes from two-photon Z-stacks, measure "
         "spindle angles to the tube axis and model the epithelium.",
     )
     parser.add_argument("--version", action="version", version=f"airwayimg {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (add_args, run, help_text) in _COMMANDS.items():
         sp = sub.add_parser(name, help=help_text, description=help_text)
         add_args(sp)
@@ -1195,25 +1241,55 @@ def get_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Run the command line; return the exit status (0 success, 2 bad input, 1 when
-    ``batch`` or ``model-sweep`` ran but some stacks or runs failed)."""
+    ``batch`` or ``model-sweep`` ran but some stacks or runs failed, or on an internal
+    error; 128 + the signal number when interrupted: 130 for Ctrl-C, 143 for SIGTERM)."""
+    import logging
+    import os
+    import signal
+
+    from ._interrupt import handle_signals
+    from .errors import Interrupted
+
+    logging.getLogger("tifffile").addHandler(logging.NullHandler())  # no log lines on stderr
     parser = get_arg_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help(sys.stderr)
         return 2
+    name = f"airwayimg {args.command}"
     try:
-        return int(args._run(args) or 0)
+        with handle_signals():
+            return int(args._run(args) or 0)
     except AirwayImgError as exc:
-        print(f"airwayimg {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except OSError as exc:
-        name = getattr(exc, "filename", None)
-        where = f"{name}: " if name else ""
-        print(f"airwayimg {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"{name}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("airwayimg: interrupted", file=sys.stderr)
-        return 130
+    except MemoryError:
+        print(f"{name}: error: ran out of memory; crop or bin the stack, or free memory",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Interrupted) else None
+        signum = signum or signal.SIGINT
+        what = signal.Signals(signum).name
+        print(f"{name}: interrupted ({what}); no partial output was left", file=sys.stderr)
+        return 128 + int(signum)
+    except Exception as exc:  # a bug: one sentence, the traceback on request
+        if os.environ.get("AIRWAYIMG_TRACEBACK"):
+            raise
+        print(
+            f"{name}: internal error ({type(exc).__name__}: {_one_line(exc)}); please report "
+            "it with the command line (AIRWAYIMG_TRACEBACK=1 shows the traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

@@ -15,6 +15,9 @@ __all__ = [
     "SpindleFileError",
     "ParameterError",
     "MissingDependencyError",
+    "ResourceLimitError",
+    "OutputError",
+    "Interrupted",
 ]
 
 
@@ -52,3 +55,26 @@ class MissingDependencyError(AirwayImgError):
 
 class ReaderMissingError(StackReadError, MissingDependencyError):
     """A microscope file whose optional reader library is not installed."""
+
+
+class ResourceLimitError(ParameterError):
+    """A run would need more memory or work than allowed (the message names the number and
+    the limit; :mod:`airwayimg._limits` has the rules)."""
+
+
+class OutputError(AirwayImgError):
+    """An output cannot be written as asked: its place is a folder, an input of the run,
+    part of another result, outside the result folder, or the folder is in use by another
+    run or holds another input's result."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """The run was stopped by a signal (SIGINT, SIGTERM, SIGHUP) or cancelled.
+
+    A ``KeyboardInterrupt``, so every cleanup that handles Ctrl-C handles it too; the
+    command line exits with ``128 + signum``.
+    """
+
+    def __init__(self, signum: int | None = None):
+        super().__init__(signum)
+        self.signum = signum

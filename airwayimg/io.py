@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._publish import OutputBatch
 from ._validate import check_spacing
 from .errors import AirwayImgError, ParameterError, StackReadError, VoxelSizeError
 
@@ -52,6 +53,9 @@ __all__ = [
     "content_sha256",
     "read_json",
     "read_process_dir",
+    "read_csv_table",
+    "folder_file",
+    "regular_file_kind",
 ]
 
 #: The apical and basal surfaces and the axis, written into every process folder (VTU,
@@ -87,19 +91,33 @@ def atomic_path(path, *, suffix: str | None = None):
     Path
         Where to write. Removed if the block raises.
     """
+    from ._interrupt import critical
+    from ._publish import _make_dirs, _remove_empty
+    from .errors import OutputError
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise OutputError(f"{path} is a folder; an output file cannot replace it")
+    created: list = []
+    _make_dirs(path.parent, created)
     suffix = path.suffix if suffix is None else suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}",
+                                   dir=path.parent)
+    except BaseException:
+        _remove_empty(created)
+        raise
     os.close(fd)
     tmp = Path(tmp)
     _default_mode(tmp)
     try:
         yield tmp
-        os.replace(tmp, path)
+        with critical():
+            os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        _remove_empty(created)
         raise
 
 
@@ -234,73 +252,6 @@ def write_mesh(mesh, path, *, tmp_path=None) -> Path:
     return path
 
 
-class OutputBatch:
-    """Collect several outputs and publish them together, or none at all.
-
-    Use as a context manager: each ``path(final)`` call returns a temporary path
-    to write; when the block ends without error every temporary is renamed onto
-    its destination, otherwise all are removed. This is how a command avoids
-    leaving partial outputs when a later stage fails.
-
-    Examples
-    --------
-    >>> import tempfile, pathlib
-    >>> d = pathlib.Path(tempfile.mkdtemp())
-    >>> with OutputBatch() as batch:
-    ...     _ = batch.path(d / "a.txt").write_text("x")
-    >>> (d / "a.txt").read_text()
-    'x'
-    """
-
-    def __init__(self):
-        self._pending: list[tuple[Path, Path]] = []
-
-    def path(self, final) -> Path:
-        """Return a temporary path to write now; it becomes ``final`` on success."""
-        final = Path(final)
-        final.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{final.stem}.", suffix=f".tmp{final.suffix}", dir=final.parent
-        )
-        os.close(fd)
-        _default_mode(Path(tmp))
-        self._pending.append((Path(tmp), final))
-        return Path(tmp)
-
-    def detach(self) -> list:
-        """Hand the pending ``(temporary, final)`` pairs to the caller and forget them.
-
-        Used to publish the outputs of several processes together: a worker writes
-        its files through its own batch, detaches the pairs and returns them; the
-        parent :meth:`adopt` s them into one batch that renames all or none.
-        """
-        pending, self._pending = list(self._pending), []
-        return pending
-
-    def adopt(self, pending) -> None:
-        """Take over ``(temporary, final)`` pairs that another batch :meth:`detach` ed."""
-        self._pending.extend((Path(tmp), Path(final)) for tmp, final in pending)
-
-    def discard(self) -> None:
-        """Remove every pending temporary now (as a failed block would)."""
-        for tmp, _ in self._pending:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-        self._pending.clear()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            for tmp, final in self._pending:
-                os.replace(tmp, final)
-        else:
-            self.discard()
-        self._pending.clear()
-        return False
-
-
 # ---------------------------------------------------------------------------- stacks
 #: Suffixes of per-slice image files read from a folder (case-insensitive).
 IMAGE_SUFFIXES = (".bmp", ".png", ".tif", ".tiff")
@@ -406,9 +357,139 @@ def _um_per(unit, path) -> float | None:
 
 
 def _check_voxel_override(voxel_size_um) -> tuple:
-    """A voxel size given by the caller (``--voxel-size``): 3 positive numbers, um."""
-    return check_spacing("read_stack", "the voxel size given (--voxel-size Z Y X)",
-                         voxel_size_um, error=VoxelSizeError)
+    """A voxel size given by the caller (``--voxel-size``): 3 plausible numbers, um."""
+    from ._limits import check_voxel_size
+
+    return check_voxel_size("", voxel_size_um,
+                            name="the voxel size given (--voxel-size Z Y X)",
+                            error=VoxelSizeError)
+
+
+def regular_file_kind(path) -> str | None:
+    """None for a regular file, a folder or a missing path; else what ``path`` is instead
+    (``'a FIFO (named pipe)'``, ``'a device'``, ``'a socket'``), which no reader may open:
+    reading one would block for ever or never end."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"  # pragma: no cover
+
+
+def _check_regular(path, error=StackReadError) -> None:
+    kind = regular_file_kind(path)
+    if kind is not None:
+        raise error(f"{path} is {kind}, not a file; airwayimg reads regular files and folders")
+
+
+@contextlib.contextmanager
+def _tifffile_log():
+    """Collect tifffile's warnings (logged, not raised) instead of printing them; yields the
+    list of messages (used to tell a truncated file from a malformed one)."""
+    import logging
+
+    messages = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record):
+            messages.append(record.getMessage())
+
+    logger = logging.getLogger("tifffile")
+    handler = _Collect(level=logging.WARNING)
+    propagate = logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield messages
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+
+
+def _quiet_tifffile(fn):
+    """Decorator: run ``fn`` with tifffile's log warnings collected, not printed."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with _tifffile_log():
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def _tiff_truncation(tf, series, path, messages, error=None) -> str | None:
+    """One sentence when the TIFF is cut short (its structure points past its end, or
+    reading it ran out of bytes: ``error``)."""
+    import struct
+
+    size = os.path.getsize(path)
+    end = None
+    short_read = isinstance(error, (struct.error, EOFError)) or "failed to read" in str(error)
+    if series is None:
+        pass
+    elif series.dataoffset is not None:
+        end = int(series.dataoffset) + int(series.nbytes)
+    else:
+        try:
+            ends = [int(o) + int(b) for pg in tf.pages
+                    for o, b in zip(pg.dataoffsets, pg.databytecounts, strict=False)]
+            end = max(ends) if ends else None
+        except Exception:
+            end = None
+    cut = end is not None and end > size
+    # tifffile logs these when a page's offset lies at or past the end of the file
+    past_end = ("invalid page offset", "invalid offset to page")
+    if cut or short_read or any(p in m for m in messages for p in past_end):
+        beyond = f" (its image data reach byte {end})" if cut else ""
+        return (
+            f"{path} is truncated: the file ends at byte {size} but its TIFF structure "
+            f"continues beyond it{beyond}; it was probably cut short while copying or saving"
+        )
+    return None
+
+
+def _tiff_magic(path) -> bool:
+    """True when the file starts like a TIFF (classic or BigTIFF, either byte order)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError:
+        return False
+    return head in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
+
+
+def _declared_zyx(series) -> tuple:
+    """(Z, Y, X) of one channel and time point of a tifffile series, from its header."""
+    dims = dict(zip(series.axes, series.shape, strict=False))
+    ny, nx = int(dims.get("Y", 1)), int(dims.get("X", 1))
+    rest = [int(n) for a, n in zip(series.axes, series.shape, strict=False)
+            if a not in "YXSCT"]
+    return (int(np.prod(rest)) if rest else 1, ny, nx)
+
+
+def _check_read_memory(path, zyx, dtype, decoded_bytes, work_bytes_per_voxel) -> None:
+    """Refuse a stack whose decoding (plus the caller's work) would not fit in memory."""
+    from ._limits import check_memory
+
+    voxels = float(np.prod([float(v) for v in zyx]))
+    need = float(decoded_bytes) + voxels * float(work_bytes_per_voxel)
+    if need <= 0:
+        return
+    z, y, x = zyx
+    doing = "reading and processing" if work_bytes_per_voxel else "reading"
+    check_memory(need, f"{path}: {doing} its {z} x {y} x {x} {np.dtype(dtype)} voxels",
+                 hint="crop or bin the stack, or free memory")
 
 
 def _ome_voxel(tf, path):
@@ -558,29 +639,53 @@ def _select_axes(data, axes, path, channel):
     return data, extra
 
 
-def _read_tiff(path, channel):
+def _read_tiff(path, channel, work_bytes_per_voxel=0.0):
+    with _tifffile_log() as messages:
+        return _read_tiff_logged(path, channel, work_bytes_per_voxel, messages)
+
+
+def _read_tiff_logged(path, channel, work_bytes_per_voxel, messages):
     import tifffile
 
     try:
         tf = tifffile.TiffFile(path)
     except Exception as exc:  # tifffile raises TiffFileError, ValueError, struct.error...
-        raise StackReadError(f"{path} is not a readable TIFF image ({exc})") from None
+        cut = _tiff_truncation(None, None, path, messages, exc) if _tiff_magic(path) else None
+        raise StackReadError(cut or f"{path} is not a readable TIFF image ({exc})") from None
     with tf:
-        if not tf.series:
+        try:
+            series = tf.series[0] if tf.series else None
+            axes = series.axes if series is not None else ""
+            page = series.pages[0] if series is not None else None
+        except Exception as exc:
+            cut = _tiff_truncation(tf, None, path, messages, exc)
+            raise StackReadError(cut or f"{path} has an unreadable TIFF structure ({exc})") \
+                from None
+        cut = _tiff_truncation(tf, series, path, messages) if series is not None else None
+        if cut:
+            raise StackReadError(cut)
+        if series is None or page is None:
             raise StackReadError(f"{path} contains no image data")
-        series = tf.series[0]
         try:
             voxel, src, unit = _tiff_voxel(tf, path)
         except StackReadError:
             raise
         except Exception as exc:
             raise StackReadError(f"{path} has unreadable metadata ({exc})") from None
-        page = series.pages[0]
+        dims = dict(zip(axes, series.shape, strict=False))
+        if int(dims.get("T", 1)) > 1:
+            raise StackReadError(
+                f"{path} is a time series of {dims['T']} frames (T axis); read_stack reads "
+                "one time point ('airwayimg process' and open_stack read every frame), or, if "
+                "the frames are really z-slices, swap them in Fiji Image > Properties"
+            )
         contiguous = (
             series.dataoffset is not None
             and getattr(page, "compression", 1) == 1
             and not getattr(page, "is_tiled", False)
         )
+        _check_read_memory(path, _declared_zyx(series), series.dtype,
+                           0 if contiguous else series.nbytes, work_bytes_per_voxel)
         data, mapped = None, False
         if contiguous:
             try:
@@ -591,9 +696,12 @@ def _read_tiff(path, channel):
         if data is None:
             try:
                 data = series.asarray()
+            except MemoryError:
+                raise StackReadError(f"{path}: its image data do not fit in memory") from None
             except Exception as exc:
-                raise StackReadError(f"{path} has unreadable image data ({exc})") from None
-        axes = series.axes
+                cut = _tiff_truncation(tf, series, path, messages, exc)
+                raise StackReadError(cut or f"{path} has unreadable image data ({exc})") \
+                    from None
         fmt = "ome-tiff" if tf.is_ome else "imagej-tiff" if tf.is_imagej else "tiff"
         n_series = len(tf.series)
     if data.ndim != len(axes):
@@ -610,6 +718,7 @@ def _read_tiff(path, channel):
     return data, voxel, src, extra
 
 
+@_quiet_tifffile
 def _read_slice_file(p):
     """One 2-D slice (grey) from a BMP/PNG/TIFF file; returns (array, rgb rule or None)."""
     if p.suffix.lower() in (".tif", ".tiff"):
@@ -714,7 +823,7 @@ def content_sha256(path, *, chunk_bytes: int = 1 << 22) -> str:
     return h.hexdigest()
 
 
-def _read_folder(folder):
+def _read_folder(folder, work_bytes_per_voxel=0.0):
     if not any(p.is_file() and not p.name.startswith(".") for p in folder.iterdir()):
         raise StackReadError(
             f"folder {folder} is empty; expected per-slice images (BMP, PNG or TIFF)"
@@ -727,19 +836,26 @@ def _read_folder(folder):
             f"folder {folder} holds a single 2-D image (1 slice); "
             "a Z-stack of at least 2 slices is needed"
         )
-    slices, rules = [], set()
-    for p in files:
+    rules = set()
+    data = None
+    for z, p in enumerate(files):
         img, rule = _read_slice_file(p)
-        if slices and img.shape != slices[0].shape:
+        if data is None:
+            zyx = (len(files), *img.shape)
+            _check_read_memory(f"folder {folder}", zyx, img.dtype,
+                               float(np.prod(zyx)) * img.dtype.itemsize, work_bytes_per_voxel)
+            data = np.empty(zyx, dtype=img.dtype)
+        elif img.shape != data.shape[1:]:
             raise StackReadError(
                 f"folder {folder} has slices of different sizes: {files[0].name} is "
-                f"{slices[0].shape[0]}x{slices[0].shape[1]} "
+                f"{data.shape[1]}x{data.shape[2]} "
                 f"but {p.name} is {img.shape[0]}x{img.shape[1]}"
             )
+        if img.dtype != data.dtype:  # mixed bit depths: the wider type for all
+            data = data.astype(np.result_type(data.dtype, img.dtype))
         if rule:
             rules.add(rule)
-        slices.append(img)
-    data = np.stack(slices, axis=0)
+        data[z] = img
     extra = {
         "format": "folder",
         "n_files": len(files),
@@ -955,6 +1071,7 @@ class _TiffFrames:
     def describe(self, i) -> str:
         return f"frame {i} of {self.path}"
 
+    @_quiet_tifffile
     def __call__(self, i):
         import tifffile
 
@@ -1044,6 +1161,7 @@ def _frames_stack(frames, *, voxel, src, src_path, interval, interval_field, ext
     return stack
 
 
+@_quiet_tifffile
 def _tiff_series(path: Path, src_path, override, channel, *, read_interval=True):
     """A lazy Stack of a TIFF whose T axis has more than one frame; None otherwise.
 
@@ -1056,10 +1174,13 @@ def _tiff_series(path: Path, src_path, override, channel, *, read_interval=True)
     except Exception:
         return None  # not a TIFF: read_stack says what is wrong with it
     with tf:
-        if not tf.series:
-            return None
-        series = tf.series[0]
-        axes, shape = series.axes, tuple(series.shape)
+        try:
+            if not tf.series:
+                return None
+            series = tf.series[0]
+            axes, shape = series.axes, tuple(series.shape)
+        except Exception:
+            return None  # a malformed structure: read_stack says what is wrong with it
         if ("T" not in axes or "Y" not in axes or len(axes) != len(shape)
                 or shape[axes.index("T")] <= 1):
             return None
@@ -1104,6 +1225,7 @@ def _tiff_series(path: Path, src_path, override, channel, *, read_interval=True)
     )
 
 
+@_quiet_tifffile
 def _is_stack_file(p: Path) -> bool:
     """True for a TIFF holding more than one plane besides its colour samples (a 3-D stack)."""
     import tifffile
@@ -1136,6 +1258,7 @@ def _folder_layout(folder: Path):
     return ("folders", subs) if subs else None
 
 
+@_quiet_tifffile
 def _folder_series(folder: Path, src_path, override, channel):
     """A lazy Stack of a folder of per-frame stacks or per-frame slice folders; None for a
     folder of slices.
@@ -1305,6 +1428,8 @@ def _resolve_voxel(voxel, where, override):
     """The (dz, dy, dx) voxel size in um and its source, or one sentence saying what is missing."""
     if override is not None:
         return override, True
+    from ._limits import check_voxel_size
+
     dz, dy, dx = voxel
     if dy is None or dx is None:
         raise VoxelSizeError(f"{where} has no voxel size metadata; {_VOXEL_HINT}")
@@ -1313,7 +1438,9 @@ def _resolve_voxel(voxel, where, override):
             f"{where} gives the pixel size ({dy:.4g} x {dx:.4g} um) but not the z step of its "
             f"voxel size; {_VOXEL_HINT}"
         )
-    return (float(dz), float(dy), float(dx)), False
+    voxel = check_voxel_size(where, (dz, dy, dx), name="the voxel size in its metadata",
+                             error=VoxelSizeError, hint=_VOXEL_HINT)
+    return voxel, False
 
 
 def _open_vendor(entry: StackReader, path: Path, src_path, override, channel) -> Stack:
@@ -1439,6 +1566,7 @@ def open_stack(path, *, voxel_size_um=None, channel=None, frame_interval_min=Non
     """
     path_ = Path(path)
     interval = check_frame_interval(frame_interval_min)
+    _check_regular(path_)
     entry = _vendor_reader(path_) if path_.exists() else None
     override = None if voxel_size_um is None else _check_voxel_override(voxel_size_um)
     channel = _check_channel(channel, path_)
@@ -1479,7 +1607,7 @@ def _check_channel(channel, path):
         raise StackReadError(f"{path}: --channel must be an integer, got {channel!r}") from None
 
 
-def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
+def read_stack(path, *, voxel_size_um=None, channel=None, work_bytes_per_voxel=0.0) -> Stack:
     """Read a Z-stack as (Z, Y, X) with its voxel size in um.
 
     Parameters
@@ -1496,6 +1624,11 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     channel : int, optional
         Channel index (0-based) of a multi-channel stack (required when it has
         more than one channel).
+    work_bytes_per_voxel : float, optional
+        Memory the caller will need per voxel once the stack is read (the
+        reconstruction passes its working memory): checked, with the bytes the pixels
+        take when decoded, against the available memory from the file's header, before
+        any pixel is read (see :mod:`airwayimg._limits`).
 
     Returns
     -------
@@ -1510,12 +1643,15 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     ReaderMissingError
         A vendor file whose reader is not installed (the message names the extra).
     StackReadError
-        Missing path, not an image, a single 2-D image, an empty folder or one
-        without images, slices of different sizes, unreadable metadata, several
-        channels without ``channel``, or a time series (T > 1).
+        Missing path, not an image, a FIFO or device, a truncated file, a single 2-D
+        image, an empty folder or one without images, slices of different sizes,
+        unreadable metadata, several channels without ``channel``, or a time series
+        (T > 1).
     VoxelSizeError
         No voxel size in the file (or only the pixel size, not the z step) and no
-        ``voxel_size_um``.
+        ``voxel_size_um``, or one outside the plausible range (a unit slip).
+    ResourceLimitError
+        The decoded stack (and ``work_bytes_per_voxel``) would not fit in memory.
 
     Notes
     -----
@@ -1536,6 +1672,7 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     channel = _check_channel(channel, path)
     if not path.exists():
         raise StackReadError(f"{path} does not exist")
+    _check_regular(path)
     entry = _vendor_reader(path)
     if entry is not None:
         stack = _open_vendor(entry, path, src_path, override, channel)
@@ -1544,6 +1681,10 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
                 f"{path} is a time series of {stack.n_frames} frames (T axis); 'process' reads "
                 "one time point: export one time point as its own stack"
             )
+        lazy = stack.data
+        _check_read_memory(path, tuple(lazy.shape), lazy.dtype,
+                           float(np.prod([float(v) for v in lazy.shape])) * lazy.dtype.itemsize,
+                           work_bytes_per_voxel)
         stack.data = _load(stack.data)
         stack.frames = stack.data[None]
         stack.metadata["lazy"] = False
@@ -1557,11 +1698,11 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
                 "per frame); read_stack reads one stack: 'airwayimg process' and open_stack "
                 "read every frame"
             )
-        data, extra = _read_folder(path)
         if channel not in (None, 0):
             raise StackReadError(
                 f"folder {path} holds grey slices (1 channel); --channel {channel} is not available"
             )
+        data, extra = _read_folder(path, work_bytes_per_voxel)
         voxel, src = (None, None, None), None
         where = f"folder {path}"
     else:
@@ -1572,7 +1713,7 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
                 "or a folder of slices"
             )
         try:
-            data, voxel, src, extra = _read_tiff(path, channel)
+            data, voxel, src, extra = _read_tiff(path, channel, work_bytes_per_voxel)
         except StackReadError as exc:
             if suffix not in _TIFF_SUFFIXES and "not a readable TIFF" in str(exc):
                 raise StackReadError(
@@ -1796,7 +1937,6 @@ def write_slice_folder(folder, data, *, fmt="bmp", prefix="z", batch=None) -> Pa
         scale = 255.0 / (hi - lo) if hi > lo else 0.0
         data8 = np.clip(np.rint((data.astype(np.float64) - lo) * scale), 0, 255).astype(np.uint8)
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     for z in range(data8.shape[0]):
         final = folder / f"{prefix}{z}.{fmt}"
         ok, buf = cv2.imencode(f".{fmt}", np.ascontiguousarray(data8[z]))
@@ -1810,25 +1950,121 @@ def write_slice_folder(folder, data, *, fmt="bmp", prefix="z", batch=None) -> Pa
 
 
 # ----------------------------------------------------------------------------- process folder
+#: Largest JSON file read (a geometry.json or a summary is a few kB).
+JSON_MAX_BYTES = 64 << 20
+
+
 def read_json(path) -> dict:
     """Read a JSON object from ``path``.
 
     Raises
     ------
     AirwayImgError
-        The file cannot be read, is not valid JSON, or holds something other than an
+        The file cannot be read, is not a regular file, is larger than
+        :data:`JSON_MAX_BYTES`, is not valid JSON, or holds something other than an
         object (the message names the file).
     """
     path = Path(path)
+    _check_regular(path, error=AirwayImgError)
     try:
+        if path.stat().st_size > JSON_MAX_BYTES:
+            raise AirwayImgError(
+                f"{path}: is {path.stat().st_size / 2**20:.0f} MiB, too large for a JSON file "
+                f"of airwayimg (at most {JSON_MAX_BYTES >> 20} MiB)"
+            )
         data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise AirwayImgError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise AirwayImgError(f"{path}: is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise AirwayImgError(f"{path}: is not valid JSON (nested too deeply)") from None
     if not isinstance(data, dict):
         raise AirwayImgError(f"{path}: expected a JSON object, got {type(data).__name__}")
     return data
+
+
+def folder_file(folder, relative) -> Path | None:
+    """``folder / relative`` if it is a regular file inside ``folder``, else None.
+
+    A path that leaves the folder (``..``, an absolute path elsewhere, or a symbolic link
+    to a file outside) is None: readers of a result folder read only its own files.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> _ = (d / "a.csv").write_text("x")
+    >>> folder_file(d, "a.csv") == d / "a.csv", folder_file(d, "../a.csv")
+    (True, None)
+    """
+    d = Path(folder)
+    rel = Path(relative)
+    p = rel if rel.is_absolute() else d / rel
+    try:
+        real, root = p.resolve(), d.resolve()
+        real.relative_to(root)
+    except (OSError, ValueError, RuntimeError):
+        return None
+    return p if p.is_file() and regular_file_kind(p) is None else None
+
+
+def read_csv_table(path, *, numeric=(), finite=(), what="CSV file"):
+    """Read a CSV table; numeric columns checked cell by cell.
+
+    Parameters
+    ----------
+    path : str or Path
+    numeric : sequence of str
+        Columns that must hold numbers (empty cells are NaN); present ones are
+        converted to float.
+    finite : sequence of str
+        Of those, the columns where every cell must be a finite number.
+    what : str
+        What the file is, for the messages.
+
+    Returns
+    -------
+    DataFrame
+
+    Raises
+    ------
+    AirwayImgError
+        Not a regular file, not readable as CSV, or a cell of a numeric column that is not
+        a number (the data row, counted from 1 below the header, and the column named).
+    """
+    import csv
+
+    import pandas as pd
+
+    path = Path(path)
+    _check_regular(path, error=AirwayImgError)
+    try:
+        frame = pd.read_csv(path, low_memory=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError,
+            OverflowError, csv.Error) as exc:
+        msg = " ".join(str(exc).split())[:200]
+        raise AirwayImgError(f"{path}: is not a readable {what} ({msg})") from None
+    for c in numeric:
+        if c not in frame.columns:
+            continue
+        col = frame[c]
+        num = pd.to_numeric(col, errors="coerce")
+        text = col.astype(str).str.strip()
+        bad = num.isna().to_numpy() & col.notna().to_numpy() & (text != "").to_numpy()
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise AirwayImgError(
+                f"{path}: data row {i + 1}, column '{c}': {str(col.iloc[i])[:40]!r} is not a "
+                "number"
+            )
+        frame[c] = num.astype(float)
+        if c in finite and not np.all(np.isfinite(frame[c].to_numpy())):
+            i = int(np.flatnonzero(~np.isfinite(frame[c].to_numpy()))[0])
+            raise AirwayImgError(
+                f"{path}: data row {i + 1} has a missing or infinite value in column '{c}'"
+            )
+    return frame
 
 
 def find_surfaces_mesh(folder, geometry: dict | None = None) -> Path | None:
@@ -1839,8 +2075,9 @@ def find_surfaces_mesh(folder, geometry: dict | None = None) -> Path | None:
     folder : str or Path
         An ``airwayimg process`` output folder.
     geometry : dict, optional
-        Its ``geometry.json`` (``outputs.mesh`` is looked up as recorded, then by name in
-        the folder, for folders written before ``surfaces.vtu`` existed or moved since).
+        Its ``geometry.json`` (``outputs.mesh`` is looked up as recorded relative to the
+        folder, then by name in it, for folders written before ``surfaces.vtu`` existed;
+        a mesh outside the folder is never used).
 
     Returns
     -------
@@ -1849,13 +2086,14 @@ def find_surfaces_mesh(folder, geometry: dict | None = None) -> Path | None:
         .vtu/.vtk/.xdmf mesh (which keep the ids), else any recorded mesh, else None.
     """
     d = Path(folder)
-    own = d / SURFACES_FILE
-    if own.is_file():
+    own = folder_file(d, SURFACES_FILE)
+    if own is not None:
         return own
     rec = ((geometry or {}).get("outputs") or {}).get("mesh")
-    if not rec:
+    if not isinstance(rec, str) or not rec:
         return None
-    found = [c for c in (Path(rec), d / Path(rec).name) if c.is_file()]
+    # only files inside the folder: as recorded relative to it, or by name
+    found = [c for c in (folder_file(d, rec), folder_file(d, Path(rec).name)) if c is not None]
     rich = [c for c in found if c.suffix.lower() in (".vtu", ".vtk", ".xdmf")]
     return (rich or found or [None])[0]
 
@@ -1882,9 +2120,8 @@ def read_process_dir(path):
     AirwayImgError
         The folder or a required file is missing or malformed (named in the message).
     """
-    import pandas as pd
-
-    from .reconstruct.types import Axis
+    from ._limits import check_voxel_size
+    from .reconstruct.types import AXIS_COLUMNS, Axis
 
     d = Path(path)
     if not d.is_dir():
@@ -1895,33 +2132,73 @@ def read_process_dir(path):
     for f in (axis_path, geo_path):
         if not f.is_file():
             raise AirwayImgError(f"{d}: has no {f.name}; run 'airwayimg process' to create it")
+        if folder_file(d, f.name) is None:
+            raise AirwayImgError(f"{f}: is a link to a file outside the folder {d}")
     geometry = read_json(geo_path)
-    check_spacing(str(geo_path), "'voxel_size_um'", geometry.get("voxel_size_um"),
-                  error=AirwayImgError)
-    try:
-        frame = pd.read_csv(axis_path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise AirwayImgError(f"{axis_path}: is not a readable CSV file ({exc})") from None
+    check_voxel_size(str(geo_path), geometry.get("voxel_size_um"),
+                     name="its 'voxel_size_um'", error=AirwayImgError)
+    shape = geometry.get("stack_shape")
+    if shape is not None and not (
+        isinstance(shape, list) and len(shape) == 3
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in shape)
+    ):
+        raise AirwayImgError(f"{geo_path}: 'stack_shape' must be 3 integers >= 1, got {shape!r}")
+    _check_recorded_files(d, geometry, geo_path)
+    numeric = [c for c in AXIS_COLUMNS if c != "station"] + ["station"]
+    frame = read_csv_table(axis_path, numeric=numeric,
+                           finite=["x_um", "y_um", "z_um", "tx", "ty", "tz"], what="axis table")
     need = ["x_um", "y_um", "z_um", "tx", "ty", "tz"]
     missing = [c for c in need if c not in frame.columns]
     if missing:
         raise AirwayImgError(f"{axis_path}: lacks column(s) {', '.join(missing)}")
     if len(frame) == 0:
         raise AirwayImgError(f"{axis_path}: has no axis stations")
-    pts = frame[["x_um", "y_um", "z_um"]].apply(pd.to_numeric, errors="coerce").to_numpy(float)
-    if not np.all(np.isfinite(pts)):
-        i = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
-        raise AirwayImgError(f"{axis_path}: data row {i + 1} has a missing or non-numeric position")
-    method = str(geometry.get("axis_method", "refined"))
-    axis = Axis.from_frame(frame, method=method)
+    recorded = geometry.get("n_stations")
+    if isinstance(recorded, int) and not isinstance(recorded, bool) and recorded != len(frame):
+        raise AirwayImgError(
+            f"{axis_path}: has {len(frame)} stations but {geo_path.name} records {recorded}; "
+            "the folder's files do not belong together (re-run 'airwayimg process')"
+        )
+    if "n_points" in frame.columns:
+        frame["n_points"] = frame["n_points"].fillna(0)
+    method = geometry.get("axis_method", "refined")
+    axis = Axis.from_frame(frame, method=str(method))
     contours = None
     if cont_path.is_file():
-        try:
-            contours = pd.read_csv(cont_path)
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-            raise AirwayImgError(f"{cont_path}: is not a readable CSV file ({exc})") from None
+        if folder_file(d, cont_path.name) is None:
+            raise AirwayImgError(f"{cont_path}: is a link to a file outside the folder {d}")
+        contours = read_csv_table(cont_path, numeric=["z_index", "loop_id", "x_um", "y_um"],
+                                  finite=["z_index", "loop_id", "x_um", "y_um"],
+                                  what="contour table")
         need = ["z_index", "loop_id", "kind", "x_um", "y_um"]
         missing = [c for c in need if c not in contours.columns]
         if missing:
             raise AirwayImgError(f"{cont_path}: lacks column(s) {', '.join(missing)}")
+        kinds = set(contours["kind"].astype(str)) - {"apical", "basal"}
+        if kinds:
+            raise AirwayImgError(
+                f"{cont_path}: column 'kind' holds {sorted(kinds)[0]!r}; expected apical or basal"
+            )
     return axis, geometry, contours
+
+
+def _check_recorded_files(d: Path, geometry: dict, geo_path: Path) -> None:
+    """The tables and surfaces of a process folder must be the ones its geometry.json
+    records (size and SHA-256, written by 'process' since the ledger): a file that changed
+    or comes from another run is refused."""
+    recorded = geometry.get("output_files")
+    if not isinstance(recorded, dict):
+        return
+    for name, rec in recorded.items():
+        f = folder_file(d, str(name))
+        if f is None or not isinstance(rec, dict):
+            continue
+        size, digest = rec.get("bytes"), rec.get("sha256")
+        if (isinstance(size, int) and f.stat().st_size != size) or (
+            isinstance(digest, str) and content_sha256(f) != digest
+        ):
+            raise AirwayImgError(
+                f"{f}: is not the file its folder's {geo_path.name} records (it changed after "
+                "'airwayimg process' wrote them, or comes from another run); re-run 'airwayimg "
+                "process'"
+            )

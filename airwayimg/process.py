@@ -112,10 +112,62 @@ def process_params(
 
 
 def default_output_dir(input_path) -> Path:
-    """``<input stem>_airwayimg`` beside the input file or folder."""
+    """``<input name>_airwayimg`` beside the input file or folder.
+
+    Only the stack suffix is dropped (``embryo.E12.5.lung1.tif`` ->
+    ``embryo.E12.5.lung1_airwayimg``, ``a.ome.tif`` -> ``a_airwayimg``), so two inputs of
+    one folder never share a default output folder.
+
+    Examples
+    --------
+    >>> default_output_dir("data/embryo.E12.5.lung1.tif").as_posix()
+    'data/embryo.E12.5.lung1_airwayimg'
+    """
+    from .io import STACK_SUFFIXES
+
     p = Path(input_path)
-    stem = p.name if p.is_dir() and p.suffix.lower() != ".zarr" else p.name.split(".")[0]
-    return p.parent / f"{stem}_airwayimg"
+    name, low = p.name, p.name.lower()
+    for ext in (".ome.tiff", ".ome.tif", ".ome.zarr", *STACK_SUFFIXES):
+        if low.endswith(ext) and len(name) > len(ext):
+            name = name[: -len(ext)]
+            break
+    return p.parent / f"{name}_airwayimg"
+
+
+def _legacy_result(out: Path) -> dict | None:
+    """The process result of a folder written before the ledger: from its geometry.json."""
+    import json
+
+    try:
+        geometry = json.loads((out / "geometry.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(geometry, dict):
+        return None
+    outputs = geometry.get("outputs") if isinstance(geometry.get("outputs"), dict) else {}
+    files = []
+    for v in outputs.values():
+        files += [str(f) for f in (v if isinstance(v, list) else [v]) if isinstance(f, str)]
+    names = ("contours.csv", "axis.csv", "geometry.json", SURFACES_FILE)
+    files += [str(out / n) for n in names]
+    return {"input": geometry.get("input"), "files": files}
+
+
+def _recorded(folder: Path, path) -> str:
+    """``path`` relative to ``folder`` when inside it, else absolute."""
+    import os
+
+    a, f = os.path.abspath(path), os.path.abspath(folder)
+    return Path(os.path.relpath(a, f)).as_posix() if a.startswith(f + os.sep) else a
+
+
+def file_record(path) -> dict:
+    """``{'bytes': size, 'sha256': digest}`` of a file (what ``geometry.json`` records of
+    the files of its result, so readers can tell a changed or mixed folder)."""
+    from .io import content_sha256
+
+    p = Path(path)
+    return {"bytes": p.stat().st_size, "sha256": content_sha256(p)}
 
 
 def default_qc_slices(reconstruction: Reconstruction, n: int = 3) -> list:
@@ -155,6 +207,8 @@ def process_stack(
     qc_dir=None,
     qc_slices=None,
     progress=None,
+    overwrite: bool = False,
+    batch: OutputBatch | None = None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
     ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels) atomically.
@@ -184,83 +238,141 @@ def process_stack(
     qc_slices : list of int, optional
         Slices for the QC panels (default: three spread through the tissue).
     progress : callable(done, total), optional
+    overwrite : bool
+        Replace a result in ``out_dir`` made from another input (refused otherwise); a
+        result of the same input is always replaced as a whole.
+    batch : OutputBatch, optional
+        Register the outputs in this batch instead of publishing them (the caller
+        publishes them, with others, and holds the folder's lock).
 
     Returns
     -------
     ProcessResult
+
+    Raises
+    ------
+    AirwayImgError
+        Bad input (one sentence naming the file); :class:`~airwayimg.errors.OutputError`
+        when ``out_dir`` is in use by another run, holds another input's result, or an
+        output's place is a folder or an input; :class:`~airwayimg.errors.ResourceLimitError`
+        when the run would exceed its memory or work limits (:mod:`airwayimg._limits`).
+
+    Notes
+    -----
+    Everything is written at the end, together (:class:`~airwayimg.io.OutputBatch`): a
+    run that fails or is interrupted leaves the folder as it was. A re-run replaces the
+    earlier result as a whole (QC panels and the mesh of the earlier run that this run
+    does not write are removed).
     """
+    import contextlib
+
+    from ._limits import PIPELINE_BYTES_PER_VOXEL, check_reconstruction
+    from ._validate import check_choice, resolve_seed
+    from .errors import ParameterError
     from .io import MESH_FORMATS
 
     params = ReconstructionParams() if params is None else params
+    # cheap checks first: nothing is read or written before they pass
+    seed = resolve_seed("process", seed)
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ParameterError(f"process: --workers must be an integer >= 1, got {workers!r}")
     if export is not None:
-        from ._validate import check_choice
-
         check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
+    if qc_slices is not None:
+        qc_slices = [int(z) for z in qc_slices]
+        if any(z < 0 for z in qc_slices):
+            raise ParameterError(f"process: --qc-slices must be slice indices >= 0, got "
+                                 f"{min(qc_slices)}")
+        if qc_dir is None:
+            raise ParameterError("process: --qc-slices needs --qc DIR")
     if isinstance(input_path, Stack):
         stack = input_path
         if voxel_size_um is not None or channel is not None:
-            from .errors import ParameterError
-
             raise ParameterError(
                 "process: voxel_size_um and channel belong to the Stack given as input_path"
             )
         if out_dir is None:
-            from .errors import ParameterError
-
             raise ParameterError("process: an in-memory Stack needs out_dir")
         input_path = stack.source
+        input_id, inputs = str(stack.source), []
     else:
-        stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
-    try:
-        rec = reconstruct_stack(
-            stack.data,
-            voxel_size_um=stack.voxel_size_um,
-            params=params,
-            seed=seed,
-            workers=workers,
-            progress=progress,
-        )
-    except AirwayImgError as exc:
-        raise type(exc)(f"{input_path}: {exc}") from None
+        stack = None
+        p_in = Path(input_path)
+        input_id = str(p_in.resolve()) if p_in.exists() else str(input_path)
+        inputs = [p_in]
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
-    geometry = rec.geometry()
-    geometry = {
-        "version": __version__,
-        "input": str(Path(input_path).resolve()) if Path(input_path).exists() else input_path,
-        "voxel_size_source": stack.voxel_size_source,
-        "reader": stack.reader,
-        "channel": stack.metadata.get("channel"),
-        **geometry,
+    files = {
+        "contours": out / "contours.csv",
+        "axis": out / "axis.csv",
+        "geometry": out / "geometry.json",
+        "surfaces": out / SURFACES_FILE,
     }
-    if qc_dir is not None and qc_slices is None:
-        qc_slices = default_qc_slices(rec)
-    result = ProcessResult(reconstruction=rec, geometry=geometry)
-
-    from .reconstruct.surfaces import build_mesh
-
-    with OutputBatch() as batch:
-        files = {
-            "contours": out / "contours.csv",
-            "axis": out / "axis.csv",
-            "geometry": out / "geometry.json",
-            "surfaces": out / SURFACES_FILE,
+    if export is not None:
+        export = Path(export)
+        if export.resolve() == files["surfaces"].resolve():
+            raise ParameterError(
+                f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
+                "another name"
+            )
+    own = batch is None
+    publication = (
+        OutputBatch(out, result="process", inputs=inputs, input_id=input_id,
+                    overwrite=overwrite, previous=_legacy_result(out), command="process")
+        if own else contextlib.nullcontext(batch)
+    )
+    with publication as batch:
+        # every destination is checked before the long work (a folder in the way, an input)
+        for f in files.values():
+            batch.check(f)
+        if export is not None:
+            batch.check(export)
+        if qc_dir is not None:
+            batch.check(Path(qc_dir) / "qc_slice_000.png")
+        if stack is None:
+            stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
+                               work_bytes_per_voxel=PIPELINE_BYTES_PER_VOXEL)
+        check_reconstruction(str(input_path), stack.shape, stack.voxel_size_um, params)
+        n_z = stack.shape[0]
+        if qc_slices is not None and max(qc_slices) >= n_z:
+            raise ParameterError(
+                f"process: --qc-slices {max(qc_slices)} is outside the stack's slices 0..{n_z - 1}"
+            )
+        try:
+            rec = reconstruct_stack(
+                stack.data,
+                voxel_size_um=stack.voxel_size_um,
+                params=params,
+                seed=seed,
+                workers=workers,
+                progress=progress,
+            )
+        except AirwayImgError as exc:
+            raise type(exc)(f"{input_path}: {exc}") from None
+        geometry = rec.geometry()
+        geometry = {
+            "version": __version__,
+            "input": input_id,
+            "voxel_size_source": stack.voxel_size_source,
+            "reader": stack.reader,
+            "channel": stack.metadata.get("channel"),
+            **geometry,
         }
-        write_csv(rec.contours_frame(), batch.path(files["contours"]))
-        write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
+        if qc_dir is not None and qc_slices is None:
+            qc_slices = default_qc_slices(rec)
+        result = ProcessResult(reconstruction=rec, geometry=geometry)
+
+        from .reconstruct.surfaces import build_mesh
+
+        staged = {}
+        staged["contours"] = write_csv(rec.contours_frame(), batch.path(files["contours"]))
+        staged["axis"] = write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
         # Both surfaces and the axis, always in the folder (napari and the report read it).
         surfaces_mesh, _ = build_mesh(
             rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
         )
-        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=batch.path(files["surfaces"]))
+        staged["surfaces"] = batch.path(files["surfaces"])
+        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=staged["surfaces"])
         if export is not None:
-            export = Path(export)
-            if export.resolve() == files["surfaces"].resolve():
-                from .errors import ParameterError
-
-                raise ParameterError(
-                    f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
-                    "another name"
-                )
             mesh, note = build_mesh(
                 rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
             )
@@ -272,20 +384,17 @@ def process_stack(
             from .reconstruct.figures import stage_panels_figure
 
             for z in qc_slices:
-                if not 0 <= int(z) < rec.tissue.shape[0]:
-                    from .errors import ParameterError
-
-                    raise ParameterError(
-                        f"process: --qc-slices {z} is outside the stack's slices "
-                        f"0..{rec.tissue.shape[0] - 1}"
-                    )
                 fig = stage_panels_figure(slice_result(rec, stack.data, int(z)), title=f"slice {z}")
                 qc_path = Path(qc_dir) / f"qc_slice_{int(z):03d}.png"
                 write_png(fig, batch.path(qc_path))
                 files.setdefault("qc", []).append(qc_path)
+        # paths inside the folder are recorded relative to it (true wherever it moves)
         geometry["outputs"] = {
-            k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in files.items()
+            k: ([_recorded(out, p) for p in v] if isinstance(v, list) else _recorded(out, v))
+            for k, v in files.items()
         }
+        # sizes and digests of the tables and surfaces: readers check the folder against them
+        geometry["output_files"] = {files[k].name: file_record(staged[k]) for k in staged}
         write_json(geometry, batch.path(files["geometry"]))
     result.files = files
     return result

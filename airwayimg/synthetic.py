@@ -67,8 +67,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._geometry import polyline_distance, unit_vectors
-from ._validate import check_choice, check_positive, check_range, check_spacing
-from .errors import ParameterError
+from ._limits import SPINDLES_MAX, SYNTH_BYTES_PER_VOXEL, check_memory, check_voxel_size
+from ._validate import check_choice, check_positive, check_range, resolve_seed
+from .errors import ParameterError, ResourceLimitError
 
 __all__ = [
     "GEOMETRIES",
@@ -982,10 +983,23 @@ def make_synthetic_stack(
     fn = "make_synthetic_stack"
     check_choice(fn, "geometry", geometry, GEOMETRIES)
     check_choice(fn, "dtype", dtype, _DTYPES)
-    shape = tuple(int(v) for v in shape)
-    voxel = check_spacing(fn, "voxel_size_um", voxel_size_um)
+    try:
+        shape = tuple(int(v) for v in shape)
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterError(f"{fn}: shape must be 3 integers >= 2 (Z, Y, X), got {shape!r}") \
+            from None
+    voxel = check_voxel_size(fn, voxel_size_um)
     if len(shape) != 3 or min(shape) < 2:
         raise ParameterError(f"{fn}: shape must be 3 integers >= 2 (Z, Y, X), got {shape}")
+    seed = resolve_seed(fn, seed)
+    for name, v in (("angle_deg", angle_deg), ("azimuth_deg", azimuth_deg),
+                    ("branch_roll_deg", branch_roll_deg), ("gradient_azimuth_deg",
+                                                           gradient_azimuth_deg)):
+        if v is not None:
+            check_range(fn, name, v, -360.0, 360.0)
+    check_memory(float(np.prod([float(v) for v in shape])) * SYNTH_BYTES_PER_VOXEL,
+                 f"{fn}: a {shape[0]} x {shape[1]} x {shape[2]} stack's voxels",
+                 hint="choose a smaller --shape")
     check_positive(fn, "lumen_radius_um", lumen_radius_um)
     check_positive(fn, "wall_thickness_um", wall_thickness_um)
     check_positive(fn, "cell_size_um", cell_size_um)
@@ -1335,9 +1349,12 @@ def make_spindles(
     import pandas as pd
 
     fn = "make_spindles"
-    if int(n) != n or n < 0:
+    if isinstance(n, bool) or int(n) != n or n < 0:
         raise ParameterError(f"{fn}: n must be an integer >= 0, got {n!r}")
     n = int(n)
+    if n > SPINDLES_MAX:
+        raise ResourceLimitError(f"{fn}: {n} spindles are above the limit of {SPINDLES_MAX}")
+    seed = resolve_seed(fn, seed)
     check_range(fn, "max_tilt_deg", max_tilt_deg, 0.0, 90.0)
     h_lo, h_hi = (float(v) for v in half_length_um)
     check_positive(fn, "half_length_um", h_lo)

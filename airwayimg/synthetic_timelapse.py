@@ -635,7 +635,7 @@ def write_synthetic_series(series: SyntheticSeries, out_dir, *, command=None, bm
     frame_truths = []
     dtype = series.frame_kwargs[0].get("dtype", "uint8")
     written = []
-    with io.OutputBatch() as batch:
+    with io.OutputBatch(out, result="synth", command="synth") as batch:
 
         def frames():
             for t in range(n):

@@ -371,7 +371,11 @@ def test_find_surfaces_mesh_prefers_the_folder_surfaces(tmp_path):
     elsewhere = tmp_path / "export.vtk"
     elsewhere.write_text("x")
     g = {"outputs": {"mesh": str(elsewhere)}}
-    assert find_surfaces_mesh(d, g) == elsewhere  # an old folder: the --export mesh
+    assert find_surfaces_mesh(d, g) is None  # a mesh outside the folder is never read
+    (d / "sub").mkdir()
+    (d / "sub" / "export.vtk").write_text("x")
+    inside = {"outputs": {"mesh": "sub/export.vtk"}}  # recorded relative to the folder
+    assert find_surfaces_mesh(d, inside) == d / "sub" / "export.vtk"
     moved = {"outputs": {"mesh": str(tmp_path / "gone" / "m.stl")}}
     (d / "m.stl").write_text("x")
     assert find_surfaces_mesh(d, moved) == d / "m.stl"  # found by name in the folder

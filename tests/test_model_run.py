@@ -205,7 +205,8 @@ def test_cli_model_writes_every_output(tmp_path, capsys):
     assert rc == 0
     names = {p.name for p in out.iterdir()}
     assert names == {"divisions.csv", "timeseries.csv", "cells_final.vtk", "summary.json",
-                     "tissue_final.png", "timeseries.png", "comparison.csv"}
+                     "tissue_final.png", "timeseries.png", "comparison.csv",
+                     ".airwayimg-results.json"}  # the hidden record of the folder's results
     s = json.loads((out / "summary.json").read_text())
     assert s["parameters"]["length_um"] == 50.0 and s["parameters"]["n_cells"] == 22
     assert s["parameters"]["seed"] == 1 and s["steps"] == 20

@@ -105,8 +105,9 @@ def test_base_run_files(base):
     out = base["out"]
     files = _all_files(out)
     qc = [f for f in files if f.startswith("qc")]
-    assert sorted(set(files) - set(qc)) == [
-        "axis.csv", "contours.csv", "geometry.json", "surfaces.vtu", "tube.vtu"
+    assert sorted(set(files) - set(qc)) == [  # the hidden record of the folder's results
+        ".airwayimg-results.json", "axis.csv", "contours.csv", "geometry.json", "surfaces.vtu",
+        "tube.vtu"
     ]
     assert len(qc) == 3, qc
     for f in qc:

@@ -315,12 +315,22 @@ def initial_tissue(params: ModelParams) -> Tissue:
 def _number(geometry: dict, key: str):
     if key not in geometry or geometry[key] is None:
         return None
-    try:
-        v = float(geometry[key])
-    except (TypeError, ValueError):
-        raise ParameterError(f"geometry: {key} must be a number, got {geometry[key]!r}") from None
+    value = geometry[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        shown = str(value).lower() if isinstance(value, bool) else repr(value)
+        raise ParameterError(
+            f"geometry: {key} must be a number (um), got {shown} ({type(value).__name__})"
+        )
+    v = float(value)
     if not (math.isfinite(v) and v > 0):
         raise ParameterError(f"geometry: {key} must be a finite number > 0, got {geometry[key]!r}")
+    from .params import LENGTH_MAX_UM
+
+    if v > LENGTH_MAX_UM:
+        raise ParameterError(
+            f"geometry: {key} = {v:.4g} um is not a plausible tube dimension (above "
+            f"{LENGTH_MAX_UM:g} um, 10 cm)"
+        )
     return v
 
 
@@ -368,7 +378,11 @@ def geometry_dimensions(
                 "'apical_circumference_um' or 'basal_circumference_um' to fall back on)"
             )
         height = 0.5 * (ap + ba)
-    n = int(round(length * height / (math.pi * a_um * b_um)))
+    from .._limits import model_size
+
+    n_float = length * height / (math.pi * a_um * b_um)
+    model_size(f"geometry: L x H = {length:.4g} x {height:.4g} um", n_float, 0, 0)
+    n = int(round(n_float))
     if n < 2:
         raise ParameterError(
             f"geometry: L x H = {length:.3g} x {height:.3g} um holds only {n} cell(s); need >= 2"

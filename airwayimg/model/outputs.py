@@ -96,7 +96,24 @@ def write_model_run(
     >>> sorted(run.files) == sorted(set(MODEL_FILES) - {"comparison.csv"})
     True
     """
+    from ..io import content_sha256
+
     out = Path(out_dir)
+    files = {name: out / name for name in MODEL_FILES}
+    if not compare:
+        del files["comparison.csv"]
+    publication = OutputBatch(out, result="model", command="model",
+                              inputs=[geometry_file] if geometry_file is not None else [])
+    with publication as batch:
+        for f in files.values():  # refused now, not after the run: a folder or an input
+            batch.check(f)
+        return _run_and_write(params, files, batch, compare=compare,
+                              geometry_file=geometry_file, progress=progress,
+                              geometry_sha256=(None if geometry_file is None
+                                               else content_sha256(geometry_file)))
+
+
+def _run_and_write(params, files, batch, *, compare, geometry_file, progress, geometry_sha256):
     if compare:
         other = next(m for m in MODES if m != params.mode)
         results, comparison = compare_modes(params, progress=progress, modes=(params.mode, other))
@@ -106,6 +123,7 @@ def write_model_run(
         control, comparison = None, None
     summary = dict(result.summary)
     summary["geometry"] = None if geometry_file is None else str(geometry_file)
+    summary["geometry_sha256"] = geometry_sha256
     if comparison is not None:
         summary["comparison"] = comparison.to_dict(orient="records")
     others = {control.params.mode: control} if control is not None else None
@@ -113,18 +131,14 @@ def write_model_run(
         "tissue_final.png": tissue_figure(result),
         "timeseries.png": timeseries_figure(result, others=others),
     }
-    files = {name: out / name for name in MODEL_FILES}
-    if comparison is None:
-        del files["comparison.csv"]
-    with OutputBatch() as batch:
-        write_csv(result.divisions, batch.path(files["divisions.csv"]))
-        write_csv(result.timeseries, batch.path(files["timeseries.csv"]))
-        vtk = files["cells_final.vtk"]
-        write_mesh(final_cells_mesh(result), vtk, tmp_path=batch.path(vtk))
-        for name, fig in figures.items():
-            write_png(fig, batch.path(files[name]))
-        if comparison is not None:
-            write_csv(comparison, batch.path(files["comparison.csv"]))
-        write_json(summary, batch.path(files["summary.json"]))
+    write_csv(result.divisions, batch.path(files["divisions.csv"]))
+    write_csv(result.timeseries, batch.path(files["timeseries.csv"]))
+    vtk = files["cells_final.vtk"]
+    write_mesh(final_cells_mesh(result), vtk, tmp_path=batch.path(vtk))
+    for name, fig in figures.items():
+        write_png(fig, batch.path(files[name]))
+    if comparison is not None:
+        write_csv(comparison, batch.path(files["comparison.csv"]))
+    write_json(summary, batch.path(files["summary.json"]))
     return ModelRun(result=result, control=control, comparison=comparison, summary=summary,
                     files=files)

@@ -21,6 +21,7 @@ import math
 import numbers
 from dataclasses import asdict, dataclass
 
+from .._limits import model_size
 from .._validate import check_choice, check_positive, check_range
 from ..errors import ParameterError
 
@@ -30,6 +31,9 @@ __all__ = ["H_RULES", "MODES", "TESSELLATIONS", "ModelParams"]
 MODES = ("oriented", "random")
 #: H_max update rules: ``abs`` (the text: sum of |F_y|) or ``signed``.
 H_RULES = ("abs", "signed")
+#: Largest length of the tissue or a cell, um (10 cm: far beyond any airway; larger values
+#: are unit slips or overflows).
+LENGTH_MAX_UM = 1e5
 #: Distances of the ellipse Voronoi (see :func:`airwayimg.model.tessellation.tessellate`).
 TESSELLATIONS = ("affine", "curve")
 
@@ -195,6 +199,12 @@ class ModelParams:
         if self.seed is not None:
             _check_int(f, "seed", self.seed, low=0)
         check_choice(f, "tessellation", self.tessellation, TESSELLATIONS)
+        check_range(f, "length_um", self.length_um, None, LENGTH_MAX_UM)
+        check_range(f, "height_um", self.height_um, None, LENGTH_MAX_UM)
+        check_range(f, "a_um", self.a_um, None, LENGTH_MAX_UM)
+        check_range(f, "b_um", self.b_um, None, LENGTH_MAX_UM)
+        # the expected final cell count and the steps are bounded (airwayimg._limits)
+        model_size(f, self.n_cells, self.steps, self.division_rate)
         # Integers given as floats (e.g. from JSON) are stored as int.
         object.__setattr__(self, "steps", int(self.steps))
         object.__setattr__(self, "n_cells", int(self.n_cells))

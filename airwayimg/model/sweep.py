@@ -527,6 +527,7 @@ def run_sweep(base: ModelParams, *, stretches, seeds, modes=MODES, out_dir,
     """
     from .._dask import dask_client, map_as_completed
     from .._optional import import_optional
+    from .._publish import folder_lock
     from ..io import OutputBatch, write_csv, write_json, write_png
 
     import_optional("distributed", extra="dask", needed_for="airwayimg model-sweep")
@@ -537,62 +538,65 @@ def run_sweep(base: ModelParams, *, stretches, seeds, modes=MODES, out_dir,
         match_fraction = measured["fixed_fraction"]
     if match_fraction is not None:
         check_range("model-sweep", "--match-fixed-fraction", match_fraction, 0.0, 1.0)
-    grid = sweep_params(base, stretches=stretches, seeds=seeds, modes=modes)
-    n = len(grid)
-    rows: list = [None] * n
-    failed = []
-    with dask_client(workers=min(workers, n), scheduler=scheduler, client=client,
-                     command="model-sweep") as c:
-        for done, (i, res, exc) in enumerate(map_as_completed(c, run_sweep_point, grid),
-                                             start=1):
-            p = grid[i]
-            what = f"{p.mode} stretch {p.stretch:g} seed {p.seed}"
-            if exc is not None:
-                res = {"error": f"internal error ({type(exc).__name__}: {exc}); please report it"}
-            if "error" in res:
-                failed.append({"mode": p.mode, "stretch": p.stretch, "seed": p.seed,
-                               "error": res["error"]})
-                item = f"{what}: FAILED: {res['error']}"
-            else:
-                rows[i] = res["row"]
-                item = f"{what}: done ({res['elapsed_s']:.1f} s)"
-            if progress is not None:
-                progress(done, n, item)
-    runs = pd.DataFrame([r for r in rows if r is not None], columns=list(SWEEP_COLUMNS))
-    if runs.empty:
-        raise ParameterError(f"model-sweep: every run failed; the first: {failed[0]['error']}")
-    summary = summarise_sweep(runs)
-    match = None
-    if match_fraction is not None:
-        mode = "oriented" if "oriented" in set(runs["mode"]) else str(runs["mode"].iloc[0])
-        match = match_fixed_fraction(runs, match_fraction, mode=mode)
-        if measured is not None:
-            match["measured"] = measured
-            match["stretch_at_measured_ci95"] = [
-                match_fixed_fraction(runs, f, mode=mode, n_boot=1)["stretch"]
-                for f in measured["fixed_fraction_ci95"]
-            ]
-    fig = sweep_figure(summary, runs, match=match)
-    record = {
-        "airwayimg_version": __version__,
-        "stretches": [float(s) for s in stretches],
-        "seeds": [int(s) for s in seeds],
-        "modes": list(modes),
-        "parameters": {k: v for k, v in base.to_dict().items()
-                       if k not in ("stretch", "seed", "mode")},
-        "columns": _COLUMN_DOCS,
-        "interval": "95 % Student-t interval of the mean across seeds: mean +- "
-                    "t(0.975, n - 1) s / sqrt(n)",
-        "match": match,
-        "failed_runs": failed,
-        **(meta or {}),
-    }
     out = Path(out_dir)
-    files = {name: out / name for name in ("sweep.csv", "sweep_summary.csv", "sweep.png",
-                                           "sweep.json")}
-    with OutputBatch() as b:
-        write_csv(runs, b.path(files["sweep.csv"]), float_format="%.10g")
-        write_csv(summary, b.path(files["sweep_summary.csv"]), float_format="%.10g")
-        write_png(fig, b.path(files["sweep.png"]))
-        write_json(record, b.path(files["sweep.json"]))
+    with folder_lock(out, command="model-sweep"):  # a second sweep into it refuses now
+        grid = sweep_params(base, stretches=stretches, seeds=seeds, modes=modes)
+        n = len(grid)
+        rows: list = [None] * n
+        failed = []
+        with dask_client(workers=min(workers, n), scheduler=scheduler, client=client,
+                         command="model-sweep") as c:
+            for done, (i, res, exc) in enumerate(map_as_completed(c, run_sweep_point, grid),
+                                                 start=1):
+                p = grid[i]
+                what = f"{p.mode} stretch {p.stretch:g} seed {p.seed}"
+                if exc is not None:
+                    res = {"error": f"internal error ({type(exc).__name__}: {exc}); please "
+                                    "report it"}
+                if "error" in res:
+                    failed.append({"mode": p.mode, "stretch": p.stretch, "seed": p.seed,
+                                   "error": res["error"]})
+                    item = f"{what}: FAILED: {res['error']}"
+                else:
+                    rows[i] = res["row"]
+                    item = f"{what}: done ({res['elapsed_s']:.1f} s)"
+                if progress is not None:
+                    progress(done, n, item)
+        runs = pd.DataFrame([r for r in rows if r is not None], columns=list(SWEEP_COLUMNS))
+        if runs.empty:
+            raise ParameterError(f"model-sweep: every run failed; the first: {failed[0]['error']}")
+        summary = summarise_sweep(runs)
+        match = None
+        if match_fraction is not None:
+            mode = "oriented" if "oriented" in set(runs["mode"]) else str(runs["mode"].iloc[0])
+            match = match_fixed_fraction(runs, match_fraction, mode=mode)
+            if measured is not None:
+                match["measured"] = measured
+                match["stretch_at_measured_ci95"] = [
+                    match_fixed_fraction(runs, f, mode=mode, n_boot=1)["stretch"]
+                    for f in measured["fixed_fraction_ci95"]
+                ]
+        fig = sweep_figure(summary, runs, match=match)
+        record = {
+            "airwayimg_version": __version__,
+            "stretches": [float(s) for s in stretches],
+            "seeds": [int(s) for s in seeds],
+            "modes": list(modes),
+            "parameters": {k: v for k, v in base.to_dict().items()
+                           if k not in ("stretch", "seed", "mode")},
+            "columns": _COLUMN_DOCS,
+            "interval": "95 % Student-t interval of the mean across seeds: mean +- "
+                        "t(0.975, n - 1) s / sqrt(n)",
+            "match": match,
+            "failed_runs": failed,
+            **(meta or {}),
+        }
+        files = {name: out / name for name in ("sweep.csv", "sweep_summary.csv", "sweep.png",
+                                               "sweep.json")}
+        inputs = [v for v in (meta or {}).values() if isinstance(v, str)]
+        with OutputBatch(out, result="model-sweep", inputs=inputs, command="model-sweep") as b:
+            write_csv(runs, b.path(files["sweep.csv"]), float_format="%.10g")
+            write_csv(summary, b.path(files["sweep_summary.csv"]), float_format="%.10g")
+            write_png(fig, b.path(files["sweep.png"]))
+            write_json(record, b.path(files["sweep.json"]))
     return SweepResult(runs=runs, summary=summary, match=match, failed=failed, files=files)

@@ -9,13 +9,14 @@ measurements. Every parameter used is recorded in :attr:`Reconstruction.paramete
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
 import numpy as np
 
+from .._interrupt import check_cancelled, thread_pool
+from .._limits import check_reconstruction
 from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype, resolve_seed
 from ..errors import NoLumenError, NoTissueError, ParameterError
 from ..io import json_value
@@ -308,6 +309,33 @@ def _check_stack(data) -> np.ndarray:
     return arr
 
 
+def _value_range(arr) -> tuple[float, float]:
+    """(min, max) of the stack, slice by slice (no stack-sized temporary); a NaN or infinite
+    pixel is refused, naming how many there are and where the first one is."""
+    lo, hi, n_bad, first = np.inf, -np.inf, 0, None
+    floating = np.issubdtype(arr.dtype, np.floating)
+    for z in range(arr.shape[0]):
+        sl = np.asarray(arr[z])
+        if floating:
+            bad = ~np.isfinite(sl)
+            k = int(np.count_nonzero(bad))
+            if k:
+                if first is None:
+                    y, x = np.unravel_index(int(np.argmax(bad)), bad.shape)
+                    first = (z, int(y), int(x), float(sl[y, x]))
+                n_bad += k
+                continue
+        lo, hi = min(lo, float(sl.min())), max(hi, float(sl.max()))
+    if n_bad:
+        z, y, x, v = first
+        raise ParameterError(
+            f"the stack holds {n_bad} non-finite pixel{'s' if n_bad > 1 else ''} (NaN or "
+            f"infinite; the first, {v:g}, at z={z}, y={y}, x={x}); airwayimg needs finite "
+            "intensities: replace them first (Fiji: Process > Math > Remove NaNs)"
+        )
+    return lo, hi
+
+
 def reconstruct_stack(
     data,
     *,
@@ -357,7 +385,10 @@ def reconstruct_stack(
     voxel_size_um = check_spacing("reconstruct_stack", "voxel_size_um", voxel_size_um)
     if int(workers) < 1:
         raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
-    lo, hi = (float(x) for x in (np.min(arr), np.max(arr)))
+    # implausible voxel sizes, sticks longer than the slice, too many axis stations, and
+    # runs that cannot fit in memory are refused here, before any stage allocates
+    check_reconstruction("reconstruct_stack", arr.shape, voxel_size_um, params)
+    lo, hi = _value_range(arr)
     if not hi > lo:
         raise NoTissueError(
             f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
@@ -417,6 +448,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             progress(done[0], total)
 
     def stages_1_to_3(z):
+        check_cancelled()
         pre = preprocess_slice(
             arr[z],
             threshold=tp,
@@ -427,7 +459,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         )
         return pre.threshold, pre.sticks, pre.smoothed
 
-    with ThreadPoolExecutor(max_workers=int(workers)) as pool:
+    with thread_pool(workers) as pool:
         first = []
         for res in pool.map(stages_1_to_3, range(n_z)):
             first.append(res)
@@ -483,6 +515,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         del sticks
 
         def stage_5_loops(z):
+            check_cancelled()
             loops = find_loops(tissue[z], lumen[z], **cp.loop_kwargs())
             tick()
             return loops

@@ -47,6 +47,7 @@ from functools import lru_cache
 import numba
 import numpy as np
 
+from .._interrupt import check_cancelled
 from .._validate import as_mask, check_choice, check_positive
 from ..errors import ParameterError
 
@@ -57,6 +58,9 @@ METHODS = ("grid", "montecarlo")
 
 #: Sticks drawn per Monte-Carlo chunk (memory only: the output does not depend on it).
 _MC_CHUNK = 1 << 18
+
+#: Longest stick of a length range thinner than 1 px that is searched for integer offsets.
+_THIN_RANGE_MAX_PX = 1024
 
 #: Reference slice area for ``n_sticks`` (the method text's 512 x 512 slices).
 _REFERENCE_AREA_PX = 512 * 512
@@ -79,6 +83,15 @@ def _check_length_px(func: str, length_px) -> tuple[float, float]:
         raise ParameterError(f"{func}: length_px minimum must be >= 2 px, got {length_px!r}")
     if lo > hi:
         raise ParameterError(f"{func}: length_px must have min <= max, got {length_px!r}")
+    # (0, ceil(lo)) is an offset whenever ceil(lo) <= hi; only a thin range needs the search,
+    # which is refused at lengths where it would be a large allocation
+    if math.ceil(lo) <= hi:
+        return lo, hi
+    if hi > _THIN_RANGE_MAX_PX:
+        raise ParameterError(
+            f"{func}: length_px={length_px!r} is a range thinner than 1 px at over "
+            f"{_THIN_RANGE_MAX_PX} px; give a wider or shorter range"
+        )
     if not _offsets_cached(lo, hi).shape[0]:
         raise ParameterError(
             f"{func}: length_px={length_px!r} contains no integer stick offset "
@@ -257,7 +270,9 @@ def _build_tree(paths, terms):
     pixel = [(0, 0)]
     term = [[]]
     parent = [-1]
-    for path, k in zip(paths, terms, strict=True):
+    for n_done, (path, k) in enumerate(zip(paths, terms, strict=True)):
+        if n_done % 256 == 0:
+            check_cancelled()  # long sticks: seconds of set-up
         node = 0
         for px in path[1:]:
             nxt = children[node].get(px)
@@ -406,13 +421,11 @@ def _or_clear(dst, src, lo, hi):
 
 
 @numba.njit(cache=True)
-def _grid_kernel(m, n, lo_m, hi_m, stride, depth, term, term_ptr, sign, edge_ptr, qr, qc,
-                 off_r, off_c, max_depth):  # fmt: skip
-    out = np.zeros(n + 2, dtype=np.uint64)
-    buf = np.zeros((max_depth + 1, n + 2), dtype=np.uint64)
-    blo = np.full(max_depth + 1, n, dtype=np.int64)
-    bhi = np.zeros(max_depth + 1, dtype=np.int64)
-    for i in range(depth.shape[0]):
+def _grid_kernel(i0, i1, m, n, lo_m, hi_m, stride, depth, term, term_ptr, sign, edge_ptr, qr,
+                 qc, off_r, off_c, out, buf, blo, bhi):  # fmt: skip
+    """Program nodes ``i0 .. i1 - 1`` (post-order); ``out``, ``buf``, ``blo``, ``bhi`` carry
+    the state from one call to the next, so the program can run in interruptible chunks."""
+    for i in range(i0, i1):
         d = depth[i]
         cur = buf[d]
         for t in range(term_ptr[i], term_ptr[i + 1]):
@@ -437,7 +450,6 @@ def _grid_kernel(m, n, lo_m, hi_m, stride, depth, term, term_ptr, sign, edge_ptr
             cur[lo + 1 : hi + 1] = 0
         blo[d] = n
         bhi[d] = 0
-    return out
 
 
 #: cos and sin of pi * k / _TRIG_N for the Monte-Carlo angles (see _montecarlo_kernel).
@@ -515,13 +527,34 @@ def _grid(mask: np.ndarray, lo: float, hi: float) -> np.ndarray:
     words, stride = _pack(mask, math.floor(hi))
     n = words.shape[0] - 2
     nz = np.flatnonzero(words[1:-1])
-    out = _grid_kernel(
-        words, n, int(nz[0]), int(nz[-1]) + 1, stride, prog.depth, prog.term, prog.term_ptr,
-        prog.sign,
-        prog.edge_ptr, prog.qr, prog.qc, prog.offsets[:, 0].copy(), prog.offsets[:, 1].copy(),
-        prog.max_depth,
-    )  # fmt: skip
+    out = np.zeros(n + 2, dtype=np.uint64)
+    buf = np.zeros((prog.max_depth + 1, n + 2), dtype=np.uint64)
+    blo = np.full(prog.max_depth + 1, n, dtype=np.int64)
+    bhi = np.zeros(prog.max_depth + 1, dtype=np.int64)
+    off_r, off_c = prog.offsets[:, 0].copy(), prog.offsets[:, 1].copy()
+    for i0, i1 in _grid_chunks(prog, n):
+        check_cancelled()  # between chunks of ~10 ms, so Ctrl-C is answered at once
+        _grid_kernel(
+            i0, i1, words, n, int(nz[0]), int(nz[-1]) + 1, stride, prog.depth, prog.term,
+            prog.term_ptr, prog.sign, prog.edge_ptr, prog.qr, prog.qc, off_r, off_c, out, buf,
+            blo, bhi,
+        )  # fmt: skip
     return _unpack(out, h, w, stride)
+
+
+#: Word operations (64-bit shifted ORs) per call of the grid kernel (~10 ms of work).
+_GRID_CHUNK_WORD_OPS = 1 << 25
+
+
+def _grid_chunks(prog: _GridProgram, n_words: int) -> list:
+    """Ranges of program nodes of about :data:`_GRID_CHUNK_WORD_OPS` each (one range for
+    the default sticks on a 512 x 512 slice)."""
+    cost = np.diff(prog.edge_ptr) + np.diff(prog.term_ptr)
+    total = np.cumsum(cost, dtype=np.float64) * max(1, n_words)
+    per = float(_GRID_CHUNK_WORD_OPS)
+    cuts = np.searchsorted(total, per * np.arange(1, int(total[-1] // per) + 1)) + 1
+    bounds = [0, *sorted(set(int(c) for c in cuts if 0 < c < len(cost))), len(cost)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
 
 
 @lru_cache(maxsize=16)
@@ -568,6 +601,7 @@ def _montecarlo(mask: np.ndarray, lo: float, hi: float, n_sticks: float, seed) -
     buf = np.empty((_MC_CHUNK, 4), dtype=np.float64)
     done = 0
     while done < total:
+        check_cancelled()
         u = buf[: min(_MC_CHUNK, total - done)]
         rng.random(out=u)
         _montecarlo_kernel(

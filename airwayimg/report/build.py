@@ -4,10 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
-
 from ..errors import ParameterError
-from ..io import OutputBatch, find_surfaces_mesh, read_process_dir, write_bytes
+from ..io import (
+    OutputBatch,
+    content_sha256,
+    find_surfaces_mesh,
+    folder_file,
+    read_csv_table,
+    read_process_dir,
+    write_bytes,
+)
 from .page import report_html
 from .results import SECTION_IDS, Report, ReportResult
 from .sections import (
@@ -50,20 +56,24 @@ def collect_report(
     AirwayImgError
         The folder is not a process output folder (named file missing or malformed).
     """
+    from ..reconstruct.types import AXIS_COLUMNS
+
     d = Path(process_dir)
     axis, geometry, _ = read_process_dir(d)  # validates the folder; one-sentence errors
-    axis_frame = pd.read_csv(d / "axis.csv")
+    axis_frame = read_csv_table(d / "axis.csv", numeric=AXIS_COLUMNS)
     if "s_um" not in axis_frame.columns:
         axis_frame["s_um"] = axis.s_um
     files = {
         "geometry.json": True,
         "axis.csv": True,
-        "contours.csv": (d / "contours.csv").is_file(),
+        "contours.csv": folder_file(d, "contours.csv") is not None,
         "mesh": find_surfaces_mesh(d, geometry) is not None,
         "QC panels": bool(_qc_paths(d, geometry)),
-        "angles.csv": (d / "angles.csv").is_file(),
+        "angles.csv": folder_file(d, "angles.csv") is not None,
         "model/": (d / "model").is_dir(),
     }
+    # the process result the angles and the model must have been made from
+    geometry_sha256 = content_sha256(d / "geometry.json")
     total = len(SECTION_IDS)
     done = 0
 
@@ -83,10 +93,10 @@ def collect_report(
     tick()
     sections.append(_section_profile(d, axis_frame))
     tick()
-    ang_section, angles = _section_angles(d)
+    ang_section, angles = _section_angles(d, geometry_sha256)
     sections.append(ang_section)
     tick()
-    sections.append(_section_model(d, angles))
+    sections.append(_section_model(d, angles, geometry_sha256))
     tick()
     return Report(process_dir=d, sections=sections)
 
@@ -129,8 +139,10 @@ def build_report(
     Notes
     -----
     Files are published all together (:class:`airwayimg.io.OutputBatch`): on an
-    error nothing is written. PNGs left in the figures folder by an earlier report
-    and not produced now are not deleted.
+    error nothing is written, and a re-run replaces the earlier report as a whole (its
+    figures that this report does not draw are removed). The report reads only files
+    inside ``process_dir``; angles or a model run made from an earlier process result of
+    the folder are shown as stale, not mixed in.
     """
     d = Path(process_dir)
     out = Path(output) if output is not None else d / "report.html"
@@ -138,13 +150,19 @@ def build_report(
         raise ParameterError(f"report: output {out} must end in .html or .htm")
     if out.is_dir():
         raise ParameterError(f"report: output {out} is a folder; give an .html file name")
-    report = collect_report(
-        d, render_3d=render_3d, render_timeout_s=render_timeout_s, progress=progress
-    )
-    text = report_html(report)
     fig_dir = out.with_name(out.stem + "_figures")
+    read_process_dir(d)  # not a process folder: refused before anything is locked or created
+    inputs = [d / n for n in ("geometry.json", "axis.csv", "contours.csv", "angles.csv",
+                              "angles_summary.json", "model")]
     paths = {}
-    with OutputBatch() as batch:
+    with OutputBatch(out.parent, result=f"report:{out.stem}", inputs=inputs,
+                     command="report") as batch:
+        batch.check(out)
+        batch.check(fig_dir / "figure.png")
+        report = collect_report(
+            d, render_3d=render_3d, render_timeout_s=render_timeout_s, progress=progress
+        )
+        text = report_html(report)
         for f in report.figures:
             paths[f.name] = fig_dir / f.name
             write_bytes(f.png, batch.path(paths[f.name]))

@@ -13,7 +13,7 @@ import pandas as pd
 from .. import __version__
 from .._tables import finite_numbers
 from ..errors import AirwayImgError
-from ..io import find_surfaces_mesh, read_json
+from ..io import find_surfaces_mesh, folder_file, read_json
 from ..model.figures import (
     DIVISION_BINS_DEG,
     bin_fractions,
@@ -55,11 +55,13 @@ def _kv(rows) -> pd.DataFrame:
     return pd.DataFrame([(k, _num(v)) for k, v in rows], columns=["quantity", "value"])
 
 
-def _read_csv(path: Path, need=()):
-    """A CSV with the columns ``need``, or (None, reason)."""
+def _read_csv(path: Path, need=(), numeric=()):
+    """A CSV with the columns ``need`` (``numeric`` ones holding numbers), or (None, reason)."""
+    from ..io import read_csv_table
+
     try:
-        df = pd.read_csv(path)
-    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        df = read_csv_table(path, numeric=numeric)
+    except AirwayImgError as exc:
         return None, f"unavailable: {path.name} could not be read ({exc})"
     missing = [c for c in need if c not in df.columns]
     if missing:
@@ -76,13 +78,15 @@ def _read_json(path: Path):
 
 
 def _locate(d: Path, recorded) -> Path | None:
-    """A file recorded in geometry.json ``outputs``: as recorded, else by name in ``d``."""
-    if not recorded:
+    """A file recorded in geometry.json ``outputs``, found inside ``d`` only: as recorded
+    relative to it, else by name, else by name in its recorded sub-folder."""
+    if not isinstance(recorded, str) or not recorded:
         return None
     p = Path(recorded)
-    for cand in (p, d / p.name, d / p.parent.name / p.name):
-        if cand.is_file():
-            return cand
+    for cand in (p, Path(p.name), Path(p.parent.name) / p.name):
+        found = folder_file(d, cand)
+        if found is not None:
+            return found
     return None
 
 
@@ -165,13 +169,21 @@ def _section_input(d, geometry, files):
 
 
 def _qc_paths(d, geometry):
-    rec = geometry.get("outputs", {}).get("qc") or []
+    """The QC panels of the process run: those geometry.json records, inside the folder.
+
+    A folder without a record (written by hand) falls back to the panels found in it; a
+    recorded run without panels has none (an earlier run's panels are not this result's).
+    """
+    outputs = geometry.get("outputs") if isinstance(geometry.get("outputs"), dict) else {}
+    rec = outputs.get("qc")
     if isinstance(rec, str):
         rec = [rec]
-    found = [p for p in (_locate(d, r) for r in rec) if p is not None]
-    if not found:
-        found = sorted(set(d.glob("qc_slice_*.png")) | set(d.glob("qc/qc_slice_*.png")))
-    return found
+    if isinstance(rec, list):
+        return [p for p in (_locate(d, r) for r in rec) if p is not None]
+    if outputs:
+        return []
+    found = sorted(set(d.glob("qc_slice_*.png")) | set(d.glob("qc/qc_slice_*.png")))
+    return [f for f in found if folder_file(d, f.relative_to(d)) is not None]
 
 
 def _section_stages(d, geometry):
@@ -245,12 +257,13 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
     ]
     mesh = find_surfaces_mesh(d, geometry)
     contours = d / "contours.csv"
+    has_contours = folder_file(d, "contours.csv") is not None
     rows.append(
         (
             "rendered from",
             mesh.name
             if mesh is not None
-            else ("contours.csv (polylines)" if contours.is_file() else "nothing"),
+            else ("contours.csv (polylines)" if has_contours else "nothing"),
         )
     )
     s.tables.append(("Surfaces", _kv(rows)))
@@ -258,11 +271,11 @@ def _section_surfaces(d, geometry, render_3d, timeout_s):
         s.absent.append(
             f"absent: the mesh (re-run `airwayimg process ... --out {d} --export "
             f"{d / 'mesh.vtu'}` to add it); the contours are drawn as polylines instead"
-            if contours.is_file()
+            if has_contours
             else f"absent: the mesh and contours.csv (re-run `airwayimg process ... --out "
             f"{d} --export {d / 'mesh.vtu'}` to add them)"
         )
-        if not contours.is_file():
+        if not has_contours:
             return s
     if not render_3d:
         s.absent.append("unavailable: 3-D rendering switched off (render_3d=False)")
@@ -312,14 +325,15 @@ def _section_axis(d, geometry, axis):
         ("axis end x, y, z (um)", [float(v) for v in axis.points_um[-1]]),
     ]
     cpath = d / "contours.csv"
-    if not cpath.is_file():
+    if folder_file(d, "contours.csv") is None:
         s.tables.append(("Axis", _kv(rows)))
         s.absent.append(
             f"absent: contours.csv (re-run `airwayimg process ... --out {d}` to add "
             "it); the minimal-width figure needs the apical contours"
         )
         return s
-    cont, reason = _read_csv(cpath, ("z_index", "loop_id", "kind", "x_um", "y_um"))
+    cont, reason = _read_csv(cpath, ("z_index", "loop_id", "kind", "x_um", "y_um"),
+                             numeric=("z_index", "loop_id", "x_um", "y_um"))
     if cont is None:
         s.tables.append(("Axis", _kv(rows)))
         s.absent.append(reason)
@@ -397,15 +411,39 @@ def _angles_hint(d):
     return f"run `airwayimg angles {d} SPINDLES.csv` to add it"
 
 
-def _section_angles(d):
+def _inside_folder(d: Path, p: Path) -> bool:
+    try:
+        p.resolve().relative_to(d.resolve())
+    except (OSError, ValueError, RuntimeError):
+        return False
+    return True
+
+
+def _recorded_geometry(summary_path):
+    """The geometry.json digest a summary records (None when it records none)."""
+    if summary_path is None:
+        return None
+    summary, _ = _read_json(summary_path)
+    value = (summary or {}).get("geometry_sha256")
+    return value if isinstance(value, str) else None
+
+
+def _section_angles(d, geometry_sha256=None):
     from .. import spindles as sp
 
     s = Section("angles", SECTION_TITLES["angles"])
-    path = d / "angles.csv"
-    if not path.is_file():
+    path = folder_file(d, "angles.csv")
+    if path is None:
         s.absent.append(f"absent: angles.csv ({_angles_hint(d)})")
         return s, None
-    angles, reason = _read_csv(path, sp.ANGLE_NAMES)
+    recorded = _recorded_geometry(folder_file(d, "angles_summary.json"))
+    if geometry_sha256 is not None and recorded not in (None, geometry_sha256):
+        s.absent.append(
+            "stale: angles.csv was measured against an earlier process result of this folder "
+            f"(its geometry.json has changed since); re-{_angles_hint(d)}"
+        )
+        return s, None
+    angles, reason = _read_csv(path, sp.ANGLE_NAMES, numeric=sp.ANGLE_NAMES)
     if angles is None:
         s.absent.append(reason)
         return s, None
@@ -461,33 +499,49 @@ def _section_angles(d):
     return s, angles
 
 
-def _section_model(d, angles):
+def _section_model(d, angles, geometry_sha256=None):
     s = Section("model", SECTION_TITLES["model"])
     md = d / "model"
     hint = f"run `airwayimg model --geometry {d / 'geometry.json'} --out {md}` to add it"
     if not md.is_dir():
         s.absent.append(f"absent: the model folder {md.name}/ ({hint})")
         return s
+    if folder_file(d, "model") is None and not _inside_folder(d, md):
+        s.absent.append(f"unavailable: {md.name}/ is a link to a folder outside {d}")
+        return s
+
+    def mf(name):  # a file of the model folder, never one outside the process folder
+        return folder_file(d, f"model/{name}")
+
+    recorded = _recorded_geometry(mf("summary.json"))
+    if geometry_sha256 is not None and recorded not in (None, geometry_sha256):
+        s.absent.append(
+            f"stale: model/ was run on an earlier process result of this folder (its "
+            f"geometry.json has changed since); re-{hint}"
+        )
+        return s
     summary, _ = (
-        _read_json(md / "summary.json") if (md / "summary.json").is_file() else (None, None)
+        _read_json(mf("summary.json")) if mf("summary.json") is not None else (None, None)
     )
     params = (summary or {}).get("parameters", {})
     q0 = float(params.get("q0", 1.53))
     ts = None
-    if (md / "timeseries.csv").is_file():
-        ts, reason = _read_csv(md / "timeseries.csv", ("step", "L_over_H", "fraction_elongated"))
+    if mf("timeseries.csv") is not None:
+        ts, reason = _read_csv(mf("timeseries.csv"), ("step", "L_over_H", "fraction_elongated"),
+                               numeric=("step", "L_over_H", "fraction_elongated", "n_cells"))
         if ts is None:
             s.absent.append(reason)
     else:
         s.absent.append(f"absent: model/timeseries.csv ({hint})")
     div = None
-    if (md / "divisions.csv").is_file():
-        div, reason = _read_csv(md / "divisions.csv", ("division_to_axis_deg",))
+    if mf("divisions.csv") is not None:
+        div, reason = _read_csv(mf("divisions.csv"), ("division_to_axis_deg",),
+                                numeric=("division_to_axis_deg",))
         if div is None:
             s.absent.append(reason)
     else:
         s.absent.append(f"absent: model/divisions.csv ({hint})")
-    if summary is None and not (md / "summary.json").is_file():
+    if summary is None and not mf("summary.json") is not None:
         s.absent.append(f"absent: model/summary.json ({hint})")
     # numbers
     rows = []
@@ -522,8 +576,8 @@ def _section_model(d, angles):
         rows.append(("fraction elongated final", ts["fraction_elongated"].iloc[-1]))
     if rows:
         s.tables.append(("Model run", _kv(rows)))
-    if (md / "comparison.csv").is_file():
-        comp, reason = _read_csv(md / "comparison.csv", ("mode",))
+    if mf("comparison.csv") is not None:
+        comp, reason = _read_csv(mf("comparison.csv"), ("mode",))
         if comp is not None:
             s.tables.append(("Oriented vs random division (comparison.csv)", comp.map(_num)))
     if ts is not None:
@@ -536,8 +590,8 @@ def _section_model(d, angles):
                 f"the fraction of elongated cells (q > {q0:g}) against the step.",
             )
         )
-    tissue = md / "tissue_final.png"
-    if tissue.is_file():
+    tissue = mf("tissue_final.png")
+    if tissue is not None:
         data = tissue.read_bytes()
         if data.startswith(b"\x89PNG"):
             s.figures.append(

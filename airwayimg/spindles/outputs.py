@@ -74,11 +74,17 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
         A bad folder or spindle file (one sentence naming it).
     """
     from .. import __version__
+    from ..io import content_sha256
 
     pdir = Path(process_dir)
     axis, geometry, contours = read_process_dir(pdir)
     vox = geometry["voxel_size_um"]
-    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+    shape = geometry.get("stack_shape")
+    field = None
+    if shape is not None:  # the imaged box, x y z um: poles outside it are refused
+        field = [(shape[2] - 1) * vox[2], (shape[1] - 1) * vox[1], (shape[0] - 1) * vox[0]]
+    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox,
+                          field_um=field)
     angles = spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
     meta = {
         "version": __version__,
@@ -87,6 +93,7 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
         "format": table.attrs.get("format", fmt),
         "units": units,
         "voxel_size_um": [float(v) for v in vox],
+        "geometry_sha256": content_sha256(pdir / "geometry.json"),
         "axis_location": _AXIS_LOCATION,
         "contours_used": contours is not None,
         "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
@@ -140,9 +147,15 @@ def write_angles(
         )
     if plot and Path(plot).suffix.lower() != ".png":
         raise ParameterError(f"angles: --plot {plot} must end in .png")
-    angles, summary = measure_spindle_file(pdir, spindles_file, fmt=fmt, units=units)
-    figure = angle_histogram_figure(angles, summary=summary) if plot else None
-    with OutputBatch() as batch:
+    read_process_dir(pdir)  # not a process folder: refused before anything is locked
+    inputs = [*(pdir / n for n in ("axis.csv", "geometry.json", "contours.csv")),
+              Path(spindles_file)]
+    with OutputBatch(out.parent, result=f"angles:{out.stem}", inputs=inputs,
+                     command="angles") as batch:
+        for f in files.values():  # a folder or an input in the way: refused before measuring
+            batch.check(f)
+        angles, summary = measure_spindle_file(pdir, spindles_file, fmt=fmt, units=units)
+        figure = angle_histogram_figure(angles, summary=summary) if plot else None
         write_csv(angles, batch.path(files["angles"]), float_format="%.10g")
         write_json(summary, batch.path(files["summary"]))
         if figure is not None:

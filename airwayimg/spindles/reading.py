@@ -19,6 +19,9 @@ SPINDLE_FORMATS = ("auto", "poles", "fiji", "napari")
 #: Accepted coordinate units (``units`` of :func:`read_spindles`).
 SPINDLE_UNITS = ("px", "um")
 
+#: Largest spindle file read (a million spindles take about 60 MiB).
+SPINDLE_FILE_MAX_BYTES = 512 << 20
+
 _POLE_COLUMNS = ["x1", "y1", "z1", "x2", "y2", "z2"]
 #: The pole columns of a spindle table, um (what :func:`read_spindles` returns).
 POLE_COLUMNS_UM = ["x1_um", "y1_um", "z1_um", "x2_um", "y2_um", "z2_um"]
@@ -34,10 +37,20 @@ _LAYOUTS = (
 
 def _read_table(path: Path) -> pd.DataFrame:
     """Read a delimited text file as strings; raise SpindleFileError if it is not one."""
+    from ..io import regular_file_kind
+
     if not path.exists():
         raise SpindleFileError(f"{path}: spindle file does not exist")
     if path.is_dir():
         raise SpindleFileError(f"{path}: is a folder, not a spindle CSV file")
+    kind = regular_file_kind(path)
+    if kind is not None:
+        raise SpindleFileError(f"{path}: is {kind}, not a spindle CSV file")
+    if path.stat().st_size > SPINDLE_FILE_MAX_BYTES:
+        raise SpindleFileError(
+            f"{path}: is {path.stat().st_size / 2**20:.0f} MiB, too large for a spindle table "
+            f"(at most {SPINDLE_FILE_MAX_BYTES >> 20} MiB)"
+        )
     data = path.read_bytes()
     if not data.strip():
         raise SpindleFileError(f"{path}: spindle file is empty")
@@ -172,7 +185,8 @@ def _pair_rows(path, n_rows, groups=None):
     return first[order], second[order]
 
 
-def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.DataFrame:
+def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None,
+                  field_um=None) -> pd.DataFrame:
     """Read a table of spindle poles and return the poles in um.
 
     Parameters
@@ -205,6 +219,11 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         ``x * dx, y * dy, z * dz``.
     voxel_size_um : (3,) sequence of float, optional
         ``(dz, dy, dx)`` in um. Needed for ``units='px'`` and for Fiji files.
+    field_um : (3,) sequence of float, optional
+        The imaged box ``(x, y, z)`` in um, from 0 to the last voxel centre (the
+        process folder's ``stack_shape`` times its voxel size). A pole more than one
+        voxel outside it is refused, naming the row: a spindle outside the stack is a
+        unit or file mix-up, never counted in the statistics.
 
     Returns
     -------
@@ -219,7 +238,8 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         The file is missing, empty, not a CSV, of an unknown layout, lacks a
         column, has a missing or non-numeric coordinate (the message names the
         data row, counted from 1 below the header, and the column), has an odd
-        number of points in a paired layout, or a spindle whose poles coincide.
+        number of points in a paired layout, a spindle whose poles coincide, or one
+        outside ``field_um``.
     ParameterError
         Bad ``fmt``/``units``, or a voxel size needed but not given.
 
@@ -329,6 +349,8 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
             for k, (a, b) in enumerate(pairs_rows)
         ]
 
+    if field_um is not None:
+        _check_inside(path, xyz, labels, field_um, voxel_size_um, units)
     same = np.all(xyz[:, :3] == xyz[:, 3:], axis=1)
     if np.any(same):
         k = int(np.flatnonzero(same)[0])
@@ -348,3 +370,32 @@ def read_spindles(path, *, fmt="auto", units="um", voxel_size_um=None) -> pd.Dat
         )
     out.attrs["format"] = fmt
     return out
+
+
+def _check_inside(path, xyz, labels, field_um, voxel_size_um, units) -> None:
+    """Refuse poles outside the imaged box (more than one voxel beyond it)."""
+    ext = np.asarray(field_um, float).reshape(3)
+    if voxel_size_um is not None:
+        dz, dy, dx = (float(v) for v in voxel_size_um)
+        tol = np.array([dx, dy, dz])
+    else:
+        tol = 0.01 * np.maximum(ext, 1.0)
+    poles = xyz.reshape(-1, 2, 3)
+    out = np.any((poles < -tol) | (poles > ext + tol), axis=(1, 2))
+    if not np.any(out):
+        return
+    k = int(np.flatnonzero(out)[0])
+    pole = poles[k][int(np.any((poles[k] < -tol) | (poles[k] > ext + tol), axis=1).argmax())]
+    hint = ""
+    if voxel_size_um is not None:
+        scale = np.array([dx, dy, dz])
+        other = poles * scale if units == "um" else poles / scale
+        if np.all((other >= -tol) & (other <= ext + tol)):
+            hint = (" (they fit if the coordinates are pixels: pass --units px)" if units == "um"
+                    else " (they fit if the coordinates are um: pass --units um)")
+    raise SpindleFileError(
+        f"{path}: {labels[k]} has a pole at x, y, z = "
+        f"{', '.join(f'{v:.4g}' for v in pole)} um, outside the imaged stack (0-{ext[0]:.4g}, "
+        f"0-{ext[1]:.4g}, 0-{ext[2]:.4g} um); {int(out.sum())} of {len(out)} spindles lie "
+        f"outside{hint}"
+    )
