@@ -91,6 +91,7 @@ def _geometry(path: Path) -> dict:
     g = json.loads(path.read_text())
     g.pop("input")
     g.pop("outputs")
+    g.pop("output_files", None)  # digests of files whose floats differ in the 12th digit
     return g
 
 
@@ -117,9 +118,9 @@ def test_batch_matches_sequential_process(study, first_run, tmp_path):
         for name in ("contours.csv", "axis.csv"):
             assert (got / name).read_bytes() == (seq / name).read_bytes(), name
         record = json.loads((out / f"L{i}" / "batch_record.json").read_text())
-        assert sorted(record["outputs"]) == sorted(
-            [f"process/{p.name}" for p in got.iterdir()] + ["angles/angles.csv",
-                                                            "angles/angles_summary.json"])
+        assert sorted(record["outputs"]) == sorted(  # all but the hidden result record
+            [f"process/{p.name}" for p in got.iterdir() if not p.name.startswith(".")]
+            + ["angles/angles.csv", "angles/angles_summary.json"])
         assert _same(_geometry(got / "geometry.json"), _geometry(seq / "geometry.json"))
         # the angles are those of 'airwayimg angles' on the sequential result
         assert main(["angles", str(seq), str(root / f"lung{i}" / "spindles.csv"),

@@ -175,10 +175,14 @@ def test_ims_round_trip(tmp_path):
     np.testing.assert_array_equal(np.asarray(s.frames), TCZYX[:, 2])  # padding cropped
     assert s.metadata["channel_names"] == ["a", "b", "c"]
     assert s.reader["format"] == "imaris-ims" and s.reader["library"] == "h5py"
-    one = write_ims(tmp_path / "b.ims", TCZYX[:1, :1], voxel_um=(1.5, 0.5, 0.5), unit="nm")
+    one = write_ims(tmp_path / "b.ims", TCZYX[:1, :1], voxel_um=(1500, 500, 500), unit="nm")
     s1 = read_stack(one)
     np.testing.assert_array_equal(s1.data, TCZYX[0, 0])
-    assert s1.voxel_size_um == pytest.approx((1.5e-3, 0.5e-3, 0.5e-3), rel=1e-12)
+    assert s1.voxel_size_um == pytest.approx((1.5, 0.5, 0.5), rel=1e-12)
+    # the extents read in um where they are nm: an implausible voxel, refused
+    slip = write_ims(tmp_path / "c.ims", TCZYX[:1, :1], voxel_um=(1.5, 0.5, 0.5), unit="nm")
+    with pytest.raises(VoxelSizeError, match="not plausible"):
+        read_stack(slip)
 
 
 def test_ims_not_imaris(tmp_path):

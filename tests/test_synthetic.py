@@ -272,7 +272,8 @@ def test_cli_synth_writes_files(tmp_path, capsys):
     assert capsys.readouterr().out == ""
     names = {p.name for p in out.iterdir()}
     assert names == {"stack.tif", "truth_lumen.tif", "truth_wall.tif", "truth_axis.csv",
-                     "truth.json", "spindles.csv", "spindles_truth.csv", "slices"}
+                     "truth.json", "spindles.csv", "spindles_truth.csv", "slices",
+                     ".airwayimg-results.json"}  # the hidden record of the folder's results
     ref = make_synthetic_stack("straight", shape=(12, 96, 96), lumen_radius_um=6,
                                wall_thickness_um=5)
     st = read_stack(out / "stack.tif")
