@@ -325,7 +325,7 @@ class OutputBatch:
             self._lock = folder_lock(self.root, command=self.command)
             self._lock.__enter__()
             try:
-                _sweep(self.root, mine=set())
+                _sweep(self.root, mine=set(self._staging.values()))
                 self._check_previous()
             except BaseException:
                 self._lock.__exit__(None, None, None)

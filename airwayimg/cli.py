@@ -45,8 +45,25 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         metavar="Z",
         help="slice indices for --qc (default: three spread through the stack)",
     )
+    p.add_argument(
+        "--frames",
+        metavar="START:STOP",
+        help="time series: the frames to process (0-based, STOP excluded; default all)",
+    )
+    p.add_argument(
+        "--frame-interval",
+        type=float,
+        metavar="MIN",
+        help="time series: minutes between frames, overrides the file's metadata",
+    )
     _add_stage_args(p)
-    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="slices processed in parallel threads; for a time series, frames processed "
+        "in parallel processes (default 1)",
+    )
     p.add_argument(
         "--overwrite",
         action="store_true",
@@ -109,11 +126,9 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
 
 
-def _process_params(args):
-    """ReconstructionParams from the defaults and the stage flags that were given."""
-    from .process import process_params
-
-    return process_params(
+def _stage_options(args) -> dict:
+    """The stage flags as the keywords of ``process.process_params``."""
+    return dict(
         threshold_method=args.threshold_method,
         threshold_scope=args.threshold_scope,
         stick_method=args.stick_method,
@@ -124,43 +139,79 @@ def _process_params(args):
     )
 
 
+def _process_params(args):
+    """ReconstructionParams from the defaults and the stage flags that were given."""
+    from .process import process_params
+
+    return process_params(**_stage_options(args))
+
+
 def _run_process(args) -> int:
+    import warnings
     from pathlib import Path
 
     from ._progress import ProgressBar
-    from .process import process_stack
+    from .process import process_input
 
-    params = _process_params(args)
+    params = _stage_options(args)  # built where the frames are reconstructed
     bar = ProgressBar(f"process {Path(args.input).name}", quiet=args.quiet)
-    res = process_stack(
-        args.input,
-        out_dir=args.out,
-        export=args.export,
-        voxel_size_um=args.voxel_size,
-        channel=args.channel,
-        params=params,
-        seed=args.seed,
-        workers=args.workers,
-        qc_dir=args.qc,
-        qc_slices=args.qc_slices,
-        progress=bar,
-        overwrite=args.overwrite,
-    )
-    if not args.quiet:
-        g = res.geometry
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = process_input(
+            args.input,
+            out_dir=args.out,
+            export=args.export,
+            voxel_size_um=args.voxel_size,
+            channel=args.channel,
+            frames=args.frames,
+            frame_interval_min=args.frame_interval,
+            params=params,
+            seed=args.seed,
+            workers=args.workers,
+            qc_dir=args.qc,
+            qc_slices=args.qc_slices,
+            progress=bar,
+            overwrite=args.overwrite,
+        )
+    for w in caught:  # one line each (warnings may come from the library or a reader)
+        print(f"airwayimg process: warning: {w.message}", file=sys.stderr)
+    if args.quiet:
+        return 0
+    if hasattr(res, "timeseries"):
+        ts = res.timeseries
+        first, last = ts.iloc[0], ts.iloc[-1]
+        span = (f"{len(ts)} frames" if res.frame_interval_min is None
+                else f"{len(ts)} frames over {last['time_min'] - first['time_min']:g} min")
         print(
-            f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
-            f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
-            f"wall {_fmt(g['wall_thickness_um'])} um, "
-            f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+            f"time series: {span}; axis {first['axis_length_um']:.1f} -> "
+            f"{last['axis_length_um']:.1f} um, lumen radius {_fmt(first['lumen_radius_um'])} -> "
+            f"{_fmt(last['lumen_radius_um'])} um, shape index rho "
+            f"{first['shape_index_rho']:.3f} -> {last['shape_index_rho']:.3f}; drift of the "
+            f"last frame ({last['drift_x_um']:.2f}, {last['drift_y_um']:.2f}, "
+            f"{last['drift_z_um']:.2f}) um"
         )
         for note in res.notes:
             print(f"note: {note}")
+        dirs = res.files["frames"]
+        print(f"wrote {len(dirs)} frame folders: {dirs[0]} ... {dirs[-1].name}")
         for name, path in res.files.items():
-            if isinstance(path, list):
-                print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
-            else:
+            if name != "frames":
                 print(f"wrote {name}: {path}")
+        return 0
+    g = res.geometry
+    print(
+        f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
+        f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
+        f"wall {_fmt(g['wall_thickness_um'])} um, "
+        f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+    )
+    for note in res.notes:
+        print(f"note: {note}")
+    for name, path in res.files.items():
+        if isinstance(path, list):
+            print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
+        else:
+            print(f"wrote {name}: {path}")
     return 0
 
 
@@ -199,6 +250,14 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         metavar="PNG",
         help="write histograms of the three angles with the random-orientation density",
     )
+    p.add_argument(
+        "--rotation-threshold",
+        type=float,
+        metavar="DEG",
+        default=None,
+        help="time series: a spindle turning more than this between its first and last "
+        "observation is rotating, else fixed (default 17.5, ours)",
+    )
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
 
 
@@ -213,6 +272,7 @@ def _run_angles(args) -> int:
         units=args.units,
         output=args.output,
         plot=args.plot,
+        rotation_threshold_deg=args.rotation_threshold,
     )
     if not args.quiet:
         summary = run.summary
@@ -224,7 +284,34 @@ def _run_angles(args) -> int:
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
         )
+        if summary.get("n_branches", 1) > 1:
+            for entry in summary["by_branch"]:
+                a = entry["angles"]["angle_to_axis_deg"]
+                print(f"branch {entry['branch_id']}: {entry['n_spindles']} spindles, angle to "
+                      f"its own axis mean {a['mean_deg']:.3g}, median {a['median_deg']:.3g} deg, "
+                      f"KS p = {a['p_value']:.3g}")
+        if run.dynamics_summary is not None:
+            _print_dynamics(run)
     return 0
+
+
+def _print_dynamics(run) -> None:
+    from .spindles.dynamics import dynamics_summary_frame
+
+    d = run.dynamics_summary
+    print(
+        f"spindle tracks: {d['n_spindles']} ({d['n_classified']} with >= 2 observations), "
+        f"rotating above {d['rotation_threshold_deg']:g} deg -> {run.files['dynamics']}"
+    )
+    print(dynamics_summary_frame(d).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print("angles at each track's last observation; KS p against random orientation")
+    m = d.get("model")
+    if m is not None:
+        print(
+            f"fixed spindles: measured {_fmt(d['fixed_fraction'])}, model "
+            f"({m['mode']}) fraction of fixed-spindle divisions "
+            f"{_fmt(m['fraction_fixed_spindle_divisions'])}"
+        )
 
 
 # ---------------------------------------------------------------------------- model
@@ -233,6 +320,14 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument(
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--branch",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="branch of a branched axis (branches.csv branch_id) whose length and "
+        "circumference set L and H (default: the longest)",
     )
     p.add_argument(
         "--steps",
@@ -280,7 +375,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
     from .io import read_json
-    from .model.generation import params_from_geometry
+    from .model.generation import branch_geometry, params_from_geometry
     from .model.params import ModelParams
 
     # model-sweep has no single mode, seed or stretch (its flags fill modes, seeds, stretches)
@@ -298,7 +393,9 @@ def _model_params(args):
     if args.geometry:
         geometry = read_json(args.geometry)
         try:
-            params = params_from_geometry(geometry, params)
+            branch = getattr(args, "branch", None)  # model-sweep: the longest branch
+            params = params_from_geometry(geometry, params, branch_id=branch)
+            args.branch_used = branch_geometry(geometry, branch)["branch_id"]
         except AirwayImgError as exc:
             raise type(exc)(f"{args.geometry}: {exc}") from None
     return params
@@ -311,7 +408,8 @@ def _run_model(args) -> int:
     params = _model_params(args)
     bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
     run = write_model_run(
-        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar
+        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar,
+        branch_id=getattr(args, "branch_used", None),
     )
     if not args.quiet:
         summary, comparison = run.summary, run.comparison
@@ -1223,8 +1321,13 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def get_arg_parser() -> argparse.ArgumentParser:
-    """Build the argument parser (a function, so docs and tests can render it)."""
+def get_arg_parser(commands=None) -> argparse.ArgumentParser:
+    """Build the argument parser (a function, so docs and tests can render it).
+
+    ``commands`` (names of subcommands) builds only those subcommands' arguments: the
+    options of some import their choices from the science modules, which ``main``
+    imports only for the command it runs. None builds every subcommand.
+    """
     parser = _Parser(
         prog="airwayimg",
         description="Reconstruct embryonic airway tubes from two-photon Z-stacks, measure "
@@ -1233,6 +1336,8 @@ def get_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"airwayimg {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (add_args, run, help_text) in _COMMANDS.items():
+        if commands is not None and name not in commands:
+            continue
         sp = sub.add_parser(name, help=help_text, description=help_text)
         add_args(sp)
         sp.set_defaults(_run=run)
@@ -1251,7 +1356,11 @@ def main(argv=None) -> int:
     from .errors import Interrupted
 
     logging.getLogger("tifffile").addHandler(logging.NullHandler())  # no log lines on stderr
-    parser = get_arg_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the first word that is not an option names the command; an unknown one (a typo,
+    # --help) gets the whole parser, which lists every command
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = get_arg_parser([first] if first in _COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help(sys.stderr)

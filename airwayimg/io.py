@@ -56,6 +56,10 @@ __all__ = [
     "read_csv_table",
     "folder_file",
     "regular_file_kind",
+    "SERIES_FILE",
+    "FRAMES_DIR",
+    "frame_dir",
+    "read_series_dir",
 ]
 
 #: The apical and basal surfaces and the axis, written into every process folder (VTU,
@@ -177,11 +181,127 @@ def write_json(data: dict, path) -> Path:
     return write_bytes((text + "\n").encode("utf-8"), path)
 
 
-def write_csv(frame, path, *, float_format: str = "%.6g") -> Path:
-    """Write a pandas DataFrame as CSV without its index, atomically."""
-    with atomic_path(path) as tmp:
-        frame.to_csv(tmp, index=False, float_format=float_format)
-    return Path(path)
+def write_csv(table, path, *, float_format: str = "%.6g") -> Path:
+    """Write a table as CSV without an index, atomically.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame or dict of str -> 1-D array_like
+        The columns in order (a dict's columns must all have the same length).
+    path : str or Path
+    float_format : str
+        ``%``-format of float cells.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    The text is that of ``DataFrame.to_csv(index=False, float_format=float_format)``:
+    floats through ``float_format`` (``inf``, ``-inf``; NaN as an empty cell), integers
+    and ``True`` / ``False`` as they print, text quoted only where it holds a comma, a
+    quote or a line break. Columns of numbers, bools and text are formatted here
+    (several times faster than pandas, and without importing it for a dict); a frame
+    with other column types (dates, categories, nullable types) is written by pandas.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.csv"
+    >>> _ = write_csv({"z_index": [0, 1], "x_um": [0.5, float("nan")],
+    ...                "kind": ["apical", "a, b"]}, p)
+    >>> print(p.read_text(), end="")
+    z_index,x_um,kind
+    0,0.5,apical
+    1,,"a, b"
+    """
+    text = _csv_text(table, float_format)
+    if text is None:  # column types we do not format: pandas does
+        if isinstance(table, dict):
+            import pandas as pd
+
+            table = pd.DataFrame(table)
+        with atomic_path(path) as tmp:
+            table.to_csv(tmp, index=False, float_format=float_format)
+        return Path(path)
+    return write_bytes(text.encode("utf-8"), path)
+
+
+def _csv_quote(text: str) -> str:
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _csv_cells(values, float_format):
+    """The CSV cells of one column (list of str), or None for a type we do not format.
+
+    Each distinct value is formatted once (floats by bit pattern, so ``-0`` stays).
+    """
+    kind = values.dtype.kind
+    if kind in "fiub":
+        values = np.ascontiguousarray(values)
+        keys = values.view(f"u{values.dtype.itemsize}") if kind == "f" else values
+        distinct, where = np.unique(keys, return_inverse=True)
+        if kind == "f":
+            distinct = distinct.view(values.dtype)
+            text = [float_format % v for v in distinct.tolist()]
+            for i in np.flatnonzero(np.isnan(distinct)).tolist():
+                text[i] = ""
+        else:
+            text = [str(v) for v in distinct.tolist()]
+        return np.array(text, dtype=object)[where.ravel()].tolist()
+    if kind == "O":
+        items = values.tolist()
+        text = {}
+        for v in set(items) - {None}:
+            if isinstance(v, str):
+                text[v] = _csv_quote(v)
+            elif isinstance(v, float) and v != v:
+                text[v] = ""
+            else:
+                return None  # numbers or objects in a text column: as pandas prints them
+        text[None] = ""
+        return [text[v] for v in items]
+    return None
+
+
+def _csv_text(table, float_format):
+    """The CSV text of ``table`` (see :func:`write_csv`), or None to leave it to pandas."""
+    if isinstance(table, dict):
+        names = list(table)
+        columns = [np.asarray(table[n]) for n in names]
+        if any(c.ndim != 1 for c in columns) or len({len(c) for c in columns}) > 1:
+            raise ParameterError(
+                f"write_csv: the columns must be 1-D and of one length, got shapes "
+                f"{[c.shape for c in columns]}"
+            )
+    else:
+        names = list(table.columns)
+        if not table.columns.is_unique or not all(isinstance(n, str) for n in names):
+            return None
+        import pandas as pd
+
+        columns = []
+        for n, d in zip(names, table.dtypes, strict=True):
+            if isinstance(d, np.dtype):
+                columns.append(table[n].to_numpy())
+            elif isinstance(d, pd.StringDtype):  # text columns (pandas >= 3)
+                columns.append(table[n].to_numpy(dtype=object, na_value=None))
+            else:
+                return None  # other extension types (nullable, categorical, dates)
+    if len(names) < 2 or not all(isinstance(n, str) for n in names):
+        return None  # one column: csv quotes an empty cell, leave such rules to pandas
+    cells = []
+    for c in columns:
+        col = _csv_cells(c, float_format)
+        if col is None:
+            return None
+        cells.append(col)
+    lines = [",".join(_csv_quote(n) for n in names)]
+    lines.extend(",".join(row) for row in zip(*cells, strict=True))
+    return "\n".join(lines) + "\n"
 
 
 def write_bytes(data: bytes, path) -> Path:
@@ -216,7 +336,7 @@ def write_rgba_png(image, path) -> Path:
     return write_bytes(buf.tobytes(), path)
 
 
-def write_mesh(mesh, path, *, tmp_path=None) -> Path:
+def write_mesh(mesh, path, *, tmp_path=None, compress=True) -> Path:
     """Write a ``meshio.Mesh`` atomically, the format chosen from the extension.
 
     Parameters
@@ -226,6 +346,9 @@ def write_mesh(mesh, path, *, tmp_path=None) -> Path:
         Destination; its extension must be one of :data:`MESH_FORMATS`.
     tmp_path : Path, optional
         Write here instead (used by :class:`OutputBatch`, which renames later).
+    compress : bool
+        .vtu only: zlib-compress the arrays (meshio's default; about 3x smaller and
+        10x slower to write than raw binary).
 
     Raises
     ------
@@ -244,6 +367,8 @@ def write_mesh(mesh, path, *, tmp_path=None) -> Path:
     kwargs = {"data_format": "XML"} if fmt == "xdmf" else {}
     if fmt == "stl":
         kwargs = {"binary": True}  # ~5x smaller than ASCII, and reads back without warnings
+    if fmt == "vtu" and not compress:
+        kwargs = {"compression": None}
     if tmp_path is not None:
         meshio.write(tmp_path, mesh, file_format=fmt, **kwargs)
         return path
@@ -1512,7 +1637,8 @@ def _tiff_reader_record(stack: Stack) -> dict:
     }
 
 
-def open_stack(path, *, voxel_size_um=None, channel=None, frame_interval_min=None) -> Stack:
+def open_stack(path, *, voxel_size_um=None, channel=None, frame_interval_min=None,
+               work_bytes_per_voxel=0.0) -> Stack:
     """Open a stack or a time series without reading its pixels where the format allows.
 
     Like :func:`read_stack`, but a time series is not refused and comes back lazily:
@@ -1533,6 +1659,8 @@ def open_stack(path, *, voxel_size_um=None, channel=None, frame_interval_min=Non
         Time between frames, minutes; overrides the file's metadata (ImageJ
         ``finterval`` in its ``tunit``, seconds when there is none; OME
         ``TimeIncrement`` in its ``TimeIncrementUnit``, or the planes' ``DeltaT``).
+    work_bytes_per_voxel : float, optional
+        As :func:`read_stack`, for a single stack read into memory.
 
     Returns
     -------
@@ -1580,7 +1708,8 @@ def open_stack(path, *, voxel_size_um=None, channel=None, frame_interval_min=Non
             stack = _tiff_series(path_, str(path), override, channel,
                                  read_interval=interval is None)
         if stack is None:
-            stack = read_stack(path, voxel_size_um=voxel_size_um, channel=channel)
+            stack = read_stack(path, voxel_size_um=voxel_size_um, channel=channel,
+                               work_bytes_per_voxel=work_bytes_per_voxel)
     if interval is not None:
         stack.frame_interval_min = interval
         stack.reader.setdefault("metadata_used", {})["frame_interval"] = (
@@ -2202,3 +2331,50 @@ def _check_recorded_files(d: Path, geometry: dict, geo_path: Path) -> None:
                 "'airwayimg process' wrote them, or comes from another run); re-run 'airwayimg "
                 "process'"
             )
+
+
+#: The record of a time-series run of ``process``, and where its frames' folders are.
+SERIES_FILE = "series.json"
+FRAMES_DIR = "frames"
+
+
+def frame_dir(series_dir, frame: int) -> Path:
+    """The folder of frame ``frame`` (0-based, its index in the input) of a series run:
+    ``series_dir/frames/t0003``."""
+    return Path(series_dir) / FRAMES_DIR / f"t{int(frame):04d}"
+
+
+def read_series_dir(path):
+    """``series.json`` of an ``airwayimg process`` run on a time series, checked.
+
+    Returns
+    -------
+    dict
+        ``series.json``; ``frames`` is the list of processed frames (0-based input
+        indices), ``frame_interval_min`` a number or None.
+
+    Raises
+    ------
+    AirwayImgError
+        ``path`` holds no readable ``series.json``, or it lacks the frames, or a frame's
+        folder is missing (named in the message).
+    """
+    d = Path(path)
+    f = d / SERIES_FILE
+    if not f.is_file():
+        raise AirwayImgError(f"{d}: has no {SERIES_FILE} (not the output of 'airwayimg process' "
+                             "on a time series)")
+    series = read_json(f)
+    frames = series.get("frames")
+    if not isinstance(frames, list) or not frames or not all(
+        isinstance(t, int) and t >= 0 for t in frames
+    ):
+        raise AirwayImgError(f"{f}: 'frames' must be a non-empty list of frame numbers")
+    interval = series.get("frame_interval_min")
+    if interval is not None and not (isinstance(interval, (int, float)) and interval > 0):
+        raise AirwayImgError(f"{f}: 'frame_interval_min' must be a number > 0 or null")
+    check_spacing(str(f), "'voxel_size_um'", series.get("voxel_size_um"), error=AirwayImgError)
+    for t in frames:
+        if not (frame_dir(d, t) / "axis.csv").is_file():
+            raise AirwayImgError(f"{d}: frame {t} has no folder {frame_dir(d, t)} with axis.csv")
+    return series

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,11 +24,15 @@ from .io import (
     write_mesh,
     write_png,
 )
-from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
 from .reconstruct.types import SliceResult
+
+if TYPE_CHECKING:  # the pipeline (numba, matplotlib...) is imported where it runs, so a
+    # time series' parent process, which reconstructs nothing, stays small
+    from .reconstruct.pipeline import Reconstruction, ReconstructionParams
 
 __all__ = [
     "ProcessResult",
+    "process_input",
     "process_stack",
     "default_output_dir",
     "default_qc_slices",
@@ -84,6 +89,8 @@ def process_params(
     'montecarlo'
     """
     from dataclasses import replace
+
+    from .reconstruct.pipeline import ReconstructionParams
 
     p = ReconstructionParams()
     th = {}
@@ -148,7 +155,7 @@ def _legacy_result(out: Path) -> dict | None:
     files = []
     for v in outputs.values():
         files += [str(f) for f in (v if isinstance(v, list) else [v]) if isinstance(f, str)]
-    names = ("contours.csv", "axis.csv", "geometry.json", SURFACES_FILE)
+    names = ("contours.csv", "axis.csv", "branches.csv", "geometry.json", SURFACES_FILE)
     files += [str(out / n) for n in names]
     return {"input": geometry.get("input"), "files": files}
 
@@ -194,6 +201,17 @@ def slice_result(reconstruction: Reconstruction, raw_stack, z: int) -> SliceResu
     )
 
 
+def _lean_mesh(mesh):
+    """The mesh with float32 points, int32 cells and cell data only (no point normals)."""
+    import meshio
+
+    return meshio.Mesh(
+        np.asarray(mesh.points, dtype=np.float32),
+        [(block.type, np.asarray(block.data, dtype=np.int32)) for block in mesh.cells],
+        cell_data={k: [np.asarray(v) for v in vals] for k, vals in mesh.cell_data.items()},
+    )
+
+
 def process_stack(
     input_path,
     *,
@@ -209,9 +227,11 @@ def process_stack(
     progress=None,
     overwrite: bool = False,
     batch: OutputBatch | None = None,
+    extra_geometry: dict | None = None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
-    ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels) atomically.
+    ``branches.csv``, ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels)
+    atomically.
 
     Parameters
     ----------
@@ -238,12 +258,15 @@ def process_stack(
     qc_slices : list of int, optional
         Slices for the QC panels (default: three spread through the tissue).
     progress : callable(done, total), optional
+    batch : OutputBatch, optional
+        Register the outputs in this batch instead of publishing them (the caller
+        publishes them, with others: the frames of a time series).
+    extra_geometry : dict, optional
+        Entries recorded in ``geometry.json`` after ``channel`` (a frame's ``frame``,
+        ``time_min`` and ``series``); none by default.
     overwrite : bool
         Replace a result in ``out_dir`` made from another input (refused otherwise); a
         result of the same input is always replaced as a whole.
-    batch : OutputBatch, optional
-        Register the outputs in this batch instead of publishing them (the caller
-        publishes them, with others, and holds the folder's lock).
 
     Returns
     -------
@@ -270,6 +293,8 @@ def process_stack(
     from ._validate import check_choice, resolve_seed
     from .errors import ParameterError
     from .io import MESH_FORMATS
+    from .reconstruct.contours import loops_columns
+    from .reconstruct.pipeline import ReconstructionParams, reconstruct_stack
 
     params = ReconstructionParams() if params is None else params
     # cheap checks first: nothing is read or written before they pass
@@ -294,16 +319,17 @@ def process_stack(
         if out_dir is None:
             raise ParameterError("process: an in-memory Stack needs out_dir")
         input_path = stack.source
-        input_id, inputs = str(stack.source), []
     else:
         stack = None
-        p_in = Path(input_path)
-        input_id = str(p_in.resolve()) if p_in.exists() else str(input_path)
-        inputs = [p_in]
+    p_in = Path(input_path)
+    known = p_in.exists()
+    input_id = str(p_in.resolve()) if known else str(input_path)
+    inputs = [p_in] if known else []
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
     files = {
         "contours": out / "contours.csv",
         "axis": out / "axis.csv",
+        "branches": out / "branches.csv",
         "geometry": out / "geometry.json",
         "surfaces": out / SURFACES_FILE,
     }
@@ -314,11 +340,10 @@ def process_stack(
                 f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
                 "another name"
             )
-    own = batch is None
     publication = (
         OutputBatch(out, result="process", inputs=inputs, input_id=input_id,
                     overwrite=overwrite, previous=_legacy_result(out), command="process")
-        if own else contextlib.nullcontext(batch)
+        if batch is None else contextlib.nullcontext(batch)
     )
     with publication as batch:
         # every destination is checked before the long work (a folder in the way, an input)
@@ -355,6 +380,7 @@ def process_stack(
             "voxel_size_source": stack.voxel_size_source,
             "reader": stack.reader,
             "channel": stack.metadata.get("channel"),
+            **(extra_geometry or {}),
             **geometry,
         }
         if qc_dir is not None and qc_slices is None:
@@ -364,17 +390,27 @@ def process_stack(
         from .reconstruct.surfaces import build_mesh
 
         staged = {}
-        staged["contours"] = write_csv(rec.contours_frame(), batch.path(files["contours"]))
-        staged["axis"] = write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
-        # Both surfaces and the axis, always in the folder (napari and the report read it).
+        # from columns: the same text as the frames' to_csv, without importing pandas
+        staged["contours"] = write_csv(
+            loops_columns(rec.loops_by_slice, voxel_size_um=rec.voxel_size_um),
+            batch.path(files["contours"]),
+        )
+        staged["axis"] = write_csv(rec.axis.to_columns(), batch.path(files["axis"]))
+        staged["branches"] = write_csv(rec.axis.branches_columns(), batch.path(files["branches"]))
+        # Both surfaces and the axis, always in the folder (napari and the report read it),
+        # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
+        # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).
         surfaces_mesh, _ = build_mesh(
-            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu"
+            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu",
+            axis_branch_id=rec.axis.branch_ids,
         )
         staged["surfaces"] = batch.path(files["surfaces"])
-        write_mesh(surfaces_mesh, files["surfaces"], tmp_path=staged["surfaces"])
+        write_mesh(_lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=staged["surfaces"],
+                   compress=False)
         if export is not None:
             mesh, note = build_mesh(
-                rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
+                rec.apical, rec.basal, axis_points_um=rec.axis.points_um,
+                fmt=export.suffix.lower(), axis_branch_id=rec.axis.branch_ids,
             )
             write_mesh(mesh, export, tmp_path=batch.path(export))
             files["mesh"] = export
@@ -398,3 +434,60 @@ def process_stack(
         write_json(geometry, batch.path(files["geometry"]))
     result.files = files
     return result
+
+
+def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_size_um=None,
+                  channel=None, out_dir=None, params=None, **kwargs):
+    """``airwayimg process``: a single stack as :func:`process_stack`, a time series as
+    :func:`~airwayimg.timelapse.process_series`.
+
+    The input is opened once (:func:`~airwayimg.io.open_stack`, lazily for a series);
+    a stack without a T axis gives exactly what :func:`process_stack` gives.
+
+    Parameters
+    ----------
+    input_path : str or Path
+    frames : str, slice or (int, int), optional
+        Time series only: the frames to process (``'START:STOP'``, 0-based).
+    frame_interval_min : float, optional
+        Time series only: overrides the file's frame interval, minutes.
+    voxel_size_um, channel, out_dir
+        As :func:`process_stack`.
+    params : ReconstructionParams or dict, optional
+        The parameters, or the keywords of :func:`process_params` (a dict: a time series'
+        parent process then never imports the reconstruction stages).
+    **kwargs
+        The other keywords of :func:`process_stack` (``export``, ``seed``, ``workers``,
+        ``qc_dir``, ``qc_slices``, ``progress``).
+
+    Returns
+    -------
+    ProcessResult or SeriesResult
+
+    Raises
+    ------
+    ParameterError
+        ``frames`` or ``frame_interval_min`` for a single stack.
+    """
+    from ._limits import PIPELINE_BYTES_PER_VOXEL
+    from .errors import ParameterError
+    from .io import open_stack
+
+    stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
+                       frame_interval_min=frame_interval_min,
+                       work_bytes_per_voxel=PIPELINE_BYTES_PER_VOXEL)
+    if stack.n_frames > 1:
+        from .timelapse import process_series
+
+        return process_series(input_path, stack=stack, frames=frames, out_dir=out_dir,
+                              params=params, **kwargs)
+    if frames is not None or frame_interval_min is not None:
+        flag = "--frames" if frames is not None else "--frame-interval"
+        raise ParameterError(
+            f"process: {input_path} is a single stack (no T axis); {flag} applies to a "
+            "time series"
+        )
+    if isinstance(params, dict):
+        params = process_params(**params)
+    out = out_dir if out_dir is not None else default_output_dir(input_path)
+    return process_stack(stack, out_dir=out, params=params, **kwargs)

@@ -106,8 +106,8 @@ def test_base_run_files(base):
     files = _all_files(out)
     qc = [f for f in files if f.startswith("qc")]
     assert sorted(set(files) - set(qc)) == [  # the hidden record of the folder's results
-        ".airwayimg-results.json", "axis.csv", "contours.csv", "geometry.json", "surfaces.vtu",
-        "tube.vtu"
+        ".airwayimg-results.json", "axis.csv", "branches.csv", "contours.csv", "geometry.json",
+        "surfaces.vtu", "tube.vtu"
     ]
     assert len(qc) == 3, qc
     for f in qc:

@@ -62,6 +62,7 @@ def write_model_run(
     compare: bool = False,
     geometry_file=None,
     progress=None,
+    branch_id: int | None = None,
 ) -> ModelRun:
     """Run the model and write its folder: tables, final cells, figures, summary.
 
@@ -76,6 +77,9 @@ def write_model_run(
         ``comparison.csv`` (oriented vs random tube elongation L/H).
     geometry_file : str or Path, optional
         The ``geometry.json`` the dimensions came from (recorded in the summary).
+    branch_id : int, optional
+        The branch of that geometry's axis tree the dimensions are of (recorded in the
+        summary as ``branch_id``).
     progress : callable(done, total), optional
         Called after each step (over both runs with ``compare``).
 
@@ -109,11 +113,13 @@ def write_model_run(
             batch.check(f)
         return _run_and_write(params, files, batch, compare=compare,
                               geometry_file=geometry_file, progress=progress,
+                              branch_id=branch_id,
                               geometry_sha256=(None if geometry_file is None
                                                else content_sha256(geometry_file)))
 
 
-def _run_and_write(params, files, batch, *, compare, geometry_file, progress, geometry_sha256):
+def _run_and_write(params, files, batch, *, compare, geometry_file, progress, branch_id,
+                   geometry_sha256):
     if compare:
         other = next(m for m in MODES if m != params.mode)
         results, comparison = compare_modes(params, progress=progress, modes=(params.mode, other))
@@ -124,6 +130,7 @@ def _run_and_write(params, files, batch, *, compare, geometry_file, progress, ge
     summary = dict(result.summary)
     summary["geometry"] = None if geometry_file is None else str(geometry_file)
     summary["geometry_sha256"] = geometry_sha256
+    summary["branch_id"] = None if branch_id is None else int(branch_id)
     if comparison is not None:
         summary["comparison"] = comparison.to_dict(orient="records")
     others = {control.params.mode: control} if control is not None else None
