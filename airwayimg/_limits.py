@@ -45,6 +45,7 @@ __all__ = [
     "MODEL_STEPS_MAX",
     "SYNTH_BYTES_PER_VOXEL",
     "SPINDLES_MAX",
+    "FRAMES_MAX",
     "MEMORY_LIMIT_ENV",
     "available_memory_bytes",
     "check_memory",
@@ -84,6 +85,9 @@ MODEL_STEPS_MAX = 1_000_000
 #: Memory of the synthetic generator per voxel, bytes (distance fields, texture and masks;
 #: measured ~25 B at 12.6 million voxels).
 SYNTH_BYTES_PER_VOXEL = 40
+
+#: Most frames of a synthetic time series (hours of imaging at a frame a minute).
+FRAMES_MAX = 10_000
 
 #: Most spindles a synthetic stack gets.
 SPINDLES_MAX = 100_000

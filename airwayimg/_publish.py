@@ -12,13 +12,15 @@ With a result folder (``root``) the batch also
 - locks the folder for the run (``.airwayimg.lock``, POSIX ``flock``): a second run
   into it refuses; the kernel drops the lock when a run dies, so a crash never leaves a
   stale lock, and the next run removes what a killed run left in the folder;
-- refuses outputs that are folders, inputs of the run (or inside an input folder), part
-  of another result in the folder, or that a symbolic link would lead out of it;
+- refuses outputs that are folders, inputs of the run (or directly in an input folder),
+  part of another command's result in the folder, or that a symbolic link would lead out
+  of it;
 - records the result in the folder's ledger (``.airwayimg-results.json``: command,
-  input, files) and, on publication, removes the files of the earlier result of the same
-  name that this one does not write, so a re-run replaces its result as a whole and
-  results are never mixed. An earlier result made from another input is refused unless
-  ``overwrite`` is given.
+  input, files; no time stamp, so the same run gives the same bytes) and, on
+  publication, removes the files of the earlier result of the same name that this one
+  does not write, so a re-run replaces its result as a whole and results are never
+  mixed. An earlier result made from another input is refused unless ``overwrite`` is
+  given.
 
 Files that airwayimg did not write are never removed.
 """
@@ -273,8 +275,8 @@ class OutputBatch:
         On publication the files of the earlier result of that name which this one does
         not write are removed (a re-run replaces the result as a whole).
     inputs : sequence of paths, optional
-        Files and folders the run reads: an output onto one of them, or inside one of
-        the folders, is refused.
+        Files and folders the run reads: an output onto one of them, or directly into one
+        of the folders (a folder of slices would change), is refused.
     input_id : str, optional
         What the result is made from (recorded); with ``overwrite=False`` an earlier
         result of the same name made from another input is refused.
@@ -383,9 +385,10 @@ class OutputBatch:
         for inp in self.inputs:
             if final == inp or (final.exists() and inp.exists() and os.path.samefile(final, inp)):
                 raise OutputError(f"{final} is an input of this run; an output cannot replace it")
-            if inp.is_dir() and _inside(final.resolve(), inp.resolve()):
+            if inp.is_dir() and final.parent.resolve() == inp.resolve():
                 raise OutputError(
-                    f"{final} is inside the input folder {inp}; an output cannot change an input"
+                    f"{final} would be written into the input folder {inp}, changing the input "
+                    "(write into a sub-folder or elsewhere)"
                 )
         if any(final == f for _, f in self._pending):
             raise OutputError(f"{final} is named twice among the outputs of this run")
@@ -397,8 +400,9 @@ class OutputBatch:
                     "outputs stay inside it"
                 )
             for name, entry in read_ledger(self.root).items():
-                if name == self.result:
-                    continue
+                if name == self.result or (isinstance(entry, dict)
+                                           and entry.get("command") == self.command):
+                    continue  # the same command's other result: this one takes the file over
                 if any(final == f for f in _entry_files(self.root, entry)):
                     raise OutputError(
                         f"{final} belongs to the {name} result in {self.root}; an output of "
@@ -564,11 +568,14 @@ class OutputBatch:
         except (OSError, ValueError):
             data = {}
         results = data.get("results", {})
+        taken = {_rel(self.root, f) for _, f in pending}
+        for entry in results.values():  # files this result took over from another
+            if isinstance(entry, dict) and isinstance(entry.get("files"), list):
+                entry["files"] = [f for f in entry["files"] if f not in taken]
         results[self.result] = {
             "command": self.command,
             "input": self.input_id,
             "files": [_rel(self.root, f) for _, f in pending],
-            "written": time.strftime("%Y-%m-%dT%H:%M:%S"),
         }
         text = json.dumps({"version": 1, "results": results}, indent=1) + "\n"
         stage = self._staging_for(path)

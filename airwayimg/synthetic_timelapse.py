@@ -306,6 +306,11 @@ def make_synthetic_series(
         raise ParameterError(f"{fn}: {', '.join(clash)} are set frame by frame by the series")
     if isinstance(n_frames, bool) or int(n_frames) != n_frames or n_frames < 2:
         raise ParameterError(f"{fn}: n_frames must be an integer >= 2, got {n_frames!r}")
+    from ._limits import FRAMES_MAX
+    from .errors import ResourceLimitError
+
+    if n_frames > FRAMES_MAX:
+        raise ResourceLimitError(f"{fn}: {n_frames} frames are above the limit of {FRAMES_MAX}")
     n_frames = int(n_frames)
     if frame_interval_min is not None:
         check_positive(fn, "frame_interval_min", frame_interval_min)

@@ -181,11 +181,16 @@ _JSON = st.recursive(
                             st.dictionaries(st.text(max_size=6), inner, max_size=4)),
     max_leaves=8,
 )
+_TREE = st.fixed_dictionaries({"branches": st.lists(st.dictionaries(
+    st.sampled_from(["branch_id", "length_um", "mid_wall_circumference_um",
+                     "apical_circumference_um"]),
+    st.one_of(_JSON, st.integers(0, 3), st.floats(1, 500))), max_size=3)})
 
 
 @FUZZ
-@given(changes=st.dictionaries(st.sampled_from(sorted(GEOMETRY) + ["output_files", "x"]),
-                               st.one_of(_JSON, st.just("<drop>")), max_size=5),
+@given(changes=st.dictionaries(st.sampled_from(sorted(GEOMETRY) + ["output_files", "tree",
+                                                                   "main_branch_id", "x"]),
+                               st.one_of(_JSON, _TREE, st.just("<drop>")), max_size=5),
        axis_edits=st.lists(st.tuples(st.integers(0, 4), st.integers(0, 10), _CELL),
                            max_size=3),
        raw_json=st.one_of(st.none(), st.binary(max_size=64)))

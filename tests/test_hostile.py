@@ -147,6 +147,7 @@ def test_compressed_tiff_cut_short(sample, tmp_path):
 
 def test_model_geometry_beyond_any_tube(proc_copy, tmp_path):
     g = json.loads((proc_copy / "geometry.json").read_text())
+    g.pop("tree", None)  # one tube: the model takes the top-level length and circumference
     g.update(axis_length_um=1e300, mid_wall_circumference_um=1e300)
     geo = tmp_path / "g.json"
     geo.write_text(json.dumps(g))
@@ -424,7 +425,7 @@ def test_rerun_replaces_the_result_as_a_whole(sample, tmp_path):
     assert run("process", sample["S"], "--out", out, "--quiet")[0] == 0
     assert not (out / "qc").exists() and not (out / "m.vtu").exists()  # the first run's
     g = json.loads((out / "geometry.json").read_text())
-    assert set(g["outputs"]) == {"contours", "axis", "geometry", "surfaces"}
+    assert set(g["outputs"]) == {"contours", "axis", "branches", "geometry", "surfaces"}
     rc, _, err = run("report", out, "--quiet", "--no-3d")
     assert rc == 0, err
     assert not list((out / "report_figures").glob("qc_slice_*"))
@@ -538,6 +539,17 @@ def test_outputs_do_not_follow_a_symlinked_folder_out(sample, tmp_path):
     assert list(outside.iterdir()) == []
 
 
+def test_no_output_into_an_input_folder_of_slices(tmp_path):
+    src = tmp_path / "s"
+    assert run("synth", "--out", src, "--geometry", "straight", "--shape", "12", "64", "64",
+               "--bmp", "--quiet")[0] == 0
+    before = snapshot(src / "slices")
+    rc, _, err = run("process", src / "slices", "--out", src / "slices", "--voxel-size", "2",
+                     "0.8", "0.8", "--quiet")
+    refused(rc, err, "into the input folder", "changing the input")
+    assert snapshot(src / "slices") == before
+
+
 def test_default_output_folders_are_unique_per_input(tmp_path):
     from airwayimg.process import default_output_dir
 
@@ -576,6 +588,7 @@ def test_truncated_uncompressed_tiff_is_called_truncated(sample, tmp_path):
 
 def test_boolean_axis_length_is_a_type_error(proc_copy, tmp_path):
     g = json.loads((proc_copy / "geometry.json").read_text())
+    g.pop("tree", None)
     g["axis_length_um"] = True
     geo = tmp_path / "g.json"
     geo.write_text(json.dumps(g))

@@ -110,13 +110,16 @@ def test_frame_is_a_single_stack_run(series_run, tmp_path):
     assert rc == 0
     frame = out / "frames" / "t0001"
     names = sorted(p.name for p in frame.iterdir())
-    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir())
+    # the same files; the folder's hidden result record is the series' (at its root)
+    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir()
+                           if p.name != ".airwayimg-results.json")
     for name in set(names) - {"geometry.json"}:  # axis, contours, surfaces, the mesh...
         assert (tmp_path / "alone" / name).read_bytes() == (frame / name).read_bytes(), name
     a = json.loads((tmp_path / "alone" / "geometry.json").read_text())
     b = json.loads((frame / "geometry.json").read_text())
     differ = {k for k in set(a) | set(b) if a.get(k) != b.get(k)}
-    assert differ == {"input", "reader", "outputs", "frame", "time_min", "series"}
+    # (both record their outputs relative to their folder: the same)
+    assert differ == {"input", "reader", "frame", "time_min", "series"}
     assert b["frame"] == 1 and b["time_min"] == 5.0
     assert b["series"]["n_frames"] == 3
 

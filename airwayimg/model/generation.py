@@ -377,10 +377,19 @@ def branch_geometry(geometry: dict, branch_id: int | None = None) -> dict:
             raise ParameterError(f"geometry: branch {branch_id} asked for, but the axis is one "
                                  "tube (branch 0)")
         return {**geometry, "branch_id": 0}
-    ids = [int(r.get("branch_id", -1)) for r in rows]
-    if branch_id is None:
-        branch_id = int(geometry.get("main_branch_id", ids[int(np.argmax(
-            [float(r.get("length_um") or 0) for r in rows]))]))
+    try:
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise TypeError
+        ids = [_integer(r.get("branch_id", -1)) for r in rows]
+        lengths = [float(_number({"v": r.get("length_um")}, "v") or 0) for r in rows]
+        if branch_id is None:
+            branch_id = _integer(geometry.get("main_branch_id",
+                                              ids[int(np.argmax(lengths))]))
+    except (TypeError, ValueError):
+        raise ParameterError(
+            "geometry: 'tree' must hold 'branches', objects with an integer 'branch_id' and a "
+            "'length_um' in um (as 'airwayimg process' writes them)"
+        ) from None
     if int(branch_id) not in ids:
         raise ParameterError(f"geometry: no branch {branch_id}; the axis tree has branches "
                              f"{', '.join(map(str, ids))}")
@@ -392,6 +401,12 @@ def branch_geometry(geometry: dict, branch_id: int | None = None) -> dict:
         "basal_circumference_um": row.get("basal_circumference_um"),
         "branch_id": int(branch_id),
     }
+
+
+def _integer(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(value)
+    return int(value)
 
 
 def geometry_dimensions(
