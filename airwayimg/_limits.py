@@ -46,6 +46,8 @@ __all__ = [
     "SYNTH_BYTES_PER_VOXEL",
     "SPINDLES_MAX",
     "FRAMES_MAX",
+    "SWEEP_RUNS_MAX",
+    "STRETCH_MAX",
     "MEMORY_LIMIT_ENV",
     "available_memory_bytes",
     "check_memory",
@@ -85,6 +87,13 @@ MODEL_STEPS_MAX = 1_000_000
 #: Memory of the synthetic generator per voxel, bytes (distance fields, texture and masks;
 #: measured ~25 B at 12.6 million voxels).
 SYNTH_BYTES_PER_VOXEL = 40
+
+#: Most runs of a model sweep (modes x stretches x seeds).
+SWEEP_RUNS_MAX = 10_000
+
+#: Largest external stretch of the model, F per ghost column (250x the default sweep's
+#: largest, 40); beyond it one step tears the sheet apart.
+STRETCH_MAX = 1e4
 
 #: Most frames of a synthetic time series (hours of imaging at a frame a minute).
 FRAMES_MAX = 10_000

@@ -50,8 +50,9 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
+from ._limits import check_voxel_size
 from ._optional import import_optional
-from ._validate import check_spacing
+from ._validate import resolve_seed
 from .errors import AirwayImgError, ParameterError
 from .io import (
     STACK_SUFFIXES,
@@ -248,7 +249,7 @@ def read_manifest(path) -> pd.DataFrame:
                     "or none (then the file's metadata or --voxel-size is used)"
                 )
             if all(given):
-                vox = check_spacing(f"{path}: line {line}", "voxel_size_z/y/x", vals)
+                vox = check_voxel_size(f"{path}: line {line}", vals, name="voxel_size_z/y/x")
         row["voxel_size_um"] = vox
         ch = rec.get("channel")
         if isinstance(ch, str) and ch.strip():
@@ -905,12 +906,11 @@ def run_batch(
 
     import_optional("distributed", extra="dask", needed_for="airwayimg batch")
     params = ReconstructionParams() if params is None else params
+    seed = resolve_seed("batch", seed)
     check_choice("batch", "spindle format", spindle_format, SPINDLE_FORMATS)
     check_choice("batch", "spindle units", spindle_units, ("um", "px"))
     if voxel_size_um is not None:
-        from ._validate import check_spacing
-
-        voxel_size_um = check_spacing("batch", "--voxel-size", voxel_size_um)
+        voxel_size_um = check_voxel_size("batch", voxel_size_um, name="--voxel-size")
     out = Path(out_dir)
     stacks = collect_stacks(inputs, exclude=out)
     manifest_cols = stacks.attrs["manifest_columns"]

@@ -616,12 +616,17 @@ def _add_sweep_args(p: argparse.ArgumentParser) -> None:
 def _run_sweep(args) -> int:
     import json
 
+    from ._limits import SWEEP_RUNS_MAX
     from ._progress import ProgressBar
     from .errors import ParameterError
     from .model.sweep import run_sweep
 
     if args.seeds < 1:
         raise ParameterError(f"model-sweep: --seeds must be >= 1, got {args.seeds}")
+    if args.seeds > SWEEP_RUNS_MAX:
+        raise ParameterError(
+            f"model-sweep: --seeds {args.seeds} is above the limit of {SWEEP_RUNS_MAX} runs"
+        )
     base = _model_params(args)
     measured = None
     if args.match_angles:

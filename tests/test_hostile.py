@@ -191,6 +191,32 @@ def test_synth_bad_flags(tmp_path, flags, fragment):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.parametrize("argv, fragment", [
+    (["model-sweep", "--seeds", "100000000"], "limit of 10000 runs"),
+    (["model-sweep", "--stretch", *map(str, range(2000))], "= 20000 runs, above the limit"),
+    (["model-sweep", "--first-seed", "-1"], "seed must be"),
+    (["model-sweep", "--stretch", "nan"], "stretch must"),
+    (["model-sweep", "--workers", "0"], "--workers must"),
+    (["model", "--stretch", "1e308"], "stretch must lie in [-10000.0, 10000.0]"),
+])
+def test_model_and_sweep_bad_flags_refused_before_running(tmp_path, argv, fragment):
+    rc, _, err = run(*argv, "--out", tmp_path / "o", "--quiet")
+    refused(rc, err, fragment)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--seed", "-1"], "seed must be"),
+    (["--voxel-size", "2", "1e9", "1e9"], "not plausible"),
+    (["--workers", "0"], "--workers must"),
+])
+def test_batch_bad_flags_refused_before_any_stack(sample, tmp_path, flags, fragment):
+    pytest.importorskip("distributed", reason="batch needs the dask extra")
+    rc, _, err = run("batch", sample["S"], "--out", tmp_path / "o", *flags, "--quiet")
+    refused(rc, err, fragment)
+    assert not (tmp_path / "o").exists()
+
+
 def test_argparse_errors_are_one_line(tmp_path):
     for argv in (["process"], ["process", "x.tif", "--seed", "abc"], ["synth"],
                  ["model", "--steps", "1.5"]):

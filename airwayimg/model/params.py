@@ -21,7 +21,7 @@ import math
 import numbers
 from dataclasses import asdict, dataclass
 
-from .._limits import model_size
+from .._limits import STRETCH_MAX, model_size
 from .._validate import check_choice, check_positive, check_range
 from ..errors import ParameterError
 
@@ -186,7 +186,7 @@ class ModelParams:
         check_range(f, "q0", self.q0, 1.0, None)
         check_positive(f, "sigma_deg", self.sigma_deg, allow_zero=True)
         check_choice(f, "mode", self.mode, MODES)
-        check_range(f, "stretch", self.stretch)
+        check_range(f, "stretch", self.stretch, -STRETCH_MAX, STRETCH_MAX)
         check_choice(f, "h_rule", self.h_rule, H_RULES)
         check_positive(f, "h_rate", self.h_rate, allow_zero=True)
         check_positive(f, "length_um", self.length_um)

@@ -30,7 +30,7 @@ import pandas as pd
 
 from .. import __version__
 from .._validate import check_choice, check_range
-from ..errors import AirwayImgError, ParameterError
+from ..errors import AirwayImgError, ParameterError, ResourceLimitError
 from .params import MODES, ModelParams
 
 __all__ = [
@@ -109,6 +109,14 @@ def sweep_params(base: ModelParams, *, stretches, seeds, modes=MODES) -> list:
             raise ParameterError(f"model-sweep: {name} values repeat: {values}")
     for m in modes:
         check_choice("model-sweep", "mode", m, MODES)
+    from .._limits import SWEEP_RUNS_MAX
+
+    n = len(modes) * len(stretches) * len(seeds)
+    if n > SWEEP_RUNS_MAX:
+        raise ResourceLimitError(
+            f"model-sweep: {len(modes)} mode(s) x {len(stretches)} stretch(es) x {len(seeds)} "
+            f"seed(s) = {n} runs, above the limit of {SWEEP_RUNS_MAX}"
+        )
     return [replace(base, mode=m, stretch=s, seed=int(seed))
             for m in modes for s in stretches for seed in seeds]
 
