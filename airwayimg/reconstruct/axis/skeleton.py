@@ -253,14 +253,31 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
         edt0 = ndimage.distance_transform_edt(_pad_in_stack(m0, first0, n0, 1), sampling=h0)
         radius_um = 3.0 * float(edt0[1:-1, 1:-1, 1:-1][m0].mean()) if m0.any() else h0
     r = float(radius_um)
-    h = float(max(voxel.max(), r / 5.0))
-    mask, first, n = _coarse_mask(lumen, voxel, h, origin, shape)
+    h0 = float(max(voxel.max(), r / 5.0))
+    # Lee's thinning occasionally erases a whole tube end on some discretisations (a
+    # segment from a face to a junction vanishes): a skeleton must come within 2.5
+    # radii of every lumen voxel, else the grid is rescaled and thinned again
+    best = None
+    for f in (1.0, 1.13, 0.89, 1.27):
+        h = h0 * f
+        mask, first, n = _coarse_mask(lumen, voxel, h, origin, shape)
+        pad = int(np.ceil(2.0 * r / h)) + 2
+        big = _pad_in_stack(mask, first, n, pad)
+        skel = skeletonize(big)[pad:-pad, pad:-pad, pad:-pad] & mask
+        del big
+        if not skel.any():
+            continue
+        gap = float(ndimage.distance_transform_edt(~skel, sampling=h)[mask].max())
+        if best is None or gap < best[0]:
+            best = (gap, h, mask, first, n, skel)
+        if gap <= 2.5 * r:
+            break
+    if best is None:
+        return SkeletonGraph(np.zeros((0, 3)), np.zeros(0, int), [], [], r, h0)
+    _, h, mask, first, n, skel = best
     pad = int(np.ceil(2.0 * r / h)) + 2
-    big = _pad_in_stack(mask, first, n, pad)
-    edt = ndimage.distance_transform_edt(big, sampling=h)[pad:-pad, pad:-pad, pad:-pad]
-    skel = skeletonize(big)
-    del big
-    skel = skel[pad:-pad, pad:-pad, pad:-pad] & mask
+    edt = ndimage.distance_transform_edt(_pad_in_stack(mask, first, n, pad),
+                                         sampling=h)[pad:-pad, pad:-pad, pad:-pad]
     coords = np.argwhere(skel)
     if len(coords) == 0:
         return SkeletonGraph(np.zeros((0, 3)), np.zeros(0, int), [], [], r, h)
@@ -295,7 +312,13 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
         edges.append((a, b))
         paths.append(pts)
     radius_skel = float(np.median(edt[tuple(coords.T)])) + 0.5 * h
-    graph = _prune(nodes, node_r, edges, paths, radius_skel)
+    top = np.array(edt.shape) - 1
+
+    def radius_at(pts_um):
+        idx = np.clip(np.rint(np.asarray(pts_um)[:, ::-1] / h).astype(int) - first, 0, top)
+        return edt[tuple(idx.T)] + 0.5 * h
+
+    graph = _prune(nodes, node_r, edges, paths, radius_skel, radius_at)
     return SkeletonGraph(*graph[:4], radius_um=radius_skel, spacing_um=h, n_pruned=graph[4],
                          node_radius_um=graph[5])
 
@@ -304,7 +327,19 @@ def _length(p):
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
-def _prune(nodes, node_r, edges, paths, r):
+def _thin(path, base_r, r, radius_at):
+    """True when the part of a terminal edge beyond its junction (``path`` from the
+    junction, whose lumen radius is ``base_r``) is less than 0.45 of the lumen radius
+    ``r`` wide: a crevice or a pocket of a noisy mask, not a branch (daughters of
+    0.6-0.9 of their parent's radius are far wider)."""
+    if radius_at is None or len(path) < 2:
+        return False
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    beyond = path[s > base_r]
+    return bool(len(beyond) and np.median(radius_at(beyond)) < 0.45 * r)
+
+
+def _prune(nodes, node_r, edges, paths, r, radius_at=None):
     """Remove spurs and cycles; merge two-edge nodes. Returns the compacted tree."""
     edges = [tuple(e) for e in edges]
     paths = list(paths)
@@ -345,7 +380,8 @@ def _prune(nodes, node_r, edges, paths, r):
             for tip, base in ((a, b), (b, a)):
                 if deg[tip] == 1 and deg[base] >= 3:
                     protrusion = _length(paths[i]) - node_r[base]
-                    if protrusion < r:
+                    from_base = paths[i] if edges[i][0] == base else paths[i][::-1]
+                    if protrusion < r or _thin(from_base, node_r[base], r, radius_at):
                         spurs.append((protrusion, i))
         if spurs:
             # the shortest spur first: removing it can turn a junction into a chain
