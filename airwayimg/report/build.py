@@ -184,9 +184,16 @@ def build_report(
     if out.is_dir():
         raise ParameterError(f"report: output {out} is a folder; give an .html file name")
     fig_dir = out.with_name(out.stem + "_figures")
-    read_process_dir(d)  # not a process folder: refused before anything is locked or created
-    inputs = [d / n for n in ("geometry.json", "axis.csv", "contours.csv", "angles.csv",
-                              "angles_summary.json", "model")]
+    # not a process folder: refused before anything is locked or created
+    names = ["geometry.json", "axis.csv", "contours.csv", "angles.csv", "angles_summary.json",
+             "model"]
+    if folder_file(d, SERIES_FILE) is not None:
+        series = read_series_dir(d)
+        read_process_dir(frame_dir(d, series["frames"][0]))
+        names += [SERIES_FILE, "timeseries.csv", "kymograph.csv", "spindle_dynamics.csv"]
+    else:
+        read_process_dir(d)
+    inputs = [d / n for n in names]
     paths = {}
     with OutputBatch(out.parent, result=f"report:{out.stem}", inputs=inputs,
                      command="report") as batch:
