@@ -44,12 +44,17 @@ __all__ = [
 
 @dataclass
 class ProcessResult:
-    """What :func:`process_stack` produced: the reconstruction and the files written."""
+    """What :func:`process_stack` produced: the reconstruction and the files written.
+
+    ``surfaces`` is the meshio.Mesh written as ``surfaces.vtu`` (float32 points, int32
+    cells), so a caller need not read the file back.
+    """
 
     reconstruction: Reconstruction
     geometry: dict
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    surfaces: object = None
 
 
 def process_params(
@@ -405,7 +410,8 @@ def process_stack(
             axis_branch_id=rec.axis.branch_ids,
         )
         staged["surfaces"] = batch.path(files["surfaces"])
-        write_mesh(_lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=staged["surfaces"],
+        result.surfaces = _lean_mesh(surfaces_mesh)
+        write_mesh(result.surfaces, files["surfaces"], tmp_path=staged["surfaces"],
                    compress=False)
         if export is not None:
             mesh, note = build_mesh(
