@@ -4,14 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pandas as pd
-
 from ..errors import ParameterError
 from ..io import (
     SERIES_FILE,
     OutputBatch,
+    content_sha256,
     find_surfaces_mesh,
+    folder_file,
     frame_dir,
+    read_csv_table,
     read_process_dir,
     read_series_dir,
     write_bytes,
@@ -61,30 +62,37 @@ def collect_report(
     AirwayImgError
         The folder is not a process output folder (named file missing or malformed).
     """
+    from ..reconstruct.types import AXIS_COLUMNS
+
     d = Path(process_dir)
     series = None
     frame_d = d  # where the single-stack sections read: the folder, or a series' frame
-    if (d / SERIES_FILE).is_file():
+    if folder_file(d, SERIES_FILE) is not None:
         series = read_series_dir(d)  # one-sentence errors
         frame_d = frame_dir(d, series["frames"][0])
     axis, geometry, _ = read_process_dir(frame_d)  # validates the folder; one-sentence errors
-    axis_frame = pd.read_csv(frame_d / "axis.csv")
+    axis_frame = read_csv_table(frame_d / "axis.csv", numeric=AXIS_COLUMNS)
     if "s_um" not in axis_frame.columns:
         axis_frame["s_um"] = axis.s_um
     files = {
         "geometry.json": True,
         "axis.csv": True,
-        "contours.csv": (frame_d / "contours.csv").is_file(),
+        "contours.csv": folder_file(frame_d, "contours.csv") is not None,
         "mesh": find_surfaces_mesh(frame_d, geometry) is not None,
         "QC panels": bool(_qc_paths(frame_d, geometry)),
-        "angles.csv": (d / "angles.csv").is_file(),
+        "angles.csv": folder_file(d, "angles.csv") is not None,
         "model/": (d / "model").is_dir(),
     }
     if series is not None:
         files = {f"{k} (frame {series['frames'][0]})" if k in ("geometry.json", "axis.csv",
                  "contours.csv", "mesh", "QC panels") else k: v for k, v in files.items()}
         for name in (SERIES_FILE, "timeseries.csv", "kymograph.csv", "spindle_dynamics.csv"):
-            files[name] = (d / name).is_file()
+            files[name] = folder_file(d, name) is not None
+    # the process result the angles and the model must have been made from: the angles
+    # record the folder's geometry.json (a series: its series.json), the model the
+    # geometry.json it was run on (a series: the first frame's)
+    angles_sha256 = content_sha256(d / (SERIES_FILE if series is not None else "geometry.json"))
+    model_sha256 = content_sha256(frame_d / "geometry.json")
     total = len(SECTION_IDS if series is None else SERIES_SECTION_IDS)
     done = 0
 
@@ -104,10 +112,10 @@ def collect_report(
     tick()
     sections.append(_section_profile(frame_d, axis_frame))
     tick()
-    ang_section, angles = _section_angles(d)
+    ang_section, angles = _section_angles(d, angles_sha256)
     sections.append(ang_section)
     tick()
-    sections.append(_section_model(d, angles))
+    sections.append(_section_model(d, angles, model_sha256))
     tick()
     if series is not None:
         frame = series["frames"][0]
@@ -164,8 +172,10 @@ def build_report(
     Notes
     -----
     Files are published all together (:class:`airwayimg.io.OutputBatch`): on an
-    error nothing is written. PNGs left in the figures folder by an earlier report
-    and not produced now are not deleted.
+    error nothing is written, and a re-run replaces the earlier report as a whole (its
+    figures that this report does not draw are removed). The report reads only files
+    inside ``process_dir``; angles or a model run made from an earlier process result of
+    the folder are shown as stale, not mixed in.
     """
     d = Path(process_dir)
     out = Path(output) if output is not None else d / "report.html"
@@ -173,13 +183,26 @@ def build_report(
         raise ParameterError(f"report: output {out} must end in .html or .htm")
     if out.is_dir():
         raise ParameterError(f"report: output {out} is a folder; give an .html file name")
-    report = collect_report(
-        d, render_3d=render_3d, render_timeout_s=render_timeout_s, progress=progress
-    )
-    text = report_html(report)
     fig_dir = out.with_name(out.stem + "_figures")
+    # not a process folder: refused before anything is locked or created
+    names = ["geometry.json", "axis.csv", "contours.csv", "angles.csv", "angles_summary.json",
+             "model"]
+    if folder_file(d, SERIES_FILE) is not None:
+        series = read_series_dir(d)
+        read_process_dir(frame_dir(d, series["frames"][0]))
+        names += [SERIES_FILE, "timeseries.csv", "kymograph.csv", "spindle_dynamics.csv"]
+    else:
+        read_process_dir(d)
+    inputs = [d / n for n in names]
     paths = {}
-    with OutputBatch() as batch:
+    with OutputBatch(out.parent, result=f"report:{out.stem}", inputs=inputs,
+                     command="report") as batch:
+        batch.check(out)
+        batch.check(fig_dir / "figure.png")
+        report = collect_report(
+            d, render_3d=render_3d, render_timeout_s=render_timeout_s, progress=progress
+        )
+        text = report_html(report)
         for f in report.figures:
             paths[f.name] = fig_dir / f.name
             write_bytes(f.png, batch.path(paths[f.name]))

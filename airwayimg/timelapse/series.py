@@ -26,6 +26,7 @@ outputs of every frame and of the series are published together or not at all.
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from collections import deque
 from dataclasses import dataclass, field
@@ -272,6 +273,7 @@ def process_series(
     qc_slices=None,
     stack: Stack | None = None,
     progress=None,
+    overwrite: bool = False,
 ) -> SeriesResult:
     """Reconstruct every frame of a time series and measure the tube over time.
 
@@ -307,6 +309,8 @@ def process_series(
         The input already opened with :func:`~airwayimg.io.open_stack` (lazy).
     progress : callable(done, total, item), optional
         Called after each frame.
+    overwrite : bool
+        Replace a result in ``out_dir`` made from another input (as :func:`process_stack`).
 
     Returns
     -------
@@ -353,6 +357,12 @@ def process_series(
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
     n_proc = max(1, min(int(workers), len(selected)))
     threads = max(1, int(workers) // n_proc)
+    from .._limits import PIPELINE_BYTES_PER_VOXEL, check_memory
+
+    fz, fy, fx = (int(v) for v in stack.frames.shape[1:])
+    check_memory(n_proc * float(fz) * fy * fx * PIPELINE_BYTES_PER_VOXEL,
+                 f"{src}: {n_proc} frame(s) of {fz} x {fy} x {fx} voxels at a time",
+                 hint="use fewer --workers, crop or bin the series, or free memory")
     from ..io import FrameSequence
 
     def source(t):
@@ -392,8 +402,18 @@ def process_series(
     times = [None if interval is None else t * interval for t in selected]
     entries = []  # the .pvd: (time, relative file) of each frame's drift-corrected surfaces
     prev = None
-    batch = OutputBatch()
-    outcomes = _map_frames(jobs, n_proc)
+    # the folder is locked from here (a second run refuses), an earlier result of another
+    # input refused, and every frame's files published together at the end, or none
+    known = Path(src).exists()
+    batch = OutputBatch(out, result="process", inputs=[Path(src)] if known else [],
+                        input_id=str(Path(src).resolve()) if known else src,
+                        overwrite=overwrite, command="process")
+    batch.__enter__()
+    try:
+        outcomes = _map_frames(jobs, n_proc)
+    except BaseException:
+        batch.__exit__(*sys.exc_info())
+        raise
     try:
         for i, outcome in enumerate(outcomes):
             batch.adopt(outcome.pending)
@@ -475,10 +495,9 @@ def process_series(
         write_json(series, batch.path(files["series"]))
     except BaseException:
         outcomes.close()  # stop the workers now, dropping what they wrote
-        batch.discard()
+        batch.__exit__(*sys.exc_info())  # removes what was staged, releases the folder
         raise
-    with batch:
-        pass  # publish every frame's files and the series' together
+    batch.__exit__(None, None, None)  # publish every frame's files and the series' together
     files["frames"] = frame_dirs
     return SeriesResult(
         timeseries_columns=timeseries,
