@@ -10,7 +10,8 @@ rotation with 2 degrees of noise per component), then prints:
 
 - speed: wall time of ``airwayimg process`` on the series with ``--workers`` processes, in
   a fresh subprocess, against the target of 60 s for 10 frames of 60 x 512 x 512; the wall
-  time of one frame alone for comparison;
+  time of one frame alone for comparison; the CPU time of both (which a loaded machine
+  changes far less than the wall time);
 - memory: the peak of the summed RSS of the whole process tree (the parent and its
   workers, sampled every 50 ms from /proc: Linux only) against the target
   ``workers x the single-frame peak + 200 MB`` (the single-frame peak is VmHWM of a
@@ -80,7 +81,11 @@ def _tree_rss_kb(root: int) -> int:
 
 
 def _run(argv, *, sample=False):
-    """Run ``airwayimg argv`` in a subprocess: (seconds, own peak kB, tree peak kB)."""
+    """Run ``airwayimg argv`` in a subprocess: (seconds, own peak kB, tree peak kB, CPU
+    seconds of the subprocess and its workers)."""
+    import resource
+
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -103,7 +108,9 @@ def _run(argv, *, sample=False):
     if proc.returncode:
         raise SystemExit(f"airwayimg {' '.join(argv)} failed:\n{err}")
     own = int(next(ln.split()[1] for ln in err.splitlines() if ln.startswith("peak_rss_kb")))
-    return seconds, own, peak[0]
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    return seconds, own, peak[0], cpu
 
 
 def _classification_only(n_each: int, noise_deg: float, seed: int = 11) -> dict:
@@ -163,11 +170,11 @@ def main(argv=None) -> int:
     stack = open_stack(syn / "stack.tif")
     frame0 = write_stack_tiff(work / "frame0.tif", stack.frames[0],
                               voxel_size_um=stack.voxel_size_um)
-    t_one, peak_one, _ = _run(["process", str(frame0), "--out", str(work / "frame0"),
+    t_one, peak_one, _, cpu_one = _run(["process", str(frame0), "--out", str(work / "frame0"),
                                "--quiet"])
     # the series
     out = work / "out"
-    t_series, _, peak_tree = _run(["process", str(syn / "stack.tif"), "--out", str(out),
+    t_series, _, peak_tree, cpu_series = _run(["process", str(syn / "stack.tif"), "--out", str(out),
                                    "--workers", str(args.workers), "--quiet"], sample=True)
     target_s = 60.0 * args.frames / 10 * (args.shape[0] * args.shape[1] * args.shape[2]
                                           / (60 * 512 * 512))
@@ -175,6 +182,10 @@ def main(argv=None) -> int:
     print(f"speed: {args.frames} frames with --workers {args.workers}: {t_series:.1f} s "
           f"(target {target_s:.0f} s: {'met' if t_series <= target_s else 'NOT met'}); "
           f"one frame alone {t_one:.1f} s; {t_series / args.frames:.1f} s per frame")
+    print(f"CPU time (user + sys, the process and its workers; hardly depends on the load): "
+          f"series {cpu_series:.1f} s, one frame alone {cpu_one:.1f} s; on an idle machine "
+          f"the series takes at least {cpu_series / min(args.workers, os.cpu_count() or 1):.0f}"
+          f" s of wall time with {args.workers} workers")
     print(f"memory: peak of the process tree {peak_tree / 1024:.0f} MB; one frame alone "
           f"{peak_one / 1024:.0f} MB; limit {args.workers} x {peak_one / 1024:.0f} + 200 = "
           f"{limit_kb / 1024:.0f} MB ({'met' if peak_tree <= limit_kb else 'NOT met'})")
