@@ -44,7 +44,10 @@ class _Field:
     def __init__(self, mask, voxel, lo, hi, shape, origin=(0, 0, 0)):
         self.voxel = np.asarray(voxel, float)  # (dz, dy, dx)
         self.lo = np.asarray(lo, float)
-        self.data = np.ascontiguousarray(_region(mask, origin, lo, hi), dtype=np.float32)
+        data = np.ascontiguousarray(_region(mask, origin, lo, hi))
+        # a bool mask is sampled as its bytes (0 / 1, the same sums as float32 values)
+        self.data = data.view(np.uint8) if data.dtype == bool else data.astype(np.float32,
+                                                                                 copy=False)
         self.shape = np.asarray(shape, float)
 
     def index(self, xyz):
@@ -68,8 +71,8 @@ class _Field:
 
 @numba.njit(cache=True, nogil=True)
 def _trilinear(data, idx, lo, hi):  # pragma: no cover - compiled
-    """Trilinear samples of a float32 volume at (3, N) index coordinates, each first
-    clipped to [lo, hi] per axis; 0 outside the volume. The same numbers as
+    """Trilinear samples of a float32 (or 0 / 1 uint8) volume at (3, N) index
+    coordinates, each first clipped to [lo, hi] per axis; 0 outside the volume. The same numbers as
     ``ndimage.map_coordinates(data, np.clip(idx, lo, hi), order=1, mode='constant',
     prefilter=False)`` (float64 sums of the eight corners, rounded to float32), about
     3x faster: the cross-sections of the refinement sample millions of points."""

@@ -34,7 +34,7 @@ from ..types import Axis, AxisTree
 from .ends import _TipEDT
 from .polyline import _resample, _smooth, _tangents
 from .refinement import refine_axis
-from .sections import _Field, _measure
+from .sections import _Field, _measure, _region
 from .skeleton import SkeletonGraph
 
 __all__ = ["tree_axis", "end_type"]
@@ -170,41 +170,95 @@ class _Partition:
         # mask: the stack's, or a box of it whose first voxel is at origin (z, y, x)
         self.mask = mask
         self.voxel = np.asarray(voxel, float)
-        self.shape = shape
+        self.shape = tuple(int(v) for v in shape)
         self.margin_um = margin_um
-        self.idx = np.argwhere(mask) + np.asarray(origin, int)
-        self.xyz = self.idx[:, ::-1] * self.voxel[::-1]
+        self.origin = np.asarray(origin, int)
+
+    def _box(self, line, pad_um):
+        """Stack voxel box [lo, hi) (z, y, x) of the points within ``pad_um`` of the
+        bounding box of ``line``."""
+        lo = np.maximum(np.floor((line.min(axis=0) - pad_um)[::-1] / self.voxel).astype(int), 0)
+        hi = np.minimum(np.ceil((line.max(axis=0) + pad_um)[::-1] / self.voxel).astype(int)
+                        + 1, self.shape)
+        return lo, np.maximum(hi, lo)
 
     def fields(self, lines, radii, tol_um):
         """One :class:`_Field` per path: the mask without the voxels that belong to
-        another path only."""
+        another path only.
+
+        A voxel is taken from path i when it lies outside path i's tube (farther than
+        its radius plus ``tol_um`` from its line) and is relatively nearer (distance /
+        radius) to another path. Beyond 1.6 radii of a line (plus two voxels) a voxel
+        is outside every section of that path: its distance counts as infinite.
+
+        The test runs on blocks of about 4 um first: a block whose centre is at
+        distance D from a line has every voxel within D +- h of it (h the block's
+        half diagonal), so most blocks are kept or taken whole, and only the voxels of
+        the blocks the bounds cannot decide are tested one by one (the same voxels
+        result as testing every one)."""
         k = len(lines)
-        d = np.empty((k, len(self.xyz)), np.float32)
-        # beyond 1.6 radii of a line a voxel is outside every section of that path:
-        # its distance need not be exact (inf), which keeps the queries cheap
+        radii = np.asarray(radii, float)
+        r32 = radii.astype(np.float32)
         bound = 1.6 * float(np.max(radii)) + 2.0 * float(self.voxel.max())
-        for i, line in enumerate(lines):
-            tree = cKDTree(_dense(line, 0.5 * float(self.voxel.min())))
-            d[i] = tree.query(self.xyz, k=1, distance_upper_bound=bound, workers=1)[0]
-        rel = d / np.asarray(radii, np.float32)[:, None]
+        trees = [cKDTree(_dense(line, 0.5 * float(self.voxel.min()))) for line in lines]
+        nb = np.maximum(np.rint(4.0 / self.voxel).astype(int), 1)
+        half = 0.5 * float(np.linalg.norm((nb - 1) * self.voxel))
         out = []
         for i, line in enumerate(lines):
-            others = np.delete(rel, i, axis=0)
-            lose = (d[i] > radii[i] + tol_um) & (
-                others.min(axis=0) < rel[i] if k > 1 else False)
-            keep = self.idx[~lose]
-            lo = np.maximum(np.floor((line.min(axis=0) - self.margin_um)[::-1] / self.voxel)
-                            .astype(int), 0)
-            hi = np.minimum(np.ceil((line.max(axis=0) + self.margin_um)[::-1] / self.voxel)
-                            .astype(int) + 1, self.shape)
-            sub = np.zeros(tuple(hi - lo), bool)
-            inside = np.all((keep >= lo) & (keep < hi), axis=1)
-            sub[tuple((keep[inside] - lo).T)] = True
-            full_lo = lo
-            fld = _Field(np.pad(sub, 0), self.voxel, (0, 0, 0), sub.shape, self.shape)
-            fld.lo = full_lo.astype(float)  # crop offset in the full stack
-            out.append((fld, sub, full_lo))
+            lo, hi = self._box(line, self.margin_um)
+            sub = np.array(_region(self.mask, self.origin, lo, hi), bool)
+            if k > 1 and sub.any():
+                self._take(sub, lo, i, trees, radii, r32, bound, tol_um, nb, half)
+            fld = _Field(sub, self.voxel, (0, 0, 0), sub.shape, self.shape)
+            fld.lo = lo.astype(float)  # crop offset in the full stack
+            out.append((fld, sub, lo))
         return out
+
+    def _take(self, sub, lo, i, trees, radii, r32, bound, tol_um, nb, half):
+        """Clear in ``sub`` (a crop at ``lo``) the voxels path ``i`` loses."""
+        shape = np.array(sub.shape)
+        nblk = -(-shape // nb)
+        padded = np.zeros(tuple(nblk * nb), bool)
+        padded[:shape[0], :shape[1], :shape[2]] = sub
+        blocks = padded.reshape(nblk[0], nb[0], nblk[1], nb[1], nblk[2], nb[2])
+        blk = np.argwhere(blocks.any(axis=(1, 3, 5)))
+        centre = lo + blk * nb + 0.5 * (nb - 1)  # stack voxel index (z, y, x)
+        xyz = centre[:, ::-1] * self.voxel[::-1]
+        others = np.delete(np.arange(len(trees)), i)
+        # block centres' distances to each line (inf when surely beyond the bound:
+        # outside the line's bounding box grown by it, or farther)
+        reach = bound + half + 1.0
+        dist = np.full((len(trees), len(blk)), np.inf)
+        for j in others:
+            box_lo, box_hi = trees[j].mins - reach, trees[j].maxes + reach
+            cand = np.flatnonzero(np.all((xyz >= box_lo) & (xyz <= box_hi), axis=1))
+            dist[j, cand] = trees[j].query(xyz[cand], k=1, distance_upper_bound=reach,
+                                           workers=1)[0]
+        near = (dist[others] - half <= bound).any(axis=0)
+        blk, xyz, dist, near = blk[near], xyz[near], dist[:, near], near[near]
+        dist[i] = trees[i].query(xyz, k=1, distance_upper_bound=reach, workers=1)[0]
+        inside = dist[i] + half <= radii[i] + tol_um
+        # every voxel lost: outside its tube, and surely nearer (relatively) to a
+        # line it is surely within the bound of (1e-4 spares float32 round-off)
+        lo_rel_i = (dist[i] - half) / radii[i]
+        sure = ((dist[others] + half <= bound)
+                & ((dist[others] + half) / radii[others, None] < lo_rel_i - 1e-4)).any(axis=0)
+        lost_all = near & (dist[i] - half > radii[i] + tol_um + 1e-4) & sure
+        unsure = near & ~inside & ~lost_all
+        b = blk[lost_all]
+        blocks[b[:, 0], :, b[:, 1], :, b[:, 2], :] = False
+        b = blk[unsure]
+        if len(b):
+            cells = blocks[b[:, 0], :, b[:, 1], :, b[:, 2], :]  # (n, nb0, nb1, nb2)
+            j, oz, oy, ox = np.nonzero(cells)
+            vox = b[j] * nb + np.stack([oz, oy, ox], axis=1)
+            pts = (vox + lo)[:, ::-1] * self.voxel[::-1]
+            d = np.stack([tr.query(pts, k=1, distance_upper_bound=bound, workers=1)[0]
+                          for tr in trees]).astype(np.float32)
+            rel = d / r32[:, None]
+            lose = (d[i] > radii[i] + tol_um) & (rel[others].min(axis=0) < rel[i])
+            padded[tuple(vox[lose].T)] = False
+        sub[...] = padded[:shape[0], :shape[1], :shape[2]]
 
 
 class _CropEDT(_TipEDT):
