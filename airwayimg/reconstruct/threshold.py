@@ -58,6 +58,8 @@ __all__ = [
     "THRESHOLD_SCOPES",
     "ThresholdParams",
     "despeckle",
+    "histogram_threshold",
+    "integer_histogram",
     "slice_threshold_values",
     "threshold_mask",
     "threshold_value",
@@ -231,6 +233,8 @@ def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
         return fixed
     if int(despeckle_px) > 1:
         arr = despeckle(arr, despeckle_px=despeckle_px)
+    if _is_integer(arr):
+        return histogram_threshold(*integer_histogram(arr), method=method)
     values = arr.astype(np.float32, copy=False) if arr.dtype == bool else arr
     if np.issubdtype(values.dtype, np.floating):
         finite = np.isfinite(values)
@@ -242,6 +246,141 @@ def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
     if not hi > lo:
         return lo
     return float(_METHODS[method.lower()](values))
+
+
+def _is_integer(arr) -> bool:
+    return np.issubdtype(arr.dtype, np.integer)
+
+
+def integer_histogram(image) -> tuple[np.ndarray, int]:
+    """Pixel count of every value of an integer image, from its smallest value up.
+
+    Parameters
+    ----------
+    image : ndarray of int or uint
+        Any shape, not empty.
+
+    Returns
+    -------
+    counts : ndarray of int64
+        ``counts[i]`` pixels have the value ``lo + i``; the last count is nonzero.
+    lo : int
+        The smallest value.
+
+    Examples
+    --------
+    >>> integer_histogram(np.array([[3, 5], [5, 5]], np.uint8))
+    (array([1, 0, 3]), 3)
+    """
+    arr = np.asarray(image)
+    lo, hi = int(arr.min()), int(arr.max())
+    flat = arr.reshape(-1)
+    counts = np.zeros(hi - lo + 1, np.int64)
+    step = 1 << 22  # bincount works in int64: count a few million pixels at a time
+    for i in range(0, flat.size, step):
+        part = flat[i : i + step]
+        if part.dtype.kind == "u" and part.dtype.itemsize <= 2:
+            counts += np.bincount(part, minlength=hi + 1)[lo:]
+        else:
+            counts += np.bincount(part.astype(np.int64) - lo, minlength=hi - lo + 1)
+    return counts, lo
+
+
+def histogram_threshold(counts, lo, *, method="li") -> float:
+    """The threshold of an integer image given by its histogram (:func:`integer_histogram`).
+
+    The same value as ``threshold_value(image, method=method, despeckle_px=0)`` of the
+    image itself (scikit-image computes its thresholds of integer images from this very
+    histogram), so the histograms of the slices of a stack, added up, give the stack's
+    threshold without the stack in memory.
+
+    Parameters
+    ----------
+    counts : 1-D array of int
+        ``counts[i]`` pixels of value ``lo + i`` (zeros at either end are allowed).
+    lo : int
+        The value of ``counts[0]``.
+    method : str or float
+        As :func:`threshold_value`.
+
+    Returns
+    -------
+    float
+        The threshold; the value itself for a constant image; ``inf`` for no pixel.
+
+    Examples
+    --------
+    >>> img = np.array([[0, 0, 10, 10]], dtype=np.uint8)
+    >>> histogram_threshold(*integer_histogram(img), method="mean")
+    5.0
+    """
+    fixed = _check_method("histogram_threshold", method)
+    if fixed is not None:
+        return fixed
+    counts = np.asarray(counts, np.int64)
+    used = np.flatnonzero(counts)
+    if used.size == 0:
+        return float("inf")
+    # trim to the values present, as scikit-image's histogram of the image is
+    counts = counts[used[0] : used[-1] + 1]
+    lo = int(lo) + int(used[0])
+    if counts.size == 1:
+        return float(lo)
+    centres = np.arange(lo, lo + counts.size)
+    name = method.lower()
+    if name in ("otsu", "yen", "isodata"):
+        return float(_METHODS[name](hist=(counts, centres)))
+    if name == "mean":
+        # the exact integer sum, divided once: what np.mean of the pixels gives
+        return float(int(np.dot(counts, centres)) / int(counts.sum()))
+    if name == "li":
+        return _li_from_histogram(counts, lo)
+    return _triangle_from_histogram(counts, centres)
+
+
+def _li_from_histogram(counts, lo) -> float:
+    """Li's minimum cross-entropy threshold (Li & Lee 1993; Li & Tam 1998), iterated
+    from the mean in the image shifted to start at 0, to half a grey level."""
+    values = np.arange(counts.size)  # the shifted grey levels
+    n = int(counts.sum())
+    t_next = int(np.dot(counts, values)) / n
+    weights = counts.astype(np.float32)
+    tolerance = 0.5
+    t_curr = -2 * tolerance
+    while abs(t_next - t_curr) > tolerance:
+        t_curr = t_next
+        fore = values > t_curr
+        back = ~fore
+        mean_fore = np.average(values[fore], weights=weights[fore])
+        mean_back = np.average(values[back], weights=weights[back])
+        if mean_back == 0:
+            break
+        t_next = (mean_back - mean_fore) / (np.log(mean_back) - np.log(mean_fore))
+    return float(t_next + lo)
+
+
+def _triangle_from_histogram(counts, centres) -> float:
+    """The triangle threshold (Zack, Rogers & Latt 1977): the level farthest from the
+    line joining the histogram's peak to the end of its longer tail."""
+    n = counts.size
+    peak = int(np.argmax(counts))
+    low, high = np.flatnonzero(counts)[[0, -1]]
+    hist = counts
+    flip = peak - low < high - peak
+    if flip:  # the longer tail on the left
+        hist = hist[::-1]
+        low = n - high - 1
+        peak = n - peak - 1
+    width = peak - low
+    x = np.arange(width)
+    y = hist[x + low]
+    peak_height = hist[peak]
+    norm = np.sqrt(peak_height**2 + width**2)
+    length = (peak_height / norm) * x - (width / norm) * y
+    level = int(np.argmax(length)) + low
+    if flip:
+        level = n - level - 1
+    return float(centres[level])
 
 
 def threshold_mask(
@@ -327,8 +466,12 @@ def slice_threshold_values(
 
     Parameters
     ----------
-    stack : (Z, M, N) ndarray
-        Grey-scale stack.
+    stack : (Z, M, N) array-like
+        Grey-scale stack: an ndarray, a memory-mapped TIFF or a lazy (Dask, zarr) array,
+        read one slice at a time (:func:`~.stream.iter_slices`). For an integer stack
+        the whole-stack threshold comes from the sum of the slices' histograms
+        (:func:`histogram_threshold`), so no copy of the stack is made; a float stack's
+        despeckled slices are held together for it.
     method, scope, scale, despeckle_px, floor_fraction
         As :class:`ThresholdParams`.
 
@@ -345,24 +488,75 @@ def slice_threshold_values(
     >>> slice_threshold_values(st, method="mean", despeckle_px=0).round(2).tolist()
     [100.0, 16.71, inf]
     """
+    from .stream import iter_slices
+
     func = "slice_threshold_values"
-    arr = check_ndim(func, "stack", stack, 3)
-    _check_method(func, method)
+    if not (hasattr(stack, "shape") and hasattr(stack, "dtype")):
+        stack = np.asarray(stack)
+    if len(stack.shape) != 3:
+        raise ParameterError(f"{func}: stack must be 3-D, got shape {tuple(stack.shape)}")
+    if 0 in tuple(stack.shape):
+        raise ParameterError(f"{func}: stack is empty (shape {tuple(stack.shape)})")
+    if not is_grey_dtype(np.dtype(stack.dtype)):
+        raise ParameterError(f"{func}: image must be numeric, got dtype {stack.dtype}")
+    fixed = _check_method(func, method)
     check_choice(func, "scope", scope, THRESHOLD_SCOPES)
     check_positive(func, "scale", scale)
     check_range(func, "floor_fraction", floor_fraction, 0.0, 1.0)
-    if not np.max(arr) > np.min(arr):
-        return np.full(arr.shape[0], np.inf)  # nothing passes in a constant stack
-    whole = threshold_value(arr, method=method, despeckle_px=despeckle_px)
+    _check_despeckle(func, despeckle_px)
+    n_z = int(stack.shape[0])
+    integer = np.issubdtype(np.dtype(stack.dtype), np.integer)
+    per = np.full(n_z, np.inf)  # a constant slice lets nothing through
+    varies = np.zeros(n_z, bool)
+    lo_all, hi_all = np.inf, -np.inf
+    total, total_lo, despeckled = None, 0, []
+    nan = False
+    for z, sl in iter_slices(stack):
+        lo, hi = float(np.min(sl)), float(np.max(sl))
+        # NaN anywhere makes the stack's range undefined: nothing passes (as before)
+        nan |= bool(np.isnan(lo) or np.isnan(hi))
+        lo_all, hi_all = min(lo_all, lo), max(hi_all, hi)
+        varies[z] = hi > lo
+        if fixed is not None:
+            continue
+        d = despeckle(sl, despeckle_px=despeckle_px) if int(despeckle_px) > 1 else sl
+        if integer:
+            counts, c_lo = integer_histogram(d)
+            if varies[z] and scope == "slice":
+                per[z] = histogram_threshold(counts, c_lo, method=method)
+            total, total_lo = _add_histograms(total, total_lo, counts, c_lo)
+        else:
+            if varies[z] and scope == "slice":
+                per[z] = threshold_value(d, method=method, despeckle_px=0)
+            despeckled.append(np.asarray(d))
+    if nan or not hi_all > lo_all:
+        return np.full(n_z, np.inf)  # nothing passes in a constant stack
+    if fixed is not None:
+        whole = fixed
+        per = np.where(varies, fixed, np.inf)
+    elif integer:
+        whole = histogram_threshold(total, total_lo, method=method)
+    else:
+        whole = threshold_value(np.stack(despeckled), method=method, despeckle_px=0)
     if scope == "stack":
-        return np.full(arr.shape[0], whole * float(scale))
+        return np.full(n_z, whole * float(scale))
     floor = float(floor_fraction) * whole
-    values = np.full(arr.shape[0], np.inf)  # a constant slice lets nothing through
-    for z in range(arr.shape[0]):
-        sl = arr[z]
-        if np.max(sl) > np.min(sl):
-            values[z] = max(threshold_value(sl, method=method, despeckle_px=despeckle_px), floor)
+    values = np.where(varies, np.maximum(per, floor), np.inf)
     return values * float(scale)
+
+
+def _add_histograms(total, total_lo, counts, lo):
+    """The sum of two :func:`integer_histogram` results (either may be None)."""
+    if total is None:
+        return counts.astype(np.int64, copy=True), int(lo)
+    new_lo = min(int(total_lo), int(lo))
+    new_hi = max(int(total_lo) + total.size, int(lo) + counts.size)
+    if new_lo != total_lo or new_hi != total_lo + total.size:
+        grown = np.zeros(new_hi - new_lo, np.int64)
+        grown[total_lo - new_lo : total_lo - new_lo + total.size] = total
+        total = grown
+    total[lo - new_lo : lo - new_lo + counts.size] += counts
+    return total, new_lo
 
 
 def _apply(arr, method, scale):
