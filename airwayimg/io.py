@@ -1604,7 +1604,7 @@ def _check_channel(channel, path):
         raise StackReadError(f"{path}: --channel must be an integer, got {channel!r}") from None
 
 
-def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
+def read_stack(path, *, voxel_size_um=None, channel=None, lazy=False) -> Stack:
     """Read a Z-stack as (Z, Y, X) with its voxel size in um.
 
     Parameters
@@ -1621,13 +1621,17 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
     channel : int, optional
         Channel index (0-based) of a multi-channel stack (required when it has
         more than one channel).
+    lazy : bool, optional
+        Keep a microscope file's pixels as its lazy Dask array (read when used, one
+        chunk at a time: what ``process`` does, so a big OME-Zarr never sits in memory
+        whole) instead of reading them into memory (default).
 
     Returns
     -------
     Stack
         ``data`` keeps the file's dtype; an uncompressed contiguous TIFF is
         memory-mapped read-only (``np.memmap``), others are read into memory
-        (use :func:`open_stack` to keep a vendor file lazy). ``reader`` says which
+        (``lazy=True`` or :func:`open_stack` keep a vendor file lazy). ``reader`` says which
         library read the file and which metadata gave the voxel size.
 
     Raises
@@ -1669,9 +1673,10 @@ def read_stack(path, *, voxel_size_um=None, channel=None) -> Stack:
                 f"{path} is a time series of {stack.n_frames} frames (T axis); 'process' reads "
                 "one time point: export one time point as its own stack"
             )
-        stack.data = _load(stack.data)
-        stack.frames = stack.data[None]
-        stack.metadata["lazy"] = False
+        if not lazy:
+            stack.data = _load(stack.data)
+            stack.frames = stack.data[None]
+        stack.metadata["lazy"] = bool(lazy)
         return stack
     if path.is_dir():
         layout = _folder_layout(path)

@@ -241,7 +241,8 @@ def process_stack(
             raise ParameterError("process: an in-memory Stack needs out_dir")
         input_path = stack.source
     else:
-        stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
+        # lazily: the pipeline reads the slices as it goes (a TIFF is memory-mapped)
+        stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel, lazy=True)
     try:
         rec = reconstruct_stack(
             stack.data,

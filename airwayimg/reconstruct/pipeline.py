@@ -9,7 +9,6 @@ measurements. Every parameter used is recorded in :attr:`Reconstruction.paramete
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from typing import Any
@@ -26,6 +25,7 @@ from .selection import SelectionParams, select_objects
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
+from .stream import BoxMask, PackedMasks, iter_slices, map_slices, select_stack, stack_range
 from .surfaces import (
     SurfaceParams,
     TriSurface,
@@ -43,32 +43,6 @@ __all__ = [
     "reconstruct_stack",
     "slice_seeds",
 ]
-
-
-class PackedMasks:
-    """A (Z, Y, X) boolean stack stored bit-packed (1/8 of the memory).
-
-    Indexing with a slice number returns that slice as a (Y, X) bool array;
-    ``np.asarray(packed)`` unpacks the whole stack.
-    """
-
-    def __init__(self, masks: np.ndarray):
-        masks = np.asarray(masks, dtype=bool)
-        self.shape = masks.shape
-        self._bits = np.packbits(masks, axis=-1)
-
-    def __len__(self) -> int:
-        return self.shape[0]
-
-    def __getitem__(self, z) -> np.ndarray:
-        return np.unpackbits(self._bits[z], axis=-1, count=self.shape[-1]).astype(bool)
-
-    def __array__(self, dtype=None, copy=None):
-        out = np.unpackbits(self._bits, axis=-1, count=self.shape[-1]).astype(bool)
-        return out if dtype is None else out.astype(dtype)
-
-    def any(self) -> bool:
-        return bool(self._bits.any())
 
 
 @dataclass(frozen=True)
@@ -156,8 +130,10 @@ class Reconstruction:
         Intensity threshold applied to each slice.
     thresholded, sticks, smoothed : PackedMasks
         Stage 1-3 masks, bit-packed (index by slice, or ``np.asarray`` for the stack).
-    tissue, lumen : (Z, Y, X) ndarray of bool
-        The selected epithelium and the classified (restored) lumen.
+    tissue, lumen : BoxMask
+        The selected epithelium and the classified (restored) lumen, (Z, Y, X) masks
+        stored as the box of the tissue (``np.asarray`` gives the full array, ``mask[z]``
+        a full slice).
     loops_by_slice : list of list of Loop
         Classified contours of each slice.
     apical, basal : TriSurface
@@ -177,8 +153,8 @@ class Reconstruction:
     thresholded: PackedMasks
     sticks: PackedMasks
     smoothed: PackedMasks
-    tissue: np.ndarray
-    lumen: np.ndarray
+    tissue: BoxMask
+    lumen: BoxMask
     loops_by_slice: list[list[Loop]]
     apical: TriSurface
     basal: TriSurface
@@ -198,7 +174,7 @@ class Reconstruction:
         return _slice_areas(self.outer, self.voxel_size_um)
 
     @property
-    def outer(self) -> np.ndarray:
+    def outer(self) -> BoxMask:
         """Tissue and lumen together: the region inside the basal surface."""
         return self.tissue | self.lumen
 
@@ -328,19 +304,20 @@ def slice_seeds(seed: int | None, n_slices: int) -> list:
     return [int(c.generate_state(1)[0]) for c in children]
 
 
-def _check_stack(data) -> np.ndarray:
-    """The in-memory stack as an array; a bad array is a ParameterError (files raise
+def _check_stack(data):
+    """The stack as an array-like read slice by slice (an ndarray, a memory-mapped TIFF,
+    a lazy Dask or zarr array); a bad array is a ParameterError (files raise
     StackReadError when read, in :mod:`airwayimg.io`)."""
-    arr = np.asarray(data)
-    if arr.ndim != 3:
+    arr = data if hasattr(data, "shape") and hasattr(data, "dtype") else np.asarray(data)
+    if len(arr.shape) != 3:
         raise ParameterError(
-            f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {arr.shape}"
+            f"reconstruct_stack: the stack must be 3-D (Z, Y, X), got shape {tuple(arr.shape)}"
         )
     if arr.shape[0] < 2:
         raise ParameterError(
             f"reconstruct_stack: a stack needs at least 2 slices, got {arr.shape[0]}"
         )
-    if not is_grey_dtype(arr.dtype):
+    if not is_grey_dtype(np.dtype(arr.dtype)):
         raise ParameterError(f"reconstruct_stack: unsupported pixel type {arr.dtype}")
     return arr
 
@@ -358,8 +335,12 @@ def reconstruct_stack(
 
     Parameters
     ----------
-    data : (Z, Y, X) ndarray
-        Grey-scale stack (uint8, uint16 or float).
+    data : (Z, Y, X) array-like
+        Grey-scale stack (uint8, uint16 or float): an ndarray, a memory-mapped TIFF or a
+        lazy (Dask, zarr) array. It is read slice by slice (one chunk of slices at a
+        time) and never copied whole: the slice stages keep bit-packed masks, the 3-D
+        stages work in the box of the selected tissue (see ``docs/method.md``, "Big
+        stacks"), with the numbers of the whole field.
     voxel_size_um : tuple of 3 float
         (dz, dy, dx) in um.
     params : ReconstructionParams, optional
@@ -394,7 +375,7 @@ def reconstruct_stack(
     voxel_size_um = check_spacing("reconstruct_stack", "voxel_size_um", voxel_size_um)
     if int(workers) < 1:
         raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
-    lo, hi = (float(x) for x in (np.min(arr), np.max(arr)))
+    lo, hi = stack_range(arr)
     if not hi > lo:
         raise NoTissueError(
             f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
@@ -429,9 +410,67 @@ def reconstruct_stack(
 STICK_TO_LUMEN_DIAMETER = 0.8
 
 
+def _box_margin(params: ReconstructionParams, voxel_size_um) -> tuple[int, int, int]:
+    """How far (z, y, x voxels) beyond the selected tissue the later stages reach.
+
+    Stage 5 and the lumen restoration run in the tissue's bounding box grown by this
+    margin (clipped to the stack), which must hold everything they add and everything
+    they look at, so that their results are those of the whole field: the lumen found
+    behind a narrow neck and grown back (``2 leak_radius_px + 1``), the restoration's
+    growth (``steps``) and the disks of its wide-background test (``2 radius_px + 1``),
+    the box of its volume-preserving smoothing (``3 sigma + 1``) and the per-slice flow
+    of the restored lumen (one Gaussian kernel radius per step).
+    """
+    cp, lp, sp = params.contours, params.lumen, params.smoothing
+    leak = 2 * int(cp.leak_radius_px) + 1
+    if not lp.restore or lp.steps == 0:
+        return (2, leak + 2, leak + 2)
+    steps = int(lp.steps)
+    vol = [int(np.ceil(3.0 * float(s) / float(v))) + 1
+           for s, v in zip(lp.smooth_sigma_um, voxel_size_um, strict=True)]
+    flow = 0
+    if sp.method != "none" and sp.time_px2 > 0:
+        sigma = float(np.sqrt(2.0 * float(sp.time_px2) / int(sp.n_steps)))
+        flow = int(sp.n_steps) * (int(round(8.0 * sigma + 1.0)) // 2 + 1)
+    in_plane = [leak + steps + max(2 * int(lp.radius_px) + 1, v + flow) + 2 for v in vol[1:]]
+    return (steps + vol[0] + 2, *in_plane)
+
+
+def _grown_box(mask: BoxMask, margin, shape) -> tuple:
+    """The bounding box of ``mask``'s voxels grown by ``margin``, clipped to ``shape``."""
+    idx = [np.flatnonzero(mask.data.any(axis=tuple(a for a in range(3) if a != ax)))
+           for ax in range(3)]
+    return tuple(
+        slice(max(o + int(i[0]) - m, 0), min(o + int(i[-1]) + 1 + m, n))
+        for i, o, m, n in zip(idx, mask.origin, margin, shape, strict=True)
+    )
+
+
+def _clear_of_inner_faces(box, shape, *masks, depth: int = 3) -> bool:
+    """True when no mask has a voxel within ``depth`` voxels of a face of ``box`` that is
+    not the stack's (the surfaces and the axis look 1-2 voxels beyond a mask)."""
+    for ax in range(3):
+        n = box[ax].stop - box[ax].start
+        for layers, at_face in ((range(min(depth, n)), box[ax].start == 0),
+                                (range(max(n - depth, 0), n), box[ax].stop == shape[ax])):
+            if at_face:
+                continue
+            for m in masks:
+                if np.take(m, list(layers), axis=ax).any():
+                    return False
+    return True
+
+
+def _smooth_slice(smoothing: SmoothingParams):
+    """``(z, mask) -> smooth_mask(mask, ...)`` with these stage-3 parameters."""
+    kw = asdict(smoothing)
+    return lambda _z, mask: smooth_mask(mask, **kw)
+
+
 def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Reconstruction:
     """One run of every stage with ``params`` as given (already scaled)."""
     n_z = arr.shape[0]
+    shape = tuple(int(v) for v in arr.shape)
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
@@ -453,94 +492,107 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         if progress is not None:
             progress(done[0], total)
 
-    def stages_1_to_3(z):
+    # Stages 1-3, slice by slice as they are read; the masks kept bit-packed
+    thresholded, sticks, smoothed = (PackedMasks(shape=shape) for _ in range(3))
+
+    def stages_1_to_3(z, image):
         pre = preprocess_slice(
-            arr[z],
+            image,
             threshold=tp,
             sticks=params.sticks,
             smoothing=params.smoothing,
             seed=seeds[z],
             threshold_value=values[z],
         )
-        return pre.threshold, pre.sticks, pre.smoothed
+        thresholded[z], sticks[z], smoothed[z] = pre.threshold, pre.sticks, pre.smoothed
 
-    with ThreadPoolExecutor(max_workers=int(workers)) as pool:
-        first = []
-        for res in pool.map(stages_1_to_3, range(n_z)):
-            first.append(res)
-            tick()
-        thresholded = np.stack([r[0] for r in first])
-        sticks = np.stack([r[1] for r in first])
-        smoothed = np.stack([r[2] for r in first])
-        del first
+    for _ in map_slices(stages_1_to_3, iter_slices(arr), workers=workers):
+        tick()
 
-        # Stage 4: marching object selection (3-D components by default).
-        sel = asdict(params.selection)
-        if params.selection_scope == "stack":
-            tissue = select_objects(smoothed, **sel)
+    # Stage 4: marching object selection (3-D components by default), slice by slice.
+    sel = asdict(params.selection)
+    if params.selection_scope == "stack":
+        tissue = select_stack(smoothed, **sel)
+    else:
+        each = PackedMasks(shape=shape)
+        for z in range(n_z):
+            each[z] = select_objects(smoothed[z], **sel)
+        tissue = BoxMask.of_packed(each)
+    if not tissue.any():
+        if not thresholded.any():
+            stage = "threshold"
+        elif not sticks.any():
+            stage = "stick filter"
+        elif not smoothed.any():
+            stage = "gradient-flow smoothing"
         else:
-            tissue = np.stack([select_objects(smoothed[z], **sel) for z in range(n_z)])
-        if not tissue.any():
-            if not thresholded.any():
-                stage = "threshold"
-            elif not sticks.any():
-                stage = "stick filter"
-            elif not smoothed.any():
-                stage = "gradient-flow smoothing"
-            else:
-                stage = "marching selection"
-            raise NoTissueError(f"no tube found: stage '{stage}' left no tissue in any slice")
+            stage = "marching selection"
+        raise NoTissueError(f"no tube found: stage '{stage}' left no tissue in any slice")
 
+    # Stage 5 and the lumen restoration work in the box of the tissue, grown by what they
+    # reach (grown further if a result still touches the box's side)
+    cp = params.contours
+    lumen_kwargs = cp.lumen_kwargs()
+    if lumen_kwargs.get("max_border_run_px", 0) is None:
+        # the default opening limit is the field's shorter side, not the box's
+        lumen_kwargs["max_border_run_px"] = float(min(shape[1], shape[2]))
+    margin = _box_margin(params, voxel_size_um)
+    for _attempt in range(4):
+        box = _grown_box(tissue, margin, shape)
+        origin = tuple(b.start for b in box)
+        t_box = tissue.region(box)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
-        # slices), restoration of the lumen the sticks filled (3-D), then sub-pixel
-        # contours (per slice).
-        cp = params.contours
-        lumen = classify_lumen(tissue, **cp.lumen_kwargs())
+        # slices), restoration of the lumen the sticks filled (3-D)
+        lumen = classify_lumen(t_box, **lumen_kwargs)
         lumen = restore_lumen(
             lumen,
-            thresholded=thresholded,
-            sticks=sticks,
+            thresholded=thresholded.region(box),
+            sticks=sticks.region(box),
             voxel_size_um=voxel_size_um,
             **asdict(params.lumen),
         )
         if params.lumen.restore:
             # the restored boundary follows the raw threshold edge: give it the same
             # gradient flow as the tissue (stage 3), slice by slice
-            lumen = np.stack(
-                list(
-                    pool.map(
-                        lambda z: smooth_mask(lumen[z], **asdict(params.smoothing)), range(n_z)
-                    )
-                )
-            )
-        tissue &= ~lumen
-        # keep stages 1-3 only bit-packed from here on (QC panels and the report)
-        thresholded, smoothed = PackedMasks(thresholded), PackedMasks(smoothed)
-        sticks_packed = PackedMasks(sticks)
-        del sticks
+            lumen = np.stack(list(map_slices(
+                _smooth_slice(params.smoothing), enumerate(lumen), workers=workers)))
+        t_box &= ~lumen
+        if _clear_of_inner_faces(box, shape, t_box, lumen):
+            break
+        margin = tuple(2 * m for m in margin)
+    tissue = BoxMask(t_box, origin, shape)
+    lumen = BoxMask(lumen, origin, shape)
+    del t_box
 
-        def stage_5_loops(z):
-            loops = find_loops(tissue[z], lumen[z], **cp.loop_kwargs())
-            tick()
-            return loops
+    # sub-pixel contours (per slice, on the whole field's slice: the same loops)
+    lk = cp.loop_kwargs()
+    z0, z1 = box[0].start, box[0].stop
 
-        loops_by_slice = list(pool.map(stage_5_loops, range(n_z)))
+    def stage_5_loops(z, _):
+        return find_loops(tissue[z], lumen[z], **lk) if z0 <= z < z1 else []
+
+    loops_by_slice = []
+    for loops in map_slices(stage_5_loops, ((z, None) for z in range(n_z)), workers=workers):
+        loops_by_slice.append(loops)
+        tick()
     if not any(lp.kind == "apical" for s in loops_by_slice for lp in s):
         raise NoLumenError(
             "no lumen: stage 'contours' found tissue but no apical (lumen) contour in any slice"
         )
 
     sp = asdict(params.surfaces)
-    apical = surface_from_masks(lumen, voxel_size_um=voxel_size_um, **sp)
-    basal = surface_from_masks(tissue | lumen, voxel_size_um=voxel_size_um, **sp)
+    outer = tissue | lumen
+    apical = surface_from_masks(lumen.data, voxel_size_um=voxel_size_um, origin_px=origin, **sp)
+    basal = surface_from_masks(outer.data, voxel_size_um=voxel_size_um, origin_px=origin, **sp)
     axis, minwidth = compute_axis(
-        loops_by_slice, lumen, tissue | lumen, voxel_size_um=voxel_size_um, **asdict(params.axis)
+        loops_by_slice, lumen.data, outer.data, voxel_size_um=voxel_size_um, origin_px=origin,
+        stack_shape=shape, **asdict(params.axis)
     )
     return Reconstruction(
         voxel_size_um=voxel_size_um,
         threshold_values=values,
         thresholded=thresholded,
-        sticks=sticks_packed,
+        sticks=sticks,
         smoothed=smoothed,
         tissue=tissue,
         lumen=lumen,

@@ -88,7 +88,7 @@ def iter_slices(stack, *, start: int = 0, stop: int | None = None):
 
     Examples
     --------
-    >>> [(z, s.sum()) for z, s in iter_slices(np.ones((3, 2, 2)), start=1)]
+    >>> [(z, float(s.sum())) for z, s in iter_slices(np.ones((3, 2, 2)), start=1)]
     [(1, 4.0), (2, 4.0)]
     """
     n = int(stack.shape[0])
@@ -116,7 +116,10 @@ def stack_range(stack) -> tuple[float, float]:
     """
     lo, hi = np.inf, -np.inf
     for _, s in iter_slices(stack):
-        lo, hi = min(lo, float(np.min(s))), max(hi, float(np.max(s)))
+        a, b = float(np.min(s)), float(np.max(s))
+        # NaN anywhere makes both NaN, as np.min / np.max of the whole stack do
+        lo = a if (a != a or a < lo) else lo
+        hi = b if (b != b or b > hi) else hi
     return lo, hi
 
 
@@ -160,7 +163,7 @@ class PackedMasks:
     --------
     >>> p = PackedMasks(shape=(2, 3, 4))
     >>> p[1] = np.eye(3, 4, dtype=bool)
-    >>> p.any(), p[1][2].tolist(), p.region((slice(1, 2), slice(0, 2), slice(0, 2))).sum()
+    >>> p.any(), p[1][2].tolist(), int(p.region((slice(1, 2), slice(0, 2), slice(0, 2))).sum())
     (True, [False, False, True, False], 2)
     """
 
@@ -218,7 +221,7 @@ class BoxMask:
     >>> m = BoxMask(np.ones((1, 2, 2), bool), (1, 1, 2), (3, 4, 5))
     >>> m.shape, int(np.asarray(m).sum()), m.any(axis=(1, 2)).tolist()
     ((3, 4, 5), 4, [False, True, False])
-    >>> m[1][1:3, 2:4].all(), m[0].any()
+    >>> bool(m[1][1:3, 2:4].all()), bool(m[0].any())
     (True, False)
     """
 
@@ -282,6 +285,36 @@ class BoxMask:
 
     def count_nonzero(self) -> int:
         return int(np.count_nonzero(self.data))
+
+    def region(self, box) -> np.ndarray:
+        """The voxels of another box of the stack (three slices), False outside this one."""
+        out = np.zeros(tuple(b.stop - b.start for b in box), bool)
+        src, dst = [], []
+        for b, o, n in zip(box, self.origin, self.data.shape, strict=True):
+            lo, hi = max(b.start, o), min(b.stop, o + n)
+            if hi <= lo:
+                return out
+            src.append(slice(lo - o, hi - o))
+            dst.append(slice(lo - b.start, hi - b.start))
+        out[tuple(dst)] = self.data[tuple(src)]
+        return out
+
+    @classmethod
+    def of_packed(cls, packed: PackedMasks) -> BoxMask:
+        """The True voxels of a :class:`PackedMasks` in their bounding box."""
+        rows, cols, zs = [], [], []
+        for z in range(packed.shape[0]):
+            m = packed[z]
+            if m.any():
+                zs.append(z)
+                r, c = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+                rows += [r[0], r[-1]]
+                cols += [c[0], c[-1]]
+        if not zs:
+            return cls(np.zeros((0, 0, 0), bool), (0, 0, 0), packed.shape)
+        box = (slice(zs[0], zs[-1] + 1), slice(min(rows), max(rows) + 1),
+               slice(min(cols), max(cols) + 1))
+        return cls(packed.region(box), [b.start for b in box], packed.shape)
 
     def _combine(self, other, op):
         if isinstance(other, BoxMask) and other.origin == self.origin and \

@@ -363,7 +363,7 @@ def _vertex_normals(vertices, faces) -> np.ndarray:
 
 @renamed_keyword("spacing_um", "voxel_size_um")
 def surface_from_masks(
-    mask, *, voxel_size_um, sigma_px: float = 1.0, step_size: int = 1
+    mask, *, voxel_size_um, sigma_px: float = 1.0, step_size: int = 1, origin_px=None
 ) -> TriSurface:
     """Triangulated boundary of a stack of slice masks, through the slice contours.
 
@@ -379,6 +379,10 @@ def surface_from_masks(
         contour stage's, so every slice section is that slice's contour.
     step_size : int, optional
         Marching-cubes step in voxels (>= 1); see :class:`SurfaceParams`.
+    origin_px : (3,) int, optional
+        When ``mask`` is a box of the stack: the stack index (z, y, x) of its first voxel,
+        so the vertices are in the stack's coordinates (the same numbers as from the
+        whole stack's mask, when the box holds every True voxel). Default (0, 0, 0).
 
     Returns
     -------
@@ -421,7 +425,11 @@ def surface_from_masks(
     from skimage.measure import marching_cubes
 
     box = _crop_box(arr)
-    offset = np.array([b.start for b in box], np.float64)
+    origin = np.zeros(3, np.int64) if origin_px is None else np.asarray(origin_px, np.int64)
+    if origin.shape != (3,) or np.any(origin < 0):
+        raise ParameterError(f"{func}: origin_px must be 3 integers >= 0, got {origin_px!r}")
+    offset = np.array([b.start for b in box], np.int64) + origin
+    offset = offset.astype(np.float64)
     sub = arr[box]
     field = _indicator(sub, float(sigma_px))
     g = _distance_field(field, sp, float(sigma_px))
