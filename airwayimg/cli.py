@@ -60,9 +60,10 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--workers",
         type=int,
-        default=1,
-        help="slices processed in parallel threads; for a time series, frames processed "
-        "in parallel processes (default 1)",
+        default=None,
+        help="slices of a stack processed in parallel threads (default: the number of "
+        "cores, at most 8); for a time series, frames processed in parallel processes "
+        "(default 1)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

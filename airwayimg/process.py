@@ -359,7 +359,8 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
         parent process then never imports the reconstruction stages).
     **kwargs
         The other keywords of :func:`process_stack` (``export``, ``seed``, ``workers``,
-        ``qc_dir``, ``qc_slices``, ``progress``).
+        ``qc_dir``, ``qc_slices``, ``progress``). ``workers`` None (default): as many
+        threads as cores (at most 8) for a single stack, one process for a series.
 
     Returns
     -------
@@ -375,11 +376,13 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
 
     stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
                        frame_interval_min=frame_interval_min)
+    workers = kwargs.pop("workers", None)
     if stack.n_frames > 1:
         from .timelapse import process_series
 
         return process_series(input_path, stack=stack, frames=frames, out_dir=out_dir,
-                              params=params, **kwargs)
+                              params=params, workers=1 if workers is None else workers,
+                              **kwargs)
     if frames is not None or frame_interval_min is not None:
         flag = "--frames" if frames is not None else "--frame-interval"
         raise ParameterError(
@@ -389,4 +392,18 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
     if isinstance(params, dict):
         params = process_params(**params)
     out = out_dir if out_dir is not None else default_output_dir(input_path)
-    return process_stack(stack, out_dir=out, params=params, **kwargs)
+    return process_stack(stack, out_dir=out, params=params,
+                         workers=_slice_workers() if workers is None else workers,
+                         **kwargs)
+
+
+def _slice_workers() -> int:
+    """Threads for the slice stages of one stack: the cores this process may use, at
+    most 8 (the results do not depend on it: every slice has its own seed)."""
+    import os
+
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(int(n), 8))

@@ -342,7 +342,7 @@ def _grid_program(lo: float, hi: float) -> _GridProgram:
 # half-open range [lo, hi) of words that may be nonzero.
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _shift_or(dst, src, lo, hi, s, n):
     """dst |= src shifted by ``s`` bits (bit x -> x + s); return the written range.
 
@@ -370,7 +370,7 @@ def _shift_or(dst, src, lo, hi, s, n):
     return j0, j1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _and_shift_or(dst, m, lo, hi, s, n):
     """dst |= m & (m shifted by -s bits): bit x set iff bits x and x + s of m are set.
 
@@ -395,7 +395,7 @@ def _and_shift_or(dst, m, lo, hi, s, n):
     return j0, j1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, nogil=True, inline="always")
 def _or_clear(dst, src, lo, hi):
     """dst |= src; src = 0 on words [lo, hi)."""
     d = dst[lo + 1 : hi + 1]
@@ -405,7 +405,7 @@ def _or_clear(dst, src, lo, hi):
         a[t] = 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _grid_kernel(m, n, lo_m, hi_m, stride, depth, term, term_ptr, sign, edge_ptr, qr, qc,
                  off_r, off_c, max_depth):  # fmt: skip
     out = np.zeros(n + 2, dtype=np.uint64)
@@ -446,7 +446,7 @@ _COS_TABLE = np.cos(np.pi * np.arange(_TRIG_N) / _TRIG_N)
 _SIN_TABLE = np.sin(np.pi * np.arange(_TRIG_N) / _TRIG_N)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _montecarlo_kernel(u, m, out, h, w, pad, lo, hi, cos_tab, sin_tab, table, t0, off_flat,
                        path_flat, path_len):  # fmt: skip
     """Snap the sticks given by uniforms ``u`` (n, 4) and paint the accepted ones.

@@ -45,6 +45,10 @@ __all__ = [
 #: Read at most this many bytes of a chunked (Dask, zarr) stack at once.
 BLOCK_BYTES = 256 * 2**20
 
+#: :func:`select_stack` keeps the slices' labels up to this many bytes (the others are
+#: labelled again in its second pass).
+LABEL_CACHE_BYTES = 128 * 2**20
+
 
 def _z_blocks(stack):
     """[start, stop) slice ranges to read together: the z-chunks of a chunked array
@@ -180,13 +184,13 @@ class PackedMasks:
         return self.shape[0]
 
     def __getitem__(self, z) -> np.ndarray:
-        return np.unpackbits(self._bits[z], axis=-1, count=self.shape[-1]).astype(bool)
+        return np.unpackbits(self._bits[z], axis=-1, count=self.shape[-1]).view(bool)
 
     def __setitem__(self, z, mask) -> None:
         self._bits[z] = np.packbits(np.asarray(mask, dtype=bool), axis=-1)
 
     def __array__(self, dtype=None, copy=None):
-        out = np.unpackbits(self._bits, axis=-1, count=self.shape[-1]).astype(bool)
+        out = np.unpackbits(self._bits, axis=-1, count=self.shape[-1]).view(bool)
         return out if dtype is None else out.astype(dtype)
 
     def any(self) -> bool:
@@ -196,8 +200,8 @@ class PackedMasks:
         """The (z, y, x) box (a tuple of three slices) unpacked, as bool."""
         bz, by, bx = box
         bits = self._bits[bz, by]
-        out = np.unpackbits(bits, axis=-1, count=self.shape[-1])[..., bx]
-        return out.astype(bool)
+        return np.ascontiguousarray(np.unpackbits(bits, axis=-1, count=self.shape[-1])[..., bx]
+                                    ).view(bool)
 
 
 class BoxMask:
@@ -390,6 +394,7 @@ def select_stack(masks, *, start_points_rc=None, target_rc=None, connectivity: i
     # pass 1: label every slice, join the labels across slices, note the hits
     base = np.zeros(shape[0] + 1, np.int64)  # global id of slice z's label k: base[z] + k
     pairs, hits, boxes = [], [], []
+    kept_labels, budget = {}, LABEL_CACHE_BYTES  # slices' labels kept for pass 2
     prev = None
     for z in range(shape[0]):
         m = np.asarray(masks[z], dtype=bool)
@@ -399,6 +404,10 @@ def select_stack(masks, *, start_points_rc=None, target_rc=None, connectivity: i
             boxes.append(np.zeros((0, 4), np.int64))
             prev = None
             continue
+        fy0, fy1, fx0, fx1 = _box_of_stats(stats)
+        if (fy1 - fy0) * (fx1 - fx0) * 4 <= budget:
+            kept_labels[z] = (fy0, fx0, labels[fy0:fy1, fx0:fx1].copy())
+            budget -= kept_labels[z][2].nbytes
         boxes.append(np.column_stack([
             stats[1:, cv2.CC_STAT_TOP], stats[1:, cv2.CC_STAT_TOP] + stats[1:, cv2.CC_STAT_HEIGHT],
             stats[1:, cv2.CC_STAT_LEFT], stats[1:, cv2.CC_STAT_LEFT] + stats[1:, cv2.CC_STAT_WIDTH],
@@ -409,7 +418,7 @@ def select_stack(masks, *, start_points_rc=None, target_rc=None, connectivity: i
                 r, c = p[int(np.argmax(on))]
                 hits.append(base[z] + labels[r, c] - 1)
         if prev is not None:
-            plab, pstats, pz = prev
+            plab, pstats, pz, pmask, pn = prev
             y0, y1, x0, x1 = _box_of_stats(stats)
             py0, py1, px0, px1 = _box_of_stats(pstats)
             # only where both slices have foreground, grown by one pixel for the offsets
@@ -417,20 +426,29 @@ def select_stack(masks, *, start_points_rc=None, target_rc=None, connectivity: i
             x0, x1 = max(x0, px0 - 1, 0), min(x1, px1 + 1, shape[2])
             if y1 > y0 and x1 > x0:
                 cur = labels[y0:y1, x0:x1]
+                cur_fg = m[y0:y1, x0:x1]
+                codes = []
                 for dy, dx in links:
                     # the voxel (z, y, x) touches (z - 1, y + dy, x + dx)
                     a0, a1 = max(y0 + dy, 0), min(y1 + dy, shape[1])
                     b0, b1 = max(x0 + dx, 0), min(x1 + dx, shape[2])
                     if a1 <= a0 or b1 <= b0:
                         continue
-                    here = cur[a0 - dy - y0:a1 - dy - y0, b0 - dx - x0:b1 - dx - x0]
-                    there = plab[a0:a1, b0:b1]
-                    both = (here > 0) & (there > 0)
+                    sy = slice(a0 - dy - y0, a1 - dy - y0)
+                    sx = slice(b0 - dx - x0, b1 - dx - x0)
+                    both = cur_fg[sy, sx] & pmask[a0:a1, b0:b1]
                     if both.any():
-                        code = np.unique(there[both].astype(np.int64) * (n + 1) + here[both])
-                        pairs.append(np.column_stack([base[pz] + code // (n + 1) - 1,
-                                                      base[z] + code % (n + 1) - 1]))
-        prev = (labels, stats, z)
+                        codes.append(plab[a0:a1, b0:b1][both].astype(np.int64) * (n + 1)
+                                     + cur[sy, sx][both])
+                if codes:
+                    code = np.concatenate(codes)
+                    span = (pn + 1) * (n + 1)
+                    # distinct pairs: counted when the label pairs are few, else sorted
+                    code = np.flatnonzero(np.bincount(code, minlength=span)) \
+                        if span <= 4 * code.size + 65536 else np.unique(code)
+                    pairs.append(np.column_stack([base[pz] + code // (n + 1) - 1,
+                                                  base[z] + code % (n + 1) - 1]))
+        prev = (labels, stats, z, m, n)
     total = int(base[-1])
     empty = BoxMask(np.zeros((0, 0, 0), bool), (0, 0, 0), shape)
     if total == 0 or not hits:
@@ -452,8 +470,16 @@ def select_stack(masks, *, start_points_rc=None, target_rc=None, connectivity: i
         n = int(base[z + 1] - base[z])
         if n == 0:
             continue
-        _, labels, _ = _label_slice(np.asarray(masks[z], dtype=bool), conn2d)
         table = np.zeros(n + 1, bool)
         table[1:] = keep[base[z]:base[z + 1]]
+        if z in kept_labels:  # the slice's labels in its foreground's box
+            fy0, fx0, lab = kept_labels.pop(z)
+            a0, a1 = max(lo[1], fy0), min(hi[1], fy0 + lab.shape[0])
+            b0, b1 = max(lo[2], fx0), min(hi[2], fx0 + lab.shape[1])
+            if a1 > a0 and b1 > b0:
+                data[z - lo[0], a0 - lo[1]:a1 - lo[1], b0 - lo[2]:b1 - lo[2]] = \
+                    table[lab[a0 - fy0:a1 - fy0, b0 - fx0:b1 - fx0]]
+            continue
+        _, labels, _ = _label_slice(np.asarray(masks[z], dtype=bool), conn2d)
         data[z - lo[0]] = table[labels[lo[1]:hi[1], lo[2]:hi[2]]]
     return BoxMask(data, lo, shape)

@@ -129,7 +129,8 @@ class TriSurface:
         Vertex indices of each triangle, counter-clockwise seen from outside (the
         right-hand normal points out of the masked region).
     normals : (V, 3) ndarray of float64
-        Outward unit vertex normals (area-weighted mean of the adjacent face normals).
+        Outward unit vertex normals (area-weighted mean of the adjacent face normals),
+        computed on first use when not given (the third argument).
 
     Notes
     -----
@@ -139,7 +140,13 @@ class TriSurface:
 
     vertices_um: np.ndarray
     faces: np.ndarray
-    normals: np.ndarray
+    given_normals: np.ndarray | None = None
+
+    @cached_property
+    def normals(self) -> np.ndarray:
+        if self.given_normals is not None:
+            return self.given_normals
+        return _vertex_normals(self.vertices_um, self.faces)
 
     @classmethod
     def empty(cls) -> TriSurface:
@@ -451,8 +458,7 @@ def surface_from_masks(
     # skimage's 'descent' winding, seen in (z, y, x), points into the region (higher
     # values); swapping to (x, y, z) mirrors it, so the faces are outward as they are.
     faces = np.ascontiguousarray(faces, dtype=np.int64)
-    normals = _vertex_normals(vertices, faces)
-    return TriSurface(vertices, faces, normals)
+    return TriSurface(vertices, faces)  # normals computed when first used (a mesh export)
 
 
 # ----------------------------------------------------------------------------- volumes

@@ -125,6 +125,20 @@ _IN_PLANE = np.zeros((3, 3, 3), bool)
 _IN_PLANE[1] = True  # 8-connectivity inside each station's plane, none across stations
 
 
+def _dilate_in_plane(mask):
+    """Each (n, n) plane of a (k, n, n) mask dilated by the 3 x 3 square (False beyond
+    the plane): ``ndimage.binary_dilation(mask, structure=_IN_PLANE)``, by shifted ORs."""
+    out = mask.copy()
+    _, ny, nx = mask.shape
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy == dx == 0:
+                continue
+            dst = out[:, max(dy, 0):ny + min(dy, 0), max(dx, 0):nx + min(dx, 0)]
+            dst |= mask[:, max(-dy, 0):ny + min(-dy, 0), max(-dx, 0):nx + min(-dx, 0)]
+    return out
+
+
 def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
                     want_perimeter=False, smooth_um=0.0):
     """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``.
@@ -173,7 +187,7 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
             chosen[i] = lab[i].flat[j]
     found = chosen > 0
     comp = (lab == chosen[:, None, None]) & found[:, None, None]
-    ring = ndimage.binary_dilation(comp, structure=_IN_PLANE)
+    ring = _dilate_in_plane(comp)
     w = np.where(ring & inbox, vals, 0.0)
     wsum = w.sum(axis=(1, 2))
     safe = np.where(wsum > 0, wsum, 1.0)
