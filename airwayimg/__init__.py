@@ -14,6 +14,10 @@ The functions a user starts from are importable from the package itself::
 
 __version__ = "0.1.0"
 
+from ._numba_cache import ensure_numba_cache  # noqa: E402
+
+ensure_numba_cache()  # before numba is imported: a read-only install still caches kernels
+
 from ._lazy import lazy_attributes  # noqa: E402
 from .errors import (  # noqa: E402
     AirwayImgError,
