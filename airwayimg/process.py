@@ -44,12 +44,17 @@ __all__ = [
 
 @dataclass
 class ProcessResult:
-    """What :func:`process_stack` produced: the reconstruction and the files written."""
+    """What :func:`process_stack` produced: the reconstruction and the files written.
+
+    ``surfaces`` is the meshio.Mesh written as ``surfaces.vtu`` (float32 points, int32
+    cells), so a caller need not read the file back.
+    """
 
     reconstruction: Reconstruction
     geometry: dict
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    surfaces: object = None
 
 
 def process_params(
@@ -119,10 +124,62 @@ def process_params(
 
 
 def default_output_dir(input_path) -> Path:
-    """``<input stem>_airwayimg`` beside the input file or folder."""
+    """``<input name>_airwayimg`` beside the input file or folder.
+
+    Only the stack suffix is dropped (``embryo.E12.5.lung1.tif`` ->
+    ``embryo.E12.5.lung1_airwayimg``, ``a.ome.tif`` -> ``a_airwayimg``), so two inputs of
+    one folder never share a default output folder.
+
+    Examples
+    --------
+    >>> default_output_dir("data/embryo.E12.5.lung1.tif").as_posix()
+    'data/embryo.E12.5.lung1_airwayimg'
+    """
+    from .io import STACK_SUFFIXES
+
     p = Path(input_path)
-    stem = p.name if p.is_dir() and p.suffix.lower() != ".zarr" else p.name.split(".")[0]
-    return p.parent / f"{stem}_airwayimg"
+    name, low = p.name, p.name.lower()
+    for ext in (".ome.tiff", ".ome.tif", ".ome.zarr", *STACK_SUFFIXES):
+        if low.endswith(ext) and len(name) > len(ext):
+            name = name[: -len(ext)]
+            break
+    return p.parent / f"{name}_airwayimg"
+
+
+def _legacy_result(out: Path) -> dict | None:
+    """The process result of a folder written before the ledger: from its geometry.json."""
+    import json
+
+    try:
+        geometry = json.loads((out / "geometry.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(geometry, dict):
+        return None
+    outputs = geometry.get("outputs") if isinstance(geometry.get("outputs"), dict) else {}
+    files = []
+    for v in outputs.values():
+        files += [str(f) for f in (v if isinstance(v, list) else [v]) if isinstance(f, str)]
+    names = ("contours.csv", "axis.csv", "branches.csv", "geometry.json", SURFACES_FILE)
+    files += [str(out / n) for n in names]
+    return {"input": geometry.get("input"), "files": files}
+
+
+def _recorded(folder: Path, path) -> str:
+    """``path`` relative to ``folder`` when inside it, else absolute."""
+    import os
+
+    a, f = os.path.abspath(path), os.path.abspath(folder)
+    return Path(os.path.relpath(a, f)).as_posix() if a.startswith(f + os.sep) else a
+
+
+def file_record(path) -> dict:
+    """``{'bytes': size, 'sha256': digest}`` of a file (what ``geometry.json`` records of
+    the files of its result, so readers can tell a changed or mixed folder)."""
+    from .io import content_sha256
+
+    p = Path(path)
+    return {"bytes": p.stat().st_size, "sha256": content_sha256(p)}
 
 
 def default_qc_slices(reconstruction: Reconstruction, n: int = 3) -> list:
@@ -173,6 +230,7 @@ def process_stack(
     qc_dir=None,
     qc_slices=None,
     progress=None,
+    overwrite: bool = False,
     batch: OutputBatch | None = None,
     extra_geometry: dict | None = None,
 ) -> ProcessResult:
@@ -211,81 +269,140 @@ def process_stack(
     extra_geometry : dict, optional
         Entries recorded in ``geometry.json`` after ``channel`` (a frame's ``frame``,
         ``time_min`` and ``series``); none by default.
+    overwrite : bool
+        Replace a result in ``out_dir`` made from another input (refused otherwise); a
+        result of the same input is always replaced as a whole.
 
     Returns
     -------
     ProcessResult
+
+    Raises
+    ------
+    AirwayImgError
+        Bad input (one sentence naming the file); :class:`~airwayimg.errors.OutputError`
+        when ``out_dir`` is in use by another run, holds another input's result, or an
+        output's place is a folder or an input; :class:`~airwayimg.errors.ResourceLimitError`
+        when the run would exceed its memory or work limits (:mod:`airwayimg._limits`).
+
+    Notes
+    -----
+    Everything is written at the end, together (:class:`~airwayimg.io.OutputBatch`): a
+    run that fails or is interrupted leaves the folder as it was. A re-run replaces the
+    earlier result as a whole (QC panels and the mesh of the earlier run that this run
+    does not write are removed).
     """
     import contextlib
 
+    from ._limits import STREAM_BYTES_PER_VOXEL, check_reconstruction
+    from ._validate import check_choice, resolve_seed
+    from .errors import ParameterError
     from .io import MESH_FORMATS
     from .reconstruct.contours import loops_columns
     from .reconstruct.pipeline import ReconstructionParams, reconstruct_stack
 
     params = ReconstructionParams() if params is None else params
+    # cheap checks first: nothing is read or written before they pass
+    seed = resolve_seed("process", seed)
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ParameterError(f"process: --workers must be an integer >= 1, got {workers!r}")
     if export is not None:
-        from ._validate import check_choice
-
         check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
+    if qc_slices is not None:
+        qc_slices = [int(z) for z in qc_slices]
+        if any(z < 0 for z in qc_slices):
+            raise ParameterError(f"process: --qc-slices must be slice indices >= 0, got "
+                                 f"{min(qc_slices)}")
+        if qc_dir is None:
+            raise ParameterError("process: --qc-slices needs --qc DIR")
     if isinstance(input_path, Stack):
         stack = input_path
         if voxel_size_um is not None or channel is not None:
-            from .errors import ParameterError
-
             raise ParameterError(
                 "process: voxel_size_um and channel belong to the Stack given as input_path"
             )
         if out_dir is None:
-            from .errors import ParameterError
-
             raise ParameterError("process: an in-memory Stack needs out_dir")
         input_path = stack.source
     else:
-        # lazily: the pipeline reads the slices as it goes (a TIFF is memory-mapped)
-        stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel, lazy=True)
-    try:
-        rec = reconstruct_stack(
-            stack.data,
-            voxel_size_um=stack.voxel_size_um,
-            params=params,
-            seed=seed,
-            workers=workers,
-            progress=progress,
-        )
-    except AirwayImgError as exc:
-        raise type(exc)(f"{input_path}: {exc}") from None
+        stack = None
+    p_in = Path(input_path)
+    known = p_in.exists()
+    input_id = str(p_in.resolve()) if known else str(input_path)
+    inputs = [p_in] if known else []
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
-    geometry = rec.geometry()
-    geometry = {
-        "version": __version__,
-        "input": str(Path(input_path).resolve()) if Path(input_path).exists() else input_path,
-        "voxel_size_source": stack.voxel_size_source,
-        "reader": stack.reader,
-        "channel": stack.metadata.get("channel"),
-        **(extra_geometry or {}),
-        **geometry,
+    files = {
+        "contours": out / "contours.csv",
+        "axis": out / "axis.csv",
+        "branches": out / "branches.csv",
+        "geometry": out / "geometry.json",
+        "surfaces": out / SURFACES_FILE,
     }
-    if qc_dir is not None and qc_slices is None:
-        qc_slices = default_qc_slices(rec)
-    result = ProcessResult(reconstruction=rec, geometry=geometry)
-
-    from .reconstruct.surfaces import build_mesh
-
-    with OutputBatch() if batch is None else contextlib.nullcontext(batch) as batch:
-        files = {
-            "contours": out / "contours.csv",
-            "axis": out / "axis.csv",
-            "branches": out / "branches.csv",
-            "geometry": out / "geometry.json",
-            "surfaces": out / SURFACES_FILE,
+    if export is not None:
+        export = Path(export)
+        if export.resolve() == files["surfaces"].resolve():
+            raise ParameterError(
+                f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
+                "another name"
+            )
+    publication = (
+        OutputBatch(out, result="process", inputs=inputs, input_id=input_id,
+                    overwrite=overwrite, previous=_legacy_result(out), command="process")
+        if batch is None else contextlib.nullcontext(batch)
+    )
+    with publication as batch:
+        # every destination is checked before the long work (a folder in the way, an input)
+        for f in files.values():
+            batch.check(f)
+        if export is not None:
+            batch.check(export)
+        if qc_dir is not None:
+            batch.check(Path(qc_dir) / "qc_slice_000.png")
+        if stack is None:
+            # lazily: the pipeline reads the slices as it goes (a TIFF is memory-mapped)
+            stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
+                               lazy=True, work_bytes_per_voxel=STREAM_BYTES_PER_VOXEL)
+        check_reconstruction(str(input_path), stack.shape, stack.voxel_size_um, params)
+        n_z = stack.shape[0]
+        if qc_slices is not None and max(qc_slices) >= n_z:
+            raise ParameterError(
+                f"process: --qc-slices {max(qc_slices)} is outside the stack's slices 0..{n_z - 1}"
+            )
+        try:
+            rec = reconstruct_stack(
+                stack.data,
+                voxel_size_um=stack.voxel_size_um,
+                params=params,
+                seed=seed,
+                workers=workers,
+                progress=progress,
+            )
+        except AirwayImgError as exc:
+            raise type(exc)(f"{input_path}: {exc}") from None
+        geometry = rec.geometry()
+        geometry = {
+            "version": __version__,
+            "input": input_id,
+            "voxel_size_source": stack.voxel_size_source,
+            "reader": stack.reader,
+            "channel": stack.metadata.get("channel"),
+            **(extra_geometry or {}),
+            **geometry,
         }
+        if qc_dir is not None and qc_slices is None:
+            qc_slices = default_qc_slices(rec)
+        result = ProcessResult(reconstruction=rec, geometry=geometry)
+
+        from .reconstruct.surfaces import build_mesh
+
+        staged = {}
         # from columns: the same text as the frames' to_csv, without importing pandas
-        write_csv(
+        staged["contours"] = write_csv(
             loops_columns(rec.loops_by_slice, voxel_size_um=rec.voxel_size_um),
             batch.path(files["contours"]),
         )
-        write_csv(rec.axis.to_columns(), batch.path(files["axis"]))
-        write_csv(rec.axis.branches_columns(), batch.path(files["branches"]))
+        staged["axis"] = write_csv(rec.axis.to_columns(), batch.path(files["axis"]))
+        staged["branches"] = write_csv(rec.axis.branches_columns(), batch.path(files["branches"]))
         # Both surfaces and the axis, always in the folder (napari and the report read it),
         # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
         # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).
@@ -293,19 +410,11 @@ def process_stack(
             rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu",
             axis_branch_id=rec.axis.branch_ids,
         )
-        write_mesh(
-            _lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=batch.path(files["surfaces"]),
-            compress=False,
-        )
+        staged["surfaces"] = batch.path(files["surfaces"])
+        result.surfaces = _lean_mesh(surfaces_mesh)
+        write_mesh(result.surfaces, files["surfaces"], tmp_path=staged["surfaces"],
+                   compress=False)
         if export is not None:
-            export = Path(export)
-            if export.resolve() == files["surfaces"].resolve():
-                from .errors import ParameterError
-
-                raise ParameterError(
-                    f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
-                    "another name"
-                )
             mesh, note = build_mesh(
                 rec.apical, rec.basal, axis_points_um=rec.axis.points_um,
                 fmt=export.suffix.lower(), axis_branch_id=rec.axis.branch_ids,
@@ -318,20 +427,17 @@ def process_stack(
             from .reconstruct.figures import stage_panels_figure
 
             for z in qc_slices:
-                if not 0 <= int(z) < rec.tissue.shape[0]:
-                    from .errors import ParameterError
-
-                    raise ParameterError(
-                        f"process: --qc-slices {z} is outside the stack's slices "
-                        f"0..{rec.tissue.shape[0] - 1}"
-                    )
                 fig = stage_panels_figure(slice_result(rec, stack.data, int(z)), title=f"slice {z}")
                 qc_path = Path(qc_dir) / f"qc_slice_{int(z):03d}.png"
                 write_png(fig, batch.path(qc_path))
                 files.setdefault("qc", []).append(qc_path)
+        # paths inside the folder are recorded relative to it (true wherever it moves)
         geometry["outputs"] = {
-            k: ([str(p) for p in v] if isinstance(v, list) else str(v)) for k, v in files.items()
+            k: ([_recorded(out, p) for p in v] if isinstance(v, list) else _recorded(out, v))
+            for k, v in files.items()
         }
+        # sizes and digests of the tables and surfaces: readers check the folder against them
+        geometry["output_files"] = {files[k].name: file_record(staged[k]) for k in staged}
         write_json(geometry, batch.path(files["geometry"]))
     result.files = files
     return result
@@ -371,11 +477,13 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
     ParameterError
         ``frames`` or ``frame_interval_min`` for a single stack.
     """
+    from ._limits import STREAM_BYTES_PER_VOXEL
     from .errors import ParameterError
     from .io import open_stack
 
     stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
-                       frame_interval_min=frame_interval_min)
+                       frame_interval_min=frame_interval_min,
+                       work_bytes_per_voxel=STREAM_BYTES_PER_VOXEL)
     workers = kwargs.pop("workers", None)
     if stack.n_frames > 1:
         from .timelapse import process_series

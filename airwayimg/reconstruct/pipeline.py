@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from .._interrupt import check_cancelled
+from .._limits import check_box_memory, check_reconstruction
 from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype, resolve_seed
 from ..errors import NoLumenError, NoTissueError, ParameterError
 from ..io import json_value
@@ -375,6 +377,9 @@ def reconstruct_stack(
     voxel_size_um = check_spacing("reconstruct_stack", "voxel_size_um", voxel_size_um)
     if int(workers) < 1:
         raise ParameterError(f"reconstruct_stack: workers must be >= 1, got {workers!r}")
+    # implausible voxel sizes, sticks longer than the slice, too many axis stations, and
+    # runs that cannot fit in memory are refused here, before any stage allocates
+    check_reconstruction("reconstruct_stack", arr.shape, voxel_size_um, params)
     lo, hi = stack_range(arr)
     if not hi > lo:
         raise NoTissueError(
@@ -496,6 +501,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     thresholded, sticks, smoothed = (PackedMasks(shape=shape) for _ in range(3))
 
     def stages_1_to_3(z, image):
+        check_cancelled()
         pre = preprocess_slice(
             image,
             threshold=tp,
@@ -539,6 +545,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     margin = _box_margin(params, voxel_size_um)
     for _attempt in range(4):
         box = _grown_box(tissue, margin, shape)
+        check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
@@ -569,6 +576,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     z0, z1 = box[0].start, box[0].stop
 
     def stage_5_loops(z, _):
+        check_cancelled()
         return find_loops(tissue[z], lumen[z], **lk) if z0 <= z < z1 else []
 
     loops_by_slice = []

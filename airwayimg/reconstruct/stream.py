@@ -22,7 +22,6 @@ uses to work that way:
 from __future__ import annotations
 
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -30,6 +29,7 @@ from scipy import ndimage as ndi
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from .._interrupt import check_cancelled, thread_pool
 from ..errors import ParameterError
 from .selection import _check_connectivity, march_paths
 
@@ -113,17 +113,35 @@ def iter_slices(stack, *, start: int = 0, stop: int | None = None):
 def stack_range(stack) -> tuple[float, float]:
     """Smallest and largest value of a stack, reading it slice by slice.
 
+    Raises
+    ------
+    ParameterError
+        A NaN or infinite pixel (the message says how many and where the first is).
+
     Examples
     --------
     >>> stack_range(np.arange(8).reshape(2, 2, 2))
     (0.0, 7.0)
     """
-    lo, hi = np.inf, -np.inf
-    for _, s in iter_slices(stack):
-        a, b = float(np.min(s)), float(np.max(s))
-        # NaN anywhere makes both NaN, as np.min / np.max of the whole stack do
-        lo = a if (a != a or a < lo) else lo
-        hi = b if (b != b or b > hi) else hi
+    lo, hi, n_bad, first = np.inf, -np.inf, 0, None
+    for z, s in iter_slices(stack):
+        if np.issubdtype(s.dtype, np.floating):
+            bad = ~np.isfinite(s)
+            k = int(np.count_nonzero(bad))
+            if k:
+                if first is None:
+                    y, x = np.unravel_index(int(np.argmax(bad)), bad.shape)
+                    first = (z, int(y), int(x), float(s[y, x]))
+                n_bad += k
+                continue
+        lo, hi = min(lo, float(np.min(s))), max(hi, float(np.max(s)))
+    if n_bad:
+        z, y, x, v = first
+        raise ParameterError(
+            f"the stack holds {n_bad} non-finite pixel{'s' if n_bad > 1 else ''} (NaN or "
+            f"infinite; the first, {v:g}, at z={z}, y={y}, x={x}); airwayimg needs finite "
+            "intensities: replace them first (Fiji: Process > Math > Remove NaNs)"
+        )
     return lo, hi
 
 
@@ -143,10 +161,13 @@ def map_slices(func, slices, *, workers: int = 1, in_flight: int | None = None):
     workers = max(int(workers), 1)
     if workers == 1:
         for z, s in slices:
+            check_cancelled()
             yield func(z, s)
         return
     limit = max(int(in_flight or 2 * workers), workers)
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    # cancellable: an interrupt (or an error here) cancels the queued slices and tells
+    # the running ones to stop at their next check_cancelled
+    with thread_pool(workers) as pool:
         pending = deque()
         for z, s in slices:
             pending.append(pool.submit(func, z, s))
