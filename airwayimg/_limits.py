@@ -122,7 +122,7 @@ def format_bytes(n) -> str:
     Examples
     --------
     >>> format_bytes(3 * 2**30), format_bytes(512)
-    ('3.0 GiB', '512 B')
+    ('3 GiB', '512 B')
     """
     n = float(n)
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):

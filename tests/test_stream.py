@@ -211,3 +211,30 @@ def test_process_of_an_ome_zarr_folder_equals_process_of_the_tiff(synthetic_stac
     # the folder was read lazily: process kept the Dask array, never the whole stack
     lazy = read_stack(zarr_path, lazy=True)
     assert not isinstance(lazy.data, np.ndarray) and lazy.metadata["lazy"]
+
+
+def test_memory_rule_counts_the_tissue_box_not_the_field(synthetic_stack, monkeypatch):
+    """A small airway in a wide field is not refused for the field's size; a limit below
+    what the tissue's box needs is refused naming the box."""
+    from airwayimg import _limits
+    from airwayimg.errors import ResourceLimitError
+
+    s = synthetic_stack("banana", shape=(24, 200, 200), voxel_size_um=(4.0, 0.8, 0.8), seed=0,
+                        corner_object=False)
+    pad = 300  # a 24 x 800 x 800 field around a 200 x 200 airway
+    wide = np.full((24, 200 + 2 * pad, 200 + 2 * pad), np.median(s.image), s.image.dtype)
+    wide[:, pad:-pad, pad:-pad] = s.image
+    field = float(wide.size)
+    params = process_params(threshold_method=60)
+    # below the field at the 3-D stages' rate, above the streamed stages and the box
+    limit = int(0.5 * field * _limits.BOX_BYTES_PER_VOXEL)
+    assert limit > 4 * field * _limits.STREAM_BYTES_PER_VOXEL
+    monkeypatch.setenv(_limits.MEMORY_LIMIT_ENV, str(limit))
+    rec = reconstruct_stack(wide, voxel_size_um=s.voxel_size_um, params=params)
+    assert np.asarray(rec.lumen).any()
+    # the stack alone: a limit above its streamed stages, below its tissue box
+    stream_bytes = float(s.image.size) * _limits.STREAM_BYTES_PER_VOXEL
+    monkeypatch.setenv(_limits.MEMORY_LIMIT_ENV, str(int(4 * stream_bytes)))
+    assert 4 * stream_bytes < 0.5 * s.image.size * _limits.BOX_BYTES_PER_VOXEL
+    with pytest.raises(ResourceLimitError, match="tissue's box of 24 x"):
+        reconstruct_stack(s.image, voxel_size_um=s.voxel_size_um, params=params)
