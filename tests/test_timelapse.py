@@ -110,13 +110,16 @@ def test_frame_is_a_single_stack_run(series_run, tmp_path):
     assert rc == 0
     frame = out / "frames" / "t0001"
     names = sorted(p.name for p in frame.iterdir())
-    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir())
+    # the same files; the folder's hidden result record is the series' (at its root)
+    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir()
+                           if p.name != ".airwayimg-results.json")
     for name in set(names) - {"geometry.json"}:  # axis, contours, surfaces, the mesh...
         assert (tmp_path / "alone" / name).read_bytes() == (frame / name).read_bytes(), name
     a = json.loads((tmp_path / "alone" / "geometry.json").read_text())
     b = json.loads((frame / "geometry.json").read_text())
     differ = {k for k in set(a) | set(b) if a.get(k) != b.get(k)}
-    assert differ == {"input", "reader", "outputs", "frame", "time_min", "series"}
+    # (both record their outputs relative to their folder: the same)
+    assert differ == {"input", "reader", "frame", "time_min", "series"}
     assert b["frame"] == 1 and b["time_min"] == 5.0
     assert b["series"]["n_frames"] == 3
 
@@ -388,3 +391,28 @@ def test_report_of_a_series(series_run, tmp_path):
         import shutil
 
         shutil.rmtree(out / "model")
+
+
+def test_napari_points_without_ids_are_linked_into_tracks(series_run, tmp_path):
+    """A napari 4-D points layer (t, z, y, x) has no track ids: consecutive frames'
+    observations are joined by their drift-corrected midpoints."""
+    s, d, out = series_run
+    tr = pd.read_csv(d / "syn" / "spindle_tracks.csv").sample(frac=1.0, random_state=1)
+    rows = []
+    for r in tr.sort_values("frame", kind="stable").itertuples():
+        rows.append((r.frame, r.z1, r.y1, r.x1))
+        rows.append((r.frame, r.z2, r.y2, r.x2))
+    pts = pd.DataFrame(rows, columns=["axis-0", "axis-1", "axis-2", "axis-3"])
+    pts.insert(0, "index", np.arange(len(pts)))
+    f = tmp_path / "points.csv"
+    pts.to_csv(f, index=False)
+    rc = main(["angles", str(out), str(f), "-o", str(tmp_path / "angles.csv"), "--quiet"])
+    assert rc == 0
+    dyn = pd.read_csv(tmp_path / "spindle_dynamics.csv")
+    assert len(dyn) == 12  # the 12 synthetic tracks, found again
+    summary = json.loads((tmp_path / "angles_summary.json").read_text())
+    assert "joined by the nearest midpoint" in summary["tracks"]
+    truth = s.tracks_truth.groupby("spindle_id").agg(n=("frame", "size"),
+                                                      cls=("class", "first"))
+    assert sorted(dyn["n_observations"]) == sorted(truth["n"])
+    assert sorted(dyn["class"]) == sorted(truth["cls"])

@@ -315,12 +315,22 @@ def initial_tissue(params: ModelParams) -> Tissue:
 def _number(geometry: dict, key: str):
     if key not in geometry or geometry[key] is None:
         return None
-    try:
-        v = float(geometry[key])
-    except (TypeError, ValueError):
-        raise ParameterError(f"geometry: {key} must be a number, got {geometry[key]!r}") from None
+    value = geometry[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        shown = str(value).lower() if isinstance(value, bool) else repr(value)
+        raise ParameterError(
+            f"geometry: {key} must be a number (um), got {shown} ({type(value).__name__})"
+        )
+    v = float(value)
     if not (math.isfinite(v) and v > 0):
         raise ParameterError(f"geometry: {key} must be a finite number > 0, got {geometry[key]!r}")
+    from .params import LENGTH_MAX_UM
+
+    if v > LENGTH_MAX_UM:
+        raise ParameterError(
+            f"geometry: {key} = {v:.4g} um is not a plausible tube dimension (above "
+            f"{LENGTH_MAX_UM:g} um, 10 cm)"
+        )
     return v
 
 
@@ -367,10 +377,19 @@ def branch_geometry(geometry: dict, branch_id: int | None = None) -> dict:
             raise ParameterError(f"geometry: branch {branch_id} asked for, but the axis is one "
                                  "tube (branch 0)")
         return {**geometry, "branch_id": 0}
-    ids = [int(r.get("branch_id", -1)) for r in rows]
-    if branch_id is None:
-        branch_id = int(geometry.get("main_branch_id", ids[int(np.argmax(
-            [float(r.get("length_um") or 0) for r in rows]))]))
+    try:
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise TypeError
+        ids = [_integer(r.get("branch_id", -1)) for r in rows]
+        lengths = [float(_number({"v": r.get("length_um")}, "v") or 0) for r in rows]
+        if branch_id is None:
+            branch_id = _integer(geometry.get("main_branch_id",
+                                              ids[int(np.argmax(lengths))]))
+    except (TypeError, ValueError):
+        raise ParameterError(
+            "geometry: 'tree' must hold 'branches', objects with an integer 'branch_id' and a "
+            "'length_um' in um (as 'airwayimg process' writes them)"
+        ) from None
     if int(branch_id) not in ids:
         raise ParameterError(f"geometry: no branch {branch_id}; the axis tree has branches "
                              f"{', '.join(map(str, ids))}")
@@ -382,6 +401,12 @@ def branch_geometry(geometry: dict, branch_id: int | None = None) -> dict:
         "basal_circumference_um": row.get("basal_circumference_um"),
         "branch_id": int(branch_id),
     }
+
+
+def _integer(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(value)
+    return int(value)
 
 
 def geometry_dimensions(
@@ -432,7 +457,11 @@ def geometry_dimensions(
                 "'apical_circumference_um' or 'basal_circumference_um' to fall back on)"
             )
         height = 0.5 * (ap + ba)
-    n = int(round(length * height / (math.pi * a_um * b_um)))
+    from .._limits import model_size
+
+    n_float = length * height / (math.pi * a_um * b_um)
+    model_size(f"geometry: L x H = {length:.4g} x {height:.4g} um", n_float, 0, 0)
+    n = int(round(n_float))
     if n < 2:
         raise ParameterError(
             f"geometry: L x H = {length:.3g} x {height:.3g} um holds only {n} cell(s); need >= 2"
