@@ -11,9 +11,11 @@ The rules (also in the README, *Errors*):
 - A voxel size (from ``--voxel-size``, OME ``PhysicalSize*``, ImageJ ``spacing`` and
   resolution, or a vendor file) must lie in :data:`VOXEL_SIZE_RANGE_UM` per axis: a value
   outside is a unit slip (nm or mm read as um), not a microscope.
-- Memory: a run needs about :data:`PIPELINE_BYTES_PER_VOXEL` bytes per voxel of the stack
-  (the stage masks, labels and surfaces; ``benchmarks/bench_limits.py`` measures it), plus
-  the stack itself when it must be decoded into memory. It is refused when that exceeds
+- Memory: a run needs about :data:`STREAM_BYTES_PER_VOXEL` bytes per voxel of the field
+  (the slice stages stream the stack into bit-packed masks), plus the stack itself when it
+  must be decoded into memory; once the tissue is found, :data:`BOX_BYTES_PER_VOXEL` bytes
+  per voxel of the tissue's box (the 3-D stages: labels, lumen restoration, surfaces, axis;
+  ``benchmarks/bench_limits.py`` measures both). It is refused when that exceeds
   the available memory: ``MemAvailable`` of ``/proc/meminfo``, lowered by a cgroup (container)
   limit, or the ``AIRWAYIMG_MEMORY_LIMIT`` environment variable (e.g. ``8G``, ``512M``).
 - Work: the longest stick of the stick filter must fit in the slice and be at most
@@ -37,7 +39,8 @@ from .errors import ParameterError, ResourceLimitError
 
 __all__ = [
     "VOXEL_SIZE_RANGE_UM",
-    "PIPELINE_BYTES_PER_VOXEL",
+    "STREAM_BYTES_PER_VOXEL",
+    "BOX_BYTES_PER_VOXEL",
     "STICK_LENGTH_MAX_PX",
     "N_STICKS_MAX",
     "AXIS_STATIONS_MAX",
@@ -59,10 +62,16 @@ __all__ = [
 #: 100 um: coarser than any image in which an embryonic airway is visible).
 VOXEL_SIZE_RANGE_UM = (0.01, 100.0)
 
-#: Working memory of the reconstruction per voxel of the stack, bytes (the bool stage
-#: masks, the 3-D labels of the selection, the lumen restoration and the surfaces; measured
-#: 15-20 B at 12-57 million voxels by ``benchmarks/bench_limits.py``, with a margin).
-PIPELINE_BYTES_PER_VOXEL = 24
+#: Working memory of the slice stages per voxel of the whole field, bytes: the stack is
+#: streamed slice by slice into three bit-packed masks (3/8 B), plus the selection's cached
+#: slice labels and the slices in flight, with a margin.
+STREAM_BYTES_PER_VOXEL = 2
+
+#: Working memory of the 3-D stages per voxel of the tissue's box, bytes (the lumen
+#: restoration, the surfaces and the axis; the whole run measured 15-20 B per voxel at
+#: 12-57 million voxels of stacks the tissue fills, by ``benchmarks/bench_limits.py``,
+#: with a margin).
+BOX_BYTES_PER_VOXEL = 24
 
 #: Longest stick of the stick filter after scaling to the pixel size, px. The grid form's
 #: work grows with the cube of the length (a 120 px stick: ~2 s per 512 x 512 slice and a
@@ -113,7 +122,7 @@ def format_bytes(n) -> str:
     Examples
     --------
     >>> format_bytes(3 * 2**30), format_bytes(512)
-    ('3.0 GiB', '512 B')
+    ('3 GiB', '512 B')
     """
     n = float(n)
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
@@ -393,7 +402,7 @@ def check_reconstruction(where: str, shape_zyx, voxel_size_um, params, *,
     check_axis_stations(where, diagonal, params.axis.spacing_um,
                         what="the diagonal of the field")
     voxels = float(nz) * ny * nx
-    need = float(input_bytes) + int(workers) * voxels * PIPELINE_BYTES_PER_VOXEL
+    need = float(input_bytes) + int(workers) * voxels * STREAM_BYTES_PER_VOXEL
     check_memory(
         need,
         f"{where}: {nz} x {ny} x {nx} voxels"
@@ -402,6 +411,27 @@ def check_reconstruction(where: str, shape_zyx, voxel_size_um, params, *,
     )
     plan["memory_bytes"] = need
     return plan
+
+
+def check_box_memory(where: str, box_shape_zyx) -> None:
+    """Refuse the 3-D stages when the tissue's box needs more memory than is available.
+
+    Parameters
+    ----------
+    where : str
+        Start of the message.
+    box_shape_zyx : tuple of 3 int
+        The box the 3-D stages work in, voxels.
+
+    Raises
+    ------
+    ResourceLimitError
+        ``box voxels x BOX_BYTES_PER_VOXEL`` above the available memory.
+    """
+    nz, ny, nx = (int(v) for v in box_shape_zyx)
+    check_memory(float(nz) * ny * nx * BOX_BYTES_PER_VOXEL,
+                 f"{where}: the tissue's box of {nz} x {ny} x {nx} voxels",
+                 hint="crop the stack around the airway, bin it, or free memory")
 
 
 def model_size(where: str, n_cells, steps, division_rate) -> float:

@@ -357,10 +357,11 @@ def process_series(
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
     n_proc = max(1, min(int(workers), len(selected)))
     threads = max(1, int(workers) // n_proc)
-    from .._limits import PIPELINE_BYTES_PER_VOXEL, check_memory
+    from .._limits import BOX_BYTES_PER_VOXEL, STREAM_BYTES_PER_VOXEL, check_memory
 
     fz, fy, fx = (int(v) for v in stack.frames.shape[1:])
-    check_memory(n_proc * float(fz) * fy * fx * PIPELINE_BYTES_PER_VOXEL,
+    # the tissue's box may be the whole frame
+    check_memory(n_proc * float(fz) * fy * fx * (STREAM_BYTES_PER_VOXEL + BOX_BYTES_PER_VOXEL),
                  f"{src}: {n_proc} frame(s) of {fz} x {fy} x {fx} voxels at a time",
                  hint="use fewer --workers, crop or bin the series, or free memory")
     from ..io import FrameSequence
