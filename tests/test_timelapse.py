@@ -416,3 +416,30 @@ def test_napari_points_without_ids_are_linked_into_tracks(series_run, tmp_path):
                                                       cls=("class", "first"))
     assert sorted(dyn["n_observations"]) == sorted(truth["n"])
     assert sorted(dyn["class"]) == sorted(truth["cls"])
+
+
+class _CrashesInWorker:
+    """A frame source whose reading crashes the process (a fault in compiled code)."""
+
+    def __array__(self, dtype=None, copy=None):
+        import ctypes
+
+        ctypes.string_at(0)  # reads address 0: SIGSEGV
+
+
+def test_a_worker_that_crashes_is_one_sentence(capfd):
+    """A worker process that dies (here a segfault) stops the series with one sentence
+    naming the frame, and leaves the fault's traceback on stderr."""
+    from airwayimg.errors import AirwayImgError
+    from airwayimg.timelapse.series import _map_frames
+    from airwayimg.timelapse.worker import FrameJob
+
+    jobs = [FrameJob(source=_CrashesInWorker(), frame=t, time_min=None,
+                     voxel_size_um=(1.0, 1.0, 1.0), voxel_size_source=None, reader={},
+                     metadata={}, input_path="x.tif", out_dir="unused", export_name=None,
+                     qc_dir=None, qc_slices=None, params={}, seed=0, threads=1, n_frames=2)
+            for t in range(2)]
+    with pytest.raises(AirwayImgError, match="stopped abruptly while processing frame 0"):
+        list(_map_frames(jobs, 2))
+    err = capfd.readouterr().err
+    assert "Fatal Python error: Segmentation fault" in err and "__array__" in err

@@ -61,7 +61,7 @@ from .registration import (
     register_translation,
     registration_bin,
 )
-from .worker import FrameJob, run_frame
+from .worker import FrameJob, run_frame, start_worker
 
 __all__ = [
     "FRAMES_DIR",
@@ -201,7 +201,8 @@ def _map_frames(jobs, workers: int):
     # at the same CPU time). The variable is set only while the workers start.
     saved = os.environ.get(_MMAP_ENV)
     os.environ.setdefault(_MMAP_ENV, str(4 << 20))
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                               initializer=start_worker)
     todo = iter(jobs)
     running = deque()
     try:
@@ -223,7 +224,8 @@ def _map_frames(jobs, workers: int):
             except BrokenProcessPool:
                 raise AirwayImgError(
                     f"process: a worker process stopped abruptly while processing frame "
-                    f"{fut.frame} (out of memory?); try fewer --workers"
+                    f"{fut.frame} (killed, out of memory, or crashed: a crash leaves a "
+                    "traceback above); try fewer --workers"
                 ) from None
             nxt = next(todo, None)
             if nxt is not None:

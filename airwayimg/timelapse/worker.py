@@ -15,7 +15,7 @@ from ..errors import AirwayImgError
 from ..io import OutputBatch, Stack
 from .registration import registration_volume
 
-__all__ = ["FrameJob", "FrameOutcome", "run_frame"]
+__all__ = ["FrameJob", "FrameOutcome", "run_frame", "start_worker"]
 
 
 @dataclass
@@ -50,6 +50,17 @@ class FrameOutcome:
     pending: list
     surfaces: object  # the meshio.Mesh of the frame's surfaces.vtu
     notes: list
+
+
+def start_worker() -> None:
+    """Set up a worker process (the pool's initializer): a worker that crashes (a fault
+    in compiled code) writes the Python traceback of every thread to stderr before it
+    dies, so the parent's "stopped abruptly" is not all there is to go on."""
+    import faulthandler
+    import sys
+
+    if not faulthandler.is_enabled() and sys.stderr is not None:
+        faulthandler.enable(file=sys.stderr)
 
 
 def _release_memory() -> None:
