@@ -269,6 +269,12 @@ def test_angles_of_tracks(series_run, capsys):
     assert summary["rotation_threshold_deg"] == 17.5 and summary["model"] is None
     counts = {k: v["n"] for k, v in summary["classes"].items()}
     assert sum(counts.values()) == 12 == len(dyn)
+    # the printed table: one row per class, its count and the KS p against random orientation
+    lines = printed.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.split()[:2] == ["class", "n"])
+    assert {"axis_ks_p", "in_plane_ks_p"} <= set(lines[head].split())
+    printed_rows = [lines[head + k].split() for k in (1, 2, 3)]
+    assert {r[0]: int(r[1]) for r in printed_rows} == counts
     assert summary["classes"]["fixed"]["angles"] is None or \
         "p_value" in summary["classes"]["fixed"]["angles"]["angles"]["angle_to_axis_deg"]
     angles_summary = json.loads((out / "angles_summary.json").read_text())
