@@ -778,3 +778,165 @@ def test_trilinear_sampler_equals_map_coordinates():
         want = ndimage.map_coordinates(data, np.clip(idx, lo[:, None], hi[:, None]), order=1,
                                        mode="constant", cval=0.0, prefilter=False)
         np.testing.assert_array_equal(_trilinear(data, idx, lo, hi), want)
+
+
+# ----------------------------------------------------------------------------- circumferences
+
+
+def _section_tube(voxel, inside, half_um):
+    """A straight tube along t ~ x (tilted a few degrees, so that its stations cut the
+    voxel grid at every phase) whose section, in the station planes' (u, v) coordinates,
+    is ``inside(u, v)``; with the _Field of its mask, the stations and the tangents."""
+    from airwayimg.reconstruct.axis.sections import _Field, _plane_basis
+
+    t = np.array([1.0, 0.06, 0.09])
+    t /= np.linalg.norm(t)
+    u, v = (b[0] for b in _plane_basis(t[None]))
+    dz, dy, dx = voxel
+    length = 60.0
+    c = np.array([0.0, half_um + 0.3, half_um + 0.7])
+    shape = (int((2 * half_um + 8) / dz), int((2 * half_um + 12) / dy), int(length / dx) + 1)
+    x, y, z = _grid(shape, voxel)
+    r = (x - c[0], y - c[1], z - c[2])
+    su = sum(ri * ui for ri, ui in zip(r, u, strict=True))
+    sv = sum(ri * vi for ri, vi in zip(r, v, strict=True))
+    mask = inside(su, sv)
+    s = np.arange(12.0, length - 12.0, 1.3)
+    return _Field(mask, voxel, (0, 0, 0), shape, shape), c + s[:, None] * t, np.tile(t, (len(s), 1))
+
+
+def _ellipse_perimeter(a, b):
+    from scipy.special import ellipe
+
+    a, b = max(a, b), min(a, b)
+    return 4 * a * ellipe(1 - (b / a) ** 2)
+
+
+def _sections(fld, st, tg, size_um, voxel):
+    from airwayimg.reconstruct.axis.sections import _cross_sections
+
+    step = max(min(voxel), size_um / 16)
+    return _cross_sections(fld, st, tg, half_um=1.3 * size_um + 2 * step, step_um=step,
+                           search_um=size_um, want_perimeter=True)
+
+
+@pytest.mark.parametrize("voxel", [(1.5, 0.6, 0.6), (2.0, 0.8, 0.8), (3.0, 1.0, 1.0)])
+@pytest.mark.parametrize("a, b, rot_deg", [(16, 16, 0), (8, 8, 0), (20, 12, 0), (20, 12, 30),
+                                           (24, 8, 60)])
+def test_circumference_of_circles_and_ellipses(voxel, a, b, rot_deg):
+    """The section perimeter is the analytic one for circles and ellipses, at every pixel
+    size (measured within 0.5 %; the outline's own perimeter is 0.4-2.3 % long)."""
+    c, s = math.cos(math.radians(rot_deg)), math.sin(math.radians(rot_deg))
+
+    def inside(su, sv):
+        pu, pv = c * su + s * sv, -s * su + c * sv
+        return (pu / a) ** 2 + (pv / b) ** 2 < 1
+
+    fld, st, tg = _section_tube(voxel, inside, 1.3 * max(a, b) + 6)
+    sec = _sections(fld, st, tg, max(a, b), voxel)
+    assert (sec.status == 0).all()
+    got = float(np.mean(sec.perimeter))
+    assert got == pytest.approx(_ellipse_perimeter(a, b), rel=0.01)
+
+
+def test_rough_outline_does_not_lengthen_the_circumference():
+    """A circle with cell-scale bumps (+-0.6 um, 8-20 per turn) and a voxel-scale
+    staircase: the circumference is that of the smooth circle of the section's area,
+    while the outline itself is several % longer."""
+    from skimage.measure import find_contours
+
+    rng = np.random.default_rng(4)
+    k = np.arange(8, 21)
+    amp, phase = rng.uniform(0.2, 0.6, len(k)) / np.sqrt(len(k)), rng.uniform(0, 2 * np.pi, len(k))
+    R = 16.0
+
+    def inside(su, sv):
+        th = np.arctan2(sv, su)
+        bumps = sum(a_ * np.cos(k_ * th + p_) for a_, k_, p_ in zip(amp, k, phase, strict=True))
+        return np.hypot(su, sv) < R + bumps
+
+    voxel = (2.0, 0.8, 0.8)
+    fld, st, tg = _section_tube(voxel, inside, 1.3 * R + 6)
+    sec = _sections(fld, st, tg, R, voxel)
+    smooth = 2 * np.pi * np.sqrt(sec.area / np.pi)
+    np.testing.assert_allclose(sec.perimeter, smooth, rtol=0.003)
+    # the outline of the same section (marching squares on a fine plane grid) is longer
+    n = 401
+    g = np.linspace(-1.3 * R, 1.3 * R, n)
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    outline = max(find_contours(inside(uu, vv).astype(float), 0.5), key=len)
+    length = np.linalg.norm(np.diff(outline, axis=0), axis=1).sum() * (g[1] - g[0])
+    assert length > 1.03 * float(np.mean(smooth))
+
+
+def test_lobed_section_circumference_is_its_ellipse():
+    """The documented limit: a lobed section (3 lobes of 10 %) is measured as its
+    moment-equivalent ellipse, about 1.5-2 % under the lobed outline's perimeter."""
+    R, k, eps = 16.0, 3, 0.1
+
+    def inside(su, sv):
+        return np.hypot(su, sv) < R * (1 + eps * np.cos(k * np.arctan2(sv, su)))
+
+    voxel = (2.0, 0.8, 0.8)
+    fld, st, tg = _section_tube(voxel, inside, 1.3 * R * (1 + eps) + 6)
+    sec = _sections(fld, st, tg, R * (1 + eps), voxel)
+    th = np.linspace(0, 2 * np.pi, 100001)
+    r = R * (1 + eps * np.cos(k * th))
+    dr = -R * eps * k * np.sin(k * th)
+    lobed = float(np.trapezoid(np.hypot(r, dr), th))
+    rel = float(np.mean(sec.perimeter)) / lobed - 1
+    assert -0.03 < rel < -0.01, rel
+
+
+# ----------------------------------------------------------------------------- closed tips
+
+
+def _shortened_cap_capsule(cut_um):
+    """A capsule whose lumen caps are cut flat ``cut_um`` before their poles (as the
+    segmentation shortens a narrowing lumen end); the outer caps are intact."""
+    p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
+    tube = capsule(p0, p1)
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    x, y, z = _grid(tube.lumen.shape, VOXEL)
+    along = (x - p0[0]) * t[0] + (y - p0[1]) * t[1] + (z - p0[2]) * t[2]
+    length = float(np.linalg.norm(p1 - p0))
+    keep = (along > -(R_LUMEN - cut_um)) & (along < length + R_LUMEN - cut_um)
+    tube.lumen = tube.lumen & keep
+    tube.loops = loops_from_lumen(tube.lumen)
+    return tube, p0, p1
+
+
+def test_tip_centre_from_the_outer_cap_when_the_lumen_cap_is_short():
+    """The lumen caps are 4 um short, the outer caps intact: the axis still ends at the
+    cap centres (the outer cap's), where the lumen alone would end ~2 um short."""
+    from airwayimg.reconstruct.axis.ends import _close_end, _TipEDT
+    from airwayimg.reconstruct.axis.sections import _box_um, _Field
+
+    tube, p0, p1 = _shortened_cap_capsule(4.0)
+    axis, _ = tube.axis()
+    ends = axis.points_um[[0, -1]]
+    assert np.linalg.norm(ends[0] - p0) <= 0.8 and np.linalg.norm(ends[1] - p1) <= 0.8
+    assert axis.length_um == pytest.approx(np.linalg.norm(p1 - p0), abs=1.2)
+    # the lumen alone (no outer field): the end stops short of the centre
+    shape = tube.lumen.shape
+    fld = _Field(tube.lumen, VOXEL, (0, 0, 0), shape, shape)
+    q = axis.points_um[:-8]
+    radii = np.full(len(q), R_LUMEN)
+    alone = _close_end(q, (q, radii), fld, _TipEDT(tube.lumen, VOXEL), _box_um(shape, VOXEL),
+                       spacing=2.0, r_lumen=R_LUMEN, step=min(VOXEL))
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    assert (alone[-1] - p1) @ t < -1.0
+
+
+def test_tip_centre_keeps_the_lumen_estimate_when_the_outer_cap_is_dented():
+    """An outer cap dented by 5 um at its pole (dim cells missing from the tissue): the
+    lumen's own centre, the farther one, is kept."""
+    p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
+    tube = capsule(p0, p1)
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    x, y, z = _grid(tube.lumen.shape, VOXEL)
+    along = (x - p1[0]) * t[0] + (y - p1[1]) * t[1] + (z - p1[2]) * t[2]
+    tube.outer = tube.outer & (along < R_LUMEN + WALL - 5.0)
+    axis, _ = tube.axis()
+    d = [float(np.linalg.norm(axis.points_um[i] - p)) for i, p in ((0, p0), (-1, p1))]
+    assert max(d) <= 1.0, d

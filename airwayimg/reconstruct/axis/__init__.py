@@ -23,23 +23,40 @@ Two methods:
 
 Ends (only ``'refined'`` places ends; 'minwidth' keeps the method text's points):
 where the tube leaves the stack the axis runs straight along its end tangent to the
-stack's face; at a closed bud tip it ends at the centre of the largest sphere that
-fits the tip and touches its pole (for a hemispherical cap of radius R, R back from
-the pole), found with an anisotropic Euclidean distance transform of the lumen
+stack's face; at a closed bud tip it ends at the centre of the tip's cap. From the
+lumen: the centre of the largest sphere that fits the tip and touches its pole (for a
+hemispherical cap of radius R, R back from the pole), found with an anisotropic
+Euclidean distance transform of the lumen
 (``scipy.ndimage.distance_transform_edt(..., sampling=voxel_size_um)``, its bias
 calibrated on the measured cross-sections: the farthest point c from the pole on
 the end ray with EDT(c) >= |pole - c|), averaged with the centre implied by the
-shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). On
-perfect masks either alone is within ~0.6 um; on rough (0.8 um rms) masks the EDT
-alone erred up to 3.9 um and the sections alone up to 1.3 um, on pipeline masks
-(caps flattened by the segmentation) 2.1 and 2.9 um; the average up to 1.6 / 2.5 um.
+shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). From the
+outer surface: the centre implied by the outer cap's cross-sections (radius measured
+1.5-2.2 outer radii behind its pole). The farther of the two, never beyond the lumen's
+pole. The segmentation shortens the lumen's cap: the sticks bridge the lumen where it
+narrows towards the tip and the restoration does not recover all of it (on synthetic
+pipeline masks the lumen's pole is 1.5-3 um short of the truth, 10 um for a 12 um bud,
+while the outer cap is within ~0.5 um where no dim cell dents it); a dim cell at the tip
+dents the outer cap instead; both move a centre back, never forward. On pipeline masks
+of bananas closed at both ends (36 caps: flat and rising 25 degrees, 3 seeds, xy x z
+voxels of 0.6 x 1.5, 0.8 x 2 and 1 x 3 um) the lumen alone ended up to 4.3 um short of
+the cap centre (mean 2.5); with the outer cap 0.03-1.2 um short (mean 0.6). On perfect
+masks either alone is within ~0.6 um.
+(:func:`~.tree.tree_axis`, a branched airway, places its bud tips from the lumen alone.)
 
 Per-station measurements come from the same perpendicular cross-sections: the
 lumen (outer) radius is ``sqrt(area / pi)`` of the lumen (outer = tissue | lumen)
 cross-section (area = indicator-weighted sample count), the apical (basal)
-circumference is its perimeter, measured as the total variation of the lightly
-smoothed section indicator (coarea formula: the mean length of its level lines). A
-cross-section cut by the stack's box gets NaN measurements.
+circumference is the perimeter of the section's moment-equivalent ellipse (its area,
+and the axis ratio of its second moments; :func:`.sections.ellipse_perimeter_from_moments`).
+That is exact for circles and ellipses, the common tube sections, and, made of
+integrals, is not lengthened by a rough outline: the perimeter of the outline itself (of
+a marching-squares contour, or the total variation of a smoothed indicator) grows with
+every wiggle of the segmented surface and the voxel staircase of an oblique cut
+(0.4-2.3 % long on perfect masks of circles and ellipses, ~1 % more on pipeline masks),
+while cell-scale dents cannot be told from real folds. A lobed or folded section is
+measured as its ellipse (3 lobes of 10 %: 1.5-3 % under its outline). A cross-section
+cut by the stack's box gets NaN measurements.
 
 Only the largest connected lumen component is used (with the outer component
 around it and the apical loops on it): lumen-like holes in unrelated tissue would

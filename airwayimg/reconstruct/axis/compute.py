@@ -396,7 +396,7 @@ def compute_axis(
         ref = refine_axis(pts0, f_lumen, edt, box, lumen_radius_um=r_lumen, step_um=step,
                           spacing_um=spacing_um, smoothing_um=smoothing_um,
                           max_iterations=max_iterations, tolerance_um=tolerance_um,
-                          progress=progress)
+                          progress=progress, outer_field=f_outer, outer_radius_um=r_outer)
         stations, r_lumen = ref.stations_um, ref.lumen_radius_um
         tangents = _tangents(stations)
     else:
@@ -410,15 +410,14 @@ def compute_axis(
         stations, tangents = stations[::-1].copy(), -tangents[::-1]
         n_mw = n_mw[::-1]
 
-    # per-station measurements (perimeters of lightly smoothed sections: the voxel
-    # staircase of an oblique cut would otherwise lengthen them by a few %)
-    smooth_c = 0.5 * max(voxel)
+    # per-station measurements: radii from the section areas, circumferences the
+    # perimeters of the sections' moment-equivalent ellipses (see .sections)
     diag = float(np.linalg.norm(box[1])) + 2 * step
     m_step = max(step, r_lumen / 16.0)
     sec_l = _measure(f_lumen, stations, tangents, half_um=1.4 * r_lumen + 2 * m_step,
-                     step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+                     step_um=m_step, search_um=r_lumen, max_half_um=diag)
     sec_o = _measure(f_outer, stations, tangents, half_um=1.25 * r_outer + 2 * m_step,
-                     step_um=m_step, search_um=r_lumen, smooth_um=smooth_c, max_half_um=diag)
+                     step_um=m_step, search_um=r_lumen, max_half_um=diag)
     r_l = np.sqrt(sec_l.area / np.pi)
     r_o = np.sqrt(sec_o.area / np.pi)
     n_points = sec_l.n_samples if method == "refined" else n_mw

@@ -73,6 +73,8 @@ def refine_axis(
     tolerance_um: float,
     progress=None,
     anchor_start_um=None,
+    outer_field: _Field | None = None,
+    outer_radius_um: float | None = None,
 ) -> Refinement:
     """Iterate perpendicular cross-section centroids from the polyline ``start_um``.
 
@@ -98,6 +100,11 @@ def refine_axis(
         A branch of a tree that starts at a branch point: its first station is pinned
         there (the end rules close only the other end; centroids within one station
         spacing of the anchor are dropped).
+    outer_field : _Field, optional
+        The outer mask (tissue | lumen) as a sampled field: a closed tip's centre is
+        then placed from the outer cap as well (see :mod:`.ends`).
+    outer_radius_um : float, optional
+        First estimate of the outer radius (needed with ``outer_field``).
 
     Returns
     -------
@@ -140,6 +147,8 @@ def refine_axis(
         r_lumen = max(float(np.nanmedian(radii)), 2 * step)
         cal = (q, radii)
         kw = {"spacing": spacing_um, "r_lumen": r_lumen, "step": step}
+        if outer_field is not None:
+            kw.update(outer=outer_field, r_outer=float(outer_radius_um))
         q = _close_end(q, cal, lumen_field, tip_edt, box_um, **kw)
         if anchor is None:
             q = _close_end(q[::-1], cal, lumen_field, tip_edt, box_um, **kw)[::-1]

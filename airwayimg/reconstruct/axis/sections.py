@@ -2,8 +2,9 @@
 
 Every station's plane is sampled on a square grid by trilinear interpolation of the
 mask; the 0.5-level component containing the station is its cross-section. Centroid,
-area and perimeter come from the interpolated indicator (so they vary continuously
-with the station), and a section cut by the stack's box is flagged, not measured.
+area and second moments come from the interpolated indicator (so they vary
+continuously with the station); the perimeter is that of the section's
+moment-equivalent ellipse. A section cut by the stack's box is flagged, not measured.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from scipy import ndimage
+from scipy.special import ellipe
 
 from ..._geometry import unit_vectors
 
@@ -143,7 +145,7 @@ def _dilate_in_plane(mask):
 
 
 def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
-                    want_perimeter=False, smooth_um=0.0):
+                    want_perimeter=False):
     """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``.
 
     Every station's plane is sampled on a square grid (trilinear interpolation); the
@@ -152,8 +154,9 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     interpolated indicator over the component and its one-sample rim, so they vary
     continuously with the station (no voxel-step jitter).
 
-    A section cut by the stack's box (status 1) has a biased centroid: the
-    refinement does not use it.
+    With ``want_perimeter``, the perimeter is that of the moment-equivalent ellipse
+    (:func:`ellipse_perimeter_from_moments`). A section cut by the stack's box (status
+    1) has a biased centroid: the refinement does not use it.
     """
     k = len(stations)
     status = np.full(k, 2, int)
@@ -207,31 +210,80 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
     ok = status == 0
     area[ok] = wsum[ok] * step_um * step_um
     if want_perimeter and ok.any():
-        # coarea formula: the total variation of the smoothed section indicator is the
-        # mean length of its level lines, i.e. the perimeter of the 0.5-level contour
-        # to O(sigma^2 / R); smoothing removes the voxel staircase of oblique cuts
-        f = np.where(ring[ok], vals[ok], 0.0)
-        sig = smooth_um / step_um
-        if sig > 0:
-            f = ndimage.gaussian_filter(f, (0, sig, sig), mode="constant")
-        gy, gx = np.gradient(f, axis=(1, 2))
-        perim[ok] = np.sqrt(gy * gy + gx * gx).sum(axis=(1, 2)) * step_um
+        # the perimeter of the section's moment-equivalent ellipse (its area, and the
+        # axis ratio of its second moments): exact for circles and ellipses, and, being
+        # made of integrals, not lengthened by a rough or staircase outline
+        wo = w[ok]
+        du = gu[None] - cu[ok, None, None]
+        dv = gv[None] - cv[ok, None, None]
+        suu = np.einsum("kij,kij->k", wo, du * du)
+        svv = np.einsum("kij,kij->k", wo, dv * dv)
+        suv = np.einsum("kij,kij->k", wo, du * dv)
+        perim[ok] = ellipse_perimeter_from_moments(area[ok], suu, svv, suv)
     return _Sections(status, cen, area, perim, nsamp)
 
 
-def _measure(fld, stations, tangents, *, half_um, step_um, search_um, smooth_um,
-             max_half_um):
-    """Final cross-sections; stations whose section overflows the grid are retried larger."""
+def _measure(fld, stations, tangents, *, half_um, step_um, search_um, max_half_um,
+             smooth_um=None):
+    """Final cross-sections; stations whose section overflows the grid are retried larger.
+
+    ``smooth_um`` is ignored (the perimeter no longer smooths the section; callers that
+    still pass it get the same result).
+    """
     sec = _cross_sections(fld, stations, tangents, half_um=half_um, step_um=step_um,
-                          search_um=search_um, want_perimeter=True, smooth_um=smooth_um)
+                          search_um=search_um, want_perimeter=True)
     while half_um < max_half_um:
         redo = np.flatnonzero(sec.status == 3)
         if len(redo) == 0:
             break
         half_um = min(2.0 * half_um, max_half_um)
         sub = _cross_sections(fld, stations[redo], tangents[redo], half_um=half_um,
-                              step_um=step_um, search_um=search_um, want_perimeter=True,
-                              smooth_um=smooth_um)
+                              step_um=step_um, search_um=search_um, want_perimeter=True)
         for name in ("status", "centroid", "area", "perimeter", "n_samples"):
             getattr(sec, name)[redo] = getattr(sub, name)
     return sec
+
+
+def ellipse_perimeter_from_moments(area, suu, svv, suv):
+    """Perimeter of the ellipse of a region's area and second-moment axis ratio.
+
+    The ellipse has the region's ``area`` and the ratio of the square roots of the
+    eigenvalues of its second-moment matrix ``[[suu, suv], [suv, svv]]`` (central
+    moments in any common unit: only their ratio is used) as its axis ratio; its
+    perimeter is ``4 a E(1 - b^2 / a^2)`` (the complete elliptic integral of the second
+    kind). For a circle or an ellipse this is its perimeter; the perimeter of a rough
+    outline of the same region is longer (a wiggle of slope g lengthens the curve by
+    about g^2 / 2), that of a lobed one too (lobes are not seen).
+
+    Parameters
+    ----------
+    area : array_like of float
+        Region areas, um^2.
+    suu, svv, suv : array_like of float
+        Second central moments of each region (sums or means, one convention).
+
+    Returns
+    -------
+    ndarray of float
+        Perimeters, um.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a, b = 20.0, 12.0   # semi-axes of an ellipse: moments a^2/4 and b^2/4 per area
+    >>> p = ellipse_perimeter_from_moments([np.pi * a * b], [a * a / 4], [b * b / 4], [0.0])
+    >>> round(float(p[0]), 3)  # Ramanujan's approximation gives 102.108 too
+    102.108
+    >>> round(float(ellipse_perimeter_from_moments([np.pi * 16.0 ** 2], [1.0], [1.0],
+    ...                                           [0.0])[0] / (2 * np.pi)), 9)
+    16.0
+    """
+    area = np.asarray(area, float)
+    suu, svv, suv = (np.asarray(v, float) for v in (suu, svv, suv))
+    half_trace = 0.5 * (suu + svv)
+    d = np.sqrt((0.5 * (suu - svv)) ** 2 + suv ** 2)
+    major = half_trace + d
+    minor = np.maximum(half_trace - d, 0.0)
+    ratio = np.sqrt(np.divide(minor, major, out=np.ones_like(major), where=major > 0))
+    a = np.sqrt(area / (np.pi * np.maximum(ratio, 1e-12)))
+    return 4.0 * a * ellipe(1.0 - ratio * ratio)
