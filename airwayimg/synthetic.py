@@ -912,8 +912,15 @@ def make_synthetic_stack(
     # Distance field only in the bounding box of the tube (+ 1 voxel) within the slices
     # holding objects; infinity elsewhere.
     dist = np.full(shape, np.inf, dtype=np.float32)
-    lo_i = np.floor((pts.min(axis=0) - outer_r) / [dx, dy, dz]).astype(int) - 1
-    hi_i = np.ceil((pts.max(axis=0) + outer_r) / [dx, dy, dz]).astype(int) + 2
+    reach = pts
+    if isinstance(centreline, _Line):
+        # a point of the box within outer_r of the line has its foot point within outer_r
+        # of the box, not necessarily inside it: bound the field by that longer segment
+        s0, s1 = _slab_interval(centreline.p0[None, :], centreline.t, box_lo - outer_r,
+                                box_hi + outer_r)
+        reach = centreline.p0 + np.array([s0[0], s1[0]])[:, None] * centreline.t
+    lo_i = np.floor((reach.min(axis=0) - outer_r) / [dx, dy, dz]).astype(int) - 1
+    hi_i = np.ceil((reach.max(axis=0) + outer_r) / [dx, dy, dz]).astype(int) + 2
     lo_i = np.maximum(lo_i, [0, 0, k0])
     hi_i = np.minimum(hi_i, [nx, ny, k1 + 1])
     sub = tuple(slice(lo_i[k], hi_i[k]) for k in (2, 1, 0))

@@ -471,3 +471,21 @@ def test_cli_synth_harder_flags(tmp_path):
         attenuation_length_um=80, n_wall_specks=5, n_lumen_specks=2, dark_cell_fraction=0.3,
         psf_sigma_um=(1, 0.5, 0.5))
     np.testing.assert_array_equal(read_stack(out / "stack.tif").data, ref.image)
+
+
+@pytest.mark.parametrize("geometry, kw", [
+    ("straight", {}), ("tilted", {}), ("tilted", {"angle_deg": 3.0, "azimuth_deg": 20.0}),
+    ("banana", {"elevation_deg": 20.0}), ("sshape", {"angle_deg": 30.0}),
+])
+def test_masks_are_the_whole_analytic_tube(geometry, kw):
+    """Every voxel within the radii of the centre line is in the masks (also where the
+    axis has left the box: a tube crossing a face at a slant)."""
+    s = make_synthetic_stack(geometry, shape=(40, 256, 256), lumen_radius_um=10.0,
+                             wall_thickness_um=8.0, **kw)
+    dz, dy, dx = s.voxel_size_um
+    z, y, x = np.meshgrid(*(np.arange(n) * d for n, d in zip(s.shape, (dz, dy, dx))),
+                          indexing="ij")
+    d = s.centreline_distance_um(np.column_stack([x.ravel(), y.ravel(), z.ravel()]))
+    d = d.reshape(s.shape)
+    np.testing.assert_array_equal(s.lumen_mask, d < s.lumen_radius_um)
+    np.testing.assert_array_equal(s.wall_mask, (d >= s.lumen_radius_um) & (d < s.outer_radius_um))

@@ -20,9 +20,10 @@ from .._validate import check_choice, check_positive, check_spacing, is_grey_dty
 from ..errors import NoLumenError, NoTissueError, ParameterError
 from ..io import json_value
 from .axis import AxisParams, MinWidthResult, compute_axis
+from .background import BackgroundParams, background_coefficients, flatten_background
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
 from .lumen import LumenParams, restore_lumen
-from .selection import SelectionParams, select_objects
+from .selection import SelectionParams, keep_airway, select_objects
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
@@ -98,6 +99,7 @@ class ReconstructionParams:
         radius and the scale are recorded (``stick_adaptation``).
     """
 
+    background: BackgroundParams = field(default_factory=BackgroundParams)
     threshold: ThresholdParams = field(default_factory=ThresholdParams)
     sticks: StickParams = field(default_factory=StickParams)
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
@@ -137,6 +139,9 @@ class ReconstructionParams:
             contours=replace(
                 self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f
             ),
+            threshold=replace(
+                self.threshold, speck_area_px=self.threshold.speck_area_px * f * f
+            ),
         )
 
     def to_dict(self) -> dict:
@@ -170,6 +175,10 @@ class Reconstruction:
         Every parameter used.
     seed : int
         The seed the run used (drawn fresh when ``reconstruct_stack`` got None).
+    diagnostics : dict
+        What the stages beyond the method text found and did (JSON-able): the
+        background removed, the objects the selection dropped, the lumen recovered,
+        the edge offsets applied, and ``warnings`` (sentences).
     """
 
     voxel_size_um: tuple[float, float, float]
@@ -186,6 +195,7 @@ class Reconstruction:
     minwidth: MinWidthResult
     parameters: dict[str, Any]
     seed: int = 0
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
     @cached_property
     def lumen_areas_um2(self) -> np.ndarray:
@@ -265,8 +275,48 @@ class Reconstruction:
             "n_basal_loops": int(sum(lp.kind == "basal" for s in self.loops_by_slice for lp in s)),
             "threshold_values": [float(v) for v in self.threshold_values],
             "seed": int(self.seed),
+            **json_value(self.diagnostics),
+            "warnings": list(self.diagnostics.get("warnings", [])),
             "parameters": self.parameters,
         }
+
+
+def _background_summary(coefficients, bp) -> dict:
+    """Per-slice background level at the field centre and its range over the field."""
+    if coefficients is None:
+        return {"method": "none"}
+    from .background import _terms
+
+    g = np.linspace(-1.0, 1.0, 9)
+    u, v = np.meshgrid(g, g)
+    terms = np.stack([np.broadcast_to(t, u.shape) for t in _terms(u, v, bp.degree)])
+    surf = np.einsum("zk,kyx->zyx", coefficients, terms)
+    return {
+        "method": bp.method,
+        "centre_level": [round(float(c), 4) for c in coefficients[:, 0]],
+        "range_over_field": [round(float(r), 4) for r in np.ptp(surf, axis=(1, 2))],
+        "note": "thresholds are heights above this background (image intensity units)",
+    }
+
+
+def _selection_report(dropped, tissue, voxel_size_um, sp, warnings) -> dict:
+    """What :func:`keep_airway` dropped; a warning for each large object."""
+    kept_um3 = float(np.count_nonzero(tissue)) * float(np.prod(voxel_size_um))
+    for d in dropped:
+        frac = d["volume_um3"] / max(kept_um3, 1e-9)
+        if frac > sp.warn_fraction:
+            (x0, x1), (y0, y1), (z0, z1) = d["box_um"]
+            warnings.append(
+                f"the selection dropped an object of {d['volume_um3']:.3g} um^3 "
+                f"({100 * frac:.0f} % of the tube's tissue) at x {x0:.0f}-{x1:.0f}, "
+                f"y {y0:.0f}-{y1:.0f}, z {z0:.0f}-{z1:.0f} um: it encloses no lumen and "
+                "is not connected to the tube"
+            )
+    return {
+        "n_dropped": len(dropped),
+        "dropped_volume_um3": float(sum(d["volume_um3"] for d in dropped)),
+        "dropped": dropped[:20],
+    }
 
 
 def _pixel_um(voxel_size_um) -> float:
@@ -396,6 +446,17 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     """One run of every stage with ``params`` as given (already scaled)."""
     n_z = arr.shape[0]
 
+    # Stage 0: flatten the background of every slice (thresholds are then heights
+    # above the local background).
+    bp = params.background
+    background = None
+    if bp.method != "none":
+        kw = {k: v for k, v in asdict(bp).items() if k != "method"}
+        background = background_coefficients(arr, voxel_size_um=voxel_size_um, **kw)
+        arr = flatten_background(arr, voxel_size_um=voxel_size_um, coefficients=background,
+                                 **asdict(bp))
+    diagnostics = {"warnings": [], "background": _background_summary(background, bp)}
+
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
     values = slice_threshold_values(
@@ -438,7 +499,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         del first
 
         # Stage 4: marching object selection (3-D components by default).
-        sel = asdict(params.selection)
+        sel = params.selection.marching_kwargs()
         if params.selection_scope == "stack":
             tissue = select_objects(smoothed, **sel)
         else:
@@ -459,6 +520,20 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # contours (per slice).
         cp = params.contours
         lumen = classify_lumen(tissue, **cp.lumen_kwargs())
+        sp_sel = params.selection
+        dropped = []
+        if params.selection_scope == "stack" and sp_sel.airway_only:
+            # keep the components that enclose lumen: a web of noise or specks, or the
+            # lobe, met first by a path in some slice encloses none
+            kept, dropped = keep_airway(
+                tissue, lumen, voxel_size_um=voxel_size_um,
+                connectivity=sp_sel.connectivity, min_lumen_fraction=sp_sel.min_lumen_fraction,
+            )
+            if dropped:
+                tissue = kept
+                lumen = classify_lumen(tissue, **cp.lumen_kwargs())
+        diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um, sp_sel,
+                                                     diagnostics["warnings"])
         lumen = restore_lumen(
             lumen,
             thresholded=thresholded,
@@ -514,4 +589,5 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         minwidth=minwidth,
         parameters=params.to_dict(),
         seed=seed,
+        diagnostics=diagnostics,
     )

@@ -26,10 +26,17 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage.draw import line
 
-from .._validate import as_mask
+from .._validate import as_mask, check_ndim, check_positive, check_range, check_spacing
 from ..errors import ParameterError
 
-__all__ = ["SelectionParams", "default_start_points", "march_hits", "march_paths", "select_objects"]
+__all__ = [
+    "SelectionParams",
+    "default_start_points",
+    "keep_airway",
+    "march_hits",
+    "march_paths",
+    "select_objects",
+]
 
 
 def _check_points(func, name, points, shape):
@@ -67,7 +74,7 @@ def _check_connectivity(func, connectivity, ndim):
 
 @dataclass(frozen=True)
 class SelectionParams:
-    """Parameters of :func:`select_objects` (stage 4).
+    """Parameters of :func:`select_objects` and :func:`keep_airway` (stage 4).
 
     Attributes
     ----------
@@ -76,16 +83,36 @@ class SelectionParams:
     connectivity : int
         Neighbourhood of connected components (scikit-image convention: 1 = faces only,
         2 = 8-neighbour in 2-D / 18-neighbour in 3-D, 3 = 26-neighbour in 3-D).
+    airway_only : bool
+        Stack scope: of the components the paths hit, keep only those that enclose
+        lumen (:func:`keep_airway`). A speck web, noise, or the corner lobe met first
+        by a path in some slice encloses none and is dropped; what is dropped is
+        recorded (``geometry.json``, ``selection``).
+    min_lumen_fraction : float
+        A component is airway when the lumen it encloses is at least this fraction of
+        the largest enclosed by any component (0.05).
+    warn_fraction : float
+        A dropped object larger than this fraction of the kept tissue volume gets a
+        warning (0.1).
     """
 
     start_points_rc: tuple | None = None
     connectivity: int = 2
+    airway_only: bool = True
+    min_lumen_fraction: float = 0.05
+    warn_fraction: float = 0.1
 
     def __post_init__(self):
         if self.start_points_rc is not None:
             pts = _check_points("SelectionParams", "start_points_rc", self.start_points_rc, None)
             object.__setattr__(self, "start_points_rc", tuple(tuple(p) for p in pts.tolist()))
         _check_connectivity("SelectionParams", self.connectivity, 3)
+        check_range("SelectionParams", "min_lumen_fraction", self.min_lumen_fraction, 0.0, 1.0)
+        check_positive("SelectionParams", "warn_fraction", self.warn_fraction)
+
+    def marching_kwargs(self) -> dict:
+        """The keywords of :func:`select_objects`."""
+        return {"start_points_rc": self.start_points_rc, "connectivity": self.connectivity}
 
 
 def default_start_points(shape) -> np.ndarray:
@@ -234,3 +261,118 @@ def select_objects(
         keep[0] = False
         out = keep[labels]
     return out[0] if arr.ndim == 2 else out
+
+
+def _bounding_box(mask, margin=1):
+    idx = [np.flatnonzero(mask.any(axis=tuple(a for a in range(mask.ndim) if a != ax)))
+           for ax in range(mask.ndim)]
+    return tuple(slice(max(int(i[0]) - margin, 0), min(int(i[-1]) + margin + 1, n))
+                 for i, n in zip(idx, mask.shape, strict=True))
+
+
+def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
+                min_lumen_fraction: float = 0.05):
+    """Keep the 3-D tissue components that enclose lumen; report the others.
+
+    Each 3-D component of the lumen (6-connected) is assigned to the tissue component
+    (``connectivity``) that holds most of its in-plane neighbours; a tissue component
+    is airway when the lumen assigned to it is at least ``min_lumen_fraction`` of the
+    largest assigned to any component. The rest (phantom webs of noise or specks, an
+    unrelated lobe) are dropped, with the lumen assigned to them.
+
+    Parameters
+    ----------
+    tissue, lumen : (Z, Y, X) ndarray of bool
+        Selected tissue (stage 4) and its classified lumen (stage 5).
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um (for the report).
+    connectivity : int, optional
+        Connectivity of the tissue components (as :func:`select_objects`).
+    min_lumen_fraction : float, optional
+        See above.
+
+    Returns
+    -------
+    kept : (Z, Y, X) ndarray of bool
+        The airway tissue (all of ``tissue`` when no component encloses lumen).
+    dropped : list of dict
+        One entry per dropped component: ``volume_um3``, ``n_voxels``,
+        ``enclosed_lumen_um3``, ``centroid_um`` (x, y, z) and ``box_um`` (x, y, z
+        ranges).
+
+    Examples
+    --------
+    A ring (with lumen) and a separate blob:
+
+    >>> t = np.zeros((3, 20, 30), bool); t[:, 3:12, 3:12] = True; t[:, 6:9, 6:9] = False
+    >>> t[:, 5:9, 20:25] = True
+    >>> lum = np.zeros_like(t); lum[:, 6:9, 6:9] = True
+    >>> kept, dropped = keep_airway(t, lum, voxel_size_um=(1, 1, 1))
+    >>> bool(kept[1, 3, 3]), bool(kept[1, 6, 22]), [d["n_voxels"] for d in dropped]
+    (True, False, [60])
+    """
+    func = "keep_airway"
+    t = check_ndim(func, "tissue", tissue, 3).astype(bool)
+    lum = np.asarray(lumen, dtype=bool)
+    if lum.shape != t.shape:
+        raise ParameterError(f"{func}: lumen shape {lum.shape} differs from tissue {t.shape}")
+    voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
+    _check_connectivity(func, connectivity, 3)
+    if not t.any() or not lum.any():
+        return t, []
+    box = _bounding_box(t | lum)
+    tb, lb = t[box], lum[box]
+    lab_t, n_t = ndi.label(tb, structure=ndi.generate_binary_structure(3, connectivity))
+    if n_t <= 1:
+        return t, []
+    lab_l, n_l = ndi.label(lb)
+    # in-plane neighbour pairs (lumen component, tissue component)
+    pair_counts = np.zeros((n_l + 1) * (n_t + 1), np.int64)
+    for ax in (1, 2):
+        for step in (1, -1):
+            src = [slice(None)] * 3
+            dst = [slice(None)] * 3
+            src[ax] = slice(None, -1) if step == 1 else slice(1, None)
+            dst[ax] = slice(1, None) if step == 1 else slice(None, -1)
+            a, b = lab_l[tuple(src)], lab_t[tuple(dst)]
+            both = (a > 0) & (b > 0)
+            pair_counts += np.bincount(a[both].astype(np.int64) * (n_t + 1) + b[both],
+                                       minlength=pair_counts.size)
+    pair_counts = pair_counts.reshape(n_l + 1, n_t + 1)
+    owner = np.argmax(pair_counts, axis=1)  # tissue component of each lumen component
+    owner[pair_counts.max(axis=1) == 0] = 0
+    lumen_size = np.bincount(lab_l.ravel(), minlength=n_l + 1)
+    enclosed = np.bincount(owner[1:], weights=lumen_size[1:], minlength=n_t + 1)
+    enclosed[0] = 0
+    if enclosed.max() <= 0:
+        return t, []
+    keep = enclosed >= float(min_lumen_fraction) * enclosed.max()
+    keep[0] = False
+    if keep[1:].all():
+        return t, []
+    kept = t.copy()
+    kept[box] = keep[lab_t]
+    dz, dy, dx = voxel
+    vox = dz * dy * dx
+    drop_ids = np.flatnonzero(~keep[1:]) + 1
+    sizes = np.bincount(lab_t.ravel(), minlength=n_t + 1)
+    objects = ndi.find_objects(lab_t)
+    centroids = ndi.center_of_mass(tb, lab_t, drop_ids)
+    dropped = []
+    offset = np.array([b.start for b in box], float)
+    for i, c in zip(drop_ids, centroids, strict=True):
+        sl = objects[i - 1]
+        zyx_lo = offset + [s.start for s in sl]
+        zyx_hi = offset + [s.stop - 1 for s in sl]
+        c = offset + np.asarray(c)
+        dropped.append({
+            "n_voxels": int(sizes[i]),
+            "volume_um3": float(sizes[i] * vox),
+            "enclosed_lumen_um3": float(enclosed[i] * vox),
+            "centroid_um": [float(c[2] * dx), float(c[1] * dy), float(c[0] * dz)],
+            "box_um": [[float(zyx_lo[2] * dx), float(zyx_hi[2] * dx)],
+                       [float(zyx_lo[1] * dy), float(zyx_hi[1] * dy)],
+                       [float(zyx_lo[0] * dz), float(zyx_hi[0] * dz)]],
+        })
+    dropped.sort(key=lambda d: -d["n_voxels"])
+    return kept, dropped

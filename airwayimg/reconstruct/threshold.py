@@ -57,6 +57,7 @@ __all__ = [
     "THRESHOLD_METHODS",
     "ThresholdParams",
     "despeckle",
+    "remove_specks",
     "slice_threshold_values",
     "threshold_mask",
     "threshold_value",
@@ -142,6 +143,42 @@ def despeckle(image, *, despeckle_px: int = 3) -> np.ndarray:
     return ndi.median_filter(arr, size=k, mode="nearest")
 
 
+def remove_specks(mask, *, min_area_px: float = 47.0) -> np.ndarray:
+    """Remove the white 8-connected components smaller than ``min_area_px`` pixels.
+
+    Parameters
+    ----------
+    mask : (M, N) or (Z, M, N) ndarray of bool
+        A thresholded slice, or a stack of them (each slice on its own).
+    min_area_px : float
+        Smallest area kept, pixels (0 keeps everything).
+
+    Returns
+    -------
+    ndarray of bool, same shape
+
+    Examples
+    --------
+    >>> m = np.zeros((20, 20), bool); m[2:4, 2:4] = True; m[8:18, 8:18] = True
+    >>> out = remove_specks(m, min_area_px=10)
+    >>> int(out[2:4, 2:4].sum()), int(out.sum())
+    (0, 100)
+    """
+    func = "remove_specks"
+    arr = check_ndim(func, "mask", mask, (2, 3)).astype(bool)
+    check_positive(func, "min_area_px", min_area_px, allow_zero=True)
+    if float(min_area_px) <= 1 or not arr.any():
+        return arr.copy()
+    if arr.ndim == 3:
+        return np.stack([remove_specks(s, min_area_px=min_area_px) for s in arr])
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        np.ascontiguousarray(arr).view(np.uint8), connectivity=8, ltype=cv2.CV_32S
+    )
+    keep = stats[:, cv2.CC_STAT_AREA] >= float(min_area_px)
+    keep[0] = False
+    return keep[labels]
+
+
 def _check_image(func, image):
     arr = check_ndim(func, "image", image, (2, 3))
     if not is_grey_dtype(arr.dtype):
@@ -170,6 +207,14 @@ class ThresholdParams:
         whole-stack threshold (0 = no floor). A slice holding no tissue otherwise gets
         a threshold inside its noise, lets the noise through, and the 3-D selection
         can join unrelated objects to the tube through it.
+    speck_area_px : float
+        White components of the thresholded slice smaller than this (pixels^2,
+        8-connected) are removed before the stick filter (:func:`remove_specks`): a
+        bright speck within a stick length of the wall would otherwise be tied to it by
+        a fan of sticks (a bump on the basal surface) or, inside the lumen, fill part
+        of it. The pipeline takes it to hold at 0.8 um pixels and scales it with the
+        pixel area (47 px^2 = 30 um^2: a speck of radius 3 um; a wall cell cut through
+        its middle is ~60 um^2). 0 = off.
     """
 
     method: str = "li"
@@ -177,6 +222,7 @@ class ThresholdParams:
     scale: float = 1.0
     despeckle_px: int = 3
     floor_fraction: float = 0.5
+    speck_area_px: float = 47.0
 
     def __post_init__(self):
         _check_method("ThresholdParams", self.method)
@@ -184,6 +230,7 @@ class ThresholdParams:
         check_positive("ThresholdParams", "scale", self.scale)
         _check_despeckle("ThresholdParams", self.despeckle_px)
         check_range("ThresholdParams", "floor_fraction", self.floor_fraction, 0.0, 1.0)
+        check_positive("ThresholdParams", "speck_area_px", self.speck_area_px, allow_zero=True)
 
 
 def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
