@@ -483,7 +483,7 @@ def test_masks_are_the_whole_analytic_tube(geometry, kw):
     s = make_synthetic_stack(geometry, shape=(40, 256, 256), lumen_radius_um=10.0,
                              wall_thickness_um=8.0, **kw)
     dz, dy, dx = s.voxel_size_um
-    z, y, x = np.meshgrid(*(np.arange(n) * d for n, d in zip(s.shape, (dz, dy, dx))),
+    z, y, x = np.meshgrid(*(np.arange(n) * d for n, d in zip(s.shape, (dz, dy, dx), strict=True)),
                           indexing="ij")
     d = s.centreline_distance_um(np.column_stack([x.ravel(), y.ravel(), z.ravel()]))
     d = d.reshape(s.shape)

@@ -14,8 +14,9 @@ of it is tissue); a polynomial surface of ``degree`` (default 2: a plane plus th
 quadratic fall-off of vignetting) is fitted by least squares to the block samples,
 then refitted ``iterations`` times without the blocks more than ``reject_sigma`` robust
 standard deviations above it (blocks filled by tissue, the lobe in a corner), and
-lifted to the median of the kept blocks (the background level). The flattened slice is the slice minus that surface (float32; the background is then about
-0 everywhere and tissue is positive).
+lifted to the median of the kept blocks (the background level). The flattened slice
+is the slice minus that surface (float32; the background is then about 0 everywhere
+and tissue is positive).
 
 Measured on :mod:`airwayimg.synthetic` stacks with a background rising 30-150 % across
 the field and 0-35 % vignetting (``benchmarks/bench_robustness.py``): see the README,
