@@ -29,7 +29,8 @@ def test_sticks_fill_a_narrow_lumen_and_restoration_brings_it_back():
     assert sticks[:, 42:58, 20:120].all()  # the stick filter bridged the 16-px lumen
     seed = np.zeros_like(t)
     seed[0] = truth[0]  # one slice kept its lumen
-    out = restore_lumen(seed, thresholded=t, sticks=sticks, steps=4, smooth_sigma_um=(0, 0, 0))
+    out = restore_lumen(seed, thresholded=t, sticks=sticks, steps=4, smooth_sigma_um=(0, 0, 0),
+                        method="grow")
     assert np.array_equal(out, truth)  # the other 4 slices are reached within 4 z-steps
 
 
@@ -37,7 +38,8 @@ def test_growth_is_bounded_by_steps():
     t, sticks = _strip_stack(width_px=16, n=8)
     seed = np.zeros_like(t)
     seed[0, 42:58, :] = True
-    out = restore_lumen(seed, thresholded=t, sticks=sticks, steps=3, smooth_sigma_um=(0, 0, 0))
+    out = restore_lumen(seed, thresholded=t, sticks=sticks, steps=3, smooth_sigma_um=(0, 0, 0),
+                        method="grow")
     assert out[:4, 42:58].all() and not out[4:].any()
 
 
@@ -53,7 +55,7 @@ def test_dim_gap_narrower_than_the_disk_stays_bridged():
     assert not wide[0, 32:40, 50:60].any()
     lumen = np.zeros_like(t)
     lumen[0, 42:80, :] = True  # the lumen below the wall
-    out = restore_lumen(lumen, thresholded=t, sticks=sticks)
+    out = restore_lumen(lumen, thresholded=t, sticks=sticks, method="grow")
     assert not out[0, 32:40, 50:60].any()  # the dim cell is not taken into the lumen
     assert not out[0, :30].any()  # and the lumen does not leak through it
 

@@ -39,6 +39,7 @@ from .types import Loop
 __all__ = [
     "CONTOUR_COLUMNS",
     "ContourParams",
+    "bridge_slices",
     "classify_lumen",
     "find_loops",
     "indicator_field",
@@ -71,6 +72,13 @@ class ContourParams:
     leak_radius_px : int
         Narrow gaps in a wall (< 2 x this, pixels) do not join the lumen to the
         exterior (see :func:`classify_lumen`); 0 = off.
+    z_bridge_um : float
+        Stack only: background lying between lumen in the slices above and below, each
+        at most this far in z, is lumen too (``classify_lumen(z_bridge=...)`` with
+        ``ceil(z_bridge_um / dz)`` slices, at least 1). A dim cell where the wall meets
+        the image border spans several slices (a cell is ~9 um, a large one at the
+        border more), and in each of them the lumen joins the exterior. Default 12 um.
+        The lumen restoration closes its envelope over the same gaps.
     """
 
     sigma_px: float = 1.0
@@ -78,6 +86,7 @@ class ContourParams:
     max_border_run_px: float | None = None
     connectivity: int = 1
     leak_radius_px: int = 3
+    z_bridge_um: float = 12.0
 
     def __post_init__(self):
         _check_contour_args(
@@ -88,17 +97,25 @@ class ContourParams:
             self.connectivity,
         )
         _check_leak_radius("ContourParams", self.leak_radius_px)
+        check_positive("ContourParams", "z_bridge_um", self.z_bridge_um, allow_zero=True)
 
-    def lumen_kwargs(self) -> dict:
+    def lumen_kwargs(self, dz_um: float | None = None) -> dict:
         """The keywords of :func:`classify_lumen` (the lumen half of stage 5).
 
         Together with :meth:`loop_kwargs` this covers every field, so a caller that
         classifies the lumen first and then finds the loops passes all of them.
+        ``dz_um`` (the slice spacing of a stack) turns ``z_bridge_um`` into slices;
+        without it the immediate neighbours are bridged.
         """
+        if dz_um is None or self.z_bridge_um == 0:
+            bridge = self.z_bridge_um > 0
+        else:
+            bridge = max(1, int(np.ceil(self.z_bridge_um / float(dz_um) - 1e-9)))
         return {
             "max_border_run_px": self.max_border_run_px,
             "connectivity": self.connectivity,
             "leak_radius_px": self.leak_radius_px,
+            "z_bridge": bridge,
         }
 
     def loop_kwargs(self) -> dict:
@@ -259,7 +276,7 @@ def classify_lumen(
     *,
     max_border_run_px: float | None = None,
     connectivity: int = 1,
-    z_bridge: bool = True,
+    z_bridge: bool | int = True,
     leak_radius_px: int = 3,
 ) -> np.ndarray:
     """Classify background pixels as lumen (enclosed by, or between, tissue).
@@ -277,10 +294,12 @@ def classify_lumen(
     3. every other component is **exterior**.
 
     For a (Z, M, N) stack each slice is classified alone, then (``z_bridge``, default)
-    a background pixel that is lumen in both neighbouring slices becomes lumen too. This
-    repairs a slice in which one gap in the wall (e.g. a dim cell where the wall meets
-    the image border) joins the lumen to the exterior: on the synthetic straight tube,
-    the middle slice went from no lumen to the lumen found in its neighbours.
+    a background pixel that is lumen in a slice above and in a slice below, each at most
+    ``z_bridge`` slices away, becomes lumen too. This repairs slices in which one gap in
+    the wall (e.g. a dim cell where the wall meets the image border, which spans several
+    slices) joins the lumen to the exterior: on the synthetic straight tube, the middle
+    slice went from no lumen to the lumen found in its neighbours. (A lumen that is
+    convex across the gap contains the part common to the slices on either side.)
 
     Known failure cases: a lumen reaching the border through an image corner, or
     through an opening longer than ``max_border_run_px``, is called exterior; a bay of
@@ -300,9 +319,10 @@ def classify_lumen(
     connectivity : {1, 2}, optional
         Connectivity of background components (1: 4-neighbour, the dual of
         8-connected tissue).
-    z_bridge : bool, optional
-        Stack only: also call lumen the background pixels that are lumen in the slices
-        above and below (one pass; default True).
+    z_bridge : bool or int, optional
+        Stack only: also call lumen the background pixels that are lumen in a slice
+        above and in one below, at most this many slices away (True = 1: the immediate
+        neighbours; False or 0 = off; one pass).
     leak_radius_px : int, optional
         Close leaks: a wall broken by a gap narrower than ``2 * leak_radius_px`` (a dim
         cell where the wall meets the image border, say) joins the lumen to the
@@ -339,10 +359,52 @@ def classify_lumen(
     lumen = np.stack(
         [_classify_with_leaks(s, max_border_run_px, connectivity, leak_radius_px) for s in arr]
     )
-    if z_bridge and arr.shape[0] >= 3:
-        between = lumen[:-2] & lumen[2:] & ~arr[1:-1]
-        lumen[1:-1] |= between
-    return lumen
+    k = int(z_bridge)
+    if k < 0:
+        raise ParameterError(f"{func}: z_bridge must be True, False or an integer >= 0")
+    return bridge_slices(lumen, max_slices=k, exclude=arr)
+
+
+def bridge_slices(mask, *, max_slices: int, exclude=None) -> np.ndarray:
+    """Add the voxels that lie between the mask in a slice above and one below.
+
+    Parameters
+    ----------
+    mask : (Z, M, N) ndarray of bool
+    max_slices : int
+        How far above and below (slices) the mask is looked for (0 = nothing added).
+    exclude : (Z, M, N) ndarray of bool, optional
+        Voxels never added (e.g. tissue, when bridging the lumen).
+
+    Returns
+    -------
+    (Z, M, N) ndarray of bool
+        ``mask`` plus every voxel with a mask voxel at the same (row, col) at most
+        ``max_slices`` slices before it and one at most ``max_slices`` after it.
+
+    Examples
+    --------
+    >>> m = np.zeros((5, 1, 1), bool); m[0] = m[4] = True
+    >>> bridge_slices(m, max_slices=2)[:, 0, 0].tolist()
+    [True, False, True, False, True]
+    >>> bridge_slices(m, max_slices=3)[:, 0, 0].tolist()
+    [True, True, True, True, True]
+    """
+    m = np.asarray(mask, dtype=bool)
+    out = m.copy()
+    k = int(max_slices)
+    if k <= 0 or m.shape[0] < 3:
+        return out
+    below = np.zeros_like(m)  # mask in one of the k slices before
+    above = np.zeros_like(m)  # mask in one of the k slices after
+    for a in range(1, min(k, m.shape[0] - 1) + 1):
+        below[a:] |= m[:-a]
+        above[:-a] |= m[a:]
+    add = below & above
+    if exclude is not None:
+        add &= ~np.asarray(exclude, dtype=bool)
+    out |= add
+    return out
 
 
 def _outer_loops(mask, sigma_px, min_area, kind):

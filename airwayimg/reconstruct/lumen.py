@@ -2,20 +2,28 @@
 
 The stick filter accepts every stick whose two end pixels are white, so wherever the
 lumen is narrower than a stick (25-30 px) sticks span it and fill it in: near the top
-and bottom of a tube lying in the image plane the lumen strip is filled completely,
-and the rim of a small lumen seen in cross-section is shaved by chords. On the
-synthetic tubes (lumen radius 16 um at 0.8 um/px) this loses ~30 % of the lumen
-volume. The dim gaps the filter is meant to bridge are small (about a cell), while a
-lumen strip is long; this stage tells them apart by width and by 3-D contact with the
-lumen the stick filter did leave.
+and bottom of a tube lying in the image plane the lumen strip is filled completely, in
+a long tube descending gently across the field every slice's lumen tapers into a long
+filled sliver, and the rim of a lumen seen in cross-section (a steep tube) is shaved by
+chords all around (by up to 5.4 um for a lumen of radius 16 um and 24 um sticks). In
+3-D the lumen is one wide channel, while the dim cells the filter is meant to bridge are
+compact patches inside the wall; this stage tells them apart in 3-D.
 
-A background pixel is *wide background* when a disk of radius ``radius_px`` that
-covers it fits in the background of the despeckled threshold mask (threshold AND
-sticks): the morphological opening of that background by the disk. The restored
-lumen is the stick-filter lumen grown, by at most ``steps`` voxel steps
-(6-connected in 3-D, 4-connected in 2-D), through wide background. Dim cells
-narrower than ``2 * radius_px`` are not wide background and stay bridged; a leak
-through a dim gap into the exterior is bounded by ``steps``.
+``method='ball'`` (default): inside the outer envelope (the selected tissue and the
+lumen classified on it, which the sticks make robust to dim cells, so nothing found
+here can leak to the exterior) the *dark* voxels are those the threshold left black.
+Every dark voxel covered by a ball of ``ball_radius_um`` that fits in the dark voxels
+(a 3-D opening, :func:`~.distance.ball_opening`) and is connected to the classified
+lumen is lumen. A sliver of lumen in one slice is covered by balls centred in the
+neighbouring slices, where the channel is wide; a dim cell narrower than the ball's
+diameter is not (a ball can bulge into its mouth by ``R - sqrt(R^2 - (w/2)^2)``).
+
+``method='grow'``: the earlier 2-D rule: a background pixel is *wide background* when
+a disk of radius ``radius_px`` that covers it fits in the background of the
+despeckled threshold mask (threshold AND sticks), and the lumen grows, by at most
+``steps`` voxel steps (6-connected in 3-D, 4-connected in 2-D), through wide
+background, then one volume-preserving 3-D smoothing step. It cannot reach a sliver
+narrower than the disk.
 """
 
 from __future__ import annotations
@@ -26,10 +34,22 @@ import cv2
 import numpy as np
 from scipy import ndimage as ndi
 
-from .._validate import check_ndim, check_positive
+from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
+from .contours import bridge_slices as _bridge
+from .distance import ball_opening
 
-__all__ = ["LumenParams", "wide_background", "restore_lumen", "smooth_volume_preserving"]
+__all__ = [
+    "LUMEN_METHODS",
+    "LumenParams",
+    "recover_lumen",
+    "restore_lumen",
+    "smooth_volume_preserving",
+    "wide_background",
+]
+
+#: Choices of ``LumenParams.method``.
+LUMEN_METHODS = ("ball", "grow")
 
 
 @dataclass(frozen=True)
@@ -40,24 +60,33 @@ class LumenParams:
     ----------
     restore : bool
         Apply the restoration (False keeps the stick-filter lumen, the text's method).
+    method : {'ball', 'grow'}
+        The 3-D ball rule (default) or the earlier 2-D wide-background growth (see the
+        module docstring).
+    ball_radius_um : float
+        'ball': radius of the ball that must fit in the dark voxels, um (default 6:
+        wider than a dim cell is deep, narrower than a lumen of radius >= 8 um).
     radius_px : int
-        Radius of the disk that must fit in background for it to count as lumen, px.
-        Must exceed half the width of the dim gaps the stick filter should bridge.
+        'grow': radius of the disk that must fit in background for it to count as
+        lumen, px. Must exceed half the width of the dim gaps the stick filter should
+        bridge.
     steps : int
-        Largest number of voxel steps the lumen may grow.
+        'grow': largest number of voxel steps the lumen may grow.
     smooth_sigma_um : tuple of 3 float
-        (z, y, x) Gaussian sigma, um, of the volume-preserving 3-D smoothing step that
-        follows the growth (0 in every axis = none): the restored boundary follows the
-        raw threshold edge and jitters from slice to slice, which inflates the apical
-        area (straight tube +2.8 %, +2.6 % after smoothing; banana +2.4 %, +2.1 %).
+        'grow': (z, y, x) Gaussian sigma, um, of the volume-preserving 3-D smoothing
+        step that follows the growth (0 in every axis = none).
     """
 
     restore: bool = True
+    method: str = "ball"
+    ball_radius_um: float = 6.0
     radius_px: int = 7
     steps: int = 4
     smooth_sigma_um: tuple = (1.5, 0.8, 0.8)
 
     def __post_init__(self):
+        check_choice("LumenParams", "method", self.method, LUMEN_METHODS)
+        check_positive("LumenParams", "ball_radius_um", self.ball_radius_um)
         _check(self.radius_px, self.steps)
         _check_sigma(self.smooth_sigma_um)
         object.__setattr__(self, "smooth_sigma_um", tuple(float(v) for v in self.smooth_sigma_um))
@@ -142,18 +171,93 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
     return out
 
 
+def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
+                  ball_radius_um: float = 6.0, bridge_slices: int = 0) -> np.ndarray:
+    """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
+
+    Parameters
+    ----------
+    lumen : (Z, Y, X) ndarray of bool
+        Lumen classified on the stick-filtered tissue (stage 5).
+    tissue : (Z, Y, X) ndarray of bool
+        The selected stick-filtered tissue; ``tissue | lumen`` is the envelope.
+    thresholded : (Z, Y, X) ndarray of bool
+        The stage-1 mask: its False voxels are dark.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    ball_radius_um : float
+        Radius of the ball, um.
+    bridge_slices : int
+        The envelope is closed across gaps of this many slices above and below
+        (:func:`~.contours.bridge_slices`): where a wall gap joined the lumen to the
+        exterior in a few slices, the lumen there was not classified, and the envelope
+        of the slices on either side bounds it.
+
+    Returns
+    -------
+    (Z, Y, X) ndarray of bool
+        The lumen plus every dark voxel of the envelope covered by a ball of
+        ``ball_radius_um`` inside the dark voxels, connected (6-neighbours) to it.
+
+    Examples
+    --------
+    A tube along x of lumen radius 6 voxels, every slice's lumen filled by sticks but
+    the middle one's:
+
+    >>> z, y = np.mgrid[0:15, 0:30]
+    >>> r = np.hypot(z - 7, y - 15)
+    >>> wall = np.repeat(((r >= 6) & (r < 10))[:, :, None], 40, axis=2)
+    >>> filled = np.repeat((r < 10)[:, :, None], 40, axis=2)   # what the sticks left
+    >>> lumen = np.zeros_like(wall); lumen[7] = (r[7] < 6)[:, None]
+    >>> out = recover_lumen(lumen, tissue=filled & ~lumen, thresholded=wall,
+    ...                     voxel_size_um=(1, 1, 1), ball_radius_um=3)
+    >>> bool(out[(r < 6)].all()), bool(out[wall].any())
+    (True, False)
+    """
+    func = "recover_lumen"
+    lum = check_ndim(func, "lumen", lumen, 3).astype(bool)
+    t = np.asarray(tissue, dtype=bool)
+    thr = np.asarray(thresholded, dtype=bool)
+    for name, arr in (("tissue", t), ("thresholded", thr)):
+        if arr.shape != lum.shape:
+            raise ParameterError(f"{func}: {name} shape {arr.shape} differs from {lum.shape}")
+    check_positive(func, "ball_radius_um", ball_radius_um)
+    if not lum.any():
+        return lum.copy()
+    envelope = _bridge(t | lum, max_slices=bridge_slices)
+    idx = [np.flatnonzero(envelope.any(axis=tuple(a for a in range(3) if a != ax)))
+           for ax in range(3)]
+    box = tuple(slice(max(int(i[0]) - 1, 0), min(int(i[-1]) + 2, n))
+                for i, n in zip(idx, lum.shape, strict=True))
+    lb = lum[box]
+    dark = (envelope[box] & ~thr[box]) | lb
+    opened = ball_opening(dark, voxel_size_um=voxel_size_um, radius_um=ball_radius_um)
+    candidate = opened | lb
+    labels, n = ndi.label(candidate)
+    keep = np.zeros(n + 1, bool)
+    keep[np.unique(labels[lb])] = True
+    keep[0] = False
+    out = lum.copy()
+    out[box] |= keep[labels]
+    return out
+
+
 def restore_lumen(
     lumen,
     *,
     thresholded,
     sticks,
     restore: bool = True,
+    method: str = "ball",
+    ball_radius_um: float = 6.0,
     radius_px: int = 7,
     steps: int = 4,
     smooth_sigma_um=(1.5, 0.8, 0.8),
     voxel_size_um=None,
+    tissue=None,
+    bridge_slices: int = 0,
 ) -> np.ndarray:
-    """Grow the stick-filter lumen back into the wide background the sticks filled.
+    """Bring back the lumen the stick filter filled (see the module docstring).
 
     Parameters
     ----------
@@ -163,15 +267,25 @@ def restore_lumen(
         Stage-1 and stage-2 masks.
     restore : bool
         When False, return a copy of ``lumen``.
+    method : {'ball', 'grow'}
+        'ball' (default; needs a 3-D ``lumen``, ``tissue`` and ``voxel_size_um``,
+        otherwise 'grow' is used): :func:`recover_lumen`. 'grow': the 2-D
+        wide-background growth.
+    ball_radius_um : float
+        'ball': ball radius, um.
     radius_px : int
-        Disk radius of :func:`wide_background`, px.
+        'grow': disk radius of :func:`wide_background`, px.
     steps : int
-        Largest growth, in voxel steps (6-connected in 3-D).
+        'grow': largest growth, in voxel steps (6-connected in 3-D).
     smooth_sigma_um : tuple of 3 float
-        (z, y, x) sigma, um, of :func:`smooth_volume_preserving` applied to the grown
-        3-D lumen (needs ``voxel_size_um``; skipped for 2-D input).
+        'grow': (z, y, x) sigma, um, of :func:`smooth_volume_preserving` applied to the
+        grown 3-D lumen (needs ``voxel_size_um``; skipped for 2-D input).
     voxel_size_um : tuple of 3 float, optional
         (dz, dy, dx) in um.
+    tissue : ndarray of bool, optional
+        'ball': the selected stick-filtered tissue (the envelope is ``tissue | lumen``).
+    bridge_slices : int
+        'ball': see :func:`recover_lumen`.
 
     Returns
     -------
@@ -186,13 +300,20 @@ def restore_lumen(
     >>> import numpy as np
     >>> t = np.ones((2, 60, 60), bool); t[:, 20:40, :] = False   # walls above/below
     >>> lumen = np.zeros_like(t); lumen[0, 20:40, :] = True         # slice 1 lost it
-    >>> out = restore_lumen(lumen, thresholded=t, sticks=np.ones_like(t))
+    >>> out = restore_lumen(lumen, thresholded=t, sticks=np.ones_like(t), method="grow")
     >>> int(out[1].sum()) == 20 * 60
     True
     """
     lum = check_ndim("restore_lumen", "lumen", lumen, (2, 3)).astype(bool)
+    check_choice("restore_lumen", "method", method, LUMEN_METHODS)
     _check(radius_px, steps)
-    if not restore or steps == 0 or not lum.any():
+    if not restore or not lum.any():
+        return lum.copy()
+    if method == "ball" and lum.ndim == 3 and voxel_size_um is not None and tissue is not None:
+        return recover_lumen(lum, tissue=tissue, thresholded=thresholded,
+                             voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
+                             bridge_slices=bridge_slices)
+    if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)
     wide = wide_background(thresholded, sticks, radius_px=radius_px)

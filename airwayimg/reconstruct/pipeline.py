@@ -22,6 +22,7 @@ from ..io import json_value
 from .axis import AxisParams, MinWidthResult, compute_axis
 from .background import BackgroundParams, background_coefficients, flatten_background
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
+from .edges import EdgeParams, refine_edges
 from .lumen import LumenParams, restore_lumen
 from .selection import SelectionParams, keep_airway, select_objects
 from .slice import preprocess_slice
@@ -34,7 +35,7 @@ from .surfaces import (
     slice_areas_um2,
     surface_from_masks,
 )
-from .threshold import ThresholdParams, slice_threshold_values
+from .threshold import ThresholdParams, despeckle, slice_threshold_values
 from .types import Axis, Loop
 
 __all__ = [
@@ -106,6 +107,7 @@ class ReconstructionParams:
     selection: SelectionParams = field(default_factory=SelectionParams)
     contours: ContourParams = field(default_factory=ContourParams)
     lumen: LumenParams = field(default_factory=LumenParams)
+    edges: EdgeParams = field(default_factory=EdgeParams)
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
     axis: AxisParams = field(default_factory=AxisParams)
     selection_scope: str = "stack"
@@ -135,6 +137,7 @@ class ReconstructionParams:
             self,
             sticks=self.sticks.scaled(f),
             lumen=replace(self.lumen, radius_px=max(1, int(round(self.lumen.radius_px * f)))),
+            # (ball_radius_um is physical: not scaled)
             smoothing=replace(self.smoothing, time_px2=self.smoothing.time_px2 * f * f),
             contours=replace(
                 self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f
@@ -519,7 +522,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # slices), restoration of the lumen the sticks filled (3-D), then sub-pixel
         # contours (per slice).
         cp = params.contours
-        lumen = classify_lumen(tissue, **cp.lumen_kwargs())
+        lumen = classify_lumen(tissue, **cp.lumen_kwargs(voxel_size_um[0]))
         sp_sel = params.selection
         dropped = []
         if params.selection_scope == "stack" and sp_sel.airway_only:
@@ -531,7 +534,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             )
             if dropped:
                 tissue = kept
-                lumen = classify_lumen(tissue, **cp.lumen_kwargs())
+                lumen = classify_lumen(tissue, **cp.lumen_kwargs(voxel_size_um[0]))
         diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um, sp_sel,
                                                      diagnostics["warnings"])
         lumen = restore_lumen(
@@ -539,6 +542,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             thresholded=thresholded,
             sticks=sticks,
             voxel_size_um=voxel_size_um,
+            tissue=tissue,
+            bridge_slices=int(cp.lumen_kwargs(voxel_size_um[0])["z_bridge"]),
             **asdict(params.lumen),
         )
         if params.lumen.restore:
@@ -552,6 +557,17 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
                 )
             )
         tissue &= ~lumen
+        ep = params.edges
+        if ep.refine:
+            # the threshold edge of a blurred wall is not its edge: move both surfaces to
+            # the half-way intensity between tissue and background (lumen)
+            shown = despeckle(arr, despeckle_px=tp.despeckle_px)
+            outer, lumen, diagnostics["edges"] = refine_edges(
+                shown, tissue | lumen, lumen, voxel_size_um=voxel_size_um, **asdict(ep)
+            )
+            del shown
+            tissue = outer & ~lumen
+            del outer
         # keep stages 1-3 only bit-packed from here on (QC panels and the report)
         thresholded, smoothed = PackedMasks(thresholded), PackedMasks(smoothed)
         sticks_packed = PackedMasks(sticks)

@@ -246,7 +246,8 @@ def _distance_to(zeros: np.ndarray, dy: float, dx: float) -> np.ndarray:
     return ndi.distance_transform_edt(~zeros, sampling=(dy, dx)).astype(np.float32)
 
 
-def _distance_field(field: np.ndarray, voxel_size_um, sigma_px: float) -> np.ndarray:
+def _distance_field(field: np.ndarray, voxel_size_um, sigma_px: float,
+                    cap_um: float | None = None) -> np.ndarray:
     """Signed in-plane distance (um, > 0 inside) to each slice's 0.5 contour of ``field``.
 
     On the *contour pixels* (those with an in-plane 4-neighbour on the other side of
@@ -254,12 +255,12 @@ def _distance_field(field: np.ndarray, voxel_size_um, sigma_px: float) -> np.nda
     inverse slope of the blurred edge), so its zero crossings on the pixel edges are
     exactly those of ``field - 0.5``. Elsewhere it is the distance to the nearest
     pixel across the level minus half a pixel (the contour lies about half-way),
-    clipped to ``cap = max(2 dz, 2 px)``. Slices with no pixel above the level are
-    ``-cap``, slices with no pixel below it ``+cap``.
+    clipped to ``cap = max(2 dz, 2 px)`` (or ``cap_um``). Slices with no pixel above
+    the level are ``-cap``, slices with no pixel below it ``+cap``.
     """
     dz, dy, dx = voxel_size_um
     px = float(np.sqrt(dy * dx))
-    cap = np.float32(max(2.0 * dz, 2.0 * px))
+    cap = np.float32(max(2.0 * dz, 2.0 * px) if cap_um is None else cap_um)
     h = field - np.float32(0.5)
     pos = h >= 0  # marching squares / cubes count the level itself as inside
     near = np.zeros_like(pos)

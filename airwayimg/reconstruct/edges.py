@@ -1,0 +1,372 @@
+"""Edges where the wall is: move the masks' boundaries to the half-way intensity.
+
+The threshold edge of a blurred wall is not the wall's edge: a threshold below the
+half-way intensity between tissue and background puts the edge outside the tissue (the
+outer surface too far out, the lumen too narrow) by a fraction of the blur width, and
+the stick filter and the smoothing move it further. For a symmetric blur of a step,
+the intensity half-way between the two sides is reached exactly at the step, whatever
+the blur's width and whatever the step's height; that is where this stage puts each
+surface.
+
+For each slice and each surface (the basal: the boundary of tissue + lumen; the
+apical: the boundary of the lumen), with ``g`` the signed in-plane distance of every
+pixel to the mask's sub-pixel boundary (um, positive inside the mask; the level set of
+the same indicator field the contours use):
+
+1. the tissue level and the dark level are the median intensities (of the
+   background-flattened, despeckled image; pixels at the image border left out) at
+   ``plateau_um`` from the boundary on either side (for the basal surface the tissue is
+   inside the mask, for the apical surface outside it);
+2. the *edge profile* is the mean normalised intensity in bins of ``g`` across the
+   boundary; the edge is where a straight line fitted to the profile's transition
+   (normalised intensity 0.15-0.85, bins weighted by their pixels) crosses the half-way
+   level. That is robust to noise, to the few distinct ``g`` values a digital straight
+   edge has, and to the tails of the blur (which the background can clip). Where the
+   transition has too few bins, the equivalent step (the step with the same integral
+   over the ``2 * plateau_um[0]`` um around the boundary) is used;
+3. steps 1-2 are done twice, the second time around the edge found the first time (so
+   the blur of the edge does not pull the tissue level down);
+   its offset ``g*`` is smoothed over neighbouring slices (a running median of
+   ``smooth_slices``) and clipped to ``max_shift_um``;
+4. the new mask is ``g > g*`` (its boundary moved by ``-g*``).
+
+Because every later product (contours, surfaces, areas, volumes) is computed from the
+moved masks, they all agree with each other. Slices with fewer than ``min_pixels``
+boundary pixels take the median offset of the stack. On a mask pixel grid a shift
+smaller than half a pixel is represented statistically (pixels flip where the
+boundary runs obliquely); along rows or columns it is rounded.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validate import check_ndim, check_positive, check_spacing
+from ..errors import ParameterError
+from .distance import ball_closing, ball_opening
+
+__all__ = ["EdgeParams", "edge_offsets", "refine_edges"]
+
+
+@dataclass(frozen=True)
+class EdgeParams:
+    """Parameters of :func:`refine_edges` (field names equal its keywords).
+
+    Attributes
+    ----------
+    refine : bool
+        Move the apical and basal boundaries to the half-way intensity (default True;
+        False keeps the threshold edges of the method text).
+    band_um : float
+        Half-width of the band around the boundary sampled for the profile, um.
+    plateau_um : tuple of 2 float
+        Distances from the boundary (um) between which the tissue and dark levels are
+        read, on either side.
+    bin_um : float
+        Bin width of the profile, um.
+    smooth_slices : int
+        Running median of the per-slice offsets over this many slices (odd).
+    max_shift_um : float
+        Largest move of a boundary, um.
+    min_pixels : int
+        Fewest boundary-band pixels for a slice to get its own offset.
+    outer_closing_um : float
+        Before the edges are moved: the outer region (tissue + lumen) is closed by a
+        ball of this radius, um (0 = off). Where a dim cell sits on the outer surface
+        the sticks bridge it by a chord, a dent in the surface; the closing fills dents
+        narrower than the ball (6 um: a cell is ~9 um) and leaves the convex tube as it
+        is.
+    lumen_opening_um : float
+        Likewise the lumen is opened by a ball of this radius, um (0 = off): where a dim
+        cell sits on the apical surface the lumen restoration bulges into it; the
+        opening removes bulges narrower than the ball and keeps a lumen wider than it
+        (8 um; a lumen of radius >= 10 um).
+    """
+
+    refine: bool = True
+    band_um: float = 5.5
+    plateau_um: tuple = (2.5, 5.0)
+    bin_um: float = 0.1
+    smooth_slices: int = 5
+    max_shift_um: float = 2.0
+    min_pixels: int = 300
+    outer_closing_um: float = 6.0
+    lumen_opening_um: float = 8.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "plateau_um", tuple(float(v) for v in self.plateau_um))
+        _check("EdgeParams", self.band_um, self.plateau_um, self.bin_um, self.smooth_slices,
+               self.max_shift_um, self.min_pixels)
+        check_positive("EdgeParams", "outer_closing_um", self.outer_closing_um, allow_zero=True)
+        check_positive("EdgeParams", "lumen_opening_um", self.lumen_opening_um, allow_zero=True)
+
+
+def _check(func, band_um, plateau_um, bin_um, smooth_slices, max_shift_um, min_pixels):
+    check_positive(func, "band_um", band_um)
+    check_positive(func, "bin_um", bin_um)
+    check_positive(func, "max_shift_um", max_shift_um)
+    lo, hi = plateau_um
+    if not 0 <= lo < hi <= band_um:
+        raise ParameterError(
+            f"{func}: plateau_um must be (low, high) with 0 <= low < high <= band_um, "
+            f"got {plateau_um!r}")
+    for name, v in (("smooth_slices", smooth_slices), ("min_pixels", min_pixels)):
+        if isinstance(v, bool) or int(v) != v or v < 1:
+            raise ParameterError(f"{func}: {name} must be an integer >= 1, got {v!r}")
+    if int(smooth_slices) % 2 == 0:
+        raise ParameterError(f"{func}: smooth_slices must be odd, got {smooth_slices!r}")
+
+
+#: Gaussian sigma (pixels) of the indicator whose probit gives the sub-pixel distance.
+_PROBIT_SIGMA_PX = 1.5
+
+
+def _signed_distance(mask, voxel_size_um, cap_um):
+    """Signed in-plane distance (um, > 0 inside) to each slice's boundary, sub-pixel.
+
+    Near the boundary (within ~2 sigma) it is ``sigma * probit(f)`` of the indicator
+    ``f`` blurred by a Gaussian of ``sigma = 1.5`` px, exact for a straight edge (a
+    blurred step is the normal CDF of the distance); farther away, the distance to the
+    nearest pixel across the boundary minus half a pixel, clipped to ``cap_um``.
+    """
+    import cv2
+    from scipy.special import ndtri
+
+    _dz, dy, dx = voxel_size_um
+    px = float(np.sqrt(dy * dx))
+    sig = _PROBIT_SIGMA_PX
+    out = np.empty(mask.shape, np.float32)
+    cap = np.float32(cap_um)
+    for z in range(mask.shape[0]):
+        m = np.ascontiguousarray(mask[z])
+        if not m.any():
+            out[z] = -cap
+            continue
+        if m.all():
+            out[z] = cap
+            continue
+        d_in = cv2.distanceTransform(m.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        d_out = cv2.distanceTransform((~m).view(np.uint8), cv2.DIST_L2,
+                                      cv2.DIST_MASK_PRECISE)
+        g = np.where(m, d_in - 0.5, 0.5 - d_out) * np.float32(px)
+        f = cv2.GaussianBlur(m.astype(np.float32), (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
+        near = (f > 0.01) & (f < 0.99)
+        g[near] = (ndtri(f[near].astype(np.float64)) * sig * px).astype(np.float32)
+        np.clip(g, -cap, cap, out=out[z])
+    return out
+
+
+def _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside):
+    """Position of the step equivalent to one slice's edge profile (um, NaN if none).
+
+    The profile is normalised between the dark and tissue levels (medians of the pixels
+    ``lo``-``hi`` um on either side of the edge found so far); its integral over the
+    ``2 lo`` um across that edge, taken bin by bin (so the pixel density, which varies
+    with the boundary's curvature, does not weigh in), equals the distance from the
+    window's tissue-side end to the step. For a symmetric blur the step is the
+    half-way crossing; as an integral it is far less noisy than the crossing itself.
+    Mixtures (dim cells among bright ones) scale the profile and cancel out.
+    """
+    width = centres[1] - centres[0]
+    at = 0.0
+    for _ in range(2):  # the levels are read relative to the edge found so far
+        near = np.abs(centres - at)
+        tis_side = (centres - at) > 0 if tissue_inside else (centres - at) < 0
+        in_t = np.isin(bins, np.flatnonzero(tis_side & (near >= lo) & (near <= hi)))
+        in_d = np.isin(bins, np.flatnonzero(~tis_side & (near >= lo) & (near <= hi)))
+        if in_t.sum() < 20 or in_d.sum() < 20:
+            return np.nan
+        tissue, dark = np.median(vals[in_t]), np.median(vals[in_d])
+        if not tissue > dark:
+            return np.nan
+        u = np.clip((vals - dark) / (tissue - dark), -0.5, 1.5)
+        cnt = np.bincount(bins, minlength=n_bins)
+        tot = np.bincount(bins, weights=u, minlength=n_bins)
+        full = cnt > 0
+        mean = np.interp(centres, centres[full], tot[full] / cnt[full])
+        q_t, q_d = mean[tis_side & (near >= lo) & (near <= hi)].mean(), \
+            mean[~tis_side & (near >= lo) & (near <= hi)].mean()
+        if not q_t > q_d:
+            return np.nan
+        q = (mean - q_d) / (q_t - q_d)
+        win = near < lo
+        integral = float(q[win].sum() * width)
+        step = at + lo - integral if tissue_inside else at - lo + integral
+        # the half-way crossing itself, from a straight line through the transition
+        # (0.15 < q < 0.85, bins weighted by their pixels): immune to what happens in
+        # the tails, which the integral is not
+        mid = win & full & (q > 0.15) & (q < 0.85)
+        if np.count_nonzero(mid) >= 3:
+            w = cnt[mid].astype(float)
+            slope, icpt = np.polyfit(centres[mid], q[mid], 1, w=np.sqrt(w))
+            if (slope > 0) == tissue_inside and slope != 0:
+                cross = (0.5 - icpt) / slope
+                if abs(cross - step) < lo:
+                    step = cross
+        at = step
+        if not np.isfinite(at) or abs(at) > hi:
+            return np.nan
+    return float(at)
+
+
+def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5,
+                 plateau_um=(2.5, 5.0), bin_um=0.1, min_pixels=300, distance=None):
+    """Per-slice offset (um) of the half-way intensity from the mask's boundary.
+
+    Parameters
+    ----------
+    image : (Z, Y, X) ndarray
+        Background-flattened, despeckled stack.
+    mask : (Z, Y, X) ndarray of bool
+        The region whose boundary is measured.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    tissue_inside : bool
+        True when the tissue is inside the mask (the outer region), False when it is
+        outside (the lumen).
+    band_um, plateau_um, bin_um, min_pixels
+        As :class:`EdgeParams`.
+    distance : (Z, Y, X) ndarray of float32, optional
+        The signed distance of the mask (computed when not given).
+
+    Returns
+    -------
+    offsets : (Z,) ndarray of float
+        Signed distance ``g*`` (um) of the half-way crossing: negative when the edge lies
+        outside the mask. NaN where a slice has too few boundary pixels or no crossing.
+    counts : (Z,) ndarray of int
+        Boundary-band pixels used in each slice.
+    """
+    func = "edge_offsets"
+    img = check_ndim(func, "image", image, 3)
+    m = np.asarray(mask, dtype=bool)
+    if m.shape != img.shape:
+        raise ParameterError(f"{func}: mask shape {m.shape} differs from image {img.shape}")
+    voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
+    g = _signed_distance(m, voxel, band_um + 1.0) if distance is None else distance
+    n_bins = int(np.ceil(2 * band_um / bin_um))
+    centres = -band_um + (np.arange(n_bins) + 0.5) * bin_um
+    lo, hi = plateau_um
+    offsets = np.full(m.shape[0], np.nan)
+    counts = np.zeros(m.shape[0], int)
+    edge = 2  # pixels next to the image border: the boundary there is not an edge
+    for z in range(m.shape[0]):
+        gz = g[z, edge:-edge, edge:-edge]
+        sel = np.abs(gz) < band_um
+        n = int(np.count_nonzero(sel))
+        counts[z] = n
+        if n < min_pixels or not m[z].any() or m[z].all():
+            continue
+        vals = img[z, edge:-edge, edge:-edge][sel].astype(np.float64)
+        bins = np.clip(((gz[sel] + band_um) / bin_um).astype(np.int64), 0, n_bins - 1)
+        offsets[z] = _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside)
+    return offsets, counts
+
+
+def _smooth_offsets(offsets, smooth_slices, max_shift_um):
+    """Running median over slices (NaN-aware), the stack median where none, clipped."""
+    out = np.asarray(offsets, float).copy()
+    finite = np.isfinite(out)
+    if not finite.any():
+        return np.zeros_like(out)
+    fill = float(np.median(out[finite]))
+    h = int(smooth_slices) // 2
+    sm = np.empty_like(out)
+    for z in range(len(out)):
+        w = out[max(z - h, 0) : z + h + 1]
+        w = w[np.isfinite(w)]
+        sm[z] = float(np.median(w)) if w.size else fill
+    return np.clip(sm, -max_shift_um, max_shift_um)
+
+
+def _in_box(op, mask, voxel, radius_um):
+    """``op`` (a ball opening or closing) on the bounding box of ``mask`` plus a margin."""
+    margin = [int(np.ceil(radius_um / v)) + 1 for v in voxel]
+    idx = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax)))
+           for ax in range(3)]
+    box = tuple(slice(max(int(i[0]) - g, 0), min(int(i[-1]) + g + 1, n))
+                for i, g, n in zip(idx, margin, mask.shape, strict=True))
+    out = np.zeros_like(mask)
+    out[box] = op(mask[box], voxel_size_um=voxel, radius_um=radius_um)
+    return out
+
+
+def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5,
+                 plateau_um=(2.5, 5.0), bin_um=0.1, smooth_slices=5, max_shift_um=2.0,
+                 min_pixels=300, outer_closing_um=0.0, lumen_opening_um=0.0):
+    """Move the basal (outer) and apical (lumen) boundaries to the half-way intensity.
+
+    Parameters
+    ----------
+    image : (Z, Y, X) ndarray
+        Background-flattened, despeckled stack.
+    outer, lumen : (Z, Y, X) ndarray of bool
+        Tissue + lumen, and the lumen.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    refine, band_um, plateau_um, bin_um, smooth_slices, max_shift_um, min_pixels
+        As :class:`EdgeParams`.
+    outer_closing_um, lumen_opening_um : float
+        As :class:`EdgeParams` (default 0 here: off).
+
+    Returns
+    -------
+    outer, lumen : (Z, Y, X) ndarray of bool
+        The moved masks (the lumen kept inside the outer region).
+    report : dict
+        ``basal_offset_um`` and ``apical_offset_um``: the per-slice shifts applied
+        (um, positive = the surface moved outwards, away from the mask's inside for the
+        basal surface and into the wall for the apical one), with their medians.
+
+    Examples
+    --------
+    A blurred bright ring (edges at radius 23.96 and 11.94 px: the equivalent radii
+    of its pixels) whose masks were drawn 1 px too wide (outer) and 1 px too narrow
+    (lumen):
+
+    >>> from scipy import ndimage as ndi
+    >>> yy, xx = np.mgrid[:90, :90]
+    >>> r = np.hypot(yy - 44.5, xx - 44.5)
+    >>> ring = ((r >= 12) & (r < 24)).astype(float) * 100
+    >>> img = np.repeat(ndi.gaussian_filter(ring, 0.6)[None], 3, axis=0)
+    >>> outer = np.repeat((r < 25)[None], 3, axis=0); lumen = np.repeat((r < 11)[None], 3, axis=0)
+    >>> o, l, rep = refine_edges(img, outer, lumen, voxel_size_um=(1, 1, 1), min_pixels=50)
+    >>> [round(float(np.sqrt(m[1].sum() / np.pi)), 1) for m in (outer, o, lumen, l)]
+    [25.1, 23.9, 11.1, 11.9]
+    """
+    func = "refine_edges"
+    img = check_ndim(func, "image", image, 3)
+    o = np.asarray(outer, dtype=bool)
+    lum = np.asarray(lumen, dtype=bool)
+    voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
+    _check(func, band_um, tuple(plateau_um), bin_um, smooth_slices, max_shift_um, min_pixels)
+    if not refine or not o.any():
+        return o.copy(), lum.copy(), {"refined": False}
+    report = {"refined": True}
+    if outer_closing_um > 0:
+        o = _in_box(ball_closing, o, voxel, outer_closing_um)
+    if lumen_opening_um > 0 and lum.any():
+        lum = _in_box(ball_opening, lum, voxel, lumen_opening_um) & o
+    if os.environ.get("AIRWAYIMG_NO_SHIFT"):
+        return o, lum & o, report
+    kw = dict(voxel_size_um=voxel, band_um=band_um, plateau_um=tuple(plateau_um),
+              bin_um=bin_um, min_pixels=min_pixels)
+    cap = float(band_um) + 1.0
+    new = {}
+    for name, mask, tissue_inside in (("basal", o, True), ("apical", lum, False)):
+        if not mask.any():
+            new[name] = mask.copy()
+            continue
+        g = _signed_distance(mask, voxel, cap)
+        raw, counts = edge_offsets(img, mask, tissue_inside=tissue_inside, distance=g, **kw)
+        shift = _smooth_offsets(raw, smooth_slices, max_shift_um)
+        new[name] = g > shift[:, None, None].astype(np.float32)
+        # report outward moves of the surface: -shift for both (g > 0 inside the mask)
+        report[f"{name}_offset_um"] = [round(-float(v), 4) for v in shift]
+        report[f"{name}_offset_median_um"] = float(-np.median(shift))
+        report[f"{name}_slices_measured"] = int(np.count_nonzero(np.isfinite(raw)))
+    outer_new = new["basal"] | new["apical"]
+    return outer_new, new["apical"] & outer_new, report
