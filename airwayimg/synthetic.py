@@ -43,9 +43,12 @@ object cut by one image corner (a neighbouring lobe) that never touches the
 tube; an optional gaussian blur (the PSF). Harder, as real stacks are, on request:
 empty margin slices (background and noise only), a background rising towards one
 corner, vignetting, depth attenuation, and small bright specks just outside the
-wall (within a stick length of it) and inside the lumen. Everything random comes
-from one ``np.random.default_rng(seed)``; with those options off the image is the
-same as without them.
+wall (within a stick length of it) and inside the lumen; with any of these on, the
+image is formed linearly (the emission above the background, blurred by the PSF, plus
+the background), so the half-way intensity of an edge lies on the true surface.
+Everything random comes from one ``np.random.default_rng(seed)``; with those options
+off the image is the same as without them (the earlier form: the blurred brightness
+floored at the background).
 
 Coordinates follow ``docs/method.md`` ("Coordinates and units"): x_um = col * dx,
 y_um = row * dy, z_um = slice * dz.
@@ -969,20 +972,29 @@ def make_synthetic_stack(
         _draw_balls(signal, balls, voxel)
         specks[kind] = [[*(round(float(v), 4) for v in c), round(float(r), 4)]
                         for c, r, _ in balls]
+    # Image formation. With every harder option off, the earlier form (kept so that the
+    # default stacks do not change): the blurred absolute brightness, floored at the
+    # background. With any of them on, the physical (linear) form: the emission above
+    # the background is blurred by the PSF and added to the background (then shading).
+    # The earlier form clips the blur's dark tail at the background, which puts the
+    # half-way intensity of an edge inside the tissue by ~0.1-0.3 sigma.
+    harder = (background_gradient > 0 or vignetting > 0 or attenuation_length_um is not None
+              or m0 > 0 or m1 > 0 or int(n_wall_specks) > 0 or int(n_lumen_specks) > 0)
     sig_px = psf / np.array(voxel)
+    if harder:
+        signal = np.where(signal > 0, np.maximum(signal - bg, np.float32(0)), np.float32(0))
     if np.any(sig_px > 0):
         from scipy.ndimage import gaussian_filter
 
         signal = gaussian_filter(signal, sigma=tuple(sig_px), mode="nearest")
-    shaded = background_gradient > 0 or vignetting > 0 or attenuation_length_um is not None
-    if not shaded:
+    if not harder:
         img = np.maximum(signal, bg)  # the background level fills wherever the signal is darker
     else:
         back, vig = _background_and_vignetting(
             shape, voxel, float(background), float(background_gradient),
             float(gradient_azimuth_deg), float(vignetting),
         )
-        excess = np.maximum(signal - bg, np.float32(0))
+        excess = signal
         if attenuation_length_um is not None:
             depth = np.arange(nz, dtype=np.float32) * np.float32(dz)
             excess *= np.exp(-depth / np.float32(attenuation_length_um))[:, None, None]

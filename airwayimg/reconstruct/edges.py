@@ -39,14 +39,13 @@ boundary runs obliquely); along rows or columns it is rounded.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from .._validate import check_ndim, check_positive, check_spacing
 from ..errors import ParameterError
-from .distance import ball_closing, ball_opening
+from .distance import _plane_distance, ball_closing, ball_opening
 
 __all__ = ["EdgeParams", "edge_offsets", "refine_edges"]
 
@@ -83,7 +82,13 @@ class EdgeParams:
         Likewise the lumen is opened by a ball of this radius, um (0 = off): where a dim
         cell sits on the apical surface the lumen restoration bulges into it; the
         opening removes bulges narrower than the ball and keeps a lumen wider than it
-        (8 um; a lumen of radius >= 10 um).
+        (at most 8 um).
+    opening_fraction : float
+        The pipeline opens the lumen by ``min(lumen_opening_um, opening_fraction *
+        scale)``, ``scale`` the lumen radius estimated from the restored lumen (0.55).
+    support_um : float
+        The edge is measured only where bright (thresholded) tissue lies within this
+        distance of the boundary (see :func:`edge_offsets`), 1.5 um.
     """
 
     refine: bool = True
@@ -95,6 +100,8 @@ class EdgeParams:
     min_pixels: int = 300
     outer_closing_um: float = 6.0
     lumen_opening_um: float = 8.0
+    opening_fraction: float = 0.55
+    support_um: float = 1.5
 
     def __post_init__(self):
         object.__setattr__(self, "plateau_um", tuple(float(v) for v in self.plateau_um))
@@ -213,7 +220,8 @@ def _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside):
 
 
 def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5,
-                 plateau_um=(2.5, 5.0), bin_um=0.1, min_pixels=300, distance=None):
+                 plateau_um=(2.5, 5.0), bin_um=0.1, min_pixels=300, distance=None,
+                 bright=None, support_um=1.5):
     """Per-slice offset (um) of the half-way intensity from the mask's boundary.
 
     Parameters
@@ -231,6 +239,15 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
         As :class:`EdgeParams`.
     distance : (Z, Y, X) ndarray of float32, optional
         The signed distance of the mask (computed when not given).
+    bright : (Z, Y, X) ndarray of bool, optional
+        The thresholded tissue. When given, the edge is measured only where the wall is
+        bright: a pixel on the tissue side is used when it lies within ``support_um`` of
+        a bright pixel, one on the dark side when its nearest bright pixel is at most
+        ``support_um`` farther than the boundary. Where a dim cell sits on the surface
+        (as dark as the background) the boundary runs across it on no intensity
+        evidence, and its profile would pull the edge towards the bright tissue.
+    support_um : float
+        See ``bright``.
 
     Returns
     -------
@@ -260,6 +277,15 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
         counts[z] = n
         if n < min_pixels or not m[z].any() or m[z].all():
             continue
+        if bright is not None:
+            b = np.ascontiguousarray(bright[z])
+            if not b.any():
+                continue
+            d_b = _plane_distance(~b, voxel[1], voxel[2])[edge:-edge, edge:-edge]
+            t_side = gz > 0 if tissue_inside else gz < 0
+            sel &= np.where(t_side, d_b <= support_um, d_b <= np.abs(gz) + support_um)
+            if np.count_nonzero(sel) < min_pixels:
+                continue
         vals = img[z, edge:-edge, edge:-edge][sel].astype(np.float64)
         bins = np.clip(((gz[sel] + band_um) / bin_um).astype(np.int64), 0, n_bins - 1)
         offsets[z] = _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside)
@@ -296,7 +322,8 @@ def _in_box(op, mask, voxel, radius_um):
 
 def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5,
                  plateau_um=(2.5, 5.0), bin_um=0.1, smooth_slices=5, max_shift_um=2.0,
-                 min_pixels=300, outer_closing_um=0.0, lumen_opening_um=0.0):
+                 min_pixels=300, outer_closing_um=0.0, lumen_opening_um=0.0,
+                 opening_fraction=None, bright=None, support_um=1.5):
     """Move the basal (outer) and apical (lumen) boundaries to the half-way intensity.
 
     Parameters
@@ -311,6 +338,12 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
         As :class:`EdgeParams`.
     outer_closing_um, lumen_opening_um : float
         As :class:`EdgeParams` (default 0 here: off).
+    opening_fraction : float, optional
+        Not used here (the caller applies it to ``lumen_opening_um``).
+    bright : (Z, Y, X) ndarray of bool, optional
+        The thresholded tissue (see :func:`edge_offsets`).
+    support_um : float
+        As :class:`EdgeParams`.
 
     Returns
     -------
@@ -350,8 +383,6 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
         o = _in_box(ball_closing, o, voxel, outer_closing_um)
     if lumen_opening_um > 0 and lum.any():
         lum = _in_box(ball_opening, lum, voxel, lumen_opening_um) & o
-    if os.environ.get("AIRWAYIMG_NO_SHIFT"):
-        return o, lum & o, report
     kw = dict(voxel_size_um=voxel, band_um=band_um, plateau_um=tuple(plateau_um),
               bin_um=bin_um, min_pixels=min_pixels)
     cap = float(band_um) + 1.0
@@ -361,9 +392,22 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
             new[name] = mask.copy()
             continue
         g = _signed_distance(mask, voxel, cap)
-        raw, counts = edge_offsets(img, mask, tissue_inside=tissue_inside, distance=g, **kw)
+        raw, counts = edge_offsets(img, mask, tissue_inside=tissue_inside, distance=g,
+                                   bright=bright, support_um=support_um, **kw)
         shift = _smooth_offsets(raw, smooth_slices, max_shift_um)
-        new[name] = g > shift[:, None, None].astype(np.float32)
+        moved = g > shift[:, None, None].astype(np.float32)
+        if bright is not None:
+            # move the boundary only where the wall is bright (as measured)
+            supp = np.zeros(mask.shape, bool)
+            for z in range(mask.shape[0]):
+                b = np.ascontiguousarray(bright[z])
+                if not b.any():
+                    continue
+                d_b = _plane_distance(~b, voxel[1], voxel[2])
+                t_side = g[z] > 0 if tissue_inside else g[z] < 0
+                supp[z] = np.where(t_side, d_b <= support_um, d_b <= np.abs(g[z]) + support_um)
+            moved = np.where(supp, moved, mask)
+        new[name] = moved
         # report outward moves of the surface: -shift for both (g > 0 inside the mask)
         report[f"{name}_offset_um"] = [round(-float(v), 4) for v in shift]
         report[f"{name}_offset_median_um"] = float(-np.median(shift))

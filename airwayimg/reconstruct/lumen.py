@@ -37,11 +37,12 @@ from scipy import ndimage as ndi
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 from .contours import bridge_slices as _bridge
-from .distance import ball_opening
+from .distance import ball_opening, distance_inside_um
 
 __all__ = [
     "LUMEN_METHODS",
     "LumenParams",
+    "lumen_scale_um",
     "recover_lumen",
     "restore_lumen",
     "smooth_volume_preserving",
@@ -50,6 +51,13 @@ __all__ = [
 
 #: Choices of ``LumenParams.method``.
 LUMEN_METHODS = ("ball", "grow")
+
+#: Dim voxels closer than this to bright tissue (um) stay candidates for the lumen: the
+#: blur of a bright wall raises the lumen beside it.
+DIM_MARGIN_UM = 2.0
+#: Dim voxels count only in blobs that hold a ball of this radius (um): single voxels
+#: above the level are noise.
+DIM_BLOB_UM = 1.5
 
 
 @dataclass(frozen=True)
@@ -64,8 +72,16 @@ class LumenParams:
         The 3-D ball rule (default) or the earlier 2-D wide-background growth (see the
         module docstring).
     ball_radius_um : float
-        'ball': radius of the ball that must fit in the dark voxels, um (default 6:
-        wider than a dim cell is deep, narrower than a lumen of radius >= 8 um).
+        'ball': largest radius of the ball that must fit in the dark voxels, um
+        (default 6: wider than a dim cell is deep).
+    ball_fraction : float
+        'ball': the radius used is ``min(ball_radius_um, ball_fraction * scale)`` with
+        ``scale`` the lumen radius estimated from the classified lumen
+        (:func:`lumen_scale_um`), so that a thin lumen still holds the ball (0.4).
+    dim_sigma : float
+        'ball': dark voxels whose local median intensity exceeds the lumen's by this
+        many robust standard deviations are dim cells and stay tissue (3; 0 = off). See
+        :func:`recover_lumen`.
     radius_px : int
         'grow': radius of the disk that must fit in background for it to count as
         lumen, px. Must exceed half the width of the dim gaps the stick filter should
@@ -80,6 +96,8 @@ class LumenParams:
     restore: bool = True
     method: str = "ball"
     ball_radius_um: float = 6.0
+    ball_fraction: float = 0.4
+    dim_sigma: float = 3.0
     radius_px: int = 7
     steps: int = 4
     smooth_sigma_um: tuple = (1.5, 0.8, 0.8)
@@ -87,6 +105,8 @@ class LumenParams:
     def __post_init__(self):
         check_choice("LumenParams", "method", self.method, LUMEN_METHODS)
         check_positive("LumenParams", "ball_radius_um", self.ball_radius_um)
+        check_positive("LumenParams", "ball_fraction", self.ball_fraction)
+        check_positive("LumenParams", "dim_sigma", self.dim_sigma, allow_zero=True)
         _check(self.radius_px, self.steps)
         _check_sigma(self.smooth_sigma_um)
         object.__setattr__(self, "smooth_sigma_um", tuple(float(v) for v in self.smooth_sigma_um))
@@ -171,8 +191,59 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
     return out
 
 
+def lumen_scale_um(lumen, *, voxel_size_um, cap_um: float = 40.0) -> float:
+    """Radius (um) of the lumen's cross-section, estimated from its 3-D distance map.
+
+    For a cylinder of radius R the distance from a lumen voxel to the lumen's boundary
+    exceeds ``x`` for a fraction ``(1 - x / R)^2`` of its voxels, so its 95th percentile
+    is ``0.776 R``. The stick filter shaves the classified lumen (rims, slivers), so on
+    it this underestimates R; the lumen stages only use it to keep their balls smaller
+    than the lumen. 0 for an empty lumen.
+
+    Examples
+    --------
+    >>> z, y, x = np.mgrid[0:30, 0:40, 0:40]
+    >>> tube = (y - 19.5) ** 2 + (z - 14.5) ** 2 < 10 ** 2
+    >>> round(lumen_scale_um(tube, voxel_size_um=(1, 1, 1)))
+    9
+    """
+    lum = check_ndim("lumen_scale_um", "lumen", lumen, 3).astype(bool)
+    if not lum.any():
+        return 0.0
+    idx = [np.flatnonzero(lum.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    box = tuple(slice(max(int(i[0]) - 1, 0), min(int(i[-1]) + 2, n))
+                for i, n in zip(idx, lum.shape, strict=True))
+    sub = lum[box]
+    # the box faces do not count as boundary: pad with False where the box is inside
+    d = distance_inside_um(np.pad(sub, 1), voxel_size_um=voxel_size_um, cap_um=cap_um)
+    vals = d[1:-1, 1:-1, 1:-1][sub]
+    return float(np.percentile(vals, 95) / 0.776)
+
+
+def _dim_tissue(image, lumen, k):
+    """Voxels whose local median is ``k`` robust sigmas above the lumen's (dim cells).
+
+    The local median is a 5 x 5 in-plane median of each slice: a bright wall next to
+    the lumen does not raise it (unlike a mean) beyond a pixel or two from the wall,
+    while a dim cell, brighter than the empty lumen by a little, does. The lumen's
+    level and spread are those of the local medians inside ``lumen``.
+    """
+    import cv2
+
+    med = np.empty(image.shape, np.float32)
+    for z in range(image.shape[0]):
+        med[z] = cv2.medianBlur(np.ascontiguousarray(image[z], dtype=np.float32), 5)
+    vals = med[lumen]
+    if vals.size < 100:
+        return np.zeros(image.shape, bool)
+    level = float(np.median(vals))
+    spread = 1.4826 * float(np.median(np.abs(vals - level)))
+    return med > level + k * max(spread, 1e-6)
+
+
 def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
-                  ball_radius_um: float = 6.0, bridge_slices: int = 0) -> np.ndarray:
+                  ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
+                  dim_sigma: float = 0.0) -> np.ndarray:
     """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
 
     Parameters
@@ -192,6 +263,14 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         (:func:`~.contours.bridge_slices`): where a wall gap joined the lumen to the
         exterior in a few slices, the lumen there was not classified, and the envelope
         of the slices on either side bounds it.
+    image : (Z, Y, X) ndarray, optional
+        The background-flattened stack. With ``dim_sigma > 0``, dark voxels whose local
+        (5 x 5 in-plane) median exceeds the lumen's by ``dim_sigma`` robust standard
+        deviations are dim cells, not lumen, and are left out (a dim cell is a little
+        brighter than the empty lumen; the median is not raised by a bright wall
+        beside the lumen).
+    dim_sigma : float
+        See ``image`` (0 = off).
 
     Returns
     -------
@@ -231,6 +310,16 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                 for i, n in zip(idx, lum.shape, strict=True))
     lb = lum[box]
     dark = (envelope[box] & ~thr[box]) | lb
+    if image is not None and dim_sigma > 0:
+        dim = _dim_tissue(np.asarray(image)[box], lb, dim_sigma)
+        # only away from bright tissue (in 3-D): beside a bright wall, and above or below
+        # one, the blur raises the lumen
+        far = distance_inside_um(~thr[box], voxel_size_um=voxel_size_um,
+                                 cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+        dim &= far
+        # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
+        dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
+        dark &= ~dim | lb
     opened = ball_opening(dark, voxel_size_um=voxel_size_um, radius_um=ball_radius_um)
     candidate = opened | lb
     labels, n = ndi.label(candidate)
@@ -250,12 +339,15 @@ def restore_lumen(
     restore: bool = True,
     method: str = "ball",
     ball_radius_um: float = 6.0,
+    ball_fraction: float | None = None,
     radius_px: int = 7,
     steps: int = 4,
     smooth_sigma_um=(1.5, 0.8, 0.8),
     voxel_size_um=None,
     tissue=None,
     bridge_slices: int = 0,
+    image=None,
+    dim_sigma: float = 3.0,
 ) -> np.ndarray:
     """Bring back the lumen the stick filter filled (see the module docstring).
 
@@ -273,6 +365,8 @@ def restore_lumen(
         wide-background growth.
     ball_radius_um : float
         'ball': ball radius, um.
+    ball_fraction : float, optional
+        Not used here (the pipeline applies it to ``ball_radius_um``).
     radius_px : int
         'grow': disk radius of :func:`wide_background`, px.
     steps : int
@@ -284,7 +378,7 @@ def restore_lumen(
         (dz, dy, dx) in um.
     tissue : ndarray of bool, optional
         'ball': the selected stick-filtered tissue (the envelope is ``tissue | lumen``).
-    bridge_slices : int
+    bridge_slices, image, dim_sigma
         'ball': see :func:`recover_lumen`.
 
     Returns
@@ -312,7 +406,7 @@ def restore_lumen(
     if method == "ball" and lum.ndim == 3 and voxel_size_um is not None and tissue is not None:
         return recover_lumen(lum, tissue=tissue, thresholded=thresholded,
                              voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
-                             bridge_slices=bridge_slices)
+                             bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma)
     if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)

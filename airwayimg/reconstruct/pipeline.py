@@ -23,7 +23,7 @@ from .axis import AxisParams, MinWidthResult, compute_axis
 from .background import BackgroundParams, background_coefficients, flatten_background
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
 from .edges import EdgeParams, refine_edges
-from .lumen import LumenParams, restore_lumen
+from .lumen import LumenParams, lumen_scale_um, restore_lumen
 from .selection import SelectionParams, keep_airway, select_objects
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
@@ -96,8 +96,10 @@ class ReconstructionParams:
         lumen restoration cannot bring it back (a thin airway, or coarse pixels). When
         True (default), a first pass measures the lumen radius; if the longest stick
         exceeds ``STICK_TO_LUMEN_DIAMETER`` (0.8) of the lumen diameter, every stage
-        runs again with the stick lengths scaled down to that limit. The first-pass
-        radius and the scale are recorded (``stick_adaptation``).
+        runs again with the stick lengths scaled down to that limit. A first pass that
+        finds no lumen at all is run again once with sticks ``NO_LUMEN_STICK_SCALE``
+        (0.5) as long. The first-pass radius and the scale are recorded
+        (``stick_adaptation``).
     """
 
     background: BackgroundParams = field(default_factory=BackgroundParams)
@@ -416,9 +418,19 @@ def reconstruct_stack(
             f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
         )
     applied = params.scaled_to(voxel_size_um)
-    rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
     adaptation = {"first_pass_lumen_radius_um": None, "stick_scale": 1.0}
-    if params.adapt_sticks:
+    try:
+        rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
+    except NoLumenError:
+        if not params.adapt_sticks:
+            raise
+        # sticks longer than a thin lumen is wide fill it in every slice: nothing to
+        # measure a first-pass radius on. Try once with sticks half as long.
+        f = NO_LUMEN_STICK_SCALE
+        applied = replace(applied, sticks=applied.sticks.scaled(f))
+        adaptation.update(stick_scale=f, first_pass="no lumen")
+        rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
+    if params.adapt_sticks and adaptation["stick_scale"] == 1.0:
         radius = rec.axis.lumen_radius_um
         radius = radius[np.isfinite(radius)]
         if radius.size:
@@ -443,6 +455,8 @@ def reconstruct_stack(
 
 #: Sticks may be at most this fraction of the lumen diameter (see ``adapt_sticks``).
 STICK_TO_LUMEN_DIAMETER = 0.8
+#: Stick scale of the retry when the first pass finds no lumen at all (``adapt_sticks``).
+NO_LUMEN_STICK_SCALE = 0.5
 
 
 def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Reconstruction:
@@ -537,6 +551,12 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
                 lumen = classify_lumen(tissue, **cp.lumen_kwargs(voxel_size_um[0]))
         diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um, sp_sel,
                                                      diagnostics["warnings"])
+        lp = params.lumen
+        scale = lumen_scale_um(lumen, voxel_size_um=voxel_size_um)
+        ball = float(min(lp.ball_radius_um, lp.ball_fraction * scale)) if scale > 0 \
+            else lp.ball_radius_um
+        ball = max(ball, 1.5 * max(voxel_size_um[1], voxel_size_um[2]))
+        diagnostics["lumen"] = {"classified_scale_um": scale, "ball_radius_um": ball}
         lumen = restore_lumen(
             lumen,
             thresholded=thresholded,
@@ -544,7 +564,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             voxel_size_um=voxel_size_um,
             tissue=tissue,
             bridge_slices=int(cp.lumen_kwargs(voxel_size_um[0])["z_bridge"]),
-            **asdict(params.lumen),
+            image=arr,
+            **{**asdict(lp), "ball_radius_um": ball},
         )
         if params.lumen.restore:
             # the restored boundary follows the raw threshold edge: give it the same
@@ -562,9 +583,13 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)
             shown = despeckle(arr, despeckle_px=tp.despeckle_px)
+            opening = min(ep.lumen_opening_um,
+                          ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
             outer, lumen, diagnostics["edges"] = refine_edges(
-                shown, tissue | lumen, lumen, voxel_size_um=voxel_size_um, **asdict(ep)
+                shown, tissue | lumen, lumen, voxel_size_um=voxel_size_um, bright=thresholded,
+                **{**asdict(ep), "lumen_opening_um": opening},
             )
+            diagnostics["edges"]["lumen_opening_um"] = opening
             del shown
             tissue = outer & ~lumen
             del outer
