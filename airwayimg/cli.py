@@ -45,13 +45,34 @@ def _add_process_args(p: argparse.ArgumentParser) -> None:
         metavar="Z",
         help="slice indices for --qc (default: three spread through the stack)",
     )
+    p.add_argument(
+        "--frames",
+        metavar="START:STOP",
+        help="time series: the frames to process (0-based, STOP excluded; default all)",
+    )
+    p.add_argument(
+        "--frame-interval",
+        type=float,
+        metavar="MIN",
+        help="time series: minutes between frames, overrides the file's metadata",
+    )
     _add_stage_args(p)
-    p.add_argument("--workers", type=int, default=1, help="slices processed in parallel")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="slices processed in parallel threads; for a time series, frames processed "
+        "in parallel processes (default 1)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _add_stage_args(p: argparse.ArgumentParser) -> None:
     """The reconstruction flags shared by process and batch."""
+    from .reconstruct.axis import AXIS_METHODS
+    from .reconstruct.sticks import METHODS as STICK_METHODS
+    from .reconstruct.threshold import THRESHOLD_SCOPES
+
     p.add_argument(
         "--threshold-method",
         default=None,
@@ -59,13 +80,13 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--threshold-scope",
-        choices=["slice", "stack"],
+        choices=THRESHOLD_SCOPES,
         default=None,
         help="threshold computed per slice or once for the stack",
     )
     p.add_argument(
         "--stick-method",
-        choices=["grid", "montecarlo"],
+        choices=STICK_METHODS,
         default=None,
         help="deterministic grid of all sticks (default) or the seeded Monte-Carlo form",
     )
@@ -85,7 +106,7 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--axis-method",
-        choices=["refined", "minwidth"],
+        choices=AXIS_METHODS,
         default=None,
         help="central-axis method (default refined)",
     )
@@ -99,74 +120,91 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
 
 
+def _stage_options(args) -> dict:
+    """The stage flags as the keywords of ``process.process_params``."""
+    return dict(
+        threshold_method=args.threshold_method,
+        threshold_scope=args.threshold_scope,
+        stick_method=args.stick_method,
+        n_sticks=args.n_sticks,
+        stick_length_px=args.stick_length,
+        axis_method=args.axis_method,
+        axis_spacing_um=args.axis_spacing,
+    )
+
+
 def _process_params(args):
     """ReconstructionParams from the defaults and the stage flags that were given."""
-    from dataclasses import replace
+    from .process import process_params
 
-    from .reconstruct.pipeline import ReconstructionParams
-
-    p = ReconstructionParams()
-    th = {}
-    if args.threshold_method is not None:
-        th["method"] = args.threshold_method
-    if args.threshold_scope is not None:
-        th["scope"] = args.threshold_scope
-    st = {}
-    if args.stick_method is not None:
-        st["method"] = args.stick_method
-    if args.n_sticks is not None:
-        st["n_sticks"] = float(args.n_sticks)
-    if args.stick_length is not None:
-        st["length_px"] = tuple(args.stick_length)
-    ax = {}
-    if args.axis_method is not None:
-        ax["method"] = args.axis_method
-    if args.axis_spacing is not None:
-        ax["spacing_um"] = float(args.axis_spacing)
-    return replace(
-        p,
-        threshold=replace(p.threshold, **th),
-        sticks=replace(p.sticks, **st),
-        axis=replace(p.axis, **ax),
-    )
+    return process_params(**_stage_options(args))
 
 
 def _run_process(args) -> int:
+    import warnings
     from pathlib import Path
 
     from ._progress import ProgressBar
-    from .process import process_stack
+    from .process import process_input
 
-    params = _process_params(args)
+    params = _stage_options(args)  # built where the frames are reconstructed
     bar = ProgressBar(f"process {Path(args.input).name}", quiet=args.quiet)
-    res = process_stack(
-        args.input,
-        out_dir=args.out,
-        export=args.export,
-        voxel_size_um=args.voxel_size,
-        channel=args.channel,
-        params=params,
-        seed=args.seed,
-        workers=args.workers,
-        qc_dir=args.qc,
-        qc_slices=args.qc_slices,
-        progress=bar,
-    )
-    if not args.quiet:
-        g = res.geometry
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = process_input(
+            args.input,
+            out_dir=args.out,
+            export=args.export,
+            voxel_size_um=args.voxel_size,
+            channel=args.channel,
+            frames=args.frames,
+            frame_interval_min=args.frame_interval,
+            params=params,
+            seed=args.seed,
+            workers=args.workers,
+            qc_dir=args.qc,
+            qc_slices=args.qc_slices,
+            progress=bar,
+        )
+    for w in caught:  # one line each (warnings may come from the library or a reader)
+        print(f"airwayimg process: warning: {w.message}", file=sys.stderr)
+    if args.quiet:
+        return 0
+    if hasattr(res, "timeseries"):
+        ts = res.timeseries
+        first, last = ts.iloc[0], ts.iloc[-1]
+        span = (f"{len(ts)} frames" if res.frame_interval_min is None
+                else f"{len(ts)} frames over {last['time_min'] - first['time_min']:g} min")
         print(
-            f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
-            f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
-            f"wall {_fmt(g['wall_thickness_um'])} um, "
-            f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+            f"time series: {span}; axis {first['axis_length_um']:.1f} -> "
+            f"{last['axis_length_um']:.1f} um, lumen radius {_fmt(first['lumen_radius_um'])} -> "
+            f"{_fmt(last['lumen_radius_um'])} um, shape index rho "
+            f"{first['shape_index_rho']:.3f} -> {last['shape_index_rho']:.3f}; drift of the "
+            f"last frame ({last['drift_x_um']:.2f}, {last['drift_y_um']:.2f}, "
+            f"{last['drift_z_um']:.2f}) um"
         )
         for note in res.notes:
             print(f"note: {note}")
+        dirs = res.files["frames"]
+        print(f"wrote {len(dirs)} frame folders: {dirs[0]} ... {dirs[-1].name}")
         for name, path in res.files.items():
-            if isinstance(path, list):
-                print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
-            else:
+            if name != "frames":
                 print(f"wrote {name}: {path}")
+        return 0
+    g = res.geometry
+    print(
+        f"axis: {g['axis_length_um']:.1f} um ({g['axis_method']}), "
+        f"lumen radius {_fmt(g['lumen_radius_um'])} um, "
+        f"wall {_fmt(g['wall_thickness_um'])} um, "
+        f"lumen volume {g['lumen_volume_um3']:.0f} um^3"
+    )
+    for note in res.notes:
+        print(f"note: {note}")
+    for name, path in res.files.items():
+        if isinstance(path, list):
+            print(f"wrote {name}: {len(path)} files in {Path(path[0]).parent}")
+        else:
+            print(f"wrote {name}: {path}")
     return 0
 
 
@@ -176,6 +214,8 @@ def _fmt(v) -> str:
 
 # ---------------------------------------------------------------------------- angles
 def _add_angles_args(p: argparse.ArgumentParser) -> None:
+    from .spindles import SPINDLE_FORMATS, SPINDLE_UNITS
+
     p.add_argument(
         "process_dir", metavar="PROCESS_DIR", help="output folder of 'airwayimg process'"
     )
@@ -183,11 +223,11 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         "spindles", metavar="SPINDLES", help="CSV of spindle poles (poles, Fiji or napari)"
     )
     p.add_argument(
-        "--units", choices=["px", "um"], default="um", help="units of the pole coordinates"
+        "--units", choices=SPINDLE_UNITS, default="um", help="units of the pole coordinates"
     )
     p.add_argument(
         "--format",
-        choices=["auto", "poles", "fiji", "napari"],
+        choices=SPINDLE_FORMATS,
         default="auto",
         help="spindle file layout (default: detected from the header)",
     )
@@ -203,68 +243,84 @@ def _add_angles_args(p: argparse.ArgumentParser) -> None:
         metavar="PNG",
         help="write histograms of the three angles with the random-orientation density",
     )
+    p.add_argument(
+        "--rotation-threshold",
+        type=float,
+        metavar="DEG",
+        default=None,
+        help="time series: a spindle turning more than this between its first and last "
+        "observation is rotating, else fixed (default 17.5, ours)",
+    )
     p.add_argument("--quiet", action="store_true", help="do not print the summary table")
 
 
 def _run_angles(args) -> int:
-    from pathlib import Path
+    from .spindles import summary_frame
+    from .spindles.outputs import write_angles
 
-    from . import spindles as sp
-    from .errors import ParameterError
-    from .io import OutputBatch, write_csv, write_json, write_png
-
-    pdir = Path(args.process_dir)
-    out = Path(args.output) if args.output else pdir / "angles.csv"
-    summary_path = out.with_name(out.stem + "_summary.json")
-    src = Path(args.spindles).resolve()
-    targets = [out, summary_path] + ([Path(args.plot)] if args.plot else [])
-    if any(t.resolve() == src for t in targets):
-        raise ParameterError(
-            f"angles: an output path is the spindle file {args.spindles}; pick another -o/--plot"
-        )
-    if args.plot and Path(args.plot).suffix.lower() != ".png":
-        raise ParameterError(f"angles: --plot {args.plot} must end in .png")
-    axis, geometry, contours = sp.read_process_dir(pdir)
-    vox = geometry["voxel_size_um"]
-    table = sp.read_spindles(args.spindles, fmt=args.format, units=args.units, voxel_size_um=vox)
-    angles = sp.spindle_angles(table, axis, contours=contours, z_step_um=float(vox[0]))
-    summary = sp.angle_summary(angles)
-    meta = {
-        "version": __version__,
-        "process_dir": str(pdir),
-        "spindles_file": str(args.spindles),
-        "format": table.attrs.get("format", args.format),
-        "units": args.units,
-        "voxel_size_um": [float(v) for v in vox],
-        "axis_location": "nearest point on the axis: polyline foot refined on the cubic "
-        "Hermite curve through the stations and their tangents",
-        "contours_used": contours is not None,
-        "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
-        "n_radial_undefined": int((~angles["radial_defined"]).sum()),
-        "n_beyond_axis_end": int(angles["beyond_axis_end"].sum()),
-    }
-    fig = sp.angle_histogram_figure(angles, summary=summary) if args.plot else None
-    with OutputBatch() as batch:
-        write_csv(angles, batch.path(out), float_format="%.10g")
-        write_json({**meta, **summary}, batch.path(summary_path))
-        if fig is not None:
-            write_png(fig, batch.path(args.plot))
+    run = write_angles(
+        args.process_dir,
+        args.spindles,
+        fmt=args.format,
+        units=args.units,
+        output=args.output,
+        plot=args.plot,
+        rotation_threshold_deg=args.rotation_threshold,
+    )
     if not args.quiet:
-        table_txt = sp.summary_frame(summary).to_string(
+        summary = run.summary
+        table_txt = summary_frame(summary).to_string(
             index=False, float_format=lambda v: f"{v:.3g}"
         )
-        print(f"{len(angles)} spindles -> {out}")
+        print(f"{len(run.angles)} spindles -> {run.files['angles']}")
         print(table_txt)
         print(
             f"test: {summary['test']}; nulls: cos(angle_to_axis), in_plane/90, sin(tilt) ~ U(0, 1)"
         )
+        if summary.get("n_branches", 1) > 1:
+            for entry in summary["by_branch"]:
+                a = entry["angles"]["angle_to_axis_deg"]
+                print(f"branch {entry['branch_id']}: {entry['n_spindles']} spindles, angle to "
+                      f"its own axis mean {a['mean_deg']:.3g}, median {a['median_deg']:.3g} deg, "
+                      f"KS p = {a['p_value']:.3g}")
+        if run.dynamics_summary is not None:
+            _print_dynamics(run)
     return 0
+
+
+def _print_dynamics(run) -> None:
+    from .spindles.dynamics import dynamics_summary_frame
+
+    d = run.dynamics_summary
+    print(
+        f"spindle tracks: {d['n_spindles']} ({d['n_classified']} with >= 2 observations), "
+        f"rotating above {d['rotation_threshold_deg']:g} deg -> {run.files['dynamics']}"
+    )
+    print(dynamics_summary_frame(d).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+    print("angles at each track's last observation; KS p against random orientation")
+    m = d.get("model")
+    if m is not None:
+        print(
+            f"fixed spindles: measured {_fmt(d['fixed_fraction'])}, model "
+            f"({m['mode']}) fraction of fixed-spindle divisions "
+            f"{_fmt(m['fraction_fixed_spindle_divisions'])}"
+        )
 
 
 # ---------------------------------------------------------------------------- model
 def _add_model_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import H_RULES, MODES
+
     p.add_argument(
         "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--branch",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="branch of a branched axis (branches.csv branch_id) whose length and "
+        "circumference set L and H (default: the longest)",
     )
     p.add_argument(
         "--steps",
@@ -274,7 +330,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--mode",
-        choices=["oriented", "random"],
+        choices=MODES,
         default="oriented",
         help="division-angle rule (random is the control)",
     )
@@ -302,7 +358,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--h-rule",
-        choices=["signed", "abs"],
+        choices=H_RULES,
         default=None,
         help="H_max update: signed (default) or abs (the text's rule)",
     )
@@ -311,12 +367,12 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
 
 def _model_params(args):
     """ModelParams from the defaults, geometry.json and the flags that were given."""
-    import json
-
-    from .model.generation import params_from_geometry
+    from .io import read_json
+    from .model.generation import branch_geometry, params_from_geometry
     from .model.params import ModelParams
 
-    kw = {"mode": args.mode, "seed": args.seed}
+    # model-sweep has no single mode, seed or stretch (its flags fill modes, seeds, stretches)
+    kw = {"mode": getattr(args, "mode", "oriented"), "seed": getattr(args, "seed", 0)}
     for flag, field in (
         ("steps", "steps"),
         ("stretch", "stretch"),
@@ -324,67 +380,36 @@ def _model_params(args):
         ("division_rate", "division_rate"),
         ("h_rule", "h_rule"),
     ):
-        if getattr(args, flag) is not None:
+        if getattr(args, flag, None) is not None:
             kw[field] = getattr(args, flag)
     params = ModelParams(**kw)
     if args.geometry:
+        geometry = read_json(args.geometry)
         try:
-            with open(args.geometry, encoding="utf-8") as fh:
-                geometry = json.load(fh)
-        except json.JSONDecodeError as exc:
-            from .errors import ParameterError
-
-            raise ParameterError(
-                f"{args.geometry}: not valid JSON ({exc.msg}, line {exc.lineno})"
-            ) from None
-        try:
-            params = params_from_geometry(geometry, params)
+            branch = getattr(args, "branch", None)  # model-sweep: the longest branch
+            params = params_from_geometry(geometry, params, branch_id=branch)
+            args.branch_used = branch_geometry(geometry, branch)["branch_id"]
         except AirwayImgError as exc:
             raise type(exc)(f"{args.geometry}: {exc}") from None
     return params
 
 
 def _run_model(args) -> int:
-    from pathlib import Path
-
     from ._progress import ProgressBar
-    from .io import OutputBatch, write_csv, write_json, write_mesh, write_png
-    from .model.figures import timeseries_figure, tissue_figure
-    from .model.run import compare_modes, final_cells_mesh, run_model
+    from .model.outputs import write_model_run
 
     params = _model_params(args)
-    out = Path(args.out)
     bar = ProgressBar(f"model ({params.mode})", quiet=args.quiet)
-    if args.compare:
-        other = "random" if params.mode == "oriented" else "oriented"
-        results, comparison = compare_modes(params, progress=bar, modes=(params.mode, other))
-        result, control = results[params.mode], results[other]
-    else:
-        result, control, comparison = run_model(params, progress=bar), None, None
-    summary = dict(result.summary)
-    summary["geometry"] = str(args.geometry) if args.geometry else None
-    if comparison is not None:
-        summary["comparison"] = comparison.to_dict(orient="records")
-    figs = {
-        "tissue_final.png": tissue_figure(result),
-        "timeseries.png": timeseries_figure(
-            result, others=({control.params.mode: control} if control is not None else None)
-        ),
-    }
-    mesh = final_cells_mesh(result)
-    with OutputBatch() as batch:
-        write_csv(result.divisions, batch.path(out / "divisions.csv"))
-        write_csv(result.timeseries, batch.path(out / "timeseries.csv"))
-        write_mesh(mesh, out / "cells_final.vtk", tmp_path=batch.path(out / "cells_final.vtk"))
-        for name, fig in figs.items():
-            write_png(fig, batch.path(out / name))
-        if comparison is not None:
-            write_csv(comparison, batch.path(out / "comparison.csv"))
-        write_json(summary, batch.path(out / "summary.json"))
+    run = write_model_run(
+        params, args.out, compare=args.compare, geometry_file=args.geometry, progress=bar,
+        branch_id=getattr(args, "branch_used", None),
+    )
     if not args.quiet:
+        summary, comparison = run.summary, run.comparison
+        seed = run.result.params.seed
         f0, f1 = summary["initial"], summary["final"]
         print(
-            f"model ({params.mode}, seed {params.seed}): {summary['steps']} steps, "
+            f"model ({params.mode}, seed {seed}): {summary['steps']} steps, "
             f"{summary['n_divisions']} divisions, cells {f0['n_cells']} -> {f1['n_cells']}"
         )
         print(
@@ -402,7 +427,7 @@ def _run_model(args) -> int:
                     f"  {row.mode:>8}: L/H x{row.L_over_H_ratio:.3f}, mean division angle "
                     f"to the axis {row.mean_division_to_axis_deg:.1f} deg"
                 )
-        print(f"  outputs in {out}")
+        print(f"  outputs in {args.out}")
     return 0
 
 
@@ -521,6 +546,151 @@ def _run_batch(args) -> int:
     return 0 if res.ok else 1
 
 
+# ---------------------------------------------------------------------------- model-sweep
+def _add_sweep_args(p: argparse.ArgumentParser) -> None:
+    from .model.params import MODES
+
+    p.add_argument(
+        "--stretch",
+        dest="stretches",
+        nargs="+",
+        type=float,
+        default=[0.0, 10.0, 20.0, 40.0],
+        metavar="F",
+        help="stretch values: force on each ghost column, model units (default 0 10 20 40)",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=5, metavar="N", help="seeds per stretch and mode (default 5)"
+    )
+    p.add_argument(
+        "--first-seed", type=int, default=0, help="seeds are FIRST .. FIRST + N - 1 (default 0)"
+    )
+    p.add_argument(
+        "--mode",
+        dest="modes",
+        nargs="+",
+        choices=list(MODES),
+        default=list(MODES),
+        help="division modes (default: oriented random)",
+    )
+    p.add_argument(
+        "--geometry", metavar="JSON", help="geometry.json of 'process' (sets L, H, cells)"
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="time steps of each run (default 1000)"
+    )
+    p.add_argument(
+        "--division-rate",
+        type=float,
+        default=None,
+        metavar="RATE",
+        help="mean division events per time step over the tissue (default 0.1)",
+    )
+    p.add_argument("--dt", type=float, default=None, help="time step (default 0.5)")
+    match = p.add_mutually_exclusive_group()
+    match.add_argument(
+        "--match-fixed-fraction",
+        type=float,
+        default=None,
+        metavar="F",
+        help="report the stretch at which the oriented runs' fixed-spindle fraction is F",
+    )
+    match.add_argument(
+        "--match-angles",
+        metavar="JSON",
+        help="the same for the fixed-spindle fraction estimated from measured spindles "
+        "(angles_summary.json of 'airwayimg angles': in-plane angles in 0-30 deg)",
+    )
+    p.add_argument("--out", metavar="DIR", default="airwayimg_sweep", help="output folder")
+    _add_cluster_args(p)
+    p.add_argument("--quiet", action="store_true", help="no progress, no summary")
+
+
+def _run_sweep(args) -> int:
+    import json
+
+    from ._progress import ProgressBar
+    from .errors import ParameterError
+    from .model.sweep import run_sweep
+
+    if args.seeds < 1:
+        raise ParameterError(f"model-sweep: --seeds must be >= 1, got {args.seeds}")
+    base = _model_params(args)
+    measured = None
+    if args.match_angles:
+        from .model.sweep import measured_fixed_fraction
+
+        try:
+            with open(args.match_angles, encoding="utf-8") as fh:
+                summary = json.load(fh)
+        except json.JSONDecodeError as exc:
+            raise ParameterError(
+                f"{args.match_angles}: not valid JSON ({exc.msg}, line {exc.lineno})"
+            ) from None
+        try:
+            measured = measured_fixed_fraction(summary, sigma_deg=base.sigma_deg)
+        except AirwayImgError as exc:
+            raise type(exc)(f"{args.match_angles}: {exc}") from None
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    bar = ProgressBar("model-sweep", quiet=args.quiet)
+    res = run_sweep(
+        base,
+        stretches=args.stretches,
+        seeds=seeds,
+        modes=args.modes,
+        out_dir=args.out,
+        match_fraction=args.match_fixed_fraction,
+        measured=measured,
+        workers=_default_workers(args),
+        scheduler=args.scheduler,
+        progress=bar,
+        meta={"geometry": str(args.geometry) if args.geometry else None,
+              "angles_summary": str(args.match_angles) if args.match_angles else None},
+    )
+    for f in res.failed:
+        print(
+            f"airwayimg model-sweep: {f['mode']} stretch {f['stretch']:g} seed {f['seed']} "
+            f"failed: {f['error']}",
+            file=sys.stderr,
+        )
+    if not args.quiet:
+        cols = ["mode", "stretch", "n_seeds", "fraction_fixed_spindle_mean",
+                "fraction_fixed_spindle_ci95_low", "fraction_fixed_spindle_ci95_high",
+                "fraction_elongated_late_mean_mean", "L_over_H_ratio_mean"]
+        print(f"model-sweep: {len(res.runs)} runs ({base.steps} steps each), "
+              "mean and 95 % t-interval across seeds:")
+        print(res.summary[cols].to_string(index=False, float_format=lambda v: f"{v:.3g}"))
+        m = res.match
+        if m is not None:
+            lo, hi = (
+                f"{v:.3g}" if v is not None else side
+                for v, side in zip(m["stretch_ci95"], ("below range", "above range"), strict=True)
+            )
+            if "measured" in m:
+                me = m["measured"]
+                flo, fhi = me["fixed_fraction_ci95"]
+                print(
+                    f"measured: {me['in_plane_frac_0_30']:.3g} of {me['n_spindles']} in-plane "
+                    f"angles in 0-30 deg -> fixed-spindle fraction {me['fixed_fraction']:.3g} "
+                    f"(95 % {flo:.3g} to {fhi:.3g})"
+                )
+            if m["stretch"] is None:
+                print(f"fixed-spindle fraction {m['target_fixed_fraction']:.3g}: {m['direction']}")
+            else:
+                print(
+                    f"fixed-spindle fraction {m['target_fixed_fraction']:.3g} ({m['mode']}) at "
+                    f"stretch {m['stretch']:.3g} (95 % bootstrap interval over seeds {lo} to {hi})"
+                )
+            if "stretch_at_measured_ci95" in m:
+                slo, shi = (
+                    f"{v:.3g}" if v is not None else "outside the swept range"
+                    for v in m["stretch_at_measured_ci95"]
+                )
+                print(f"  the measured interval's ends match stretch {slo} and {shi}")
+        print(f"  outputs in {res.files['sweep.csv'].parent}")
+    return 0 if res.ok else 1
+
+
 # ---------------------------------------------------------------------------- report
 def _add_report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", metavar="DIR", help="a 'process' output folder")
@@ -594,7 +764,8 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="DEG",
-        help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25)",
+        help="straight: xy direction (30); tilted: elevation (40); banana: plane tilt (25); "
+        "ybranch: the parent's xy direction (15)",
     )
     p.add_argument(
         "--azimuth",
@@ -705,8 +876,89 @@ def _add_synth_args(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="small bright specks inside the lumen (default 0)",
     )
+    p.add_argument(
+        "--branch-angle",
+        type=float,
+        default=50.0,
+        metavar="DEG",
+        help="ybranch: angle of the daughter branch to the parent (default 50; 35-70 typical)",
+    )
+    p.add_argument(
+        "--branch-ratio",
+        type=float,
+        default=0.75,
+        metavar="F",
+        help="ybranch: daughter lumen radius / parent lumen radius (default 0.75)",
+    )
+    p.add_argument(
+        "--branch-length",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="ybranch: branch point to bud-cap centre, um (default: the longest that fits)",
+    )
+    p.add_argument(
+        "--branch-roll",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="ybranch: the daughter's plane turned out of the horizontal about the parent (0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--n-spindles", type=int, default=40, help="example spindles (default 40)")
+    p.add_argument(
+        "--n-spindles",
+        type=int,
+        default=40,
+        help="example spindles (default 40); with --frames, spindle tracks",
+    )
+    t = p.add_argument_group(
+        "time-lapse (with --frames: a tube that grows and drifts, spindle tracks)"
+    )
+    t.add_argument(
+        "--frames", type=int, metavar="N", help="write a (T, Z, Y, X) series of N frames"
+    )
+    t.add_argument(
+        "--frame-interval",
+        type=float,
+        metavar="MIN",
+        help="minutes between frames, written as ImageJ finterval (default 5)",
+    )
+    t.add_argument(
+        "--no-frame-interval",
+        action="store_true",
+        help="write the series without a frame interval",
+    )
+    t.add_argument(
+        "--length-growth",
+        type=float,
+        metavar="F",
+        help="relative lengthening per frame (default 0.01: +1 %% of frame 0's length)",
+    )
+    t.add_argument(
+        "--radius-growth",
+        type=float,
+        metavar="UM",
+        help="lumen radius gained per frame, um (default 0.25)",
+    )
+    t.add_argument(
+        "--drift",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "Z"),
+        help="rigid drift per frame, um (default 1.2 -0.8 0.4)",
+    )
+    t.add_argument(
+        "--fixed-fraction",
+        type=float,
+        metavar="F",
+        help="fraction of fixed spindles among the tracks (default 0.5)",
+    )
+    t.add_argument(
+        "--angle-noise",
+        type=float,
+        metavar="DEG",
+        help="measurement noise of each spindle direction, deg per component (default 2)",
+    )
     p.add_argument("--bmp", action="store_true", help="also write slices/z0.bmp ... (8-bit)")
     p.add_argument(
         "--dtype",
@@ -732,6 +984,10 @@ _SYNTH_EXTRA_FLAGS = (
     ("--attenuation-length", "attenuation_length", None),
     ("--wall-specks", "wall_specks", 0),
     ("--lumen-specks", "lumen_specks", 0),
+    ("--branch-angle", "branch_angle", 50.0),
+    ("--branch-ratio", "branch_ratio", 0.75),
+    ("--branch-length", "branch_length", None),
+    ("--branch-roll", "branch_roll", 0.0),
 )
 
 
@@ -746,6 +1002,128 @@ def _non_default_flags(args) -> list:
     return out
 
 
+#: Time-lapse flags of synth: (flag, attribute, default, library keyword).
+_SYNTH_SERIES_FLAGS = (
+    ("--frame-interval", "frame_interval", 5.0, "frame_interval_min"),
+    ("--length-growth", "length_growth", 0.01, "length_growth_per_frame"),
+    ("--radius-growth", "radius_growth", 0.25, "radius_growth_um_per_frame"),
+    ("--drift", "drift", [1.2, -0.8, 0.4], "drift_um_per_frame"),
+    ("--fixed-fraction", "fixed_fraction", 0.5, "fixed_fraction"),
+    ("--angle-noise", "angle_noise", 2.0, "angle_noise_deg"),
+)
+
+
+def _synth_series_kwargs(args) -> dict | None:
+    """The make_synthetic_series keywords of the time-lapse flags (None without --frames)."""
+    from .errors import ParameterError
+
+    given = [f for f, a, _, _ in _SYNTH_SERIES_FLAGS if getattr(args, a) is not None]
+    if args.no_frame_interval:
+        given.append("--no-frame-interval")
+    if args.frames is None:
+        if given:
+            raise ParameterError(f"synth: {given[0]} applies to a time series; add --frames N")
+        return None
+    if args.frames < 2:
+        raise ParameterError(f"synth: --frames must be >= 2, got {args.frames}")
+    if args.no_frame_interval and args.frame_interval is not None:
+        raise ParameterError("synth: give either --frame-interval or --no-frame-interval")
+    kw = {}
+    for _, attr, default, key in _SYNTH_SERIES_FLAGS:
+        value = getattr(args, attr)
+        kw[key] = default if value is None else value
+    if args.no_frame_interval:
+        kw["frame_interval_min"] = None
+    return kw
+
+
+def _synth_command(args) -> str:
+    """The synth command line that gives the same output (recorded in truth.json)."""
+    parts = (
+        [
+            f"--geometry {args.geometry}",
+            "--shape " + " ".join(map(str, args.shape)),
+            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
+            f"--lumen-radius {args.lumen_radius:g}",
+            f"--wall-thickness {args.wall_thickness:g}",
+        ]
+        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
+        + _non_default_flags(args)
+        + [
+            f"--noise {args.noise:g}",
+            f"--noise-model {args.noise_model}",
+            f"--background {args.background:g}",
+            f"--photons {args.photons:g}",
+            f"--seed {args.seed}",
+            f"--n-spindles {args.n_spindles}",
+            f"--dtype {args.dtype}",
+        ]
+        + (["--bmp"] if args.bmp else [])
+    )
+    if args.frames is not None:
+        parts.append(f"--frames {args.frames}")
+        for flag, attr, _, _ in _SYNTH_SERIES_FLAGS:
+            value = getattr(args, attr)
+            if value is not None:
+                values = value if isinstance(value, list) else [value]
+                parts.append(flag + " " + " ".join(f"{v:g}" for v in values))
+        if args.no_frame_interval:
+            parts.append("--no-frame-interval")
+    return "airwayimg synth " + " ".join(parts)
+
+
+def _run_synth_series(args, margins, series_kw) -> int:
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
+
+    series = make_synthetic_series(
+        args.geometry,
+        n_frames=args.frames,
+        n_tracks=args.n_spindles,
+        seed=args.seed,
+        shape=tuple(args.shape),
+        voxel_size_um=tuple(args.voxel_size),
+        lumen_radius_um=args.lumen_radius,
+        wall_thickness_um=args.wall_thickness,
+        angle_deg=args.angle,
+        azimuth_deg=args.azimuth,
+        elevation_deg=args.elevation,
+        arc_span_deg=args.arc_span,
+        noise=args.noise,
+        noise_model=args.noise_model,
+        background=args.background,
+        photons=args.photons,
+        dark_cell_fraction=args.dark_cell_fraction,
+        psf_sigma_um=tuple(args.psf_sigma),
+        margin_slices=margins,
+        background_gradient=args.background_gradient,
+        gradient_azimuth_deg=args.gradient_azimuth,
+        vignetting=args.vignetting,
+        attenuation_length_um=args.attenuation_length,
+        n_wall_specks=args.wall_specks,
+        n_lumen_specks=args.lumen_specks,
+        dtype=args.dtype,
+        **series_kw,
+    )
+    bar = ProgressBar(f"synth {args.frames} frames", quiet=args.quiet)
+    written = write_synthetic_series(
+        series, Path(args.out), command=_synth_command(args), bmp=args.bmp, progress=bar
+    )
+    if not args.quiet:
+        fi = series.frame_interval_min
+        print(
+            f"airwayimg synth: {args.geometry} tube, {series.n_frames} frames of "
+            f"{series.shape[1:]} at {series.voxel_size_um} um (z, y, x), "
+            f"{'no frame interval' if fi is None else f'{fi:g} min apart'}, seed {args.seed}; "
+            "wrote:"
+        )
+        for p in written:
+            print(f"  {p}")
+    return 0
+
+
 def _run_synth(args) -> int:
     from pathlib import Path
 
@@ -758,6 +1136,9 @@ def _run_synth(args) -> int:
             f"synth: --margin-slices takes one or two numbers, got {len(args.margin_slices)}"
         )
     margins = tuple(args.margin_slices) if len(args.margin_slices) == 2 else args.margin_slices[0]
+    series_kw = _synth_series_kwargs(args)
+    if series_kw is not None:
+        return _run_synth_series(args, margins, series_kw)
     stack = make_synthetic_stack(
         args.geometry,
         shape=tuple(args.shape),
@@ -781,6 +1162,10 @@ def _run_synth(args) -> int:
         attenuation_length_um=args.attenuation_length,
         n_wall_specks=args.wall_specks,
         n_lumen_specks=args.lumen_specks,
+        branch_angle_deg=args.branch_angle,
+        branch_ratio=args.branch_ratio,
+        branch_length_um=args.branch_length,
+        branch_roll_deg=args.branch_roll,
         seed=args.seed,
         dtype=args.dtype,
     )
@@ -788,27 +1173,7 @@ def _run_synth(args) -> int:
     out = Path(args.out)
     truth = stack.truth_dict()
     truth["spindles"] = {"n": int(args.n_spindles), "seed": args.seed}
-    truth["command"] = "airwayimg synth " + " ".join(
-        [
-            f"--geometry {args.geometry}",
-            "--shape " + " ".join(map(str, args.shape)),
-            "--voxel-size " + " ".join(f"{v:g}" for v in args.voxel_size),
-            f"--lumen-radius {args.lumen_radius:g}",
-            f"--wall-thickness {args.wall_thickness:g}",
-        ]
-        + ([f"--angle {args.angle:g}"] if args.angle is not None else [])
-        + _non_default_flags(args)
-        + [
-            f"--noise {args.noise:g}",
-            f"--noise-model {args.noise_model}",
-            f"--background {args.background:g}",
-            f"--photons {args.photons:g}",
-            f"--seed {args.seed}",
-            f"--n-spindles {args.n_spindles}",
-            f"--dtype {args.dtype}",
-        ]
-        + (["--bmp"] if args.bmp else [])
-    )
+    truth["command"] = _synth_command(args)
     vs = stack.voxel_size_um
     written = []
     with io.OutputBatch() as batch:
@@ -899,14 +1264,24 @@ _COMMANDS = {
         _run_batch,
         "process many stacks (files, folders, globs, a manifest) on Dask, resumable",
     ),
+    "model-sweep": (
+        _add_sweep_args,
+        _run_sweep,
+        "run the model over stretch x seed x mode on Dask: dose-response and matching",
+    ),
     "report": (_add_report_args, _run_report, "one HTML report of a process folder"),
     "synth": (_add_synth_args, _run_synth, "write a synthetic stack with ground truth"),
     "demo": (_add_demo_args, _run_demo, "run everything on the bundled synthetic sample"),
 }
 
 
-def get_arg_parser() -> argparse.ArgumentParser:
-    """Build the argument parser (a function, so docs and tests can render it)."""
+def get_arg_parser(commands=None) -> argparse.ArgumentParser:
+    """Build the argument parser (a function, so docs and tests can render it).
+
+    ``commands`` (names of subcommands) builds only those subcommands' arguments: the
+    options of some import their choices from the science modules, which ``main``
+    imports only for the command it runs. None builds every subcommand.
+    """
     parser = argparse.ArgumentParser(
         prog="airwayimg",
         description="Reconstruct embryonic airway tubes from two-photon Z-stacks, measure "
@@ -915,6 +1290,8 @@ def get_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"airwayimg {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (add_args, run, help_text) in _COMMANDS.items():
+        if commands is not None and name not in commands:
+            continue
         sp = sub.add_parser(name, help=help_text, description=help_text)
         add_args(sp)
         sp.set_defaults(_run=run)
@@ -924,7 +1301,11 @@ def get_arg_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Run the command line; return the exit status (0 success, 2 bad input, 1 when
     ``batch`` or ``model-sweep`` ran but some stacks or runs failed)."""
-    parser = get_arg_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the first word that is not an option names the command; an unknown one (a typo,
+    # --help) gets the whole parser, which lists every command
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = get_arg_parser([first] if first in _COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help(sys.stderr)

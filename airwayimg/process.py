@@ -8,16 +8,38 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import __version__
 from .errors import AirwayImgError
-from .io import OutputBatch, read_stack, write_csv, write_json, write_mesh, write_png
-from .reconstruct.pipeline import Reconstruction, ReconstructionParams, reconstruct_stack
+from .io import (
+    SURFACES_FILE,
+    OutputBatch,
+    Stack,
+    read_stack,
+    write_csv,
+    write_json,
+    write_mesh,
+    write_png,
+)
 from .reconstruct.types import SliceResult
 
-__all__ = ["ProcessResult", "process_stack", "default_output_dir", "default_qc_slices"]
+if TYPE_CHECKING:  # the pipeline (numba, matplotlib...) is imported where it runs, so a
+    # time series' parent process, which reconstructs nothing, stays small
+    from .reconstruct.pipeline import Reconstruction, ReconstructionParams
+
+__all__ = [
+    "ProcessResult",
+    "process_input",
+    "process_stack",
+    "default_output_dir",
+    "default_qc_slices",
+    "process_params",
+]
+
+
 
 
 @dataclass
@@ -28,6 +50,72 @@ class ProcessResult:
     geometry: dict
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+
+
+def process_params(
+    *,
+    threshold_method=None,
+    threshold_scope=None,
+    stick_method=None,
+    n_sticks=None,
+    stick_length_px=None,
+    axis_method=None,
+    axis_spacing_um=None,
+) -> ReconstructionParams:
+    """``ReconstructionParams`` from the defaults and the main options that are given.
+
+    The options of ``airwayimg process`` (and of the napari process widget); None keeps
+    the default of that stage.
+
+    Parameters
+    ----------
+    threshold_method : str or float, optional
+        ``'otsu'``, ``'li'``, ``'triangle'``, ... or a fixed intensity.
+    threshold_scope : {'slice', 'stack'}, optional
+    stick_method : {'grid', 'montecarlo'}, optional
+    n_sticks : float, optional
+        Monte-Carlo sticks per 512 x 512 slice.
+    stick_length_px : (2,) sequence of float, optional
+    axis_method : {'refined', 'minwidth'}, optional
+    axis_spacing_um : float, optional
+
+    Returns
+    -------
+    ReconstructionParams
+
+    Examples
+    --------
+    >>> process_params(stick_method="montecarlo").sticks.method
+    'montecarlo'
+    """
+    from dataclasses import replace
+
+    from .reconstruct.pipeline import ReconstructionParams
+
+    p = ReconstructionParams()
+    th = {}
+    if threshold_method is not None:
+        th["method"] = threshold_method
+    if threshold_scope is not None:
+        th["scope"] = threshold_scope
+    st = {}
+    if stick_method is not None:
+        st["method"] = stick_method
+    if n_sticks is not None:
+        st["n_sticks"] = float(n_sticks)
+    if stick_length_px is not None:
+        st["length_px"] = tuple(stick_length_px)
+    ax = {}
+    if axis_method is not None:
+        ax["method"] = axis_method
+    if axis_spacing_um is not None:
+        ax["spacing_um"] = float(axis_spacing_um)
+    return replace(
+        p,
+        threshold=replace(p.threshold, **th),
+        sticks=replace(p.sticks, **st),
+        axis=replace(p.axis, **ax),
+    )
 
 
 def default_output_dir(input_path) -> Path:
@@ -61,6 +149,17 @@ def slice_result(reconstruction: Reconstruction, raw_stack, z: int) -> SliceResu
     )
 
 
+def _lean_mesh(mesh):
+    """The mesh with float32 points, int32 cells and cell data only (no point normals)."""
+    import meshio
+
+    return meshio.Mesh(
+        np.asarray(mesh.points, dtype=np.float32),
+        [(block.type, np.asarray(block.data, dtype=np.int32)) for block in mesh.cells],
+        cell_data={k: [np.asarray(v) for v in vals] for k, vals in mesh.cell_data.items()},
+    )
+
+
 def process_stack(
     input_path,
     *,
@@ -74,14 +173,18 @@ def process_stack(
     qc_dir=None,
     qc_slices=None,
     progress=None,
+    batch: OutputBatch | None = None,
+    extra_geometry: dict | None = None,
 ) -> ProcessResult:
     """Reconstruct the tube of one stack and write ``contours.csv``, ``axis.csv``,
-    ``geometry.json`` (and the mesh, and QC panels) atomically.
+    ``branches.csv``, ``geometry.json``, ``surfaces.vtu`` (and the mesh, and QC panels)
+    atomically.
 
     Parameters
     ----------
-    input_path : str or Path
-        Stack file (TIFF, OME-TIFF, ImageJ hyperstack), folder of slice images, or a
+    input_path : str, Path or Stack
+        Stack file (TIFF, OME-TIFF, ImageJ hyperstack), folder of slice images, an
+        in-memory :class:`~airwayimg.io.Stack` (then ``out_dir`` is needed), or a
         microscope file :func:`~airwayimg.io.read_stack` reads (OME-Zarr, CZI, ND2,
         LIF, IMS; ``pip install "airwayimg[formats]"``).
     out_dir : str or Path, optional
@@ -102,19 +205,43 @@ def process_stack(
     qc_slices : list of int, optional
         Slices for the QC panels (default: three spread through the tissue).
     progress : callable(done, total), optional
+    batch : OutputBatch, optional
+        Register the outputs in this batch instead of publishing them (the caller
+        publishes them, with others: the frames of a time series).
+    extra_geometry : dict, optional
+        Entries recorded in ``geometry.json`` after ``channel`` (a frame's ``frame``,
+        ``time_min`` and ``series``); none by default.
 
     Returns
     -------
     ProcessResult
     """
+    import contextlib
+
     from .io import MESH_FORMATS
+    from .reconstruct.contours import loops_columns
+    from .reconstruct.pipeline import ReconstructionParams, reconstruct_stack
 
     params = ReconstructionParams() if params is None else params
     if export is not None:
         from ._validate import check_choice
 
         check_choice("process", "--export extension", Path(export).suffix.lower(), MESH_FORMATS)
-    stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
+    if isinstance(input_path, Stack):
+        stack = input_path
+        if voxel_size_um is not None or channel is not None:
+            from .errors import ParameterError
+
+            raise ParameterError(
+                "process: voxel_size_um and channel belong to the Stack given as input_path"
+            )
+        if out_dir is None:
+            from .errors import ParameterError
+
+            raise ParameterError("process: an in-memory Stack needs out_dir")
+        input_path = stack.source
+    else:
+        stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel)
     try:
         rec = reconstruct_stack(
             stack.data,
@@ -130,9 +257,11 @@ def process_stack(
     geometry = rec.geometry()
     geometry = {
         "version": __version__,
-        "input": str(Path(input_path).resolve()),
+        "input": str(Path(input_path).resolve()) if Path(input_path).exists() else input_path,
         "voxel_size_source": stack.voxel_size_source,
         "reader": stack.reader,
+        "channel": stack.metadata.get("channel"),
+        **(extra_geometry or {}),
         **geometry,
     }
     if qc_dir is not None and qc_slices is None:
@@ -141,25 +270,51 @@ def process_stack(
 
     from .reconstruct.surfaces import build_mesh
 
-    with OutputBatch() as batch:
+    with OutputBatch() if batch is None else contextlib.nullcontext(batch) as batch:
         files = {
             "contours": out / "contours.csv",
             "axis": out / "axis.csv",
+            "branches": out / "branches.csv",
             "geometry": out / "geometry.json",
+            "surfaces": out / SURFACES_FILE,
         }
-        write_csv(rec.contours_frame(), batch.path(files["contours"]))
-        write_csv(rec.axis.to_frame(), batch.path(files["axis"]))
+        # from columns: the same text as the frames' to_csv, without importing pandas
+        write_csv(
+            loops_columns(rec.loops_by_slice, voxel_size_um=rec.voxel_size_um),
+            batch.path(files["contours"]),
+        )
+        write_csv(rec.axis.to_columns(), batch.path(files["axis"]))
+        write_csv(rec.axis.branches_columns(), batch.path(files["branches"]))
+        # Both surfaces and the axis, always in the folder (napari and the report read it),
+        # lean and fast to write: float32 points, int32 cells, no normals, uncompressed
+        # (a 48 x 512 x 512 tube: ~0.1 s and ~6 MB, against ~1 s for the zlib --export form).
+        surfaces_mesh, _ = build_mesh(
+            rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=".vtu",
+            axis_branch_id=rec.axis.branch_ids,
+        )
+        write_mesh(
+            _lean_mesh(surfaces_mesh), files["surfaces"], tmp_path=batch.path(files["surfaces"]),
+            compress=False,
+        )
         if export is not None:
             export = Path(export)
+            if export.resolve() == files["surfaces"].resolve():
+                from .errors import ParameterError
+
+                raise ParameterError(
+                    f"process: --export {export} is the folder's own {SURFACES_FILE}; pick "
+                    "another name"
+                )
             mesh, note = build_mesh(
-                rec.apical, rec.basal, axis_points_um=rec.axis.points_um, fmt=export.suffix.lower()
+                rec.apical, rec.basal, axis_points_um=rec.axis.points_um,
+                fmt=export.suffix.lower(), axis_branch_id=rec.axis.branch_ids,
             )
             write_mesh(mesh, export, tmp_path=batch.path(export))
             files["mesh"] = export
             if note:
                 result.notes.append(note)
         if qc_dir is not None:
-            from .reconstruct.qc import stage_panels_figure
+            from .reconstruct.figures import stage_panels_figure
 
             for z in qc_slices:
                 if not 0 <= int(z) < rec.tissue.shape[0]:
@@ -179,3 +334,58 @@ def process_stack(
         write_json(geometry, batch.path(files["geometry"]))
     result.files = files
     return result
+
+
+def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_size_um=None,
+                  channel=None, out_dir=None, params=None, **kwargs):
+    """``airwayimg process``: a single stack as :func:`process_stack`, a time series as
+    :func:`~airwayimg.timelapse.process_series`.
+
+    The input is opened once (:func:`~airwayimg.io.open_stack`, lazily for a series);
+    a stack without a T axis gives exactly what :func:`process_stack` gives.
+
+    Parameters
+    ----------
+    input_path : str or Path
+    frames : str, slice or (int, int), optional
+        Time series only: the frames to process (``'START:STOP'``, 0-based).
+    frame_interval_min : float, optional
+        Time series only: overrides the file's frame interval, minutes.
+    voxel_size_um, channel, out_dir
+        As :func:`process_stack`.
+    params : ReconstructionParams or dict, optional
+        The parameters, or the keywords of :func:`process_params` (a dict: a time series'
+        parent process then never imports the reconstruction stages).
+    **kwargs
+        The other keywords of :func:`process_stack` (``export``, ``seed``, ``workers``,
+        ``qc_dir``, ``qc_slices``, ``progress``).
+
+    Returns
+    -------
+    ProcessResult or SeriesResult
+
+    Raises
+    ------
+    ParameterError
+        ``frames`` or ``frame_interval_min`` for a single stack.
+    """
+    from .errors import ParameterError
+    from .io import open_stack
+
+    stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
+                       frame_interval_min=frame_interval_min)
+    if stack.n_frames > 1:
+        from .timelapse import process_series
+
+        return process_series(input_path, stack=stack, frames=frames, out_dir=out_dir,
+                              params=params, **kwargs)
+    if frames is not None or frame_interval_min is not None:
+        flag = "--frames" if frames is not None else "--frame-interval"
+        raise ParameterError(
+            f"process: {input_path} is a single stack (no T axis); {flag} applies to a "
+            "time series"
+        )
+    if isinstance(params, dict):
+        params = process_params(**params)
+    out = out_dir if out_dir is not None else default_output_dir(input_path)
+    return process_stack(stack, out_dir=out, params=params, **kwargs)

@@ -13,6 +13,7 @@ import types
 import xml.etree.ElementTree as ET
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from airwayimg.cli import main
@@ -31,7 +32,7 @@ def _run(argv):
 
 
 # ---------------------------------------------------------------------------- writers
-def write_ome_zarr(path, data, *, axes, scale, units, version):
+def write_ome_zarr(path, data, *, axes, scale, units, version, chunks=None):
     """An OME-Zarr image written by ome-zarr-py (NGFF ``version`` 0.4 or 0.5)."""
     zarr = pytest.importorskip("zarr", reason="zarr is in the [formats] extra")
     ome_writer = pytest.importorskip("ome_zarr.writer", reason="ome-zarr writes the test files")
@@ -42,7 +43,7 @@ def write_ome_zarr(path, data, *, axes, scale, units, version):
     scale = {a: scale.get(a, 1.0) for a in axes}  # channel axes get 1.0 (a writer warning)
     ome_writer.write_image(
         data, group=root, axes=list(axes), scale=scale, axes_units=units, scale_factors=[],
-        fmt=fmt,
+        fmt=fmt, storage_options=None if chunks is None else {"chunks": tuple(chunks)},
     )
     return path
 
@@ -77,9 +78,10 @@ def write_ims(path, data_tczyx, *, voxel_um, unit="um", pad=(0, 3, 2), times=Non
                 g = f.create_group(f"DataSet/ResolutionLevel 0/TimePoint {ti}/Channel {ci}")
                 padded = np.zeros((z + pad[0], y + pad[1], x + pad[2]), data_tczyx.dtype)
                 padded[:z, :y, :x] = data_tczyx[ti, ci]
-                padded[z:, :, :] = 999  # padding must never be read
-                padded[:, y:, :] = 999
-                padded[:, :, x:] = 999
+                fill = np.iinfo(padded.dtype).max  # padding must never be read
+                padded[z:, :, :] = fill
+                padded[:, y:, :] = fill
+                padded[:, :, x:] = fill
                 g.create_dataset("Data", data=padded, chunks=True, compression="gzip")
                 for k, v in {"ImageSizeX": x, "ImageSizeY": y, "ImageSizeZ": z}.items():
                     g.attrs[k] = text(v)
@@ -322,7 +324,7 @@ def test_missing_reader_names_the_extra(tmp_path, monkeypatch, suffix, module, l
     with pytest.raises(ReaderMissingError) as exc:
         read_stack(f)
     msg = str(exc.value)
-    assert str(f) in msg and module in msg and 'pip install "airwayimg[formats]"' in msg
+    assert str(f) in msg and module in msg and "pip install 'airwayimg[formats]'" in msg
     assert label.split()[-1] in msg and msg.count(". ") == 0  # one sentence
     rc, out, err = _run(["process", str(f), "--out", str(tmp_path / "o")])
     assert rc == 2 and 'airwayimg[formats]' in err and not (tmp_path / "o").exists()
@@ -361,10 +363,46 @@ def test_process_reads_a_vendor_file_and_records_the_reader(tmp_path):
     rc, _, err = _run(["process", str(tif), "--out", str(tmp_path / "out_tif"), "--quiet"])
     assert rc == 0, err
     assert (out / "axis.csv").read_bytes() == (tmp_path / "out_tif" / "axis.csv").read_bytes()
-    # a time series is refused in one sentence, with no output folder
+    # a time series is processed frame by frame (each frame as the TIFF above), with the
+    # frame interval of the file (60 s)
     t2 = write_ome_zarr(tmp_path / "t2.zarr", np.stack([img, img]), axes="tzyx",
                         scale={"t": 60.0, "z": 2.0, "y": 0.8, "x": 0.8},
                         units={"t": "second", **{a: "micrometer" for a in "zyx"}}, version="0.4")
-    rc, _, err = _run(["process", str(t2), "--out", str(tmp_path / "o2")])
-    assert rc == 2 and "time series of 2 frames" in err and not (tmp_path / "o2").exists()
+    rc, _, err = _run(["process", str(t2), "--out", str(tmp_path / "o2"), "--quiet"])
+    assert rc == 0, err
+    ts = pd.read_csv(tmp_path / "o2" / "timeseries.csv")
+    assert ts["time_min"].tolist() == [0.0, 1.0]
+    assert ts[["drift_x_um", "drift_y_um", "drift_z_um"]].abs().to_numpy().max() < 1e-6
+    for t in (0, 1):
+        frame_axis = tmp_path / "o2" / "frames" / f"t000{t}" / "axis.csv"
+        assert frame_axis.read_bytes() == (tmp_path / "out_tif" / "axis.csv").read_bytes()
     shutil.rmtree(out)
+
+
+def test_czi_metadata_parsing_time_channels_and_units():
+    from airwayimg.formats.zeiss import parse_czi_metadata
+
+    md = {"ImageDocument": {"Metadata": {
+        "Scaling": {"Items": {"Distance": {"@Id": "X", "Value": "4E-07"}}},
+        "Information": {"Image": {"Dimensions": {
+            "Channels": {"Channel": {"@Id": "Channel:0", "@Name": "EGFP"}},
+            "T": {"Positions": {"Interval": {"Start": "0", "Increment": "120"}}}}}}}}}
+    info = parse_czi_metadata(md, "a.czi")
+    assert info["voxel_size_um"] == (None, None, pytest.approx(0.4))
+    assert info["channel_names"] == ["EGFP"] and info["frame_interval_min"] == pytest.approx(2.0)
+    assert info["voxel_error"] is None
+    bad = parse_czi_metadata({"ImageDocument": {"Metadata": {"Scaling": {"Items": {
+        "Distance": [{"@Id": "X", "Value": "0.4"}]}}}}}, "b.czi")
+    assert "looks like micrometres" in bad["voxel_error"]
+
+
+def test_ims_info_without_extent_has_no_voxel_size():
+    from airwayimg.formats.imaris import parse_ims_info
+
+    def text(v):
+        return np.array(list(str(v)), dtype="S1")
+
+    info = parse_ims_info({"X": text(8), "Y": text(6), "Z": text(4)}, None, "a.ims")
+    assert info["size_zyx"] == (4, 6, 8) and info["voxel_size_um"] == (None, None, None)
+    with pytest.raises(StackReadError, match="image size Z"):
+        parse_ims_info({"X": text(8), "Y": text(6)}, None, "a.ims")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from airwayimg._geometry import polyline_distance
 from airwayimg.reconstruct.pipeline import Reconstruction, reconstruct_stack
 from airwayimg.synthetic import axis_truth_distance, make_synthetic_stack
 
@@ -35,44 +36,31 @@ CASES = {
     # flatter banana on a smaller square stack
     "banana_flat": ("banana", {"seed": 2, "shape": (60, 400, 400), "angle_deg": 15.0}),
     # default tube and voxel size on a quarter-size stack
-    "straight_small": ("straight", {"seed": 2, "shape": (30, 256, 256)}),
+    "straight_small": ("straight", {"seed": 2, "shape": (30, 256, 256),
+                                    "voxel_size_um": (2.0, 0.8, 0.8)}),
 }
 NAMES = list(CASES)
 DEFAULT_NAMES = ["straight", "banana", "tilted"]
 
-_CACHE: dict = {}
+@pytest.fixture(scope="module")
+def cases(synthetic_stack):
+    """``cases(name)``: the synthetic stack of CASES[name] and its reconstruction, built once."""
+    cache = {}
 
+    def get(name):
+        if name not in cache:
+            geometry, kw = CASES[name]
+            stack = synthetic_stack(geometry, **kw)
+            rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0)
+            cache[name] = (stack, rec)
+        return cache[name]
 
-def _case(name):
-    if name not in _CACHE:
-        geometry, kw = CASES[name]
-        stack = make_synthetic_stack(geometry, **kw)
-        rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0)
-        _CACHE[name] = (stack, rec)
-    return _CACHE[name]
+    return get
 
 
 @pytest.fixture(scope="module", params=NAMES)
-def case(request):
-    return (request.param, *_case(request.param))
-
-
-def _polyline_distance(points, polyline):
-    """Distance of each point (N, 3) to the polyline (K, 3), exact per segment."""
-    p = np.asarray(points, float)
-    a, b = polyline[:-1], polyline[1:]
-    ab = b - a
-    best = np.full(len(p), np.inf)
-    for s0, seg in zip(a, ab):
-        lam = np.clip((p - s0) @ seg / (seg @ seg), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(p - (s0 + lam[:, None] * seg), axis=1))
-    return best
-
-
-def test_polyline_distance_helper():
-    line = np.array([[0.0, 0, 0], [10.0, 0, 0]])
-    d = _polyline_distance([[5.0, 3.0, 4.0], [-3.0, 0, 4.0], [12.0, 0, 0]], line)
-    np.testing.assert_allclose(d, [5.0, 5.0, 2.0])
+def case(request, cases):
+    return (request.param, *cases(request.param))
 
 
 def test_reconstruction_type(case):
@@ -89,13 +77,6 @@ def test_axis_points_near_truth_line(case):
     worst = rec.axis.points_um[int(np.argmax(d))]
     assert d.mean() <= 1.0, f"{name}: mean axis error {d.mean():.3f} um"
     assert d.max() <= 3.0, f"{name}: max axis error {d.max():.3f} um at station {worst}"
-
-
-def _closed_tip_ends(stack):
-    """Truth cap centres of the closed bud tips (both ends of a banana, none otherwise)."""
-    if stack.geometry != "banana":
-        return []
-    return [stack.axis_points_um[0], stack.axis_points_um[-1]]
 
 
 #: Largest distance of an axis end from the truth end (cap centre, or the point where
@@ -119,7 +100,7 @@ def test_truth_line_near_axis(case):
     keep = np.ones(len(truth), bool)
     for end in (truth[0], truth[-1]):
         keep &= np.linalg.norm(truth - end, axis=1) > stack.lumen_radius_um
-    d = _polyline_distance(truth[keep], rec.axis.points_um)
+    d = polyline_distance(truth[keep], rec.axis.points_um)
     worst = truth[keep][int(np.argmax(d))]
     assert d.mean() <= 1.0, f"{name}: mean truth-to-axis distance {d.mean():.3f} um"
     assert d.max() <= 3.0, (
@@ -193,8 +174,8 @@ def test_truth_axis_inside_lumen(case):
 
 
 @pytest.mark.parametrize("name", DEFAULT_NAMES)
-def test_geometry_is_plausible(name):
-    stack, rec = _case(name)
+def test_geometry_is_plausible(name, cases):
+    stack, rec = cases(name)
     g = rec.geometry()
     wall = stack.outer_radius_um - stack.lumen_radius_um
     assert g["outer_radius_um"] == pytest.approx(stack.outer_radius_um, rel=0.05)
@@ -214,9 +195,9 @@ def test_geometry_is_plausible(name):
     assert np.all(np.einsum("ij,ij->i", step, t[:-1]) > 0)
 
 
-def test_input_not_modified_and_deterministic():
+def test_input_not_modified_and_deterministic(cases):
     """Same input and seed -> identical output; the input array is left unchanged."""
-    stack, rec = _case("tilted_fine")
+    stack, rec = cases("tilted_fine")
     image = stack.image.copy()
     again = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0, workers=2)
     np.testing.assert_array_equal(stack.image, image)
