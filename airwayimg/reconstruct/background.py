@@ -121,7 +121,9 @@ def _fit_slice(plane, block_px, quantile, degree, reject_sigma, iterations):
     v = (rr - 0.5 * (ny - 1)) / max(0.5 * (ny - 1), 1.0)
     design = np.column_stack(_terms(u, v, degree))
     k = design.shape[1]
-    use = np.ones(len(q), bool)
+    # start from the darker blocks: where tissue covers much of the slice, a first fit
+    # to every block would run through it (the robust spread breaks down past 50 %)
+    use = q <= np.percentile(q, 40)
     coef = np.zeros(k)
     coef[0] = float(np.median(q))
     for it in range(int(iterations) + 1):

@@ -76,13 +76,6 @@ class ContourParams:
     leak_radius_px : int
         Narrow gaps in a wall (< 2 x this, pixels) do not join the lumen to the
         exterior (see :func:`classify_lumen`); 0 = off.
-    z_bridge_um : float
-        Stack only: background lying between lumen in the slices above and below, each
-        at most this far in z, is lumen too (``classify_lumen(z_bridge=...)`` with
-        ``ceil(z_bridge_um / dz)`` slices, at least 1). A dim cell where the wall meets
-        the image border spans several slices (a cell is ~9 um, a large one at the
-        border more), and in each of them the lumen joins the exterior. Default 12 um.
-        The lumen restoration closes its envelope over the same gaps.
     """
 
     sigma_px: float = 1.0
@@ -90,7 +83,6 @@ class ContourParams:
     max_border_run_px: float | None = None
     connectivity: int = 1
     leak_radius_px: int = 3
-    z_bridge_um: float = 12.0
 
     def __post_init__(self):
         _check_contour_args(
@@ -101,25 +93,17 @@ class ContourParams:
             self.connectivity,
         )
         _check_leak_radius("ContourParams", self.leak_radius_px)
-        check_positive("ContourParams", "z_bridge_um", self.z_bridge_um, allow_zero=True)
 
-    def lumen_kwargs(self, dz_um: float | None = None) -> dict:
+    def lumen_kwargs(self) -> dict:
         """The keywords of :func:`classify_lumen` (the lumen half of stage 5).
 
         Together with :meth:`loop_kwargs` this covers every field, so a caller that
         classifies the lumen first and then finds the loops passes all of them.
-        ``dz_um`` (the slice spacing of a stack) turns ``z_bridge_um`` into slices;
-        without it the immediate neighbours are bridged.
         """
-        if dz_um is None or self.z_bridge_um == 0:
-            bridge = self.z_bridge_um > 0
-        else:
-            bridge = max(1, int(np.ceil(self.z_bridge_um / float(dz_um) - 1e-9)))
         return {
             "max_border_run_px": self.max_border_run_px,
             "connectivity": self.connectivity,
             "leak_radius_px": self.leak_radius_px,
-            "z_bridge": bridge,
         }
 
     def loop_kwargs(self) -> dict:

@@ -82,8 +82,9 @@ def ball_opening(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
     """The union of the balls of ``radius_um`` that fit inside ``mask`` (3-D opening).
 
     A ball fits where every voxel centre closer than ``radius_um`` to its centre (a
-    voxel centre) is True; the stack's box does not stop a ball (beyond it counts as
-    inside), so a region cut by the box keeps its full width there.
+    voxel centre) is True. The stack's box does not stop a ball: beyond it the region
+    is continued by repeating its face slices, so a region cut by the box (a tube
+    leaving the stack) keeps its full width there.
 
     Parameters
     ----------
@@ -110,21 +111,27 @@ def ball_opening(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
     """
     func = "ball_opening"
     m = check_ndim(func, "mask", mask, 3).astype(bool, copy=False)
+    voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
     check_positive(func, "radius_um", radius_um)
     r = float(radius_um)
+    # continue the region beyond the box (its face slices repeated), so that balls
+    # centred beyond a face cover the region next to it
+    pad = [int(np.ceil(r / v)) for v in voxel]
+    big = np.pad(m, [(p, p) for p in pad], mode="edge")
     # a centre fits when its nearest False voxel is at least r away
-    centres = distance_inside_um(m, voxel_size_um=voxel_size_um, cap_um=r) >= np.float32(r)
+    centres = distance_inside_um(big, voxel_size_um=voxel, cap_um=r) >= np.float32(r)
     if not centres.any():
         return np.zeros(m.shape, bool)
-    near = distance_inside_um(~centres, voxel_size_um=voxel_size_um, cap_um=r)
-    return (near < np.float32(r)) & m
+    near = distance_inside_um(~centres, voxel_size_um=voxel, cap_um=r)
+    inner = tuple(slice(p, p + n) for p, n in zip(pad, m.shape, strict=True))
+    return (near[inner] < np.float32(r)) & m
 
 
 def ball_closing(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
     """The complement of the balls of ``radius_um`` that fit outside ``mask`` (3-D closing).
 
-    Fills dents and gaps of the region narrower than the ball's diameter; beyond the
-    stack's box counts as outside the region (a region cut by the box is not extended).
+    Fills dents and gaps of the region narrower than the ball's diameter (the space
+    outside the region is continued beyond the box by repeating its face slices).
 
     Parameters
     ----------

@@ -76,8 +76,8 @@ class EdgeParams:
         Before the edges are moved: the outer region (tissue + lumen) is closed by a
         ball of this radius, um (0 = off). Where a dim cell sits on the outer surface
         the sticks bridge it by a chord, a dent in the surface; the closing fills dents
-        narrower than the ball (6 um: a cell is ~9 um) and leaves the convex tube as it
-        is.
+        narrower than the ball's diameter (8 um: a cell is ~9 um, clusters of dim cells
+        more) and leaves the convex tube as it is.
     lumen_opening_um : float
         Likewise the lumen is opened by a ball of this radius, um (0 = off): where a dim
         cell sits on the apical surface the lumen restoration bulges into it; the
@@ -98,7 +98,7 @@ class EdgeParams:
     smooth_slices: int = 5
     max_shift_um: float = 2.0
     min_pixels: int = 300
-    outer_closing_um: float = 6.0
+    outer_closing_um: float = 8.0
     lumen_opening_um: float = 8.0
     opening_fraction: float = 0.55
     support_um: float = 1.5

@@ -76,12 +76,16 @@ class LumenParams:
         (default 6: wider than a dim cell is deep).
     ball_fraction : float
         'ball': the radius used is ``min(ball_radius_um, ball_fraction * scale)`` with
-        ``scale`` the lumen radius estimated from the classified lumen
+        ``scale`` the lumen radius estimated from the dark space inside the envelope
         (:func:`lumen_scale_um`), so that a thin lumen still holds the ball (0.4).
     dim_sigma : float
         'ball': dark voxels whose local median intensity exceeds the lumen's by this
-        many robust standard deviations are dim cells and stay tissue (3; 0 = off). See
+        many robust standard deviations are dim cells and stay tissue (2.5; 0 = off). See
         :func:`recover_lumen`.
+    z_extend_um : float
+        'ball': after the ball rule the lumen grows along z, by up to this many um,
+        into background wide enough to hold the disk of ``radius_px`` (4 um; a slice
+        next to a face of the stack whose lumen leaked out there; 0 = off).
     radius_px : int
         'grow': radius of the disk that must fit in background for it to count as
         lumen, px. Must exceed half the width of the dim gaps the stick filter should
@@ -97,7 +101,8 @@ class LumenParams:
     method: str = "ball"
     ball_radius_um: float = 6.0
     ball_fraction: float = 0.4
-    dim_sigma: float = 3.0
+    dim_sigma: float = 2.5
+    z_extend_um: float = 4.0
     radius_px: int = 7
     steps: int = 4
     smooth_sigma_um: tuple = (1.5, 0.8, 0.8)
@@ -107,6 +112,7 @@ class LumenParams:
         check_positive("LumenParams", "ball_radius_um", self.ball_radius_um)
         check_positive("LumenParams", "ball_fraction", self.ball_fraction)
         check_positive("LumenParams", "dim_sigma", self.dim_sigma, allow_zero=True)
+        check_positive("LumenParams", "z_extend_um", self.z_extend_um, allow_zero=True)
         _check(self.radius_px, self.steps)
         _check_sigma(self.smooth_sigma_um)
         object.__setattr__(self, "smooth_sigma_um", tuple(float(v) for v in self.smooth_sigma_um))
@@ -191,33 +197,34 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
     return out
 
 
-def lumen_scale_um(lumen, *, voxel_size_um, cap_um: float = 40.0) -> float:
-    """Radius (um) of the lumen's cross-section, estimated from its 3-D distance map.
+def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
+    """Radius (um) of the widest channel of a region, from its 3-D distance map.
 
-    For a cylinder of radius R the distance from a lumen voxel to the lumen's boundary
-    exceeds ``x`` for a fraction ``(1 - x / R)^2`` of its voxels, so its 95th percentile
-    is ``0.776 R``. The stick filter shaves the classified lumen (rims, slivers), so on
-    it this underestimates R; the lumen stages only use it to keep their balls smaller
-    than the lumen. 0 for an empty lumen.
+    For a cylinder of radius R the distance from a voxel to the boundary exceeds ``x``
+    for a fraction ``(1 - x / R)^2`` of the voxels, so its 99th percentile is ``0.9 R``;
+    thin parts of the region (dim cells in a wall, say, when the region is the dark
+    space inside a tube's envelope) add voxels of small distance and barely move it.
+    The lumen stages use it to keep their balls well inside the lumen. 0 for an empty
+    region.
 
     Examples
     --------
     >>> z, y, x = np.mgrid[0:30, 0:40, 0:40]
     >>> tube = (y - 19.5) ** 2 + (z - 14.5) ** 2 < 10 ** 2
     >>> round(lumen_scale_um(tube, voxel_size_um=(1, 1, 1)))
-    9
+    10
     """
-    lum = check_ndim("lumen_scale_um", "lumen", lumen, 3).astype(bool)
-    if not lum.any():
+    m = check_ndim("lumen_scale_um", "region", region, 3).astype(bool)
+    if not m.any():
         return 0.0
-    idx = [np.flatnonzero(lum.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    idx = [np.flatnonzero(m.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
     box = tuple(slice(max(int(i[0]) - 1, 0), min(int(i[-1]) + 2, n))
-                for i, n in zip(idx, lum.shape, strict=True))
-    sub = lum[box]
+                for i, n in zip(idx, m.shape, strict=True))
+    sub = m[box]
     # the box faces do not count as boundary: pad with False where the box is inside
     d = distance_inside_um(np.pad(sub, 1), voxel_size_um=voxel_size_um, cap_um=cap_um)
     vals = d[1:-1, 1:-1, 1:-1][sub]
-    return float(np.percentile(vals, 95) / 0.776)
+    return float(np.percentile(vals, 99) / 0.9)
 
 
 def _dim_tissue(image, lumen, k):
@@ -243,7 +250,8 @@ def _dim_tissue(image, lumen, k):
 
 def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                   ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
-                  dim_sigma: float = 0.0) -> np.ndarray:
+                  dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
+                  wide_radius_px: int = 7) -> np.ndarray:
     """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
 
     Parameters
@@ -271,6 +279,14 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         beside the lumen).
     dim_sigma : float
         See ``image`` (0 = off).
+    sticks : (Z, Y, X) ndarray of bool, optional
+        The stick masks; with ``z_extend_slices > 0`` the lumen then also grows from
+        slice to slice (along z only, at most that many slices) into background wide
+        enough to hold a disk of ``wide_radius_px`` (:func:`wide_background`): a slice
+        that lost its lumen to a leak where no envelope bounds it (next to a face of
+        the stack, where nothing bridges it) gets it from its neighbour.
+    z_extend_slices, wide_radius_px : int
+        See ``sticks``.
 
     Returns
     -------
@@ -328,6 +344,20 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     keep[0] = False
     out = lum.copy()
     out[box] |= keep[labels]
+    if z_extend_slices > 0 and sticks is not None:
+        # where a slice lost its lumen to a leak no envelope bounds it (at a face of the
+        # stack nothing bridges it): the lumen reaches it from its neighbour in z,
+        # through background wide enough to hold a disk, a few slices at most
+        wide = wide_background(thr, np.asarray(sticks, dtype=bool), radius_px=wide_radius_px)
+        wide &= ~t
+        for _ in range(int(z_extend_slices)):
+            grow = np.zeros_like(out)
+            grow[1:] |= out[:-1]
+            grow[:-1] |= out[1:]
+            grow &= wide & ~out
+            if not grow.any():
+                break
+            out |= grow
     return out
 
 
@@ -347,7 +377,8 @@ def restore_lumen(
     tissue=None,
     bridge_slices: int = 0,
     image=None,
-    dim_sigma: float = 3.0,
+    dim_sigma: float = 2.5,
+    z_extend_um: float = 4.0,
 ) -> np.ndarray:
     """Bring back the lumen the stick filter filled (see the module docstring).
 
@@ -380,6 +411,9 @@ def restore_lumen(
         'ball': the selected stick-filtered tissue (the envelope is ``tissue | lumen``).
     bridge_slices, image, dim_sigma
         'ball': see :func:`recover_lumen`.
+    z_extend_um : float
+        'ball': the lumen also grows along z into wide background by up to this many
+        um (``ceil(z_extend_um / dz)`` slices; see :func:`recover_lumen`).
 
     Returns
     -------
@@ -404,9 +438,12 @@ def restore_lumen(
     if not restore or not lum.any():
         return lum.copy()
     if method == "ball" and lum.ndim == 3 and voxel_size_um is not None and tissue is not None:
+        z_extend_slices = int(np.ceil(float(z_extend_um) / float(voxel_size_um[0]) - 1e-9))
         return recover_lumen(lum, tissue=tissue, thresholded=thresholded,
                              voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
-                             bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma)
+                             bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma,
+                             sticks=sticks, z_extend_slices=z_extend_slices,
+                             wide_radius_px=radius_px)
     if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)

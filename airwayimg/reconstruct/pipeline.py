@@ -16,7 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype, resolve_seed
+from .._validate import (
+    check_choice,
+    check_positive,
+    check_range,
+    check_spacing,
+    is_grey_dtype,
+    resolve_seed,
+)
 from ..errors import NoLumenError, NoTissueError, ParameterError
 from ..io import json_value
 from .axis import AxisParams, MinWidthResult, compute_axis
@@ -24,7 +31,7 @@ from .background import BackgroundParams, background_coefficients, flatten_backg
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
 from .edges import EdgeParams, refine_edges
 from .lumen import LumenParams, lumen_scale_um, restore_lumen
-from .selection import SelectionParams, keep_airway, select_objects
+from .selection import AirwayParams, SelectionParams, keep_airway, select_objects
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
@@ -35,7 +42,7 @@ from .surfaces import (
     slice_areas_um2,
     surface_from_masks,
 )
-from .threshold import ThresholdParams, despeckle, slice_threshold_values
+from .threshold import ThresholdParams, despeckle, remove_specks, slice_threshold_values
 from .types import Axis, Loop
 
 __all__ = [
@@ -97,9 +104,22 @@ class ReconstructionParams:
         True (default), a first pass measures the lumen radius; if the longest stick
         exceeds ``STICK_TO_LUMEN_DIAMETER`` (0.8) of the lumen diameter, every stage
         runs again with the stick lengths scaled down to that limit. A first pass that
-        finds no lumen at all is run again once with sticks ``NO_LUMEN_STICK_SCALE``
+        finds no lumen at all is run again once with sticks ``no_lumen_stick_scale``
         (0.5) as long. The first-pass radius and the scale are recorded
         (``stick_adaptation``).
+    airway_only : bool
+        Stack scope: of the components the marching paths hit, keep only those that
+        enclose lumen (:func:`~.selection.keep_airway`, parameters in ``airway``).
+    z_bridge_um : float
+        A background pixel lying between lumen in a slice above and one below, each at
+        most this far in z, is lumen too (``classify_lumen(z_bridge=...)`` with
+        ``ceil(z_bridge_um / dz)`` slices, at least 1), and the lumen restoration closes
+        its envelope over the same gaps. A dim cell where the wall meets the image
+        border spans several slices (a cell is ~9 um), and in each of them the lumen
+        joins the exterior. Default 12 um; 0 = no bridging.
+    no_lumen_stick_scale : float
+        ``adapt_sticks``: the stick scale of the retry when the first pass finds no
+        lumen at all (0.5).
     """
 
     background: BackgroundParams = field(default_factory=BackgroundParams)
@@ -107,6 +127,7 @@ class ReconstructionParams:
     sticks: StickParams = field(default_factory=StickParams)
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
     selection: SelectionParams = field(default_factory=SelectionParams)
+    airway: AirwayParams = field(default_factory=AirwayParams)
     contours: ContourParams = field(default_factory=ContourParams)
     lumen: LumenParams = field(default_factory=LumenParams)
     edges: EdgeParams = field(default_factory=EdgeParams)
@@ -115,6 +136,9 @@ class ReconstructionParams:
     selection_scope: str = "stack"
     reference_pixel_um: float | None = 0.8
     adapt_sticks: bool = True
+    airway_only: bool = True
+    z_bridge_um: float = 12.0
+    no_lumen_stick_scale: float = 0.5
 
     def __post_init__(self):
         check_choice(
@@ -122,6 +146,15 @@ class ReconstructionParams:
         )
         if self.reference_pixel_um is not None:
             check_positive("ReconstructionParams", "reference_pixel_um", self.reference_pixel_um)
+        check_positive("ReconstructionParams", "z_bridge_um", self.z_bridge_um, allow_zero=True)
+        check_range("ReconstructionParams", "no_lumen_stick_scale", self.no_lumen_stick_scale,
+                    0.05, 1.0)
+
+    def z_bridge_slices(self, voxel_size_um) -> int:
+        """``z_bridge_um`` in slices of this voxel size (0 when off, else at least 1)."""
+        if self.z_bridge_um <= 0:
+            return 0
+        return max(1, int(np.ceil(self.z_bridge_um / float(voxel_size_um[0]) - 1e-9)))
 
     def pixel_scale(self, voxel_size_um) -> float:
         """Factor applied to pixel lengths for a stack of this voxel size (1 when off)."""
@@ -137,16 +170,14 @@ class ReconstructionParams:
             return self
         return replace(
             self,
-            sticks=self.sticks.scaled(f),
+            sticks=replace(self.sticks.scaled(f), speck_area_px=self.sticks.speck_area_px * f * f),
             lumen=replace(self.lumen, radius_px=max(1, int(round(self.lumen.radius_px * f)))),
             # (ball_radius_um is physical: not scaled)
             smoothing=replace(self.smoothing, time_px2=self.smoothing.time_px2 * f * f),
             contours=replace(
                 self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f
             ),
-            threshold=replace(
-                self.threshold, speck_area_px=self.threshold.speck_area_px * f * f
-            ),
+
         )
 
     def to_dict(self) -> dict:
@@ -311,12 +342,12 @@ def _background_summary(coefficients, bp) -> dict:
     }
 
 
-def _selection_report(dropped, tissue, voxel_size_um, sp, warnings) -> dict:
+def _selection_report(dropped, tissue, voxel_size_um, warnings) -> dict:
     """What :func:`keep_airway` dropped; a warning for each large object."""
     kept_um3 = float(np.count_nonzero(tissue)) * float(np.prod(voxel_size_um))
     for d in dropped:
         frac = d["volume_um3"] / max(kept_um3, 1e-9)
-        if frac > sp.warn_fraction:
+        if d.get("large"):
             (x0, x1), (y0, y1), (z0, z1) = d["box_um"]
             warnings.append(
                 f"the selection dropped an object of {d['volume_um3']:.3g} um^3 "
@@ -463,7 +494,7 @@ def reconstruct_stack(
             raise
         # sticks longer than a thin lumen is wide fill it in every slice: nothing to
         # measure a first-pass radius on. Try once with sticks half as long.
-        f = NO_LUMEN_STICK_SCALE
+        f = float(params.no_lumen_stick_scale)
         applied = replace(applied, sticks=applied.sticks.scaled(f))
         adaptation.update(stick_scale=f, first_pass="no lumen")
         rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
@@ -492,8 +523,6 @@ def reconstruct_stack(
 
 #: Sticks may be at most this fraction of the lumen diameter (see ``adapt_sticks``).
 STICK_TO_LUMEN_DIAMETER = 0.8
-#: Stick scale of the retry when the first pass finds no lumen at all (``adapt_sticks``).
-NO_LUMEN_STICK_SCALE = 0.5
 
 
 def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Reconstruction:
@@ -520,6 +549,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         scale=tp.scale,
         despeckle_px=tp.despeckle_px,
         floor_fraction=tp.floor_fraction,
+        min_snr=tp.min_snr,
     )
 
     seeds = slice_seeds(seed, n_z)
@@ -553,7 +583,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         del first
 
         # Stage 4: marching object selection (3-D components by default).
-        sel = params.selection.marching_kwargs()
+        sel = asdict(params.selection)
         if params.selection_scope == "stack":
             tissue = select_objects(smoothed, **sel)
         else:
@@ -573,34 +603,39 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # slices), restoration of the lumen the sticks filled (3-D), then sub-pixel
         # contours (per slice).
         cp = params.contours
-        lumen = classify_lumen(tissue, **cp.lumen_kwargs(voxel_size_um[0]))
-        sp_sel = params.selection
+        bridge = params.z_bridge_slices(voxel_size_um)
+        lumen = classify_lumen(tissue, **cp.lumen_kwargs(), z_bridge=bridge)
         dropped = []
-        if params.selection_scope == "stack" and sp_sel.airway_only:
+        if params.selection_scope == "stack" and params.airway_only:
             # keep the components that enclose lumen: a web of noise or specks, or the
             # lobe, met first by a path in some slice encloses none
             kept, dropped = keep_airway(
                 tissue, lumen, voxel_size_um=voxel_size_um,
-                connectivity=sp_sel.connectivity, min_lumen_fraction=sp_sel.min_lumen_fraction,
+                connectivity=params.selection.connectivity, **asdict(params.airway),
             )
             if dropped:
                 tissue = kept
-                lumen = classify_lumen(tissue, **cp.lumen_kwargs(voxel_size_um[0]))
-        diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um, sp_sel,
+                lumen = classify_lumen(tissue, **cp.lumen_kwargs(), z_bridge=bridge)
+        diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um,
                                                      diagnostics["warnings"])
+        # the stick filter threw its sticks on the threshold mask without specks; the
+        # lumen and edge stages read the same mask (a speck in the lumen is no wall)
+        clean = remove_specks(thresholded, min_area_px=params.sticks.speck_area_px)
         lp = params.lumen
-        scale = lumen_scale_um(lumen, voxel_size_um=voxel_size_um)
+        dark = (tissue | lumen) & ~clean | lumen  # the lumen channel and dim cells
+        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um)
+        del dark
         ball = float(min(lp.ball_radius_um, lp.ball_fraction * scale)) if scale > 0 \
             else lp.ball_radius_um
         ball = max(ball, 1.5 * max(voxel_size_um[1], voxel_size_um[2]))
-        diagnostics["lumen"] = {"classified_scale_um": scale, "ball_radius_um": ball}
+        diagnostics["lumen"] = {"dark_scale_um": scale, "ball_radius_um": ball}
         lumen = restore_lumen(
             lumen,
-            thresholded=thresholded,
+            thresholded=clean,
             sticks=sticks,
             voxel_size_um=voxel_size_um,
             tissue=tissue,
-            bridge_slices=int(cp.lumen_kwargs(voxel_size_um[0])["z_bridge"]),
+            bridge_slices=bridge,
             image=arr,
             **{**asdict(lp), "ball_radius_um": ball},
         )
@@ -623,11 +658,11 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             opening = min(ep.lumen_opening_um,
                           ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
             outer, lumen, diagnostics["edges"] = refine_edges(
-                shown, tissue | lumen, lumen, voxel_size_um=voxel_size_um, bright=thresholded,
+                shown, tissue | lumen, lumen, voxel_size_um=voxel_size_um, bright=clean,
                 **{**asdict(ep), "lumen_opening_um": opening},
             )
             diagnostics["edges"]["lumen_opening_um"] = opening
-            del shown
+            del shown, clean
             tissue = outer & ~lumen
             del outer
         # keep stages 1-3 only bit-packed from here on (QC panels and the report)

@@ -30,6 +30,7 @@ from .._validate import as_mask, check_ndim, check_positive, check_range, check_
 from ..errors import ParameterError
 
 __all__ = [
+    "AirwayParams",
     "SelectionParams",
     "default_start_points",
     "keep_airway",
@@ -74,7 +75,7 @@ def _check_connectivity(func, connectivity, ndim):
 
 @dataclass(frozen=True)
 class SelectionParams:
-    """Parameters of :func:`select_objects` and :func:`keep_airway` (stage 4).
+    """Parameters of :func:`select_objects` (stage 4).
 
     Attributes
     ----------
@@ -83,36 +84,41 @@ class SelectionParams:
     connectivity : int
         Neighbourhood of connected components (scikit-image convention: 1 = faces only,
         2 = 8-neighbour in 2-D / 18-neighbour in 3-D, 3 = 26-neighbour in 3-D).
-    airway_only : bool
-        Stack scope: of the components the paths hit, keep only those that enclose
-        lumen (:func:`keep_airway`). A speck web, noise, or the corner lobe met first
-        by a path in some slice encloses none and is dropped; what is dropped is
-        recorded (``geometry.json``, ``selection``).
-    min_lumen_fraction : float
-        A component is airway when the lumen it encloses is at least this fraction of
-        the largest enclosed by any component (0.05).
-    warn_fraction : float
-        A dropped object larger than this fraction of the kept tissue volume gets a
-        warning (0.1).
     """
 
     start_points_rc: tuple | None = None
     connectivity: int = 2
-    airway_only: bool = True
-    min_lumen_fraction: float = 0.05
-    warn_fraction: float = 0.1
 
     def __post_init__(self):
         if self.start_points_rc is not None:
             pts = _check_points("SelectionParams", "start_points_rc", self.start_points_rc, None)
             object.__setattr__(self, "start_points_rc", tuple(tuple(p) for p in pts.tolist()))
         _check_connectivity("SelectionParams", self.connectivity, 3)
-        check_range("SelectionParams", "min_lumen_fraction", self.min_lumen_fraction, 0.0, 1.0)
-        check_positive("SelectionParams", "warn_fraction", self.warn_fraction)
 
-    def marching_kwargs(self) -> dict:
-        """The keywords of :func:`select_objects`."""
-        return {"start_points_rc": self.start_points_rc, "connectivity": self.connectivity}
+
+@dataclass(frozen=True)
+class AirwayParams:
+    """Parameters of :func:`keep_airway` (field names equal its keywords).
+
+    Attributes
+    ----------
+    min_lumen_fraction : float
+        A tissue component is airway when the lumen it encloses is at least this
+        fraction of the largest enclosed by any component (0.05). A web of noise or
+        specks, or the corner lobe, met first by a marching path in some slice encloses
+        none and is dropped; what is dropped is recorded (``geometry.json``,
+        ``selection``).
+    warn_fraction : float
+        A dropped object larger than this fraction of the kept tissue volume is flagged
+        ``large`` (the pipeline then warns; 0.1).
+    """
+
+    min_lumen_fraction: float = 0.05
+    warn_fraction: float = 0.1
+
+    def __post_init__(self):
+        check_range("AirwayParams", "min_lumen_fraction", self.min_lumen_fraction, 0.0, 1.0)
+        check_positive("AirwayParams", "warn_fraction", self.warn_fraction)
 
 
 def default_start_points(shape) -> np.ndarray:
@@ -271,7 +277,7 @@ def _bounding_box(mask, margin=1):
 
 
 def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
-                min_lumen_fraction: float = 0.05):
+                min_lumen_fraction: float = 0.05, warn_fraction: float = 0.1):
     """Keep the 3-D tissue components that enclose lumen; report the others.
 
     Each 3-D component of the lumen (6-connected) is assigned to the tissue component
@@ -290,6 +296,9 @@ def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
         Connectivity of the tissue components (as :func:`select_objects`).
     min_lumen_fraction : float, optional
         See above.
+    warn_fraction : float, optional
+        A dropped component larger than this fraction of the kept tissue volume is
+        flagged ``large``.
 
     Returns
     -------
@@ -297,8 +306,8 @@ def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
         The airway tissue (all of ``tissue`` when no component encloses lumen).
     dropped : list of dict
         One entry per dropped component: ``volume_um3``, ``n_voxels``,
-        ``enclosed_lumen_um3``, ``centroid_um`` (x, y, z) and ``box_um`` (x, y, z
-        ranges).
+        ``enclosed_lumen_um3``, ``centroid_um`` (x, y, z), ``box_um`` (x, y, z
+        ranges) and ``large``.
 
     Examples
     --------
@@ -374,5 +383,8 @@ def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
                        [float(zyx_lo[1] * dy), float(zyx_hi[1] * dy)],
                        [float(zyx_lo[0] * dz), float(zyx_hi[0] * dz)]],
         })
+    kept_um3 = float(np.count_nonzero(kept)) * vox
+    for d in dropped:
+        d["large"] = bool(d["volume_um3"] > float(warn_fraction) * kept_um3)
     dropped.sort(key=lambda d: -d["n_voxels"])
     return kept, dropped

@@ -21,7 +21,7 @@ from .contours import ContourParams, classify_lumen, find_loops
 from .selection import SelectionParams, select_objects
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams, stick_filter
-from .threshold import ThresholdParams, remove_specks, threshold_mask
+from .threshold import ThresholdParams, threshold_mask
 from .threshold import threshold_value as _threshold_value
 from .types import SliceResult
 
@@ -79,9 +79,7 @@ def preprocess_slice(
     Returns
     -------
     Preprocessed
-        ``(threshold_value, threshold, sticks, smoothed)``; masks are (M, N) bool. The
-        threshold mask is the one the sticks were thrown on: specks smaller than
-        ``threshold.speck_area_px`` removed.
+        ``(threshold_value, threshold, sticks, smoothed)``; masks are (M, N) bool.
 
     Raises
     ------
@@ -103,7 +101,6 @@ def preprocess_slice(
     else:
         value = float(threshold_value)
     thr = threshold_mask(arr, value=value, despeckle_px=threshold.despeckle_px)
-    thr = remove_specks(thr, min_area_px=threshold.speck_area_px)
     st = stick_filter(thr, seed=seed, **asdict(sticks))
     sm = smooth_mask(st, **asdict(smoothing))
     return Preprocessed(float(value), thr, st, sm)
@@ -196,7 +193,7 @@ def reconstruct_slice(
         seed=seed,
         threshold_value=threshold_value,
     )
-    selected = select_objects(pre.smoothed, **selection.marching_kwargs())
+    selected = select_objects(pre.smoothed, **asdict(selection))
     lumen, loops = finish_slice(selected, contours=contours)
     return SliceResult(
         raw=arr,

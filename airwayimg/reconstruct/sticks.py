@@ -101,12 +101,21 @@ class StickParams:
         Monte-Carlo sticks per 512 x 512 pixels (scaled by the slice area).
     border : {'extend', 'black'}
         What lies beyond the slice edge: the edge pixels extended outward (default) or black.
+    speck_area_px : float
+        White components smaller than this (pixels^2, 8-connected) are removed before
+        the sticks are thrown (:func:`~.threshold.remove_specks`): a bright speck within
+        a stick length of the wall would otherwise be tied to it by a fan of sticks (a
+        bump on the basal surface) or, inside the lumen, fill part of it. The pipeline
+        takes it to hold at 0.8 um pixels and scales it with the pixel area: 47 px^2 =
+        30 um^2, a speck of radius 3 um (a wall cell cut through its middle is ~60 um^2).
+        0 = off (the method text).
     """
 
     length_px: tuple[float, float] = (25.0, 30.0)
     method: str = "grid"
     n_sticks: float = 1e7
     border: str = "extend"
+    speck_area_px: float = 47.0
 
     def __post_init__(self):
         object.__setattr__(self, "length_px", _check_length_px("StickParams", self.length_px))
@@ -114,6 +123,7 @@ class StickParams:
         check_positive("StickParams", "n_sticks", self.n_sticks)
         check_choice("StickParams", "border", self.border, BORDERS)
         object.__setattr__(self, "n_sticks", float(self.n_sticks))
+        check_positive("StickParams", "speck_area_px", self.speck_area_px, allow_zero=True)
 
     def scaled(self, factor: float) -> StickParams:
         """These parameters with both stick lengths times ``factor`` (each at least 2 px).
@@ -582,7 +592,8 @@ BORDERS = ("extend", "black")
 
 
 def stick_filter(
-    mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, border="extend", seed=None
+    mask, *, length_px=(25.0, 30.0), method="grid", n_sticks=1e7, border="extend", seed=None,
+    speck_area_px: float = 0.0,
 ):
     """Keep the union of the sticks whose two end pixels are both white.
 
@@ -637,6 +648,9 @@ def stick_filter(
         Monte-Carlo only: passed to :func:`numpy.random.default_rng`.  The output
         depends only on the seed (sticks are drawn as one stream of 4 uniforms
         each).  Ignored by ``'grid'``.
+    speck_area_px : float, optional
+        First remove white components smaller than this (pixels^2; default 0 = none;
+        see :class:`StickParams`).
 
     Returns
     -------
@@ -702,6 +716,11 @@ def stick_filter(
             seed = np.random.default_rng(seed)
         except (TypeError, ValueError) as exc:
             raise ParameterError(f"{func}: seed={seed!r} is not a valid seed ({exc})") from None
+    check_positive(func, "speck_area_px", speck_area_px, allow_zero=True)
+    if float(speck_area_px) > 1:
+        from .threshold import remove_specks
+
+        m = remove_specks(m, min_area_px=speck_area_px)
     if not m.any():
         return np.zeros(m.shape, dtype=bool)
     pad = 0

@@ -58,6 +58,7 @@ __all__ = [
     "THRESHOLD_SCOPES",
     "ThresholdParams",
     "despeckle",
+    "noise_floor",
     "remove_specks",
     "slice_threshold_values",
     "threshold_mask",
@@ -145,7 +146,7 @@ def despeckle(image, *, despeckle_px: int = 3) -> np.ndarray:
     return ndi.median_filter(arr, size=k, mode="nearest")
 
 
-def remove_specks(mask, *, min_area_px: float = 47.0) -> np.ndarray:
+def remove_specks(mask, *, min_area_px: float = 0.0) -> np.ndarray:
     """Remove the white 8-connected components smaller than ``min_area_px`` pixels.
 
     Parameters
@@ -209,14 +210,12 @@ class ThresholdParams:
         whole-stack threshold (0 = no floor). A slice holding no tissue otherwise gets
         a threshold inside its noise, lets the noise through, and the 3-D selection
         can join unrelated objects to the tube through it.
-    speck_area_px : float
-        White components of the thresholded slice smaller than this (pixels^2,
-        8-connected) are removed before the stick filter (:func:`remove_specks`): a
-        bright speck within a stick length of the wall would otherwise be tied to it by
-        a fan of sticks (a bump on the basal surface) or, inside the lumen, fill part
-        of it. The pipeline takes it to hold at 0.8 um pixels and scales it with the
-        pixel area (47 px^2 = 30 um^2: a speck of radius 3 um; a wall cell cut through
-        its middle is ~60 um^2). 0 = off.
+    min_snr : float
+        3-D stack: no threshold below the background level plus this many noise
+        standard deviations (:func:`noise_floor`; 0 = off). Whatever the background
+        and the slice, noise alone does not pass (4: a despeckled noise pixel passes
+        with a probability of ~3e-5, and a lone pixel is removed as a speck), while
+        tissue, tens of noise deviations above the background, does.
     """
 
     method: str = "li"
@@ -224,7 +223,7 @@ class ThresholdParams:
     scale: float = 1.0
     despeckle_px: int = 3
     floor_fraction: float = 0.5
-    speck_area_px: float = 47.0
+    min_snr: float = 4.0
 
     def __post_init__(self):
         _check_method("ThresholdParams", self.method)
@@ -232,7 +231,7 @@ class ThresholdParams:
         check_positive("ThresholdParams", "scale", self.scale)
         _check_despeckle("ThresholdParams", self.despeckle_px)
         check_range("ThresholdParams", "floor_fraction", self.floor_fraction, 0.0, 1.0)
-        check_positive("ThresholdParams", "speck_area_px", self.speck_area_px, allow_zero=True)
+        check_positive("ThresholdParams", "min_snr", self.min_snr, allow_zero=True)
 
 
 def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
@@ -300,6 +299,7 @@ def threshold_mask(
     value=None,
     despeckle_px: int = 3,
     floor_fraction: float = 0.5,
+    min_snr: float = 0.0,
 ) -> np.ndarray:
     """Binary mask of the pixels brighter than a threshold.
 
@@ -325,6 +325,8 @@ def threshold_mask(
     floor_fraction : float, optional
         3-D stack with ``scope='slice'``: no slice threshold below this fraction of the
         stack threshold (see :func:`slice_threshold_values`).
+    min_snr : float, optional
+        3-D stack: no threshold below :func:`noise_floor` (default 0 here: off).
 
     Returns
     -------
@@ -362,13 +364,39 @@ def threshold_mask(
     if arr.ndim == 2 or scope == "stack":
         return _apply(arr, method, float(scale))
     values = slice_threshold_values(
-        arr, method=method, scale=scale, despeckle_px=0, floor_fraction=floor_fraction
+        arr, method=method, scale=scale, despeckle_px=0, floor_fraction=floor_fraction,
+        min_snr=min_snr,
     )
     return arr > values[:, None, None]
 
 
+def noise_floor(stack, *, despeckle_px: int = 3, min_snr: float = 4.0) -> float:
+    """Background level plus ``min_snr`` noise standard deviations, intensity units.
+
+    Measured on up to 16 evenly spaced slices, despeckled as the threshold sees them:
+    the level is the median (most voxels are background) and the noise the spread of
+    the values below it (the median minus the 15.9th percentile), which tissue, being
+    brighter, does not reach.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> st = rng.normal(20, 5, (4, 64, 64)); st[:, 20:30] += 100   # 16 % tissue
+    >>> round(noise_floor(st, despeckle_px=0, min_snr=4.0), 1)  # 20 + 4 x 5 without tissue
+    43.5
+    """
+    arr = check_ndim("noise_floor", "stack", stack, 3)
+    picks = np.unique(np.linspace(0, arr.shape[0] - 1, min(arr.shape[0], 16)).astype(int))
+    vals = despeckle(arr[picks], despeckle_px=despeckle_px).astype(np.float32, copy=False)
+    vals = vals[np.isfinite(vals)] if np.issubdtype(vals.dtype, np.floating) else vals
+    level = float(np.median(vals))
+    sigma = level - float(np.percentile(vals, 15.87))
+    return level + float(min_snr) * max(sigma, 0.0)
+
+
 def slice_threshold_values(
-    stack, *, method="li", scope="slice", scale=1.0, despeckle_px: int = 3, floor_fraction=0.5
+    stack, *, method="li", scope="slice", scale=1.0, despeckle_px: int = 3, floor_fraction=0.5,
+    min_snr: float = 0.0,
 ) -> np.ndarray:
     """The threshold applied to each slice of a stack, intensity units.
 
@@ -376,15 +404,16 @@ def slice_threshold_values(
     ----------
     stack : (Z, M, N) ndarray
         Grey-scale stack.
-    method, scope, scale, despeckle_px, floor_fraction
-        As :class:`ThresholdParams`.
+    method, scope, scale, despeckle_px, floor_fraction, min_snr
+        As :class:`ThresholdParams` (``min_snr`` default 0 here: off).
 
     Returns
     -------
     (Z,) ndarray of float
         ``scope='stack'``: the stack threshold times ``scale`` for every slice;
         ``scope='slice'``: ``max(slice threshold, floor_fraction * stack threshold)``
-        times ``scale``; ``inf`` for a constant slice (nothing passes).
+        times ``scale``; ``inf`` for a constant slice (nothing passes). With
+        ``min_snr > 0`` no value is below :func:`noise_floor` either.
 
     Examples
     --------
@@ -400,16 +429,21 @@ def slice_threshold_values(
     check_range(func, "floor_fraction", floor_fraction, 0.0, 1.0)
     if not np.max(arr) > np.min(arr):
         return np.full(arr.shape[0], np.inf)  # nothing passes in a constant stack
-    whole = threshold_value(arr, method=method, despeckle_px=despeckle_px)
+    # a large stack's own threshold from every other row and column (the same value to
+    # well below the intensity step, in a quarter of the time)
+    sample = arr[:, ::2, ::2] if arr.size > 4_000_000 else arr
+    whole = threshold_value(sample, method=method, despeckle_px=despeckle_px)
+    snr_floor = noise_floor(arr, despeckle_px=despeckle_px, min_snr=min_snr) \
+        if float(min_snr) > 0 else -np.inf
     if scope == "stack":
-        return np.full(arr.shape[0], whole * float(scale))
+        return np.full(arr.shape[0], max(whole * float(scale), snr_floor))
     floor = float(floor_fraction) * whole
     values = np.full(arr.shape[0], np.inf)  # a constant slice lets nothing through
     for z in range(arr.shape[0]):
         sl = arr[z]
         if np.max(sl) > np.min(sl):
             values[z] = max(threshold_value(sl, method=method, despeckle_px=despeckle_px), floor)
-    return values * float(scale)
+    return np.maximum(values * float(scale), snr_floor)
 
 
 def _apply(arr, method, scale):
