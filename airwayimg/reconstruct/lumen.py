@@ -251,7 +251,7 @@ def _dim_tissue(image, lumen, k):
 def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                   ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
                   dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
-                  wide_radius_px: int = 7) -> np.ndarray:
+                  wide_radius_px: int = 7, at_stack_faces=(True, True)) -> np.ndarray:
     """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
 
     Parameters
@@ -286,7 +286,11 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         that lost its lumen to a leak where no envelope bounds it (next to a face of
         the stack, where nothing bridges it) gets it from its neighbour.
     z_extend_slices, wide_radius_px : int
-        See ``sticks``.
+        See ``sticks``: the growth is done only in the ``z_extend_slices`` slices at
+        each end of the array, from the inner neighbour towards the end.
+    at_stack_faces : (bool, bool)
+        Whether the first and the last slice of the arrays are the stack's first and
+        last (False when the arrays are a box inside the stack: no growth at that end).
 
     Returns
     -------
@@ -344,20 +348,22 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     keep[0] = False
     out = lum.copy()
     out[box] |= keep[labels]
-    if z_extend_slices > 0 and sticks is not None:
-        # where a slice lost its lumen to a leak no envelope bounds it (at a face of the
-        # stack nothing bridges it): the lumen reaches it from its neighbour in z,
-        # through background wide enough to hold a disk, a few slices at most
+    k = min(int(z_extend_slices), lum.shape[0] - 1)
+    if k > 0 and sticks is not None:
+        # where a slice next to a face of the stack lost its lumen to a leak (nothing
+        # bridges it there: bridging needs lumen on both sides), the lumen reaches it
+        # from its inner neighbour, through background wide enough to hold a disk; only
+        # in the k slices at each stack face, and only towards the face (elsewhere this
+        # would grow lumen out of the tube's end into the exterior)
         wide = wide_background(thr, np.asarray(sticks, dtype=bool), radius_px=wide_radius_px)
         wide &= ~t
-        for _ in range(int(z_extend_slices)):
-            grow = np.zeros_like(out)
-            grow[1:] |= out[:-1]
-            grow[:-1] |= out[1:]
-            grow &= wide & ~out
-            if not grow.any():
-                break
-            out |= grow
+        n = out.shape[0]
+        if at_stack_faces[0]:
+            for z in range(k - 1, -1, -1):
+                out[z] |= out[z + 1] & wide[z]
+        if at_stack_faces[1]:
+            for z in range(n - k, n):
+                out[z] |= out[z - 1] & wide[z]
     return out
 
 
