@@ -225,7 +225,13 @@ def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
     limit = float(min(m, n)) if max_border_run_px is None else float(max_border_run_px)
     ids = np.arange(n_labels + 1)
     holes = ~on_border
-    cut = on_border & ~corners & (max_run <= limit) & (border_count <= tissue_contact)
+    # a component that holds an image corner (a tube crossing the field diagonally
+    # leaves through one) must be walled by at least twice as much tissue as it has
+    # border: the exterior beyond a wall that cuts off a corner has more border than
+    # wall (two sides of a triangle against the third), the lumen of a diagonal tube
+    # far less (two long walls against two short openings)
+    walled = np.where(corners, 2 * border_count, border_count) <= tissue_contact
+    cut = on_border & (max_run <= limit) & walled
     lumen_labels = (holes | cut) & (ids > 0)
     return lumen_labels[labels]
 
@@ -273,12 +279,15 @@ def classify_lumen(
 
     1. a component that does not touch the image border is a hole in the tissue:
        **lumen**;
-    2. a component touching the border is **lumen** when it contains no image corner,
-       every run of its contact with the border is at most ``max_border_run_px`` pixels
-       long, and its total border contact (pixels) is at most its contact with tissue
-       (background pixels with a tissue 4-neighbour). This is the lumen of a tube
-       leaving the field of view: it reaches the border through short openings and is
-       otherwise walled by tissue;
+    2. a component touching the border is **lumen** when every run of its contact with
+       the border is at most ``max_border_run_px`` pixels long, and its total border
+       contact (pixels) is at most its contact with tissue (background pixels with a
+       tissue 4-neighbour), at most half of it when the component holds an image
+       corner. This is the lumen of a tube leaving the field of view: it reaches the
+       border through short openings and is otherwise walled by tissue. The exterior
+       cut off a corner by a wall has more border than wall (two sides of a triangle
+       against the third); the lumen of a tube crossing the field diagonally, through
+       two corners, has far less (two short openings against two long walls);
     3. every other component is **exterior**.
 
     For a (Z, M, N) stack each slice is classified alone, then (``z_bridge``, default)
@@ -289,8 +298,8 @@ def classify_lumen(
     slice went from no lumen to the lumen found in its neighbours. (A lumen that is
     convex across the gap contains the part common to the slices on either side.)
 
-    Known failure cases: a lumen reaching the border through an image corner, or
-    through an opening longer than ``max_border_run_px``, is called exterior; a bay of
+    Known failure cases: a lumen reaching the border through an opening longer than
+    ``max_border_run_px`` is called exterior; a bay of
     exterior enclosed by tissue and a short stretch of border (tissue touching the
     border at both sides of it, e.g. a U-shaped wall with no lumen) is called lumen.
     Thresholding each slice alone, the rule cannot tell those apart; the 3-D context
