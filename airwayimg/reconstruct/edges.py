@@ -269,7 +269,10 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
     lo, hi = plateau_um
     offsets = np.full(m.shape[0], np.nan)
     counts = np.zeros(m.shape[0], int)
-    edge = 2  # pixels next to the image border: the boundary there is not an edge
+    # pixels within a band of the image border are left out: there the boundary is
+    # bent by the border (the sticks and the flow see nothing beyond it), and where a
+    # wall leaves the field obliquely that bend would pull the measured edge inwards
+    edge = int(np.ceil(float(band_um) / float(min(voxel[1], voxel[2])))) + 2
     for z in range(m.shape[0]):
         gz = g[z, edge:-edge, edge:-edge]
         sel = np.abs(gz) < band_um
