@@ -117,6 +117,45 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
         metavar="UM",
         help="spacing of the axis stations in um",
     )
+    p.add_argument(
+        "--background",
+        choices=("polynomial", "none"),
+        default=None,
+        help="flatten each slice's background before the threshold (default polynomial)",
+    )
+    p.add_argument(
+        "--min-snr",
+        type=float,
+        default=None,
+        metavar="K",
+        help="no threshold below the background plus K noise deviations (default 4; 0 = off)",
+    )
+    p.add_argument(
+        "--speck-area",
+        type=float,
+        default=None,
+        metavar="PX2",
+        help="remove bright specks smaller than this before the sticks, pixels^2 at 0.8 um "
+        "pixels, scaled with the pixel size (default 47; 0 = off)",
+    )
+    p.add_argument(
+        "--z-bridge",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="lumen bridged across wall gaps up to this far in z, um (default 12; 0 = off)",
+    )
+    p.add_argument(
+        "--threshold-edges",
+        action="store_true",
+        help="keep the surfaces at the threshold edge (default: moved to the half-way "
+        "intensity between wall and background/lumen)",
+    )
+    p.add_argument(
+        "--keep-all-objects",
+        action="store_true",
+        help="keep every object a marching path meets (default: only those enclosing lumen)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed for every random step (default 0)")
 
 
@@ -130,6 +169,12 @@ def _stage_options(args) -> dict:
         stick_length_px=args.stick_length,
         axis_method=args.axis_method,
         axis_spacing_um=args.axis_spacing,
+        background=args.background,
+        min_snr=args.min_snr,
+        speck_area_px=args.speck_area,
+        z_bridge_um=args.z_bridge,
+        refine_edges=False if args.threshold_edges else None,
+        airway_only=False if args.keep_all_objects else None,
     )
 
 

@@ -61,6 +61,12 @@ def process_params(
     stick_length_px=None,
     axis_method=None,
     axis_spacing_um=None,
+    background=None,
+    min_snr=None,
+    speck_area_px=None,
+    z_bridge_um=None,
+    refine_edges=None,
+    airway_only=None,
 ) -> ReconstructionParams:
     """``ReconstructionParams`` from the defaults and the main options that are given.
 
@@ -78,6 +84,20 @@ def process_params(
     stick_length_px : (2,) sequence of float, optional
     axis_method : {'refined', 'minwidth'}, optional
     axis_spacing_um : float, optional
+    background : {'polynomial', 'none'}, optional
+        Background flattening of each slice before the threshold.
+    min_snr : float, optional
+        No threshold below the background plus this many noise deviations (0 = off).
+    speck_area_px : float, optional
+        Bright specks smaller than this (pixels^2 at 0.8 um pixels) are removed before
+        the sticks (0 = off).
+    z_bridge_um : float, optional
+        Lumen bridged across gaps in the wall up to this far in z, um (0 = off).
+    refine_edges : bool, optional
+        Move the surfaces to the half-way intensity (False: the threshold edges).
+    airway_only : bool, optional
+        Keep only the 3-D components that enclose lumen (False: every component a
+        marching path meets).
 
     Returns
     -------
@@ -110,11 +130,25 @@ def process_params(
         ax["method"] = axis_method
     if axis_spacing_um is not None:
         ax["spacing_um"] = float(axis_spacing_um)
+    if min_snr is not None:
+        th["min_snr"] = float(min_snr)
+    if speck_area_px is not None:
+        st["speck_area_px"] = float(speck_area_px)
+    top = {}
+    if background is not None:
+        top["background"] = replace(p.background, method=background)
+    if z_bridge_um is not None:
+        top["z_bridge_um"] = float(z_bridge_um)
+    if refine_edges is not None:
+        top["edges"] = replace(p.edges, refine=bool(refine_edges))
+    if airway_only is not None:
+        top["airway_only"] = bool(airway_only)
     return replace(
         p,
         threshold=replace(p.threshold, **th),
         sticks=replace(p.sticks, **st),
         axis=replace(p.axis, **ax),
+        **top,
     )
 
 

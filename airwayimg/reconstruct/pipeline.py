@@ -9,6 +9,7 @@ measurements. Every parameter used is recorded in :attr:`Reconstruction.paramete
 
 from __future__ import annotations
 
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
@@ -342,14 +343,15 @@ def _background_summary(coefficients, bp) -> dict:
     }
 
 
-def _selection_report(dropped, tissue, voxel_size_um, warnings) -> dict:
-    """What :func:`keep_airway` dropped; a warning for each large object."""
+def _selection_report(dropped, tissue, voxel_size_um, messages) -> dict:
+    """What :func:`keep_airway` dropped; a warning (added to ``messages``) for each
+    large object."""
     kept_um3 = float(np.count_nonzero(tissue)) * float(np.prod(voxel_size_um))
     for d in dropped:
         frac = d["volume_um3"] / max(kept_um3, 1e-9)
         if d.get("large"):
             (x0, x1), (y0, y1), (z0, z1) = d["box_um"]
-            warnings.append(
+            messages.append(
                 f"the selection dropped an object of {d['volume_um3']:.3g} um^3 "
                 f"({100 * frac:.0f} % of the tube's tissue) at x {x0:.0f}-{x1:.0f}, "
                 f"y {y0:.0f}-{y1:.0f}, z {z0:.0f}-{z1:.0f} um: it encloses no lumen and "
@@ -518,6 +520,9 @@ def reconstruct_stack(
         "stick_adaptation": adaptation,
         "applied": applied.to_dict(),
     }
+    for message in rec.diagnostics.get("warnings", []):
+        # also in geometry.json ("warnings"); the CLI prints each as one line
+        warnings.warn(message, stacklevel=2)
     return rec
 
 
