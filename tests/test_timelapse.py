@@ -110,13 +110,16 @@ def test_frame_is_a_single_stack_run(series_run, tmp_path):
     assert rc == 0
     frame = out / "frames" / "t0001"
     names = sorted(p.name for p in frame.iterdir())
-    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir())
+    # the same files; the folder's hidden result record is the series' (at its root)
+    assert names == sorted(p.name for p in (tmp_path / "alone").iterdir()
+                           if p.name != ".airwayimg-results.json")
     for name in set(names) - {"geometry.json"}:  # axis, contours, surfaces, the mesh...
         assert (tmp_path / "alone" / name).read_bytes() == (frame / name).read_bytes(), name
     a = json.loads((tmp_path / "alone" / "geometry.json").read_text())
     b = json.loads((frame / "geometry.json").read_text())
     differ = {k for k in set(a) | set(b) if a.get(k) != b.get(k)}
-    assert differ == {"input", "reader", "outputs", "frame", "time_min", "series"}
+    # (both record their outputs relative to their folder: the same)
+    assert differ == {"input", "reader", "frame", "time_min", "series"}
     assert b["frame"] == 1 and b["time_min"] == 5.0
     assert b["series"]["n_frames"] == 3
 
@@ -352,3 +355,64 @@ def test_single_stack_is_frame_zero_for_angles(series_run, tmp_path, capsys):
     rc = main(["angles", str(one), str(first), "-o", str(tmp_path / "c.csv"),
                "--rotation-threshold", "20"])
     assert rc == 2 and "applies to a time series" in capsys.readouterr().err
+
+
+def test_report_of_a_series(series_run, tmp_path):
+    from airwayimg.report import SERIES_SECTION_IDS, build_report
+
+    _, d, out = series_run
+    assert main(["angles", str(out), str(d / "syn" / "spindle_tracks.csv"), "--quiet"]) == 0
+    res = build_report(out, output=tmp_path / "r.html", render_3d=False)
+    assert [s.id for s in res.report.sections] == list(SERIES_SECTION_IDS)
+    time = res.report.section("time")
+    assert not time.absent
+    assert {f.name for f in time.figures} == {"time_tube.png", "time_kymograph.png",
+                                              "time_spindles.png"}
+    titles = [t for t, _ in time.tables]
+    assert titles[0] == "Per frame (timeseries.csv)"
+    fractions = dict(time.tables)[titles[1]]
+    assert list(fractions["class"]) == ["fixed", "rotating", "unclassified"]
+    assert fractions["n"].sum() == 12
+    text = (tmp_path / "r.html").read_text()
+    assert '<section id="time">' in text and "Frame 0 of the time-lapse" in text
+    for name in ("time_tube.png", "time_kymograph.png", "time_spindles.png"):
+        assert (tmp_path / "r_figures" / name).read_bytes().startswith(b"\x89PNG")
+    # a model run in the folder: the fractions side by side
+    (out / "model").mkdir(exist_ok=True)
+    (out / "model" / "summary.json").write_text(json.dumps(
+        {"fraction_fixed_spindle": 0.35, "parameters": {"mode": "oriented"}}))
+    try:
+        assert main(["angles", str(out), str(d / "syn" / "spindle_tracks.csv"),
+                     "--quiet"]) == 0
+        res = build_report(out, output=tmp_path / "r2.html", render_3d=False)
+        side = dict(res.report.section("time").tables)["Measured vs model"]
+        assert side["value"].tolist()[1] == 0.35
+    finally:
+        import shutil
+
+        shutil.rmtree(out / "model")
+
+
+def test_napari_points_without_ids_are_linked_into_tracks(series_run, tmp_path):
+    """A napari 4-D points layer (t, z, y, x) has no track ids: consecutive frames'
+    observations are joined by their drift-corrected midpoints."""
+    s, d, out = series_run
+    tr = pd.read_csv(d / "syn" / "spindle_tracks.csv").sample(frac=1.0, random_state=1)
+    rows = []
+    for r in tr.sort_values("frame", kind="stable").itertuples():
+        rows.append((r.frame, r.z1, r.y1, r.x1))
+        rows.append((r.frame, r.z2, r.y2, r.x2))
+    pts = pd.DataFrame(rows, columns=["axis-0", "axis-1", "axis-2", "axis-3"])
+    pts.insert(0, "index", np.arange(len(pts)))
+    f = tmp_path / "points.csv"
+    pts.to_csv(f, index=False)
+    rc = main(["angles", str(out), str(f), "-o", str(tmp_path / "angles.csv"), "--quiet"])
+    assert rc == 0
+    dyn = pd.read_csv(tmp_path / "spindle_dynamics.csv")
+    assert len(dyn) == 12  # the 12 synthetic tracks, found again
+    summary = json.loads((tmp_path / "angles_summary.json").read_text())
+    assert "joined by the nearest midpoint" in summary["tracks"]
+    truth = s.tracks_truth.groupby("spindle_id").agg(n=("frame", "size"),
+                                                      cls=("class", "first"))
+    assert sorted(dyn["n_observations"]) == sorted(truth["n"])
+    assert sorted(dyn["class"]) == sorted(truth["cls"])

@@ -32,8 +32,8 @@ import numpy as np
 from .._validate import check_choice, check_ndim, check_positive, check_range, check_spacing
 from ..errors import ParameterError
 
-__all__ = ["BACKGROUND_METHODS", "BackgroundParams", "background_coefficients",
-           "flatten_background"]
+__all__ = ["BACKGROUND_METHODS", "BackgroundParams", "FlattenedStack",
+           "background_coefficients", "flatten_background"]
 
 #: Choices of ``method``.
 BACKGROUND_METHODS = ("polynomial", "none")
@@ -241,3 +241,100 @@ def flatten_background(stack, *, voxel_size_um, method="polynomial", block_um=24
             np.rint(surface, out=surface)
         plane -= surface
     return out
+
+
+class FlattenedStack:
+    """A stack minus its background surfaces, computed slice by slice as it is read.
+
+    Behaves as a read-only (Z, Y, X) array for the slice-by-slice stages
+    (:func:`~.stream.iter_slices`, ``stack[z]``, ``stack[a:b]``) without a copy of the
+    stack: each slice's background (:func:`background_coefficients`) is fitted the first
+    time the slice is read and kept (a few numbers per slice). An integer stack gives
+    int32 slices (the surface is rounded to whole numbers, so the thresholds can come
+    from integer histograms as for the raw stack), a float stack float32 slices.
+
+    Parameters
+    ----------
+    stack : (Z, Y, X) array-like
+        The raw stack (an ndarray, a memory-mapped TIFF, a lazy array).
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    block_um, quantile, degree, reject_sigma, iterations
+        As :class:`BackgroundParams`.
+
+    Examples
+    --------
+    >>> img = np.tile(np.linspace(10, 40, 64), (3, 64, 1)).astype(np.uint8)
+    >>> img[:, 28:36, 8:56] += 100
+    >>> flat = FlattenedStack(img, voxel_size_um=(1, 1, 1), block_um=8)
+    >>> flat.dtype, flat.shape, int(np.median(flat[1][:20])), int(flat[0:2].shape[0])
+    (dtype('int32'), (3, 64, 64), 0, 2)
+    """
+
+    ndim = 3
+
+    def __init__(self, stack, *, voxel_size_um, block_um=24.0, quantile=0.25, degree=2,
+                 reject_sigma=2.5, iterations=5):
+        _check("FlattenedStack", "polynomial", block_um, quantile, degree, reject_sigma,
+               iterations)
+        _dz, dy, dx = check_spacing("FlattenedStack", "voxel_size_um", voxel_size_um)
+        self.stack = stack
+        self.shape = tuple(int(v) for v in stack.shape)
+        self.integer = np.issubdtype(np.dtype(stack.dtype), np.integer)
+        self.dtype = np.dtype(np.int32 if self.integer else np.float32)
+        self.chunks = getattr(stack, "chunks", None)
+        self._fit = (max(int(round(float(block_um) / np.sqrt(dy * dx))), 2), float(quantile),
+                     int(degree), float(reject_sigma), int(iterations))
+        self._coefficients: dict[int, np.ndarray] = {}
+        u, v = _normalised(self.shape[1:])
+        self._terms = [t.astype(np.float32) for t in np.broadcast_arrays(
+            *_terms(u[None, :], v[:, None], int(degree)))]
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def coefficients(self, z: int) -> np.ndarray:
+        """The background coefficients of slice ``z`` (fitted when first needed)."""
+        z = int(z)
+        if z not in self._coefficients:
+            self._flat(z, np.asarray(self.stack[z]))
+        return self._coefficients[z]
+
+    def all_coefficients(self) -> np.ndarray:
+        """(Z, K) coefficients of every slice (each fitted once)."""
+        return np.array([self.coefficients(z) for z in range(self.shape[0])])
+
+    def _flat(self, z, plane):
+        coef = self._coefficients.get(z)
+        if coef is None:
+            coef = _fit_slice(plane, *self._fit)
+            self._coefficients[z] = coef
+        surface = np.zeros(plane.shape, np.float32)
+        for c, t in zip(coef, self._terms, strict=True):
+            surface += np.float32(c) * t
+        if self.integer:
+            return plane.astype(np.int32) - np.rint(surface).astype(np.int32)
+        return plane.astype(np.float32) - surface
+
+    def __getitem__(self, key):
+        n = self.shape[0]
+        rest = ()
+        if isinstance(key, tuple):
+            key, rest = key[0], key[1:]
+        if isinstance(key, (int, np.integer)):
+            z = int(key) + (n if key < 0 else 0)
+            if not 0 <= z < n:
+                raise IndexError(f"slice {key} is outside 0..{n - 1}")
+            out = self._flat(z, np.asarray(self.stack[z]))
+            return out[rest] if rest else out
+        if isinstance(key, slice):
+            zs = range(*key.indices(n))
+            block = np.asarray(self.stack[key]) if zs else None
+            planes = [self._flat(z, block[i]) for i, z in enumerate(zs)]
+            out = np.stack(planes) if planes else np.zeros((0, *self.shape[1:]), self.dtype)
+            return out[(slice(None), *rest)] if rest else out
+        raise TypeError(f"FlattenedStack: cannot index with {key!r}")
+
+    def __array__(self, dtype=None, copy=None):
+        out = self[0:self.shape[0]]
+        return out if dtype is None else out.astype(dtype)

@@ -385,6 +385,7 @@ def restore_lumen(
     image=None,
     dim_sigma: float = 2.5,
     z_extend_um: float = 4.0,
+    at_stack_faces=(True, True),
 ) -> np.ndarray:
     """Bring back the lumen the stick filter filled (see the module docstring).
 
@@ -420,6 +421,9 @@ def restore_lumen(
     z_extend_um : float
         'ball': the lumen also grows along z into wide background by up to this many
         um (``ceil(z_extend_um / dz)`` slices; see :func:`recover_lumen`).
+    at_stack_faces : (bool, bool)
+        'ball': whether the arrays' first and last slices are the stack's (see
+        :func:`recover_lumen`).
 
     Returns
     -------
@@ -449,7 +453,7 @@ def restore_lumen(
                              voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
                              bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma,
                              sticks=sticks, z_extend_slices=z_extend_slices,
-                             wide_radius_px=radius_px)
+                             wide_radius_px=radius_px, at_stack_faces=at_stack_faces)
     if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)

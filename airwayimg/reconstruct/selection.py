@@ -277,7 +277,8 @@ def _bounding_box(mask, margin=1):
 
 
 def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
-                min_lumen_fraction: float = 0.05, warn_fraction: float = 0.1):
+                min_lumen_fraction: float = 0.05, warn_fraction: float = 0.1,
+                origin_px=(0, 0, 0)):
     """Keep the 3-D tissue components that enclose lumen; report the others.
 
     Each 3-D component of the lumen (6-connected) is assigned to the tissue component
@@ -299,6 +300,9 @@ def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
     warn_fraction : float, optional
         A dropped component larger than this fraction of the kept tissue volume is
         flagged ``large``.
+    origin_px : (3,) int, optional
+        Stack index (z, y, x) of the arrays' first voxel when they are a box of the
+        stack: the reported positions are the stack's.
 
     Returns
     -------
@@ -368,7 +372,7 @@ def keep_airway(tissue, lumen, *, voxel_size_um, connectivity: int = 2,
     objects = ndi.find_objects(lab_t)
     centroids = ndi.center_of_mass(tb, lab_t, drop_ids)
     dropped = []
-    offset = np.array([b.start for b in box], float)
+    offset = np.array([b.start for b in box], float) + np.asarray(origin_px, float)
     for i, c in zip(drop_ids, centroids, strict=True):
         sl = objects[i - 1]
         zyx_lo = offset + [s.start for s in sl]

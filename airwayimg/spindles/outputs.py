@@ -75,7 +75,10 @@ def _measure_series(pdir, spindles_path, fmt, units):
 
     series = read_series_dir(pdir)
     vox = series["voxel_size_um"]
-    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+    first = read_json(frame_dir(pdir, series["frames"][0]) / "geometry.json") \
+        if (frame_dir(pdir, series["frames"][0]) / "geometry.json").is_file() else {}
+    table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox,
+                          field_um=_field_um(first))
     if "frame" not in table.columns:
         raise SpindleFileError(
             f"{spindles_path}: has no frame of each spindle (a 'frame' or 't' column, Fiji's "
@@ -91,6 +94,23 @@ def _measure_series(pdir, spindles_path, fmt, units):
             f"{spindles_path}: spindle {table['spindle_id'].iloc[i]!s} (row {i + 1}) is in frame "
             f"{frames[i]}, which {pdir} has no result for (frames {min(known)}-{max(known)})"
         )
+    linked = None
+    if table.attrs.get("format") in ("fiji", "napari") and not table.attrs.get("ids_from_file"):
+        # no track ids in the file: join consecutive frames' observations into tracks
+        from .dynamics import LINK_DISTANCE_UM, link_tracks
+
+        drift = {}
+        ts_path = Path(pdir) / "timeseries.csv"
+        if ts_path.is_file():
+            ts = pd.read_csv(ts_path)
+            drift = {int(r.frame): (r.drift_x_um, r.drift_y_um, r.drift_z_um)
+                     for r in ts.itertuples()}
+        attrs = dict(table.attrs)
+        table = link_tracks(table, drift)
+        table.attrs.update(attrs)
+        linked = (f"the file has no track ids: observations of consecutive frames joined by "
+                  f"the nearest midpoint in the tissue frame, within {LINK_DISTANCE_UM:g} um "
+                  "(spindle_id = track, pair_id = the file's pair)")
     parts, n_branches = [], 0
     for f in sorted(set(frames.tolist())):
         rows = np.flatnonzero(frames == f)
@@ -101,6 +121,7 @@ def _measure_series(pdir, spindles_path, fmt, units):
         part.index = rows
         parts.append(part)
     angles = pd.concat(parts).sort_index().reset_index(drop=True)
+    series = {**series, "_tracks_linked": linked}
     return table, angles, series, contours is not None, n_branches
 
 
@@ -136,6 +157,26 @@ def measure_spindle_file(process_dir, spindles_path, *, fmt="auto", units="um"):
     return angles, summary
 
 
+def _field_um(geometry) -> list | None:
+    """The imaged box (x, y, z), um, from 0 to the last voxel centre: poles outside it are
+    refused by :func:`~.reading.read_spindles`."""
+    shape, vox = geometry.get("stack_shape"), geometry.get("voxel_size_um")
+    if not shape or not vox:
+        return None
+    return [(shape[2] - 1) * vox[2], (shape[1] - 1) * vox[1], (shape[0] - 1) * vox[0]]
+
+
+def _result_sha256(pdir: Path) -> str | None:
+    """SHA-256 of the process result the angles are measured against (geometry.json, or
+    series.json of a time series): the report tells stale angles by it."""
+    from ..io import SERIES_FILE, content_sha256
+
+    for name in ("geometry.json", SERIES_FILE):
+        if (pdir / name).is_file():
+            return content_sha256(pdir / name)
+    return None
+
+
 def _measure(process_dir, spindles_path, *, fmt, units):
     """(angles, summary, spindle table, series record or None) of a process folder."""
     from .. import __version__
@@ -157,7 +198,8 @@ def _measure(process_dir, spindles_path, *, fmt, units):
         axis, geometry, contours = read_process_dir(pdir)
         n_branches = int(axis.n_branches)
         vox = geometry["voxel_size_um"]
-        table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox)
+        table = read_spindles(spindles_path, fmt=fmt, units=units, voxel_size_um=vox,
+                              field_um=_field_um(geometry))
         if "frame" in table.columns:
             bad = np.flatnonzero(table["frame"].to_numpy(int) != 0)
             if bad.size:
@@ -178,6 +220,7 @@ def _measure(process_dir, spindles_path, *, fmt, units):
         "format": table.attrs.get("format", fmt),
         "units": units,
         "voxel_size_um": [float(v) for v in vox],
+        "geometry_sha256": _result_sha256(pdir),
         "axis_location": _AXIS_LOCATION,
         "contours_used": contours is not None,
         "n_outside_wall": int(angles["outside_wall"].sum()) if contours is not None else None,
@@ -194,6 +237,7 @@ def _measure(process_dir, spindles_path, *, fmt, units):
             frame_interval_min=series["frame_interval_min"],
             measured_against="the axis of each observation's own frame",
             summary_of="the last observation of each spindle",
+            tracks=series.get("_tracks_linked") or "rows of one spindle_id over frames",
         )
     # the summary of every branch's spindles too (each against its own branch)
     by_branch = []
@@ -261,7 +305,7 @@ def write_angles(
         )
     if plot and Path(plot).suffix.lower() != ".png":
         raise ParameterError(f"angles: --plot {plot} must end in .png")
-    from ..io import SERIES_FILE
+    from ..io import SERIES_FILE, read_series_dir
     from .dynamics import ROTATION_THRESHOLD_DEG, dynamics_summary, spindle_dynamics
 
     threshold = ROTATION_THRESHOLD_DEG if rotation_threshold_deg is None \
@@ -271,23 +315,34 @@ def write_angles(
         raise ParameterError(
             f"angles: --rotation-threshold applies to a time series; {pdir} holds one stack"
         )
-    angles, summary, table, series = _measure(pdir, spindles_file, fmt=fmt, units=units)
-    figure = angle_histogram_figure(angles, summary=summary) if plot else None
-    dynamics = dyn_summary = None
-    if series is not None:
-        dynamics = spindle_dynamics(table, angles, rotation_threshold_deg=threshold,
-                                    frame_interval_min=series["frame_interval_min"])
-        model = pdir / "model" / "summary.json"
-        dyn_summary = dynamics_summary(
-            dynamics, rotation_threshold_deg=threshold,
-            model=read_json(model) if model.is_file() else None,
-        )
-        dyn_summary = {"version": summary["version"], "process_dir": str(pdir),
-                       "spindles_file": str(spindles_file),
-                       "frame_interval_min": series["frame_interval_min"], **dyn_summary}
-        files["dynamics"] = out.with_name("spindle_dynamics.csv")
-        files["dynamics_summary"] = out.with_name("spindle_dynamics_summary.json")
-    with OutputBatch() as batch:
+    if (pdir / SERIES_FILE).is_file():  # not a process folder: refused before any lock
+        read_series_dir(pdir)
+    else:
+        read_process_dir(pdir)
+    inputs = [*(pdir / n for n in ("axis.csv", "geometry.json", "contours.csv", SERIES_FILE)),
+              Path(spindles_file)]
+    publication = OutputBatch(out.parent, result=f"angles:{out.stem}", inputs=inputs,
+                              command="angles")
+    with publication as batch:
+        for f in [*files.values(), out.with_name("spindle_dynamics.csv"),
+                  out.with_name("spindle_dynamics_summary.json")]:
+            batch.check(f)  # a folder or an input in the way: refused before measuring
+        angles, summary, table, series = _measure(pdir, spindles_file, fmt=fmt, units=units)
+        figure = angle_histogram_figure(angles, summary=summary) if plot else None
+        dynamics = dyn_summary = None
+        if series is not None:
+            dynamics = spindle_dynamics(table, angles, rotation_threshold_deg=threshold,
+                                        frame_interval_min=series["frame_interval_min"])
+            model = pdir / "model" / "summary.json"
+            dyn_summary = dynamics_summary(
+                dynamics, rotation_threshold_deg=threshold,
+                model=read_json(model) if model.is_file() else None,
+            )
+            dyn_summary = {"version": summary["version"], "process_dir": str(pdir),
+                           "spindles_file": str(spindles_file),
+                           "frame_interval_min": series["frame_interval_min"], **dyn_summary}
+            files["dynamics"] = out.with_name("spindle_dynamics.csv")
+            files["dynamics_summary"] = out.with_name("spindle_dynamics_summary.json")
         write_csv(angles, batch.path(files["angles"]), float_format="%.10g")
         write_json(summary, batch.path(files["summary"]))
         if figure is not None:
