@@ -154,7 +154,9 @@ def test_wide_empty_field_gives_the_stack_in_translated_coordinates(synthetic_st
     s = synthetic_stack("banana", shape=(24, 200, 200), voxel_size_um=(4.0, 0.8, 0.8), seed=0,
                         corner_object=False)
     vox = s.voxel_size_um
-    params = process_params(threshold_method=60)  # a fixed level: the field does not move it
+    # a fixed level of the raw intensities: the field does not move it (the background
+    # flattening fits a surface to the whole field, so it would)
+    params = process_params(threshold_method=60, background="none")
     small = reconstruct_stack(s.image, voxel_size_um=vox, params=params)
     assert not np.asarray(small.outer)[:, [0, -1], :].any()  # the tube is inside the field
     assert not np.asarray(small.outer)[:, :, [0, -1]].any()
