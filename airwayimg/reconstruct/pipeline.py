@@ -672,9 +672,9 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     # Stage 4b (stack scope): keep the components that enclose lumen. A web of noise or
     # specks, or the lobe, met first by a marching path in some slice encloses none.
     dropped = []
+    margin = _box_margin(params, voxel_size_um)
     if params.selection_scope == "stack" and params.airway_only:
-        leak = 2 * int(cp.leak_radius_px) + 2
-        box = _grown_box(tissue, (2, leak, leak), shape)
+        box = _grown_box(tissue, margin, shape)
         check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
@@ -692,7 +692,6 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     # Stage 5 and the lumen restoration work in the box of the tissue, grown by what they
     # reach (grown further if a result still touches the box's side)
     lp, ep = params.lumen, params.edges
-    margin = _box_margin(params, voxel_size_um)
     for _attempt in range(4):
         box = _grown_box(tissue, margin, shape)
         check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
