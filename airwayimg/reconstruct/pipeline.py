@@ -525,7 +525,9 @@ def _box_margin(params: ReconstructionParams, voxel_size_um) -> tuple[int, int, 
     behind a narrow neck and grown back (``2 leak_radius_px + 1``), the restoration's
     growth (``steps``) and the disks of its wide-background test (``2 radius_px + 1``),
     the box of its volume-preserving smoothing (``3 sigma + 1``) and the per-slice flow
-    of the restored lumen (one Gaussian kernel radius per step).
+    of the restored lumen (one Gaussian kernel radius per step); with the edge stage,
+    the outer closing's reach (a ball's diameter) plus the profile band, the border strip
+    the profile leaves out and the largest shift.
     """
     cp, lp, sp = params.contours, params.lumen, params.smoothing
     leak = 2 * int(cp.leak_radius_px) + 1
