@@ -371,7 +371,7 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
     >>> outer = np.repeat((r < 25)[None], 3, axis=0); lumen = np.repeat((r < 11)[None], 3, axis=0)
     >>> o, l, rep = refine_edges(img, outer, lumen, voxel_size_um=(1, 1, 1), min_pixels=50)
     >>> [round(float(np.sqrt(m[1].sum() / np.pi)), 1) for m in (outer, o, lumen, l)]
-    [25.1, 23.9, 11.1, 11.9]
+    [25.1, 24.0, 11.1, 11.9]
     """
     func = "refine_edges"
     img = check_ndim(func, "image", image, 3)

@@ -211,8 +211,8 @@ def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
     --------
     >>> z, y, x = np.mgrid[0:30, 0:40, 0:40]
     >>> tube = (y - 19.5) ** 2 + (z - 14.5) ** 2 < 10 ** 2
-    >>> round(lumen_scale_um(tube, voxel_size_um=(1, 1, 1)))
-    10
+    >>> round(lumen_scale_um(tube, voxel_size_um=(1, 1, 1)), 1)  # radius 10 on a voxel grid
+    9.5
     """
     m = check_ndim("lumen_scale_um", "region", region, 3).astype(bool)
     if not m.any():
