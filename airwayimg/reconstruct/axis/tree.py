@@ -16,8 +16,8 @@ skeleton guide and the distance-transform radii give the first partition, the
 refined lines and measured radii the second.
 
 The branch point is where the daughter's centre line, extended straight from its
-part beyond the junction zone (one to three lumen radii past one outer radius of
-the parent), comes closest to the parent's refined axis; the daughter starts there
+part beyond the junction zone (up to six daughter lumen radii of it, short of the
+cap), comes closest to the parent's refined axis; the daughter starts there
 and the parent is split there. Stations within one outer radius (the largest of the
 branches meeting) of a branch point are flagged ``near_branch_point``.
 """
@@ -38,6 +38,12 @@ from .sections import _Field, _measure, _region
 from .skeleton import SkeletonGraph
 
 __all__ = ["tree_axis", "end_type"]
+
+#: Longest part of a daughter (daughter lumen radii, beyond its junction zone) whose
+#: straight line is extended to the branch point: six radii (its whole length short of
+#: the cap on the daughters we test) average out the few-um bulges a segmented lumen
+#: has near a junction; three radii gave branch points 2-9 um off on pipeline masks
+_FIT_RADII = 6.0
 
 
 @dataclass
@@ -305,7 +311,8 @@ def _extrapolate_child(child, parent_line, r_parent, r_child):
 
     Near the branch point the child's cross-sections meet the parent's lumen and do
     not see the child's own wall: its centre line there is the straight extension of
-    its line just beyond that zone (fitted over three child radii), down to where it
+    its line beyond that zone (fitted over up to six child radii, ``_FIT_RADII``, short
+    of its cap), down to where it
     comes closest to the parent's axis (the branch point). Returns the new line, the
     branch point, and the arc length from it where the fitted part starts.
     """
@@ -313,7 +320,7 @@ def _extrapolate_child(child, parent_line, r_parent, r_child):
     s_a = r_parent + r_child
     fit = None
     for _ in range(3):
-        s_to = min(s_a + 3.0 * r_child, length - r_child)
+        s_to = min(s_a + _FIT_RADII * r_child, length - r_child)
         got = _fit_line(child, s_a, max(s_to, s_a + 2.0 * r_child))
         if got is None:
             break
