@@ -21,7 +21,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 from .errors import Interrupted
 
-__all__ = ["handle_signals", "thread_pool", "check_cancelled", "critical", "HANDLED_SIGNALS"]
+__all__ = ["handle_signals", "thread_pool", "check_cancelled", "critical", "wait_result",
+           "HANDLED_SIGNALS"]
 
 #: The signals :func:`handle_signals` turns into :class:`Interrupted`.
 HANDLED_SIGNALS = tuple(
@@ -59,6 +60,28 @@ def _run(token, fn, args):
         _local.token = None
 
 
+#: Seconds between two looks at a signal while waiting for a result.
+_POLL_S = 0.1
+
+
+def wait_result(future):
+    """``future.result()``, waiting in short steps so that a signal is answered at once.
+
+    A signal may be delivered to any thread of the process; a main thread blocked in one
+    long lock wait would not see it until the result came (seconds or minutes later),
+    while a wait in short steps runs the handler within :data:`_POLL_S` seconds.
+    """
+    from concurrent.futures import TimeoutError as FutureTimeout
+
+    while True:
+        try:
+            return future.result(timeout=_POLL_S)
+        except FutureTimeout:
+            if future.done():  # a result that raises TimeoutError itself
+                return future.result()
+            continue
+
+
 class _CancellablePool:
     """What :func:`thread_pool` yields: ``map`` and ``submit`` of cancellable tasks."""
 
@@ -75,7 +98,7 @@ class _CancellablePool:
 
         def results():
             for f in futures:
-                yield f.result()
+                yield wait_result(f)
 
         return results()
 

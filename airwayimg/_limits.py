@@ -37,6 +37,7 @@ from .errors import ParameterError, ResourceLimitError
 
 __all__ = [
     "VOXEL_SIZE_RANGE_UM",
+    "FRAME_INTERVAL_RANGE_MIN",
     "PIPELINE_BYTES_PER_VOXEL",
     "STICK_LENGTH_MAX_PX",
     "N_STICKS_MAX",
@@ -58,6 +59,10 @@ __all__ = [
 #: Smallest and largest plausible voxel edge, um (10 nm: 20x below optical resolution;
 #: 100 um: coarser than any image in which an embryonic airway is visible).
 VOXEL_SIZE_RANGE_UM = (0.01, 100.0)
+
+#: Smallest and largest plausible time between two frames of a series, minutes (6 ms:
+#: faster than any volume scan; a week: longer than an explant lives).
+FRAME_INTERVAL_RANGE_MIN = (1e-4, 1e4)
 
 #: Working memory of the reconstruction per voxel of the stack, bytes (the bool stage
 #: masks, the 3-D labels of the selection, the lumen restoration and the surfaces; measured

@@ -40,7 +40,7 @@ from ._interrupt import critical
 from .errors import OutputError
 
 __all__ = ["OutputBatch", "folder_lock", "sweep_stale", "read_ledger", "LEDGER_NAME",
-           "LOCK_NAME", "STAGING_PREFIX"]
+           "LOCK_NAME", "STAGING_PREFIX", "remove_staging_of"]
 
 STAGING_PREFIX = ".airwayimg-staging-"
 LOCK_NAME = ".airwayimg.lock"
@@ -221,6 +221,47 @@ def _sweep(folder: Path, mine: set) -> list:
                 and p not in mine:
             shutil.rmtree(p, ignore_errors=True)
             gone.append(p)
+    return gone
+
+
+def remove_staging_of(pids, targets) -> list:
+    """Remove the staging folders that the processes ``pids`` made for ``targets``.
+
+    A worker process stages its files next to where they go (in the nearest existing
+    folder of each destination); when it was killed before its clean-up ran, its
+    parent removes them with this. Only folders named for those processes are touched.
+
+    Parameters
+    ----------
+    pids : iterable of int
+    targets : iterable of path
+        Folders the processes were writing into (they need not exist).
+
+    Returns
+    -------
+    list of Path
+        The folders removed.
+    """
+    prefixes = tuple(f"{STAGING_PREFIX}{int(pid)}-" for pid in pids)
+    if not prefixes:
+        return []
+    places = set()
+    for t in targets:
+        p = _abs(t)
+        while True:  # the folder and its ancestors up to the first existing one
+            if p.is_dir():
+                places.add(p)
+                break
+            if p.parent == p:
+                break
+            p = p.parent
+    gone = []
+    for place in places:
+        with contextlib.suppress(OSError):
+            for child in place.iterdir():
+                if child.name.startswith(prefixes) and child.is_dir() and not child.is_symlink():
+                    shutil.rmtree(child, ignore_errors=True)
+                    gone.append(child)
     return gone
 
 
@@ -546,8 +587,14 @@ class OutputBatch:
                     os.replace(bak, final)
             _remove_empty(created)
             raise
-        _remove_empty({f.parent for f in stale if self.root is not None
-                       and _inside(f.parent, self.root) and f.parent != self.root})
+        # the folders the earlier result's files left empty (frames/t0000, then frames/)
+        emptied = set()
+        for f in stale:
+            d = f.parent
+            while d != self.root and _inside(d, self.root):
+                emptied.add(d)
+                d = d.parent
+        _remove_empty(emptied)
         return [f for _, f in pending]
 
     def check_at_publication(self, final: Path) -> None:

@@ -939,6 +939,7 @@ def run_batch(
     n = len(jobs)
     results: list = [None] * n
     t_start = time.perf_counter()
+    existed = {d for d in _job_folders(jobs) if d.is_dir()}
     with _batch_lock(out):
         try:
             with dask_client(workers=min(workers, n), scheduler=scheduler,
@@ -954,7 +955,7 @@ def run_batch(
         except BaseException:
             # interrupted: the workers are gone; what they were staging is removed (the
             # stacks they finished keep their complete folders and records)
-            _sweep_jobs(jobs)
+            _sweep_jobs(jobs, existed)
             raise
         elapsed = time.perf_counter() - t_start
         run_parameters = {
@@ -968,12 +969,24 @@ def run_batch(
                              parameters=run_parameters)
 
 
-def _sweep_jobs(jobs) -> None:
+def _job_folders(jobs) -> list:
+    """The folders a stack's job writes into, innermost first."""
+    return [d for job in jobs
+            for d in (job.stack_dir / "process", job.stack_dir / "angles", job.stack_dir)]
+
+
+def _sweep_jobs(jobs, existed=()) -> None:
+    """After an interrupted batch: remove what the workers were staging, and the folders
+    of this run that are left empty (none that existed before it)."""
     from ._publish import sweep_stale
 
     for job in jobs:
         for sub in ("process", "angles"):
             sweep_stale(job.stack_dir / sub)
+    for d in _job_folders(jobs):
+        if d not in existed:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only an empty one
 
 
 def _cluster_name(client, scheduler, workers) -> str:

@@ -1031,6 +1031,19 @@ def _minutes(value, unit, path, field_name) -> float | None:
     return v * factor
 
 
+def _plausible_interval(minutes, path, field):
+    """``(minutes, field)`` of a frame interval read from metadata, checked plausible."""
+    from ._limits import FRAME_INTERVAL_RANGE_MIN
+
+    lo, hi = FRAME_INTERVAL_RANGE_MIN
+    if not lo <= minutes <= hi:
+        raise StackReadError(
+            f"{path}: the frame interval in its metadata ({field}: {minutes:.6g} min) is not "
+            f"plausible (outside {lo:g}-{hi:g} min); {_INTERVAL_HINT}"
+        )
+    return minutes, field
+
+
 def check_frame_interval(frame_interval_min, *, func="open_stack") -> float | None:
     """A frame interval given by the caller (``--frame-interval``): None or a number > 0, min."""
     if frame_interval_min is None:
@@ -1043,6 +1056,14 @@ def check_frame_interval(frame_interval_min, *, func="open_stack") -> float | No
         raise ParameterError(
             f"{func}: the frame interval given (--frame-interval MIN) must be a number of "
             f"minutes > 0, got {frame_interval_min!r}"
+        )
+    from ._limits import FRAME_INTERVAL_RANGE_MIN
+
+    lo, hi = FRAME_INTERVAL_RANGE_MIN
+    if not lo <= v <= hi:
+        raise ParameterError(
+            f"{func}: the frame interval given (--frame-interval MIN), {v:g} min, is not "
+            f"plausible (outside {lo:g}-{hi:g} min)"
         )
     return v
 
@@ -1061,7 +1082,8 @@ def _tiff_frame_interval(tf, path):
             unit = pixels.get("TimeIncrementUnit", "s")
             v = _minutes(pixels.get("TimeIncrement"), unit, path, "TimeIncrement")
             if v is not None:
-                return v, f"OME Pixels TimeIncrement ({pixels.get('TimeIncrement')} {unit})"
+                return _plausible_interval(
+                    v, path, f"OME Pixels TimeIncrement ({pixels.get('TimeIncrement')} {unit})")
             # else: the planes' DeltaT of the first slice and channel, median step
             times = []
             for el in pixels:
@@ -1074,14 +1096,14 @@ def _tiff_frame_interval(tf, path):
                 t = np.array([v for _, v in sorted(times)])
                 step = float(np.median(np.diff(t)))
                 if step > 0:
-                    return step, "OME Plane DeltaT (median step)"
+                    return _plausible_interval(step, path, "OME Plane DeltaT (median step)")
         return None, None
     if tf.is_imagej:
         md = tf.imagej_metadata or {}
         unit = md.get("tunit") or "sec"
         v = _minutes(md.get("finterval"), unit, path, "finterval")
         if v is not None:
-            return v, f"ImageJ finterval ({md.get('finterval')} {unit})"
+            return _plausible_interval(v, path, f"ImageJ finterval ({md.get('finterval')} {unit})")
     return None, None
 
 

@@ -313,7 +313,9 @@ def make_synthetic_series(
         raise ResourceLimitError(f"{fn}: {n_frames} frames are above the limit of {FRAMES_MAX}")
     n_frames = int(n_frames)
     if frame_interval_min is not None:
-        check_positive(fn, "frame_interval_min", frame_interval_min)
+        from .io import check_frame_interval
+
+        check_frame_interval(frame_interval_min, func=fn)
     check_positive(fn, "length_growth_per_frame", length_growth_per_frame, allow_zero=True)
     check_positive(fn, "radius_growth_um_per_frame", radius_growth_um_per_frame, allow_zero=True)
     drift = np.asarray(drift_um_per_frame, dtype=float)

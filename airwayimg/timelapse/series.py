@@ -25,6 +25,7 @@ outputs of every frame and of the series are published together or not at all.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import warnings
@@ -201,9 +202,15 @@ def _map_frames(jobs, workers: int):
     # at the same CPU time). The variable is set only while the workers start.
     saved = os.environ.get(_MMAP_ENV)
     os.environ.setdefault(_MMAP_ENV, str(4 << 20))
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+    from .._interrupt import wait_result
+    from .worker import start_worker
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                               initializer=start_worker)
     todo = iter(jobs)
     running = deque()
+    stopped = False
+    waiting = None  # the frame being waited for
     try:
         def submit(job):
             fut = pool.submit(run_frame, job)
@@ -217,9 +224,10 @@ def _map_frames(jobs, workers: int):
         if saved is None:
             os.environ.pop(_MMAP_ENV, None)
         while running:
-            fut = running.popleft()
+            fut = waiting = running.popleft()
             try:
-                outcome = fut.result()
+                outcome = wait_result(fut)
+                waiting = None  # its files are the caller's from here
             except BrokenProcessPool:
                 raise AirwayImgError(
                     f"process: a worker process stopped abruptly while processing frame "
@@ -229,15 +237,56 @@ def _map_frames(jobs, workers: int):
             if nxt is not None:
                 submit(nxt)
             yield outcome
+    except BaseException:  # interrupted, a frame failed, or the caller stopped early
+        stopped = True
+        if waiting is not None:
+            running.appendleft(waiting)  # its files, should it finish, are dropped too
+        raise
     finally:
         if saved is None:
             os.environ.pop(_MMAP_ENV, None)
-        for fut in running:
-            fut.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
-        for fut in running:  # frames that finished after a failure: drop their files
-            if fut.done() and not fut.cancelled() and fut.exception() is None:
-                _discard_pending(fut.result().pending)
+        for f in running:
+            f.cancel()
+        if stopped:
+            _stop_workers(pool, jobs)
+        else:
+            pool.shutdown(wait=True, cancel_futures=True)
+        for f in running:  # frames that finished after a failure: drop their files
+            if f.done() and not f.cancelled() and f.exception() is None:
+                _discard_pending(f.result().pending)
+
+
+def _stop_workers(pool, jobs, grace_s: float = 10.0) -> None:
+    """Stop a frame pool's workers now (not after their frames): each is told to stop
+    (SIGTERM: it removes what it staged), killed when it has not within ``grace_s``, and
+    the staging of any that died without its clean-up is removed here."""
+    import signal
+    import time
+
+    from .._publish import remove_staging_of
+
+    # the pool's worker processes (pid -> Process; the executor has no public accessor
+    # before Python 3.14's terminate_workers)
+    procs = dict(getattr(pool, "_processes", None) or {})
+    for proc in procs.values():
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            if proc.is_alive():
+                os.kill(proc.pid, signal.SIGTERM)
+    pool.shutdown(wait=False, cancel_futures=True)  # idle workers are told to exit
+    end = time.monotonic() + grace_s
+    for proc in procs.values():
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            proc.join(max(0.0, end - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(grace_s)
+    pool.shutdown(wait=True, cancel_futures=True)
+    targets = set()
+    for job in jobs:
+        targets.add(job.out_dir)
+        if job.qc_dir is not None:
+            targets.add(job.qc_dir)
+    remove_staging_of(procs, targets)
 
 
 def _shifted_mesh(mesh, drift_um):

@@ -15,7 +15,24 @@ from ..errors import AirwayImgError
 from ..io import OutputBatch, Stack
 from .registration import registration_volume
 
-__all__ = ["FrameJob", "FrameOutcome", "run_frame"]
+__all__ = ["FrameJob", "FrameOutcome", "run_frame", "start_worker"]
+
+_in_worker = False  # this process is a worker of a frame pool (start_worker ran)
+
+
+def start_worker() -> None:
+    """Initializer of a frame pool's worker process.
+
+    Ctrl-C reaches the whole process group: a worker ignores SIGINT and is stopped by its
+    parent (SIGTERM). While it processes a frame, SIGTERM (and SIGINT) stop the frame
+    and remove what it staged (:func:`~airwayimg._interrupt.handle_signals`); between
+    frames the default SIGTERM ends it at once, with nothing staged.
+    """
+    import signal
+
+    global _in_worker
+    _in_worker = True
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @dataclass
@@ -66,6 +83,15 @@ def _release_memory() -> None:
 
 def run_frame(job: FrameJob) -> FrameOutcome:
     """Process one frame into a detached batch (module level: worker processes import it)."""
+    if not _in_worker:  # the caller's process: its own signal handling applies
+        return _run_frame(job)
+    from .._interrupt import handle_signals
+
+    with handle_signals():
+        return _run_frame(job)
+
+
+def _run_frame(job: FrameJob) -> FrameOutcome:
     from ..process import process_params, process_stack
 
     params = process_params(**job.params) if isinstance(job.params, dict) else job.params
