@@ -191,6 +191,46 @@ def test_synth_bad_flags(tmp_path, flags, fragment):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.fixture(scope="module")
+def series(tmp_path_factory):
+    """``synth --frames 3`` (12 x 64 x 64 per frame)."""
+    root = tmp_path_factory.mktemp("series")
+    rc, _, err = run("synth", "--out", root / "t", "--geometry", "straight", "--shape", "12",
+                     "64", "64", "--frames", "3", "--quiet")
+    assert rc == 0, err
+    return root / "t" / "stack.tif"
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--frame-interval", "1e300"], "1e+300 min, is not plausible (outside 0.0001-10000 min)"),
+    (["--frame-interval", "nan"], "must be a number of minutes > 0"),
+    (["--frames", "2:1"], "does not select frames of a series of 3 frames"),
+    (["--frames", "0:99"], "does not select frames"),
+    (["--voxel-size", "2", "1e9", "1e9"], "not plausible"),
+    (["--qc", "QC", "--qc-slices", "40"], "--qc-slices 40 is outside the stack's slices 0..11"),
+])
+def test_time_lapse_bad_flags_refused_before_any_frame(series, tmp_path, flags, fragment):
+    out = tmp_path / "o"
+    flags = [str(out / "qc") if f == "QC" else f for f in flags]
+    rc, _, err = run("process", series, "--out", out, *flags, "--quiet")
+    refused(rc, err, fragment)
+    assert not out.exists()
+
+
+def test_implausible_frame_interval_in_metadata_and_synth(tmp_path):
+    p = tmp_path / "t.tif"
+    tifffile.imwrite(p, np.zeros((3, 4, 32, 32), np.uint8), imagej=True,
+                     metadata={"axes": "TZYX", "finterval": 1e300, "spacing": 2.0})
+    rc, _, err = run("process", p, "--out", tmp_path / "o", "--voxel-size", "2", "0.8", "0.8",
+                     "--quiet")
+    refused(rc, err, str(p), "ImageJ finterval", "is not plausible", "--frame-interval")
+    assert not (tmp_path / "o").exists()
+    rc, _, err = run("synth", "--out", tmp_path / "s", "--frames", "3", "--shape", "8", "32",
+                     "32", "--frame-interval", "1e300", "--quiet")
+    refused(rc, err, "is not plausible")
+    assert not (tmp_path / "s").exists()
+
+
 @pytest.mark.parametrize("argv, fragment", [
     (["model-sweep", "--seeds", "100000000"], "limit of 10000 runs"),
     (["model-sweep", "--stretch", *map(str, range(2000))], "= 20000 runs, above the limit"),
@@ -456,6 +496,44 @@ def test_rerun_replaces_the_result_as_a_whole(sample, tmp_path):
     assert rc == 0, err
     assert not list((out / "report_figures").glob("qc_slice_*"))
     no_leftovers(out)
+
+
+def test_a_replaced_result_leaves_no_folder_of_the_earlier_one(sample, series, tmp_path):
+    out = tmp_path / "out"
+    assert run("process", series, "--out", out, "--qc", out / "qc", "--quiet")[0] == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["t0000", "t0001", "t0002"]
+    assert run("process", series, "--out", out, "--frames", "0:2", "--quiet")[0] == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["t0000", "t0001"]
+    assert not (out / "qc").exists()  # the first run's QC panels and their folders
+    assert run("process", sample["S"], "--out", out, "--overwrite", "--quiet")[0] == 0
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+    assert left == sorted([".airwayimg-results.json", "axis.csv", "branches.csv",
+                           "contours.csv", "geometry.json", "surfaces.vtu"]), left
+
+
+def test_an_interrupted_batch_leaves_no_empty_folder(sample, tmp_path, monkeypatch):
+    pytest.importorskip("distributed", reason="batch needs the dask extra")
+    from airwayimg import _dask
+    from airwayimg.errors import Interrupted
+
+    def interrupted(client, fn, jobs):  # the workers had begun the stacks' folders
+        for job in jobs:
+            stage = job.stack_dir / "process" / ".airwayimg-staging-999999-x"
+            stage.mkdir(parents=True)
+            (stage / "0-axis.csv").write_text("half")
+        raise Interrupted(2)
+        yield
+
+    monkeypatch.setattr(_dask, "dask_client", lambda **kw: contextlib.nullcontext())
+    monkeypatch.setattr(_dask, "map_as_completed", interrupted)
+    kept = tmp_path / "b" / "s128_stack" / "angles"  # a folder that was there before stays
+    kept.mkdir(parents=True)
+    with pytest.raises(KeyboardInterrupt):
+        from airwayimg.batch import run_batch
+
+        run_batch([sample["S"], sample["S"].with_name("truth_lumen.tif")], tmp_path / "b")
+    left = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*"))
+    assert left == ["b", "b/s128_stack", "b/s128_stack/angles"], left
 
 
 def test_another_input_is_refused_without_overwrite(sample, tmp_path):

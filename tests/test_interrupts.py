@@ -42,12 +42,12 @@ def _leftovers(folder) -> list:
 class Run:
     """``python -m airwayimg ARGV`` with its stderr lines collected as they come."""
 
-    def __init__(self, argv):
+    def __init__(self, argv, *, new_session: bool = False):
         env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
         self.t0 = time.monotonic()
         self.proc = subprocess.Popen([sys.executable, "-m", "airwayimg", *map(str, argv)],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                     text=True, env=env)
+                                     text=True, env=env, start_new_session=new_session)
         self.lines: queue.Queue = queue.Queue()
         self.err: list = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -154,3 +154,79 @@ def test_a_killed_run_is_cleared_by_the_next_and_refuses_a_second_meanwhile(stac
         assert main(["process", str(stack["S"]), "--out", str(out), "--quiet"]) == 0
     assert not _leftovers(out)  # ... the next run does
     assert (out / "geometry.json").is_file()
+
+
+@pytest.fixture(scope="module")
+def series(tmp_path_factory):
+    """A 3-frame series and an earlier result of it."""
+    root = tmp_path_factory.mktemp("series_signals")
+    with contextlib.redirect_stdout(_io.StringIO()):
+        assert main(["synth", "--out", str(root / "t"), "--geometry", "straight", "--shape",
+                     "12", "128", "128", "--frames", "3", "--quiet"]) == 0
+        earlier = root / "earlier"
+        assert main(["process", str(root / "t" / "stack.tif"), "--out", str(earlier),
+                     "--qc", str(earlier / "qc"), "--quiet"]) == 0
+    return {"S": root / "t" / "stack.tif", "earlier": earlier}
+
+
+@pytest.mark.parametrize("how", ["SIGTERM to the run", "Ctrl-C to the process group"])
+def test_time_lapse_with_worker_processes_stops_at_once(series, tmp_path, how):
+    """The frames' worker processes are stopped with the run, not waited for; what they
+    staged goes with them and the earlier series result stays as it was."""
+    out = _with_earlier(series, tmp_path)
+    before = _snapshot(out)
+    run = Run(["process", series["S"], "--out", out, "--qc", out / "qc", "--workers", "2",
+               "--overwrite", *SLOW], new_session=True)
+    workers = _wait_for_workers(run.proc.pid, 2)
+    for pid in workers:  # imported (~3 s of CPU) and inside their frame's slices
+        _wait_for_cpu(pid, seconds=5.0)
+    if how.startswith("Ctrl-C"):
+        t = time.monotonic()
+        os.killpg(run.proc.pid, signal.SIGINT)
+        run.proc.wait(60)
+        seconds, signum = time.monotonic() - t, signal.SIGINT
+    else:
+        seconds, signum = run.stop(signal.SIGTERM), signal.SIGTERM
+    assert run.proc.returncode == 128 + signum, "".join(run.err)
+    assert not any("Traceback" in ln for ln in run.err), "".join(run.err)
+    # a frame takes minutes at these settings: waiting for the frames would show here
+    assert seconds < 8, seconds
+    assert _snapshot(out) == before
+    assert not _leftovers(out)
+    for pid in workers:  # no worker left running
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)
+        assert not Path(f"/proc/{pid}").exists() or \
+            Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z"
+
+
+def _wait_for_workers(parent: int, n: int, timeout: float = 120.0) -> list:
+    """The pids of ``n`` worker processes of ``parent`` once they are running a frame."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        kids = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            with contextlib.suppress(OSError, IndexError):
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+                cmd = (stat.parent / "cmdline").read_bytes()
+                if int(fields[1]) == parent and b"spawn_main" in cmd:
+                    kids.append(int(stat.parent.name))
+        if len(kids) >= n:
+            return kids
+        time.sleep(0.2)
+    raise AssertionError(f"no {n} worker processes of {parent} within {timeout} s")
+
+
+def _wait_for_cpu(pid: int, seconds: float, timeout: float = 180.0) -> None:
+    """Until process ``pid`` has used ``seconds`` of CPU time (or it is gone)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return
+        if (int(fields[11]) + int(fields[12])) / tick >= seconds:
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"process {pid} used under {seconds} s of CPU in {timeout} s")
