@@ -1758,7 +1758,8 @@ def _check_channel(channel, path):
         raise StackReadError(f"{path}: --channel must be an integer, got {channel!r}") from None
 
 
-def read_stack(path, *, voxel_size_um=None, channel=None, work_bytes_per_voxel=0.0) -> Stack:
+def read_stack(path, *, voxel_size_um=None, channel=None, lazy=False,
+               work_bytes_per_voxel=0.0) -> Stack:
     """Read a Z-stack as (Z, Y, X) with its voxel size in um.
 
     Parameters
@@ -1775,18 +1776,22 @@ def read_stack(path, *, voxel_size_um=None, channel=None, work_bytes_per_voxel=0
     channel : int, optional
         Channel index (0-based) of a multi-channel stack (required when it has
         more than one channel).
+    lazy : bool, optional
+        Keep a microscope file's pixels as its lazy Dask array (read when used, one
+        chunk at a time: what ``process`` does, so a big OME-Zarr never sits in memory
+        whole) instead of reading them into memory (default).
     work_bytes_per_voxel : float, optional
         Memory the caller will need per voxel once the stack is read (the
         reconstruction passes its working memory): checked, with the bytes the pixels
-        take when decoded, against the available memory from the file's header, before
-        any pixel is read (see :mod:`airwayimg._limits`).
+        take when decoded (none when ``lazy``), against the available memory from the
+        file's header, before any pixel is read (see :mod:`airwayimg._limits`).
 
     Returns
     -------
     Stack
         ``data`` keeps the file's dtype; an uncompressed contiguous TIFF is
         memory-mapped read-only (``np.memmap``), others are read into memory
-        (use :func:`open_stack` to keep a vendor file lazy). ``reader`` says which
+        (``lazy=True`` or :func:`open_stack` keep a vendor file lazy). ``reader`` says which
         library read the file and which metadata gave the voxel size.
 
     Raises
@@ -1832,13 +1837,15 @@ def read_stack(path, *, voxel_size_um=None, channel=None, work_bytes_per_voxel=0
                 f"{path} is a time series of {stack.n_frames} frames (T axis); 'process' reads "
                 "one time point: export one time point as its own stack"
             )
-        lazy = stack.data
-        _check_read_memory(path, tuple(lazy.shape), lazy.dtype,
-                           float(np.prod([float(v) for v in lazy.shape])) * lazy.dtype.itemsize,
+        pixels = stack.data
+        decoded = 0.0 if lazy else (float(np.prod([float(v) for v in pixels.shape]))
+                                    * pixels.dtype.itemsize)
+        _check_read_memory(path, tuple(pixels.shape), pixels.dtype, decoded,
                            work_bytes_per_voxel)
-        stack.data = _load(stack.data)
-        stack.frames = stack.data[None]
-        stack.metadata["lazy"] = False
+        if not lazy:
+            stack.data = _load(stack.data)
+            stack.frames = stack.data[None]
+        stack.metadata["lazy"] = bool(lazy)
         return stack
     if path.is_dir():
         layout = _folder_layout(path)

@@ -294,7 +294,7 @@ def process_stack(
     """
     import contextlib
 
-    from ._limits import PIPELINE_BYTES_PER_VOXEL, check_reconstruction
+    from ._limits import STREAM_BYTES_PER_VOXEL, check_reconstruction
     from ._validate import check_choice, resolve_seed
     from .errors import ParameterError
     from .io import MESH_FORMATS
@@ -359,8 +359,9 @@ def process_stack(
         if qc_dir is not None:
             batch.check(Path(qc_dir) / "qc_slice_000.png")
         if stack is None:
+            # lazily: the pipeline reads the slices as it goes (a TIFF is memory-mapped)
             stack = read_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
-                               work_bytes_per_voxel=PIPELINE_BYTES_PER_VOXEL)
+                               lazy=True, work_bytes_per_voxel=STREAM_BYTES_PER_VOXEL)
         check_reconstruction(str(input_path), stack.shape, stack.voxel_size_um, params)
         n_z = stack.shape[0]
         if qc_slices is not None and max(qc_slices) >= n_z:
@@ -464,7 +465,8 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
         parent process then never imports the reconstruction stages).
     **kwargs
         The other keywords of :func:`process_stack` (``export``, ``seed``, ``workers``,
-        ``qc_dir``, ``qc_slices``, ``progress``).
+        ``qc_dir``, ``qc_slices``, ``progress``). ``workers`` None (default): as many
+        threads as cores (at most 8) for a single stack, one process for a series.
 
     Returns
     -------
@@ -475,18 +477,20 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
     ParameterError
         ``frames`` or ``frame_interval_min`` for a single stack.
     """
-    from ._limits import PIPELINE_BYTES_PER_VOXEL
+    from ._limits import STREAM_BYTES_PER_VOXEL
     from .errors import ParameterError
     from .io import open_stack
 
     stack = open_stack(input_path, voxel_size_um=voxel_size_um, channel=channel,
                        frame_interval_min=frame_interval_min,
-                       work_bytes_per_voxel=PIPELINE_BYTES_PER_VOXEL)
+                       work_bytes_per_voxel=STREAM_BYTES_PER_VOXEL)
+    workers = kwargs.pop("workers", None)
     if stack.n_frames > 1:
         from .timelapse import process_series
 
         return process_series(input_path, stack=stack, frames=frames, out_dir=out_dir,
-                              params=params, **kwargs)
+                              params=params, workers=1 if workers is None else workers,
+                              **kwargs)
     if frames is not None or frame_interval_min is not None:
         flag = "--frames" if frames is not None else "--frame-interval"
         raise ParameterError(
@@ -496,4 +500,18 @@ def process_input(input_path, *, frames=None, frame_interval_min=None, voxel_siz
     if isinstance(params, dict):
         params = process_params(**params)
     out = out_dir if out_dir is not None else default_output_dir(input_path)
-    return process_stack(stack, out_dir=out, params=params, **kwargs)
+    return process_stack(stack, out_dir=out, params=params,
+                         workers=_slice_workers() if workers is None else workers,
+                         **kwargs)
+
+
+def _slice_workers() -> int:
+    """Threads for the slice stages of one stack: the cores this process may use, at
+    most 8 (the results do not depend on it: every slice has its own seed)."""
+    import os
+
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(int(n), 8))

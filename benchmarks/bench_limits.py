@@ -4,7 +4,8 @@ Run: ``python benchmarks/bench_limits.py [--quick]``. It prints
 
 1. the peak resident memory of ``airwayimg process`` (a child process, ``ru_maxrss``) on
    synthetic stacks of two or three sizes, the bytes per voxel of the slope between them and
-   the ratio to ``PIPELINE_BYTES_PER_VOXEL`` (the estimate must be >= 1x the measure);
+   the ratio to ``STREAM_BYTES_PER_VOXEL + BOX_BYTES_PER_VOXEL`` (the tissue fills these
+   stacks; the estimate must be >= 1x the measure);
 2. the same for ``airwayimg synth`` against ``SYNTH_BYTES_PER_VOXEL``;
 3. the time of one model step at a few cell counts, extrapolated to ``MODEL_CELLS_MAX``
    (one step must stay near a second: Ctrl-C is answered between steps);
@@ -66,7 +67,8 @@ def memory(root: Path, quick: bool) -> None:
         proc_pts.append((voxels, peak_p))
         print(f"  {shape}: synth peak {peak / 2**20:.0f} MiB ({sec:.0f} s), process peak "
               f"{peak_p / 2**20:.0f} MiB ({sec_p:.0f} s)")
-    for name, pts, est in (("process", proc_pts, _limits.PIPELINE_BYTES_PER_VOXEL),
+    for name, pts, est in (("process", proc_pts,
+                            _limits.STREAM_BYTES_PER_VOXEL + _limits.BOX_BYTES_PER_VOXEL),
                            ("synth", synth_pts, _limits.SYNTH_BYTES_PER_VOXEL)):
         b = _slope(pts)
         print(f"{name}: {b:.1f} bytes per voxel measured (slope), {est} estimated: "

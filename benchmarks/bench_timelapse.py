@@ -1,7 +1,8 @@
 """Time-lapse benchmark: ``airwayimg process`` and ``angles`` on a synthetic series.
 
 Run:  python benchmarks/bench_timelapse.py [--frames 10] [--shape 60 512 512] [--workers 2]
-                                          [--geometry banana] [--tracks 200] [--keep DIR]
+                                          [--geometry banana] [--tracks 200] [--seed 0]
+                                          [--class-seeds 5] [--keep DIR]
 
 It writes a synthetic series with ``airwayimg synth --frames N`` (a tube that lengthens 1 %
 and widens 0.25 um per frame and drifts 1.2, -0.8, 0.4 um per frame, spindle tracks of known
@@ -9,7 +10,8 @@ rotation with 2 degrees of noise per component), then prints:
 
 - speed: wall time of ``airwayimg process`` on the series with ``--workers`` processes, in
   a fresh subprocess, against the target of 60 s for 10 frames of 60 x 512 x 512; the wall
-  time of one frame alone for comparison;
+  time of one frame alone for comparison; the CPU time of both (which a loaded machine
+  changes far less than the wall time);
 - memory: the peak of the summed RSS of the whole process tree (the parent and its
   workers, sampled every 50 ms from /proc: Linux only) against the target
   ``workers x the single-frame peak + 200 MB`` (the single-frame peak is VmHWM of a
@@ -18,7 +20,8 @@ rotation with 2 degrees of noise per component), then prints:
   stations to the truth centre line; targets 1 / 3 um), drift error (target 1 um),
   ``shape_index_rho`` error (target 2 %), lumen radius error;
 - spindle classification at the default threshold: on the processed series (every track
-  measured end to end), and on 4000 further synthetic tracks (2000 fixed with true
+  measured end to end), and on 4000 further synthetic tracks per seed, for
+  ``--class-seeds`` seeds (2000 fixed with true
   rotation <= 5 deg, 2000 rotating with >= 30 deg, 2 deg noise; directions only), target
   >= 95 % correct.
 
@@ -78,7 +81,11 @@ def _tree_rss_kb(root: int) -> int:
 
 
 def _run(argv, *, sample=False):
-    """Run ``airwayimg argv`` in a subprocess: (seconds, own peak kB, tree peak kB)."""
+    """Run ``airwayimg argv`` in a subprocess: (seconds, own peak kB, tree peak kB, CPU
+    seconds of the subprocess and its workers)."""
+    import resource
+
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -101,7 +108,9 @@ def _run(argv, *, sample=False):
     if proc.returncode:
         raise SystemExit(f"airwayimg {' '.join(argv)} failed:\n{err}")
     own = int(next(ln.split()[1] for ln in err.splitlines() if ln.startswith("peak_rss_kb")))
-    return seconds, own, peak[0]
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
+    return seconds, own, peak[0], cpu
 
 
 def _classification_only(n_each: int, noise_deg: float, seed: int = 11) -> dict:
@@ -133,6 +142,8 @@ def main(argv=None) -> int:
     ap.add_argument("--geometry", default="banana")
     ap.add_argument("--tracks", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--class-seeds", type=int, default=5,
+                    help="seeds of the directions-only classification check")
     ap.add_argument("--keep", metavar="DIR", help="work in DIR and keep the files")
     args = ap.parse_args(argv)
 
@@ -159,11 +170,11 @@ def main(argv=None) -> int:
     stack = open_stack(syn / "stack.tif")
     frame0 = write_stack_tiff(work / "frame0.tif", stack.frames[0],
                               voxel_size_um=stack.voxel_size_um)
-    t_one, peak_one, _ = _run(["process", str(frame0), "--out", str(work / "frame0"),
+    t_one, peak_one, _, cpu_one = _run(["process", str(frame0), "--out", str(work / "frame0"),
                                "--quiet"])
     # the series
     out = work / "out"
-    t_series, _, peak_tree = _run(["process", str(syn / "stack.tif"), "--out", str(out),
+    t_series, _, peak_tree, cpu_series = _run(["process", str(syn / "stack.tif"), "--out", str(out),
                                    "--workers", str(args.workers), "--quiet"], sample=True)
     target_s = 60.0 * args.frames / 10 * (args.shape[0] * args.shape[1] * args.shape[2]
                                           / (60 * 512 * 512))
@@ -171,6 +182,10 @@ def main(argv=None) -> int:
     print(f"speed: {args.frames} frames with --workers {args.workers}: {t_series:.1f} s "
           f"(target {target_s:.0f} s: {'met' if t_series <= target_s else 'NOT met'}); "
           f"one frame alone {t_one:.1f} s; {t_series / args.frames:.1f} s per frame")
+    print(f"CPU time (user + sys, the process and its workers; hardly depends on the load): "
+          f"series {cpu_series:.1f} s, one frame alone {cpu_one:.1f} s; on an idle machine "
+          f"the series takes at least {cpu_series / min(args.workers, os.cpu_count() or 1):.0f}"
+          f" s of wall time with {args.workers} workers")
     print(f"memory: peak of the process tree {peak_tree / 1024:.0f} MB; one frame alone "
           f"{peak_one / 1024:.0f} MB; limit {args.workers} x {peak_one / 1024:.0f} + 200 = "
           f"{limit_kb / 1024:.0f} MB ({'met' if peak_tree <= limit_kb else 'NOT met'})")
@@ -204,8 +219,11 @@ def main(argv=None) -> int:
           f"rho: worst {acc['rho_error_pct'].abs().max():.2f} % (target 2)")
     series_json = json.loads((out / "series.json").read_text())
     how = {p["measured_by"] for p in series_json["drift"]["per_frame"]}
+    true_drift = truth[["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy(float)
+    cells_only = max(float(np.linalg.norm(np.subtract(p["cells_only_um"], true_drift[i])))
+                     for i, p in enumerate(series_json["drift"]["per_frame"]))
     print(f"drift measured by: {', '.join(sorted(how))}; cells-only worst error "
-          f"{max(np.linalg.norm(np.subtract(p['cells_only_um'], truth.loc[i, ['drift_x_um', 'drift_y_um', 'drift_z_um']].to_numpy(float))) for i, p in enumerate(series_json['drift']['per_frame'])):.2f} um")
+          f"{cells_only:.2f} um")
 
     # spindle tracks, end to end
     t0 = time.perf_counter()
@@ -220,10 +238,14 @@ def main(argv=None) -> int:
           f"(fixed {100 * (j.loc[j.true == 'fixed', 'class'] == 'fixed').mean():.1f} %, "
           f"rotating {100 * (j.loc[j.true == 'rotating', 'class'] == 'rotating').mean():.1f} %)")
     for noise in (2.0, 3.0):
-        c = _classification_only(2000, noise)
-        print(f"tracks (directions only, {noise:g} deg noise, 2000 + 2000): fixed "
-              f"{100 * c['fixed']:.2f} %, rotating {100 * c['rotating']:.2f} % right "
-              "(target >= 95 %)")
+        per_seed = [_classification_only(2000, noise, seed=seed)
+                    for seed in range(args.seed + 11, args.seed + 11 + args.class_seeds)]
+        fixed = [c["fixed"] for c in per_seed]
+        rotating = [c["rotating"] for c in per_seed]
+        print(f"tracks (directions only, {noise:g} deg noise, 2000 + 2000 per seed, "
+              f"{len(per_seed)} seeds): fixed {100 * min(fixed):.2f}-{100 * max(fixed):.2f} %, "
+              f"rotating {100 * min(rotating):.2f}-{100 * max(rotating):.2f} % right "
+              "(worst to best seed; target >= 95 %)")
     load1 = os.getloadavg()
     print(f"machine load (1, 5, 15 min): before {load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f}, "
           f"after {load1[0]:.1f} {load1[1]:.1f} {load1[2]:.1f} on {os.cpu_count()} cores")

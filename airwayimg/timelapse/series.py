@@ -62,7 +62,7 @@ from .registration import (
     register_translation,
     registration_bin,
 )
-from .worker import FrameJob, run_frame
+from .worker import FrameJob, run_frame, start_worker
 
 __all__ = [
     "FRAMES_DIR",
@@ -203,7 +203,6 @@ def _map_frames(jobs, workers: int):
     saved = os.environ.get(_MMAP_ENV)
     os.environ.setdefault(_MMAP_ENV, str(4 << 20))
     from .._interrupt import wait_result
-    from .worker import start_worker
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                initializer=start_worker)
@@ -231,7 +230,8 @@ def _map_frames(jobs, workers: int):
             except BrokenProcessPool:
                 raise AirwayImgError(
                     f"process: a worker process stopped abruptly while processing frame "
-                    f"{fut.frame} (out of memory?); try fewer --workers"
+                    f"{fut.frame} (killed, out of memory, or crashed: a crash leaves a "
+                    "traceback above); try fewer --workers"
                 ) from None
             nxt = next(todo, None)
             if nxt is not None:
@@ -406,10 +406,11 @@ def process_series(
     out = Path(out_dir) if out_dir is not None else default_output_dir(input_path)
     n_proc = max(1, min(int(workers), len(selected)))
     threads = max(1, int(workers) // n_proc)
-    from .._limits import PIPELINE_BYTES_PER_VOXEL, check_memory
+    from .._limits import BOX_BYTES_PER_VOXEL, STREAM_BYTES_PER_VOXEL, check_memory
 
     fz, fy, fx = (int(v) for v in stack.frames.shape[1:])
-    check_memory(n_proc * float(fz) * fy * fx * PIPELINE_BYTES_PER_VOXEL,
+    # the tissue's box may be the whole frame
+    check_memory(n_proc * float(fz) * fy * fx * (STREAM_BYTES_PER_VOXEL + BOX_BYTES_PER_VOXEL),
                  f"{src}: {n_proc} frame(s) of {fz} x {fy} x {fx} voxels at a time",
                  hint="use fewer --workers, crop or bin the series, or free memory")
     from ..io import FrameSequence

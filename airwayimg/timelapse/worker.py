@@ -20,21 +20,6 @@ __all__ = ["FrameJob", "FrameOutcome", "run_frame", "start_worker"]
 _in_worker = False  # this process is a worker of a frame pool (start_worker ran)
 
 
-def start_worker() -> None:
-    """Initializer of a frame pool's worker process.
-
-    Ctrl-C reaches the whole process group: a worker ignores SIGINT and is stopped by its
-    parent (SIGTERM). While it processes a frame, SIGTERM (and SIGINT) stop the frame
-    and remove what it staged (:func:`~airwayimg._interrupt.handle_signals`); between
-    frames the default SIGTERM ends it at once, with nothing staged.
-    """
-    import signal
-
-    global _in_worker
-    _in_worker = True
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 @dataclass
 class FrameJob:
     """Everything a worker needs for one frame (small and picklable)."""
@@ -67,6 +52,27 @@ class FrameOutcome:
     pending: list
     surfaces: object  # the meshio.Mesh of the frame's surfaces.vtu
     notes: list
+
+
+def start_worker() -> None:
+    """Set up a worker process (the pool's initializer).
+
+    A worker that crashes (a fault in compiled code) writes the Python traceback of every
+    thread to stderr before it dies, so the parent's "stopped abruptly" is not all there
+    is to go on. Ctrl-C reaches the whole process group: a worker ignores SIGINT and is
+    stopped by its parent (SIGTERM). While it processes a frame, SIGTERM (and SIGINT)
+    stop the frame and remove what it staged (:func:`~airwayimg._interrupt.handle_signals`);
+    between frames the default SIGTERM ends it at once, with nothing staged.
+    """
+    import faulthandler
+    import signal
+    import sys
+
+    global _in_worker
+    _in_worker = True
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not faulthandler.is_enabled() and sys.stderr is not None:
+        faulthandler.enable(file=sys.stderr)
 
 
 def _release_memory() -> None:

@@ -44,7 +44,10 @@ class _Field:
     def __init__(self, mask, voxel, lo, hi, shape, origin=(0, 0, 0)):
         self.voxel = np.asarray(voxel, float)  # (dz, dy, dx)
         self.lo = np.asarray(lo, float)
-        self.data = np.ascontiguousarray(_region(mask, origin, lo, hi), dtype=np.float32)
+        data = np.ascontiguousarray(_region(mask, origin, lo, hi))
+        # a bool mask is sampled as its bytes (0 / 1, the same sums as float32 values)
+        self.data = data.view(np.uint8) if data.dtype == bool else data.astype(np.float32,
+                                                                                 copy=False)
         self.shape = np.asarray(shape, float)
 
     def index(self, xyz):
@@ -68,8 +71,8 @@ class _Field:
 
 @numba.njit(cache=True, nogil=True)
 def _trilinear(data, idx, lo, hi):  # pragma: no cover - compiled
-    """Trilinear samples of a float32 volume at (3, N) index coordinates, each first
-    clipped to [lo, hi] per axis; 0 outside the volume. The same numbers as
+    """Trilinear samples of a float32 (or 0 / 1 uint8) volume at (3, N) index
+    coordinates, each first clipped to [lo, hi] per axis; 0 outside the volume. The same numbers as
     ``ndimage.map_coordinates(data, np.clip(idx, lo, hi), order=1, mode='constant',
     prefilter=False)`` (float64 sums of the eight corners, rounded to float32), about
     3x faster: the cross-sections of the refinement sample millions of points."""
@@ -125,6 +128,20 @@ _IN_PLANE = np.zeros((3, 3, 3), bool)
 _IN_PLANE[1] = True  # 8-connectivity inside each station's plane, none across stations
 
 
+def _dilate_in_plane(mask):
+    """Each (n, n) plane of a (k, n, n) mask dilated by the 3 x 3 square (False beyond
+    the plane): ``ndimage.binary_dilation(mask, structure=_IN_PLANE)``, by shifted ORs."""
+    out = mask.copy()
+    _, ny, nx = mask.shape
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy == dx == 0:
+                continue
+            dst = out[:, max(dy, 0):ny + min(dy, 0), max(dx, 0):nx + min(dx, 0)]
+            dst |= mask[:, max(-dy, 0):ny + min(-dy, 0), max(-dx, 0):nx + min(-dx, 0)]
+    return out
+
+
 def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
                     want_perimeter=False, smooth_um=0.0):
     """Cut ``fld`` with the planes perpendicular to ``tangents`` at ``stations``.
@@ -173,7 +190,7 @@ def _cross_sections(fld, stations, tangents, *, half_um, step_um, search_um,
             chosen[i] = lab[i].flat[j]
     found = chosen > 0
     comp = (lab == chosen[:, None, None]) & found[:, None, None]
-    ring = ndimage.binary_dilation(comp, structure=_IN_PLANE)
+    ring = _dilate_in_plane(comp)
     w = np.where(ring & inbox, vals, 0.0)
     wsum = w.sum(axis=(1, 2))
     safe = np.where(wsum > 0, wsum, 1.0)
