@@ -63,9 +63,10 @@ __all__ = [
 #: 100 um: coarser than any image in which an embryonic airway is visible).
 VOXEL_SIZE_RANGE_UM = (0.01, 100.0)
 
-#: Smallest and largest plausible time between two frames of a series, minutes (6 ms:
-#: faster than any volume scan; a week: longer than an explant lives).
-FRAME_INTERVAL_RANGE_MIN = (1e-4, 1e4)
+#: Smallest and largest plausible time between two frames of a series, minutes (60 us:
+#: faster than any volume scan, even of a light sheet; a week: longer than an explant
+#: lives). Outside is a unit slip, not a recording.
+FRAME_INTERVAL_RANGE_MIN = (1e-6, 1e4)
 
 #: Working memory of the slice stages per voxel of the whole field, bytes: the stack is
 #: streamed slice by slice into three bit-packed masks (3/8 B), plus the selection's cached

@@ -202,7 +202,7 @@ def series(tmp_path_factory):
 
 
 @pytest.mark.parametrize("flags, fragment", [
-    (["--frame-interval", "1e300"], "1e+300 min, is not plausible (outside 0.0001-10000 min)"),
+    (["--frame-interval", "1e300"], "1e+300 min, is not plausible (outside 1e-06-10000 min)"),
     (["--frame-interval", "nan"], "must be a number of minutes > 0"),
     (["--frames", "2:1"], "does not select frames of a series of 3 frames"),
     (["--frames", "0:99"], "does not select frames"),
