@@ -23,8 +23,9 @@ of the method's points nearest that branch, outside the junction zone (one outer
 around the true branch point); the branch-point error (nearest junction node, um);
 ``spur``: method branches with more than one lumen radius of length farther than 5 um
 from every true branch; ``dR%``: our per-branch lumen radius (median) against the truth
-(the skeleton gives no radius); ``s``: seconds of the centre-line step on the mask
-(the segmentation is not timed). Then, per method, how many stacks meet each target:
+(the skeleton gives no radius); ``s``: wall-clock seconds of the centre-line step on
+the mask (the segmentation is not timed), ``cpu_s`` its CPU seconds (steadier than
+wall time on a loaded machine). Then, per method, how many stacks meet each target:
 every branch covered >= 90 %, per-branch mean <= 1 um and max <= 3 um, branch point
 within 3 um, no spurious branch, radius within 3 %. Timings are of a shared 2-core
 machine: compare the two methods' columns, not runs on different days.
@@ -94,20 +95,20 @@ def _truth_loops(lumen):
 def ours(loops, lumen, outer, voxel):
     from airwayimg.reconstruct.axis import compute_axis
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     axis, _ = compute_axis(loops, lumen, outer, voxel_size_um=voxel)
-    sec = time.perf_counter() - t0
+    sec, cpu = time.perf_counter() - t0, time.process_time() - c0
     branches = [axis.branch(b).points_um for b in range(axis.n_branches)]
     radii = [axis.branch_medians(b)["lumen_radius_um"] for b in range(axis.n_branches)]
     bps = axis.tree.nodes_um[[t == "branch point" for t in axis.tree.node_types]]
-    return branches, radii, bps, sec
+    return branches, radii, bps, sec, cpu
 
 
 def skeleton_tree(lumen, voxel, prune_um):
     from skan import Skeleton, summarize
     from skimage.morphology import skeletonize
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     skel = skeletonize(lumen)
     sk = Skeleton(skel, spacing=voxel)
     table = summarize(sk, separator="_")
@@ -123,8 +124,9 @@ def skeleton_tree(lumen, voxel, prune_um):
     for c in coords[:, ::-1]:
         if not any(np.linalg.norm(c - q) < 3 * max(voxel) for q in bps):
             bps.append(c)
-    sec = time.perf_counter() - t0
-    return branches, [float("nan")] * len(branches), np.asarray(bps).reshape(-1, 3), sec
+    sec, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return (branches, [float("nan")] * len(branches), np.asarray(bps).reshape(-1, 3), sec,
+            cpu)
 
 
 def score(stack, branches, radii, bps):
@@ -181,7 +183,7 @@ def main(argv=None):
     names = args.only or (QUICK if args.quick else list(STACKS))
     rows = []
     cols = ["cov0", "cov1", "cov2", "mean0", "max0", "mean1", "max1", "mean2", "max2", "bp",
-            "spur", "dR%", "s"]
+            "spur", "dR%", "s", "cpu_s"]
     print(f"mask: {args.mask}; ours first, then the skeleton tree (skan)")
     print(f"{'stack':20s} {'method':8s} " + " ".join(f"{c:>6s}" for c in cols))
     for name in names:
@@ -206,7 +208,8 @@ def main(argv=None):
                     got = ours(loops, lumen, outer, voxel)
                 else:
                     got = skeleton_tree(main_lumen, voxel, stack.lumen_radius_um)
-                row = {"stack": name, "method": method, **score(stack, *got[:3]), "s": got[3]}
+                row = {"stack": name, "method": method, **score(stack, *got[:3]), "s": got[3],
+                       "cpu_s": got[4]}
             except Exception as exc:  # a failed run is a row, not the end of the table
                 row = {"stack": name, "method": method, "error": str(exc)}
             rows.append(row)

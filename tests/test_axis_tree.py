@@ -298,3 +298,38 @@ def test_a_box_of_the_masks_gives_the_whole_stacks_tree(tree_case):
         got, _ = compute_axis(loops, lumen[box], outer[box], voxel_size_um=s.voxel_size_um,
                               origin_px=lo, stack_shape=lumen.shape)
         _same_axis(got, ax)
+
+
+def test_partition_by_blocks_is_the_voxel_rule(tree_case):
+    """Each path's part of the lumen, decided block by block, is exactly the per-voxel
+    rule: a voxel leaves path i when it is outside i's tube and relatively nearer
+    (distance / radius, infinite beyond the bound) to another path's line."""
+    from scipy.spatial import cKDTree
+
+    from airwayimg.reconstruct.axis.tree import _dense, _Partition
+
+    s, axis = tree_case
+    voxel = np.asarray(s.voxel_size_um)
+    lumen = s.lumen_mask
+    parent = np.concatenate([axis.branch(0).points_um, axis.branch(1).points_um[1:]])
+    lines = [parent, axis.branch(2).points_um]
+    radii = np.array([s.lumen_radius_um, s.lumen_radius_um * 0.8])
+    tol = 0.25 * voxel.min()
+    part = _Partition(lumen, voxel, lumen.shape, 3.0 * s.lumen_radius_um, (0, 0, 0))
+    got = part.fields(lines, radii, tol)
+    idx = np.argwhere(lumen)
+    xyz = idx[:, ::-1] * voxel[::-1]
+    bound = 1.6 * radii.max() + 2.0 * voxel.max()
+    d = np.stack([cKDTree(_dense(ln, 0.5 * voxel.min())).query(xyz, distance_upper_bound=bound)[0]
+                  for ln in lines]).astype(np.float32)
+    rel = d / radii.astype(np.float32)[:, None]
+    n_lost = []
+    for i, (_, sub, lo) in enumerate(got):
+        lose = (d[i] > radii[i] + tol) & (rel[1 - i] < rel[i])
+        want = np.zeros(lumen.shape, bool)
+        want[tuple(idx[~lose].T)] = True
+        hi = lo + np.array(sub.shape)
+        np.testing.assert_array_equal(sub, want[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]])
+        n_lost.append(int(np.count_nonzero(lumen[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+                                           & ~sub)))
+    assert min(n_lost) > 0  # each path does lose the other's voxels near the junction
