@@ -39,6 +39,7 @@ from .errors import ParameterError, ResourceLimitError
 
 __all__ = [
     "VOXEL_SIZE_RANGE_UM",
+    "FRAME_INTERVAL_RANGE_MIN",
     "STREAM_BYTES_PER_VOXEL",
     "BOX_BYTES_PER_VOXEL",
     "STICK_LENGTH_MAX_PX",
@@ -61,6 +62,11 @@ __all__ = [
 #: Smallest and largest plausible voxel edge, um (10 nm: 20x below optical resolution;
 #: 100 um: coarser than any image in which an embryonic airway is visible).
 VOXEL_SIZE_RANGE_UM = (0.01, 100.0)
+
+#: Smallest and largest plausible time between two frames of a series, minutes (60 us:
+#: faster than any volume scan, even of a light sheet; a week: longer than an explant
+#: lives). Outside is a unit slip, not a recording.
+FRAME_INTERVAL_RANGE_MIN = (1e-6, 1e4)
 
 #: Working memory of the slice stages per voxel of the whole field, bytes: the stack is
 #: streamed slice by slice into three bit-packed masks (3/8 B), plus the selection's cached

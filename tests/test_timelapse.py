@@ -269,6 +269,12 @@ def test_angles_of_tracks(series_run, capsys):
     assert summary["rotation_threshold_deg"] == 17.5 and summary["model"] is None
     counts = {k: v["n"] for k, v in summary["classes"].items()}
     assert sum(counts.values()) == 12 == len(dyn)
+    # the printed table: one row per class, its count and the KS p against random orientation
+    lines = printed.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.split()[:2] == ["class", "n"])
+    assert {"axis_ks_p", "in_plane_ks_p"} <= set(lines[head].split())
+    printed_rows = [lines[head + k].split() for k in (1, 2, 3)]
+    assert {r[0]: int(r[1]) for r in printed_rows} == counts
     assert summary["classes"]["fixed"]["angles"] is None or \
         "p_value" in summary["classes"]["fixed"]["angles"]["angles"]["angle_to_axis_deg"]
     angles_summary = json.loads((out / "angles_summary.json").read_text())
@@ -416,3 +422,30 @@ def test_napari_points_without_ids_are_linked_into_tracks(series_run, tmp_path):
                                                       cls=("class", "first"))
     assert sorted(dyn["n_observations"]) == sorted(truth["n"])
     assert sorted(dyn["class"]) == sorted(truth["cls"])
+
+
+class _CrashesInWorker:
+    """A frame source whose reading crashes the process (a fault in compiled code)."""
+
+    def __array__(self, dtype=None, copy=None):
+        import ctypes
+
+        ctypes.string_at(0)  # reads address 0: SIGSEGV
+
+
+def test_a_worker_that_crashes_is_one_sentence(capfd):
+    """A worker process that dies (here a segfault) stops the series with one sentence
+    naming the frame, and leaves the fault's traceback on stderr."""
+    from airwayimg.errors import AirwayImgError
+    from airwayimg.timelapse.series import _map_frames
+    from airwayimg.timelapse.worker import FrameJob
+
+    jobs = [FrameJob(source=_CrashesInWorker(), frame=t, time_min=None,
+                     voxel_size_um=(1.0, 1.0, 1.0), voxel_size_source=None, reader={},
+                     metadata={}, input_path="x.tif", out_dir="unused", export_name=None,
+                     qc_dir=None, qc_slices=None, params={}, seed=0, threads=1, n_frames=2)
+            for t in range(2)]
+    with pytest.raises(AirwayImgError, match="stopped abruptly while processing frame 0"):
+        list(_map_frames(jobs, 2))
+    err = capfd.readouterr().err
+    assert "Fatal Python error: Segmentation fault" in err and "__array__" in err

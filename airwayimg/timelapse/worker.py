@@ -15,7 +15,9 @@ from ..errors import AirwayImgError
 from ..io import OutputBatch, Stack
 from .registration import registration_volume
 
-__all__ = ["FrameJob", "FrameOutcome", "run_frame"]
+__all__ = ["FrameJob", "FrameOutcome", "run_frame", "start_worker"]
+
+_in_worker = False  # this process is a worker of a frame pool (start_worker ran)
 
 
 @dataclass
@@ -52,6 +54,27 @@ class FrameOutcome:
     notes: list
 
 
+def start_worker() -> None:
+    """Set up a worker process (the pool's initializer).
+
+    A worker that crashes (a fault in compiled code) writes the Python traceback of every
+    thread to stderr before it dies, so the parent's "stopped abruptly" is not all there
+    is to go on. Ctrl-C reaches the whole process group: a worker ignores SIGINT and is
+    stopped by its parent (SIGTERM). While it processes a frame, SIGTERM (and SIGINT)
+    stop the frame and remove what it staged (:func:`~airwayimg._interrupt.handle_signals`);
+    between frames the default SIGTERM ends it at once, with nothing staged.
+    """
+    import faulthandler
+    import signal
+    import sys
+
+    global _in_worker
+    _in_worker = True
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if not faulthandler.is_enabled() and sys.stderr is not None:
+        faulthandler.enable(file=sys.stderr)
+
+
 def _release_memory() -> None:
     """Give the freed heap back to the system (glibc ``malloc_trim``), so a worker that
     has processed a frame starts the next one as small as a fresh process would."""
@@ -66,6 +89,15 @@ def _release_memory() -> None:
 
 def run_frame(job: FrameJob) -> FrameOutcome:
     """Process one frame into a detached batch (module level: worker processes import it)."""
+    if not _in_worker:  # the caller's process: its own signal handling applies
+        return _run_frame(job)
+    from .._interrupt import handle_signals
+
+    with handle_signals():
+        return _run_frame(job)
+
+
+def _run_frame(job: FrameJob) -> FrameOutcome:
     from ..process import process_params, process_stack
 
     params = process_params(**job.params) if isinstance(job.params, dict) else job.params
