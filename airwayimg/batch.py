@@ -60,6 +60,7 @@ from .io import (
     content_sha256,
     is_stack_folder,
     natural_sort_key,
+    regular_file_kind,
     write_csv,
     write_json,
 )
@@ -397,6 +398,9 @@ def collect_stacks(inputs, *, exclude=None) -> pd.DataFrame:
                 raise ParameterError(f"batch: the pattern {arg!r} matches no stack")
             for f in found:
                 add_plain(f)
+        elif p.exists():  # a FIFO, a device or a socket: never read
+            raise ParameterError(
+                f"batch: input {arg} is {regular_file_kind(p)}, not a stack file or folder")
         else:
             raise ParameterError(f"batch: input {arg} does not exist")
     if not rows:

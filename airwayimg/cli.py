@@ -613,7 +613,6 @@ def _add_sweep_args(p: argparse.ArgumentParser) -> None:
 
 
 def _run_sweep(args) -> int:
-    import json
 
     from ._limits import SWEEP_RUNS_MAX
     from ._progress import ProgressBar
@@ -629,15 +628,10 @@ def _run_sweep(args) -> int:
     base = _model_params(args)
     measured = None
     if args.match_angles:
+        from .io import read_json
         from .model.sweep import measured_fixed_fraction
 
-        try:
-            with open(args.match_angles, encoding="utf-8") as fh:
-                summary = json.load(fh)
-        except json.JSONDecodeError as exc:
-            raise ParameterError(
-                f"{args.match_angles}: not valid JSON ({exc.msg}, line {exc.lineno})"
-            ) from None
+        summary = read_json(args.match_angles)  # a regular file of bounded size, one sentence
         try:
             measured = measured_fixed_fraction(summary, sigma_deg=base.sigma_deg)
         except AirwayImgError as exc:

@@ -358,6 +358,15 @@ def test_fifo_and_device_refused_not_read(tmp_path, proc_copy):
     os.mkfifo(geo_fifo)
     rc, _, err = run("model", "--geometry", geo_fifo, "--out", tmp_path / "m", "--quiet")
     refused(rc, err, "FIFO")
+    for flag in ("--geometry", "--match-angles"):  # (the second one used to wait for ever)
+        rc, _, err = run("model-sweep", flag, geo_fifo, "--out", tmp_path / "m", "--quiet")
+        refused(rc, err, "FIFO")
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is not None:  # batch needs the dask extra
+        rc, _, err = run("batch", fifo, "--out", tmp_path / "b", "--quiet")
+        refused(rc, err, "is a FIFO (named pipe), not a stack file or folder")
+    assert not (tmp_path / "m").exists() and not (tmp_path / "b").exists()
 
 
 def test_grid_stick_filter_in_interruptible_chunks_gives_the_same_mask(monkeypatch):
