@@ -449,6 +449,22 @@ class OutputBatch:
                         f"{final} belongs to the {name} result in {self.root}; an output of "
                         "another command cannot replace it"
                     )
+        # a file no result of this folder lists, but a folder above does (a time series'
+        # frames/t0001/axis.csv is listed by the series folder's ledger): the innermost
+        # ledger listing a file owns it, and a result of a folder below never replaces it
+        # (a frame's own batch is rootless: it is staged for the series' result above)
+        if self.root is not None and not any(
+                final in _entry_files(self.root, e) for e in read_ledger(self.root).values()):
+            for up in self.root.parents:
+                if not (up / LEDGER_NAME).is_file():
+                    continue
+                owner = next((name for name, e in read_ledger(up).items()
+                              if final in _entry_files(up, e)), None)
+                if owner is not None:
+                    raise OutputError(
+                        f"{final} belongs to the {owner} result in {up}; another run cannot "
+                        "replace it"
+                    )
         return final
 
     def path(self, final) -> Path:

@@ -608,6 +608,46 @@ def test_a_second_run_into_a_locked_folder_refuses(sample, tmp_path):
     assert not out.exists()  # the lock's folder went with the lock
 
 
+@pytest.mark.parametrize("cmd", ["angles", "report", "model", "synth", "model-sweep", "batch",
+                                 "demo"])
+def test_every_command_refuses_a_folder_in_use(sample, proc_copy, tmp_path, cmd):
+    import threading
+
+    from airwayimg._publish import folder_lock
+
+    if cmd in ("batch", "model-sweep"):
+        pytest.importorskip("distributed", reason=f"{cmd} needs the dask extra")
+    folder = proc_copy if cmd in ("angles", "report") else tmp_path / "out"
+    argv = {
+        "angles": ["angles", proc_copy, sample["dir"] / "spindles.csv"],
+        "report": ["report", proc_copy, "--no-3d"],
+        "model": ["model", "--steps", "2", "--out", folder],
+        "synth": ["synth", "--shape", "8", "64", "64", "--out", folder],
+        "model-sweep": ["model-sweep", "--steps", "2", "--seeds", "1", "--stretch", "0",
+                        "--workers", "1", "--out", folder],
+        "batch": ["batch", sample["S"], "--workers", "1", "--out", folder],
+        "demo": ["demo", "--out", folder],
+    }[cmd]
+    before = snapshot(folder)
+    held, release = threading.Event(), threading.Event()
+
+    def holder():  # another run holding the folder
+        with folder_lock(folder.resolve(), command="process"):
+            held.set()
+            release.wait(30)
+
+    t = threading.Thread(target=holder)
+    t.start()
+    try:
+        held.wait(10)
+        rc, _, err = run(*argv, "--quiet")
+        refused(rc, err, "is in use by another airwayimg run")
+    finally:
+        release.set()
+        t.join()
+    assert snapshot(folder) == before
+
+
 def test_stale_lock_and_staging_of_a_killed_run_are_cleared(sample, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -752,6 +792,51 @@ def test_truncated_axis_csv_refused(proc_copy):
     (proc_copy / "geometry.json").write_text(json.dumps(g))
     rc, _, err = run("report", proc_copy, "--quiet", "--no-3d")
     refused(rc, err, f"has {n // 2} stations but geometry.json records {n}")
+
+
+def test_time_lapse_spindles_outside_the_series_refused(series, tmp_path):
+    out = tmp_path / "out"
+    assert run("process", series, "--out", out, "--quiet")[0] == 0
+    tracks = pd.read_csv(series.with_name("spindle_tracks.csv"))
+    before = snapshot(out)
+    bad = tracks.copy()
+    bad.loc[2, "frame"] = 99
+    bad.to_csv(tmp_path / "frame.csv", index=False)
+    rc, _, err = run("angles", out, tmp_path / "frame.csv", "--quiet")
+    refused(rc, err, "(row 3) is in frame 99", "has no result for (frames 0-2)")
+    bad = tracks.copy()
+    bad.loc[2, ["x1", "x2"]] = [1e6, 1e6 + 3]
+    bad.to_csv(tmp_path / "far.csv", index=False)
+    rc, _, err = run("angles", out, tmp_path / "far.csv", "--quiet")
+    refused(rc, err, "data row 3", "outside the imaged stack")
+    for target in ("series.json", "timeseries.csv", "frames/t0001/axis.csv"):
+        rc, _, err = run("angles", out, series.with_name("spindle_tracks.csv"), "-o",
+                         out / target, "--quiet")
+        refused(rc, err, target)
+    assert snapshot(out) == before
+
+
+def test_the_innermost_ledger_owns_a_file(tmp_path):
+    """A file listed by the ledger of a folder above (a series' frame file) is refused to a
+    result of a folder below, unless the folder's own ledger lists it (the demo's folder
+    lists what its process folder's results list: those results may still re-run)."""
+    from airwayimg._publish import LEDGER_NAME, OutputBatch
+
+    def ledger(folder, **results):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / LEDGER_NAME).write_text(json.dumps({"version": 1, "results": {
+            name: {"command": name.split(":")[0], "input": None, "files": files}
+            for name, files in results.items()}}))
+
+    top = tmp_path / "top"
+    ledger(top, process=["frames/t0001/axis.csv"], demo=["p/angles.csv"])
+    ledger(top / "p", **{"angles:angles": ["angles.csv"]})
+    (top / "frames" / "t0001").mkdir(parents=True)
+    with OutputBatch(top / "frames" / "t0001", result="angles:axis", command="angles") as b, \
+            pytest.raises(OutputError, match="belongs to the process result in"):
+        b.check(top / "frames" / "t0001" / "axis.csv")
+    with OutputBatch(top / "p", result="angles:angles", command="angles") as b:
+        b.check(top / "p" / "angles.csv")
 
 
 def test_angles_output_onto_a_process_file_refused(sample, proc_copy):
