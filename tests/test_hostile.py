@@ -191,6 +191,46 @@ def test_synth_bad_flags(tmp_path, flags, fragment):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.fixture(scope="module")
+def series(tmp_path_factory):
+    """``synth --frames 3`` (12 x 64 x 64 per frame)."""
+    root = tmp_path_factory.mktemp("series")
+    rc, _, err = run("synth", "--out", root / "t", "--geometry", "straight", "--shape", "12",
+                     "64", "64", "--frames", "3", "--quiet")
+    assert rc == 0, err
+    return root / "t" / "stack.tif"
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--frame-interval", "1e300"], "1e+300 min, is not plausible (outside 1e-06-10000 min)"),
+    (["--frame-interval", "nan"], "must be a number of minutes > 0"),
+    (["--frames", "2:1"], "does not select frames of a series of 3 frames"),
+    (["--frames", "0:99"], "does not select frames"),
+    (["--voxel-size", "2", "1e9", "1e9"], "not plausible"),
+    (["--qc", "QC", "--qc-slices", "40"], "--qc-slices 40 is outside the stack's slices 0..11"),
+])
+def test_time_lapse_bad_flags_refused_before_any_frame(series, tmp_path, flags, fragment):
+    out = tmp_path / "o"
+    flags = [str(out / "qc") if f == "QC" else f for f in flags]
+    rc, _, err = run("process", series, "--out", out, *flags, "--quiet")
+    refused(rc, err, fragment)
+    assert not out.exists()
+
+
+def test_implausible_frame_interval_in_metadata_and_synth(tmp_path):
+    p = tmp_path / "t.tif"
+    tifffile.imwrite(p, np.zeros((3, 4, 32, 32), np.uint8), imagej=True,
+                     metadata={"axes": "TZYX", "finterval": 1e300, "spacing": 2.0})
+    rc, _, err = run("process", p, "--out", tmp_path / "o", "--voxel-size", "2", "0.8", "0.8",
+                     "--quiet")
+    refused(rc, err, str(p), "ImageJ finterval", "is not plausible", "--frame-interval")
+    assert not (tmp_path / "o").exists()
+    rc, _, err = run("synth", "--out", tmp_path / "s", "--frames", "3", "--shape", "8", "32",
+                     "32", "--frame-interval", "1e300", "--quiet")
+    refused(rc, err, "is not plausible")
+    assert not (tmp_path / "s").exists()
+
+
 @pytest.mark.parametrize("argv, fragment", [
     (["model-sweep", "--seeds", "100000000"], "limit of 10000 runs"),
     (["model-sweep", "--stretch", *map(str, range(2000))], "= 20000 runs, above the limit"),
@@ -318,6 +358,15 @@ def test_fifo_and_device_refused_not_read(tmp_path, proc_copy):
     os.mkfifo(geo_fifo)
     rc, _, err = run("model", "--geometry", geo_fifo, "--out", tmp_path / "m", "--quiet")
     refused(rc, err, "FIFO")
+    for flag in ("--geometry", "--match-angles"):  # (the second one used to wait for ever)
+        rc, _, err = run("model-sweep", flag, geo_fifo, "--out", tmp_path / "m", "--quiet")
+        refused(rc, err, "FIFO")
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is not None:  # batch needs the dask extra
+        rc, _, err = run("batch", fifo, "--out", tmp_path / "b", "--quiet")
+        refused(rc, err, "is a FIFO (named pipe), not a stack file or folder")
+    assert not (tmp_path / "m").exists() and not (tmp_path / "b").exists()
 
 
 def test_grid_stick_filter_in_interruptible_chunks_gives_the_same_mask(monkeypatch):
@@ -458,6 +507,44 @@ def test_rerun_replaces_the_result_as_a_whole(sample, tmp_path):
     no_leftovers(out)
 
 
+def test_a_replaced_result_leaves_no_folder_of_the_earlier_one(sample, series, tmp_path):
+    out = tmp_path / "out"
+    assert run("process", series, "--out", out, "--qc", out / "qc", "--quiet")[0] == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["t0000", "t0001", "t0002"]
+    assert run("process", series, "--out", out, "--frames", "0:2", "--quiet")[0] == 0
+    assert sorted(p.name for p in (out / "frames").iterdir()) == ["t0000", "t0001"]
+    assert not (out / "qc").exists()  # the first run's QC panels and their folders
+    assert run("process", sample["S"], "--out", out, "--overwrite", "--quiet")[0] == 0
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+    assert left == sorted([".airwayimg-results.json", "axis.csv", "branches.csv",
+                           "contours.csv", "geometry.json", "surfaces.vtu"]), left
+
+
+def test_an_interrupted_batch_leaves_no_empty_folder(sample, tmp_path, monkeypatch):
+    pytest.importorskip("distributed", reason="batch needs the dask extra")
+    from airwayimg import _dask
+    from airwayimg.errors import Interrupted
+
+    def interrupted(client, fn, jobs):  # the workers had begun the stacks' folders
+        for job in jobs:
+            stage = job.stack_dir / "process" / ".airwayimg-staging-999999-x"
+            stage.mkdir(parents=True)
+            (stage / "0-axis.csv").write_text("half")
+        raise Interrupted(2)
+        yield
+
+    monkeypatch.setattr(_dask, "dask_client", lambda **kw: contextlib.nullcontext())
+    monkeypatch.setattr(_dask, "map_as_completed", interrupted)
+    kept = tmp_path / "b" / "s128_stack" / "angles"  # a folder that was there before stays
+    kept.mkdir(parents=True)
+    with pytest.raises(KeyboardInterrupt):
+        from airwayimg.batch import run_batch
+
+        run_batch([sample["S"], sample["S"].with_name("truth_lumen.tif")], tmp_path / "b")
+    left = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*"))
+    assert left == ["b", "b/s128_stack", "b/s128_stack/angles"], left
+
+
 def test_another_input_is_refused_without_overwrite(sample, tmp_path):
     out = tmp_path / "out"
     other = tmp_path / "other.tif"
@@ -519,6 +606,46 @@ def test_a_second_run_into_a_locked_folder_refuses(sample, tmp_path):
         release.set()
         t.join()
     assert not out.exists()  # the lock's folder went with the lock
+
+
+@pytest.mark.parametrize("cmd", ["angles", "report", "model", "synth", "model-sweep", "batch",
+                                 "demo"])
+def test_every_command_refuses_a_folder_in_use(sample, proc_copy, tmp_path, cmd):
+    import threading
+
+    from airwayimg._publish import folder_lock
+
+    if cmd in ("batch", "model-sweep"):
+        pytest.importorskip("distributed", reason=f"{cmd} needs the dask extra")
+    folder = proc_copy if cmd in ("angles", "report") else tmp_path / "out"
+    argv = {
+        "angles": ["angles", proc_copy, sample["dir"] / "spindles.csv"],
+        "report": ["report", proc_copy, "--no-3d"],
+        "model": ["model", "--steps", "2", "--out", folder],
+        "synth": ["synth", "--shape", "8", "64", "64", "--out", folder],
+        "model-sweep": ["model-sweep", "--steps", "2", "--seeds", "1", "--stretch", "0",
+                        "--workers", "1", "--out", folder],
+        "batch": ["batch", sample["S"], "--workers", "1", "--out", folder],
+        "demo": ["demo", "--out", folder],
+    }[cmd]
+    before = snapshot(folder)
+    held, release = threading.Event(), threading.Event()
+
+    def holder():  # another run holding the folder
+        with folder_lock(folder.resolve(), command="process"):
+            held.set()
+            release.wait(30)
+
+    t = threading.Thread(target=holder)
+    t.start()
+    try:
+        held.wait(10)
+        rc, _, err = run(*argv, "--quiet")
+        refused(rc, err, "is in use by another airwayimg run")
+    finally:
+        release.set()
+        t.join()
+    assert snapshot(folder) == before
 
 
 def test_stale_lock_and_staging_of_a_killed_run_are_cleared(sample, tmp_path):
@@ -665,6 +792,51 @@ def test_truncated_axis_csv_refused(proc_copy):
     (proc_copy / "geometry.json").write_text(json.dumps(g))
     rc, _, err = run("report", proc_copy, "--quiet", "--no-3d")
     refused(rc, err, f"has {n // 2} stations but geometry.json records {n}")
+
+
+def test_time_lapse_spindles_outside_the_series_refused(series, tmp_path):
+    out = tmp_path / "out"
+    assert run("process", series, "--out", out, "--quiet")[0] == 0
+    tracks = pd.read_csv(series.with_name("spindle_tracks.csv"))
+    before = snapshot(out)
+    bad = tracks.copy()
+    bad.loc[2, "frame"] = 99
+    bad.to_csv(tmp_path / "frame.csv", index=False)
+    rc, _, err = run("angles", out, tmp_path / "frame.csv", "--quiet")
+    refused(rc, err, "(row 3) is in frame 99", "has no result for (frames 0-2)")
+    bad = tracks.copy()
+    bad.loc[2, ["x1", "x2"]] = [1e6, 1e6 + 3]
+    bad.to_csv(tmp_path / "far.csv", index=False)
+    rc, _, err = run("angles", out, tmp_path / "far.csv", "--quiet")
+    refused(rc, err, "data row 3", "outside the imaged stack")
+    for target in ("series.json", "timeseries.csv", "frames/t0001/axis.csv"):
+        rc, _, err = run("angles", out, series.with_name("spindle_tracks.csv"), "-o",
+                         out / target, "--quiet")
+        refused(rc, err, target)
+    assert snapshot(out) == before
+
+
+def test_the_innermost_ledger_owns_a_file(tmp_path):
+    """A file listed by the ledger of a folder above (a series' frame file) is refused to a
+    result of a folder below, unless the folder's own ledger lists it (the demo's folder
+    lists what its process folder's results list: those results may still re-run)."""
+    from airwayimg._publish import LEDGER_NAME, OutputBatch
+
+    def ledger(folder, **results):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / LEDGER_NAME).write_text(json.dumps({"version": 1, "results": {
+            name: {"command": name.split(":")[0], "input": None, "files": files}
+            for name, files in results.items()}}))
+
+    top = tmp_path / "top"
+    ledger(top, process=["frames/t0001/axis.csv"], demo=["p/angles.csv"])
+    ledger(top / "p", **{"angles:angles": ["angles.csv"]})
+    (top / "frames" / "t0001").mkdir(parents=True)
+    with OutputBatch(top / "frames" / "t0001", result="angles:axis", command="angles") as b, \
+            pytest.raises(OutputError, match="belongs to the process result in"):
+        b.check(top / "frames" / "t0001" / "axis.csv")
+    with OutputBatch(top / "p", result="angles:angles", command="angles") as b:
+        b.check(top / "p" / "angles.csv")
 
 
 def test_angles_output_onto_a_process_file_refused(sample, proc_copy):

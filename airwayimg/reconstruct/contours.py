@@ -42,6 +42,7 @@ if TYPE_CHECKING:  # pandas is imported where a frame is built (process writes c
 __all__ = [
     "CONTOUR_COLUMNS",
     "ContourParams",
+    "bridge_slices",
     "classify_lumen",
     "find_loops",
     "indicator_field",
@@ -224,7 +225,13 @@ def _classify_lumen_2d(tissue, max_border_run_px, connectivity):
     limit = float(min(m, n)) if max_border_run_px is None else float(max_border_run_px)
     ids = np.arange(n_labels + 1)
     holes = ~on_border
-    cut = on_border & ~corners & (max_run <= limit) & (border_count <= tissue_contact)
+    # a component that holds an image corner (a tube crossing the field diagonally
+    # leaves through one) must be walled by at least twice as much tissue as it has
+    # border: the exterior beyond a wall that cuts off a corner has more border than
+    # wall (two sides of a triangle against the third), the lumen of a diagonal tube
+    # far less (two long walls against two short openings)
+    walled = np.where(corners, 2 * border_count, border_count) <= tissue_contact
+    cut = on_border & (max_run <= limit) & walled
     lumen_labels = (holes | cut) & (ids > 0)
     return lumen_labels[labels]
 
@@ -263,7 +270,7 @@ def classify_lumen(
     *,
     max_border_run_px: float | None = None,
     connectivity: int = 1,
-    z_bridge: bool = True,
+    z_bridge: bool | int = True,
     leak_radius_px: int = 3,
 ) -> np.ndarray:
     """Classify background pixels as lumen (enclosed by, or between, tissue).
@@ -272,22 +279,27 @@ def classify_lumen(
 
     1. a component that does not touch the image border is a hole in the tissue:
        **lumen**;
-    2. a component touching the border is **lumen** when it contains no image corner,
-       every run of its contact with the border is at most ``max_border_run_px`` pixels
-       long, and its total border contact (pixels) is at most its contact with tissue
-       (background pixels with a tissue 4-neighbour). This is the lumen of a tube
-       leaving the field of view: it reaches the border through short openings and is
-       otherwise walled by tissue;
+    2. a component touching the border is **lumen** when every run of its contact with
+       the border is at most ``max_border_run_px`` pixels long, and its total border
+       contact (pixels) is at most its contact with tissue (background pixels with a
+       tissue 4-neighbour), at most half of it when the component holds an image
+       corner. This is the lumen of a tube leaving the field of view: it reaches the
+       border through short openings and is otherwise walled by tissue. The exterior
+       cut off a corner by a wall has more border than wall (two sides of a triangle
+       against the third); the lumen of a tube crossing the field diagonally, through
+       two corners, has far less (two short openings against two long walls);
     3. every other component is **exterior**.
 
     For a (Z, M, N) stack each slice is classified alone, then (``z_bridge``, default)
-    a background pixel that is lumen in both neighbouring slices becomes lumen too. This
-    repairs a slice in which one gap in the wall (e.g. a dim cell where the wall meets
-    the image border) joins the lumen to the exterior: on the synthetic straight tube,
-    the middle slice went from no lumen to the lumen found in its neighbours.
+    a background pixel that is lumen in a slice above and in a slice below, each at most
+    ``z_bridge`` slices away, becomes lumen too. This repairs slices in which one gap in
+    the wall (e.g. a dim cell where the wall meets the image border, which spans several
+    slices) joins the lumen to the exterior: on the synthetic straight tube, the middle
+    slice went from no lumen to the lumen found in its neighbours. (A lumen that is
+    convex across the gap contains the part common to the slices on either side.)
 
-    Known failure cases: a lumen reaching the border through an image corner, or
-    through an opening longer than ``max_border_run_px``, is called exterior; a bay of
+    Known failure cases: a lumen reaching the border through an opening longer than
+    ``max_border_run_px`` is called exterior; a bay of
     exterior enclosed by tissue and a short stretch of border (tissue touching the
     border at both sides of it, e.g. a U-shaped wall with no lumen) is called lumen.
     Thresholding each slice alone, the rule cannot tell those apart; the 3-D context
@@ -304,9 +316,10 @@ def classify_lumen(
     connectivity : {1, 2}, optional
         Connectivity of background components (1: 4-neighbour, the dual of
         8-connected tissue).
-    z_bridge : bool, optional
-        Stack only: also call lumen the background pixels that are lumen in the slices
-        above and below (one pass; default True).
+    z_bridge : bool or int, optional
+        Stack only: also call lumen the background pixels that are lumen in a slice
+        above and in one below, at most this many slices away (True = 1: the immediate
+        neighbours; False or 0 = off; one pass).
     leak_radius_px : int, optional
         Close leaks: a wall broken by a gap narrower than ``2 * leak_radius_px`` (a dim
         cell where the wall meets the image border, say) joins the lumen to the
@@ -343,10 +356,52 @@ def classify_lumen(
     lumen = np.stack(
         [_classify_with_leaks(s, max_border_run_px, connectivity, leak_radius_px) for s in arr]
     )
-    if z_bridge and arr.shape[0] >= 3:
-        between = lumen[:-2] & lumen[2:] & ~arr[1:-1]
-        lumen[1:-1] |= between
-    return lumen
+    k = int(z_bridge)
+    if k < 0:
+        raise ParameterError(f"{func}: z_bridge must be True, False or an integer >= 0")
+    return bridge_slices(lumen, max_slices=k, exclude=arr)
+
+
+def bridge_slices(mask, *, max_slices: int, exclude=None) -> np.ndarray:
+    """Add the voxels that lie between the mask in a slice above and one below.
+
+    Parameters
+    ----------
+    mask : (Z, M, N) ndarray of bool
+    max_slices : int
+        How far above and below (slices) the mask is looked for (0 = nothing added).
+    exclude : (Z, M, N) ndarray of bool, optional
+        Voxels never added (e.g. tissue, when bridging the lumen).
+
+    Returns
+    -------
+    (Z, M, N) ndarray of bool
+        ``mask`` plus every voxel with a mask voxel at the same (row, col) at most
+        ``max_slices`` slices before it and one at most ``max_slices`` after it.
+
+    Examples
+    --------
+    >>> m = np.zeros((5, 1, 1), bool); m[0] = m[4] = True
+    >>> bridge_slices(m, max_slices=2)[:, 0, 0].tolist()
+    [True, False, True, False, True]
+    >>> bridge_slices(m, max_slices=3)[:, 0, 0].tolist()
+    [True, True, True, True, True]
+    """
+    m = np.asarray(mask, dtype=bool)
+    out = m.copy()
+    k = int(max_slices)
+    if k <= 0 or m.shape[0] < 3:
+        return out
+    below = np.zeros_like(m)  # mask in one of the k slices before
+    above = np.zeros_like(m)  # mask in one of the k slices after
+    for a in range(1, min(k, m.shape[0] - 1) + 1):
+        below[a:] |= m[:-a]
+        above[:-a] |= m[a:]
+    add = below & above
+    if exclude is not None:
+        add &= ~np.asarray(exclude, dtype=bool)
+    out |= add
+    return out
 
 
 def _outer_loops(mask, sigma_px, min_area, kind):

@@ -2,20 +2,28 @@
 
 The stick filter accepts every stick whose two end pixels are white, so wherever the
 lumen is narrower than a stick (25-30 px) sticks span it and fill it in: near the top
-and bottom of a tube lying in the image plane the lumen strip is filled completely,
-and the rim of a small lumen seen in cross-section is shaved by chords. On the
-synthetic tubes (lumen radius 16 um at 0.8 um/px) this loses ~30 % of the lumen
-volume. The dim gaps the filter is meant to bridge are small (about a cell), while a
-lumen strip is long; this stage tells them apart by width and by 3-D contact with the
-lumen the stick filter did leave.
+and bottom of a tube lying in the image plane the lumen strip is filled completely, in
+a long tube descending gently across the field every slice's lumen tapers into a long
+filled sliver, and the rim of a lumen seen in cross-section (a steep tube) is shaved by
+chords all around (by up to 5.4 um for a lumen of radius 16 um and 24 um sticks). In
+3-D the lumen is one wide channel, while the dim cells the filter is meant to bridge are
+compact patches inside the wall; this stage tells them apart in 3-D.
 
-A background pixel is *wide background* when a disk of radius ``radius_px`` that
-covers it fits in the background of the despeckled threshold mask (threshold AND
-sticks): the morphological opening of that background by the disk. The restored
-lumen is the stick-filter lumen grown, by at most ``steps`` voxel steps
-(6-connected in 3-D, 4-connected in 2-D), through wide background. Dim cells
-narrower than ``2 * radius_px`` are not wide background and stay bridged; a leak
-through a dim gap into the exterior is bounded by ``steps``.
+``method='ball'`` (default): inside the outer envelope (the selected tissue and the
+lumen classified on it, which the sticks make robust to dim cells, so nothing found
+here can leak to the exterior) the *dark* voxels are those the threshold left black.
+Every dark voxel covered by a ball of ``ball_radius_um`` that fits in the dark voxels
+(a 3-D opening, :func:`~.distance.ball_opening`) and is connected to the classified
+lumen is lumen. A sliver of lumen in one slice is covered by balls centred in the
+neighbouring slices, where the channel is wide; a dim cell narrower than the ball's
+diameter is not (a ball can bulge into its mouth by ``R - sqrt(R^2 - (w/2)^2)``).
+
+``method='grow'``: the earlier 2-D rule: a background pixel is *wide background* when
+a disk of radius ``radius_px`` that covers it fits in the background of the
+despeckled threshold mask (threshold AND sticks), and the lumen grows, by at most
+``steps`` voxel steps (6-connected in 3-D, 4-connected in 2-D), through wide
+background, then one volume-preserving 3-D smoothing step. It cannot reach a sliver
+narrower than the disk.
 """
 
 from __future__ import annotations
@@ -26,10 +34,30 @@ import cv2
 import numpy as np
 from scipy import ndimage as ndi
 
-from .._validate import check_ndim, check_positive
+from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
+from .contours import bridge_slices as _bridge
+from .distance import ball_opening, distance_inside_um
 
-__all__ = ["LumenParams", "wide_background", "restore_lumen", "smooth_volume_preserving"]
+__all__ = [
+    "LUMEN_METHODS",
+    "LumenParams",
+    "lumen_scale_um",
+    "recover_lumen",
+    "restore_lumen",
+    "smooth_volume_preserving",
+    "wide_background",
+]
+
+#: Choices of ``LumenParams.method``.
+LUMEN_METHODS = ("ball", "grow")
+
+#: Dim voxels closer than this to bright tissue (um) stay candidates for the lumen: the
+#: blur of a bright wall raises the lumen beside it.
+DIM_MARGIN_UM = 2.0
+#: Dim voxels count only in blobs that hold a ball of this radius (um): single voxels
+#: above the level are noise.
+DIM_BLOB_UM = 1.5
 
 
 @dataclass(frozen=True)
@@ -40,24 +68,56 @@ class LumenParams:
     ----------
     restore : bool
         Apply the restoration (False keeps the stick-filter lumen, the text's method).
+    method : {'ball', 'grow'}
+        The 3-D ball rule (default) or the earlier 2-D wide-background growth (see the
+        module docstring).
+    ball_radius_um : float
+        'ball': largest radius of the ball that must fit in the dark voxels, um
+        (default 6: wider than a dim cell is deep).
+    ball_fraction : float
+        'ball': the radius used is ``min(ball_radius_um, ball_fraction * scale)`` with
+        ``scale`` the lumen radius estimated from the dark space inside the envelope
+        (:func:`lumen_scale_um`), so that a thin lumen still holds the ball (0.55). A
+        round channel of radius R is the union of the balls of any radius below R that
+        fit in it, so the fraction only has to leave room for the blur at the lumen's
+        edge; a smaller ball fits into dim cells (~9 um) and takes them as lumen (0.4
+        gave 3.7 um balls and +14 % lumen volume on a 10 um lumen with 29 % dim cells;
+        0.55: 5.0 um, +7.7 %).
+    dim_sigma : float
+        'ball': dark voxels whose local median intensity exceeds the lumen's by this
+        many robust standard deviations are dim cells and stay tissue (2.5; 0 = off). See
+        :func:`recover_lumen`.
+    z_extend_um : float
+        'ball': after the ball rule the lumen grows along z, by up to this many um,
+        into background wide enough to hold the disk of ``radius_px`` (4 um; a slice
+        next to a face of the stack whose lumen leaked out there; 0 = off).
     radius_px : int
-        Radius of the disk that must fit in background for it to count as lumen, px.
-        Must exceed half the width of the dim gaps the stick filter should bridge.
+        'grow': radius of the disk that must fit in background for it to count as
+        lumen, px. Must exceed half the width of the dim gaps the stick filter should
+        bridge.
     steps : int
-        Largest number of voxel steps the lumen may grow.
+        'grow': largest number of voxel steps the lumen may grow.
     smooth_sigma_um : tuple of 3 float
-        (z, y, x) Gaussian sigma, um, of the volume-preserving 3-D smoothing step that
-        follows the growth (0 in every axis = none): the restored boundary follows the
-        raw threshold edge and jitters from slice to slice, which inflates the apical
-        area (straight tube +2.8 %, +2.6 % after smoothing; banana +2.4 %, +2.1 %).
+        'grow': (z, y, x) Gaussian sigma, um, of the volume-preserving 3-D smoothing
+        step that follows the growth (0 in every axis = none).
     """
 
     restore: bool = True
+    method: str = "ball"
+    ball_radius_um: float = 6.0
+    ball_fraction: float = 0.55
+    dim_sigma: float = 2.5
+    z_extend_um: float = 4.0
     radius_px: int = 7
     steps: int = 4
     smooth_sigma_um: tuple = (1.5, 0.8, 0.8)
 
     def __post_init__(self):
+        check_choice("LumenParams", "method", self.method, LUMEN_METHODS)
+        check_positive("LumenParams", "ball_radius_um", self.ball_radius_um)
+        check_positive("LumenParams", "ball_fraction", self.ball_fraction)
+        check_positive("LumenParams", "dim_sigma", self.dim_sigma, allow_zero=True)
+        check_positive("LumenParams", "z_extend_um", self.z_extend_um, allow_zero=True)
         _check(self.radius_px, self.steps)
         _check_sigma(self.smooth_sigma_um)
         object.__setattr__(self, "smooth_sigma_um", tuple(float(v) for v in self.smooth_sigma_um))
@@ -142,18 +202,197 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
     return out
 
 
+def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
+    """Radius (um) of the widest channel of a region, from its 3-D distance map.
+
+    For a cylinder of radius R the distance from a voxel to the boundary exceeds ``x``
+    for a fraction ``(1 - x / R)^2`` of the voxels, so its 99th percentile is ``0.9 R``;
+    thin parts of the region (dim cells in a wall, say, when the region is the dark
+    space inside a tube's envelope) add voxels of small distance and barely move it.
+    The lumen stages use it to keep their balls well inside the lumen. 0 for an empty
+    region.
+
+    Examples
+    --------
+    >>> z, y, x = np.mgrid[0:30, 0:40, 0:40]
+    >>> tube = (y - 19.5) ** 2 + (z - 14.5) ** 2 < 10 ** 2
+    >>> round(lumen_scale_um(tube, voxel_size_um=(1, 1, 1)), 1)  # radius 10 on a voxel grid
+    9.5
+    """
+    m = check_ndim("lumen_scale_um", "region", region, 3).astype(bool)
+    if not m.any():
+        return 0.0
+    idx = [np.flatnonzero(m.any(axis=tuple(a for a in range(3) if a != ax))) for ax in range(3)]
+    box = tuple(slice(max(int(i[0]) - 1, 0), min(int(i[-1]) + 2, n))
+                for i, n in zip(idx, m.shape, strict=True))
+    sub = m[box]
+    # the box faces do not count as boundary: pad with False where the box is inside
+    d = distance_inside_um(np.pad(sub, 1), voxel_size_um=voxel_size_um, cap_um=cap_um)
+    vals = d[1:-1, 1:-1, 1:-1][sub]
+    return float(np.percentile(vals, 99) / 0.9)
+
+
+def _dim_tissue(image, lumen, k):
+    """Voxels whose local median is ``k`` robust sigmas above the lumen's (dim cells).
+
+    The local median is a 5 x 5 in-plane median of each slice: a bright wall next to
+    the lumen does not raise it (unlike a mean) beyond a pixel or two from the wall,
+    while a dim cell, brighter than the empty lumen by a little, does. The lumen's
+    level and spread are those of the local medians inside ``lumen``.
+    """
+    import cv2
+
+    med = np.empty(image.shape, np.float32)
+    for z in range(image.shape[0]):
+        med[z] = cv2.medianBlur(np.ascontiguousarray(image[z], dtype=np.float32), 5)
+    vals = med[lumen]
+    if vals.size < 100:
+        return np.zeros(image.shape, bool)
+    level = float(np.median(vals))
+    spread = 1.4826 * float(np.median(np.abs(vals - level)))
+    return med > level + k * max(spread, 1e-6)
+
+
+def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
+                  ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
+                  dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
+                  wide_radius_px: int = 7, at_stack_faces=(True, True)) -> np.ndarray:
+    """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
+
+    Parameters
+    ----------
+    lumen : (Z, Y, X) ndarray of bool
+        Lumen classified on the stick-filtered tissue (stage 5).
+    tissue : (Z, Y, X) ndarray of bool
+        The selected stick-filtered tissue; ``tissue | lumen`` is the envelope.
+    thresholded : (Z, Y, X) ndarray of bool
+        The stage-1 mask: its False voxels are dark.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    ball_radius_um : float
+        Radius of the ball, um.
+    bridge_slices : int
+        The envelope is closed across gaps of this many slices above and below
+        (:func:`~.contours.bridge_slices`): where a wall gap joined the lumen to the
+        exterior in a few slices, the lumen there was not classified, and the envelope
+        of the slices on either side bounds it.
+    image : (Z, Y, X) ndarray, optional
+        The background-flattened stack. With ``dim_sigma > 0``, dark voxels whose local
+        (5 x 5 in-plane) median exceeds the lumen's by ``dim_sigma`` robust standard
+        deviations are dim cells, not lumen, and are left out (a dim cell is a little
+        brighter than the empty lumen; the median is not raised by a bright wall
+        beside the lumen).
+    dim_sigma : float
+        See ``image`` (0 = off).
+    sticks : (Z, Y, X) ndarray of bool, optional
+        The stick masks; with ``z_extend_slices > 0`` the lumen then also grows from
+        slice to slice (along z only, at most that many slices) into background wide
+        enough to hold a disk of ``wide_radius_px`` (:func:`wide_background`): a slice
+        that lost its lumen to a leak where no envelope bounds it (next to a face of
+        the stack, where nothing bridges it) gets it from its neighbour.
+    z_extend_slices, wide_radius_px : int
+        See ``sticks``: the growth is done only in the ``z_extend_slices`` slices at
+        each end of the array, from the inner neighbour towards the end.
+    at_stack_faces : (bool, bool)
+        Whether the first and the last slice of the arrays are the stack's first and
+        last (False when the arrays are a box inside the stack: no growth at that end).
+
+    Returns
+    -------
+    (Z, Y, X) ndarray of bool
+        The lumen plus every dark voxel of the envelope covered by a ball of
+        ``ball_radius_um`` inside the dark voxels, connected (6-neighbours) to it.
+
+    Examples
+    --------
+    A tube along x of lumen radius 6 voxels, every slice's lumen filled by sticks but
+    the middle one's:
+
+    >>> z, y = np.mgrid[0:15, 0:30]
+    >>> r = np.hypot(z - 7, y - 15)
+    >>> wall = np.repeat(((r >= 6) & (r < 10))[:, :, None], 40, axis=2)
+    >>> filled = np.repeat((r < 10)[:, :, None], 40, axis=2)   # what the sticks left
+    >>> lumen = np.zeros_like(wall); lumen[7] = (r[7] < 6)[:, None]
+    >>> out = recover_lumen(lumen, tissue=filled & ~lumen, thresholded=wall,
+    ...                     voxel_size_um=(1, 1, 1), ball_radius_um=3)
+    >>> bool(out[(r < 6)].all()), bool(out[wall].any())
+    (True, False)
+    """
+    func = "recover_lumen"
+    lum = check_ndim(func, "lumen", lumen, 3).astype(bool)
+    t = np.asarray(tissue, dtype=bool)
+    thr = np.asarray(thresholded, dtype=bool)
+    for name, arr in (("tissue", t), ("thresholded", thr)):
+        if arr.shape != lum.shape:
+            raise ParameterError(f"{func}: {name} shape {arr.shape} differs from {lum.shape}")
+    check_positive(func, "ball_radius_um", ball_radius_um)
+    if not lum.any():
+        return lum.copy()
+    envelope = _bridge(t | lum, max_slices=bridge_slices)
+    idx = [np.flatnonzero(envelope.any(axis=tuple(a for a in range(3) if a != ax)))
+           for ax in range(3)]
+    box = tuple(slice(max(int(i[0]) - 1, 0), min(int(i[-1]) + 2, n))
+                for i, n in zip(idx, lum.shape, strict=True))
+    lb = lum[box]
+    dark = (envelope[box] & ~thr[box]) | lb
+    if image is not None and dim_sigma > 0:
+        dim = _dim_tissue(np.asarray(image)[box], lb, dim_sigma)
+        # only away from bright tissue (in 3-D): beside a bright wall, and above or below
+        # one, the blur raises the lumen
+        far = distance_inside_um(~thr[box], voxel_size_um=voxel_size_um,
+                                 cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+        dim &= far
+        # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
+        dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
+        dark &= ~dim | lb
+    opened = ball_opening(dark, voxel_size_um=voxel_size_um, radius_um=ball_radius_um)
+    candidate = opened | lb
+    labels, n = ndi.label(candidate)
+    keep = np.zeros(n + 1, bool)
+    keep[np.unique(labels[lb])] = True
+    keep[0] = False
+    out = lum.copy()
+    out[box] |= keep[labels]
+    k = min(int(z_extend_slices), lum.shape[0] - 1)
+    if k > 0 and sticks is not None:
+        # where a slice next to a face of the stack lost its lumen to a leak (nothing
+        # bridges it there: bridging needs lumen on both sides), the lumen reaches it
+        # from its inner neighbour, through background wide enough to hold a disk; only
+        # in the k slices at each stack face, and only towards the face (elsewhere this
+        # would grow lumen out of the tube's end into the exterior)
+        wide = wide_background(thr, np.asarray(sticks, dtype=bool), radius_px=wide_radius_px)
+        wide &= ~t
+        n = out.shape[0]
+        if at_stack_faces[0]:
+            for z in range(k - 1, -1, -1):
+                out[z] |= out[z + 1] & wide[z]
+        if at_stack_faces[1]:
+            for z in range(n - k, n):
+                out[z] |= out[z - 1] & wide[z]
+    return out
+
+
 def restore_lumen(
     lumen,
     *,
     thresholded,
     sticks,
     restore: bool = True,
+    method: str = "ball",
+    ball_radius_um: float = 6.0,
+    ball_fraction: float | None = None,
     radius_px: int = 7,
     steps: int = 4,
     smooth_sigma_um=(1.5, 0.8, 0.8),
     voxel_size_um=None,
+    tissue=None,
+    bridge_slices: int = 0,
+    image=None,
+    dim_sigma: float = 2.5,
+    z_extend_um: float = 4.0,
+    at_stack_faces=(True, True),
 ) -> np.ndarray:
-    """Grow the stick-filter lumen back into the wide background the sticks filled.
+    """Bring back the lumen the stick filter filled (see the module docstring).
 
     Parameters
     ----------
@@ -163,15 +402,33 @@ def restore_lumen(
         Stage-1 and stage-2 masks.
     restore : bool
         When False, return a copy of ``lumen``.
+    method : {'ball', 'grow'}
+        'ball' (default; needs a 3-D ``lumen``, ``tissue`` and ``voxel_size_um``,
+        otherwise 'grow' is used): :func:`recover_lumen`. 'grow': the 2-D
+        wide-background growth.
+    ball_radius_um : float
+        'ball': ball radius, um.
+    ball_fraction : float, optional
+        Not used here (the pipeline applies it to ``ball_radius_um``).
     radius_px : int
-        Disk radius of :func:`wide_background`, px.
+        'grow': disk radius of :func:`wide_background`, px.
     steps : int
-        Largest growth, in voxel steps (6-connected in 3-D).
+        'grow': largest growth, in voxel steps (6-connected in 3-D).
     smooth_sigma_um : tuple of 3 float
-        (z, y, x) sigma, um, of :func:`smooth_volume_preserving` applied to the grown
-        3-D lumen (needs ``voxel_size_um``; skipped for 2-D input).
+        'grow': (z, y, x) sigma, um, of :func:`smooth_volume_preserving` applied to the
+        grown 3-D lumen (needs ``voxel_size_um``; skipped for 2-D input).
     voxel_size_um : tuple of 3 float, optional
         (dz, dy, dx) in um.
+    tissue : ndarray of bool, optional
+        'ball': the selected stick-filtered tissue (the envelope is ``tissue | lumen``).
+    bridge_slices, image, dim_sigma
+        'ball': see :func:`recover_lumen`.
+    z_extend_um : float
+        'ball': the lumen also grows along z into wide background by up to this many
+        um (``ceil(z_extend_um / dz)`` slices; see :func:`recover_lumen`).
+    at_stack_faces : (bool, bool)
+        'ball': whether the arrays' first and last slices are the stack's (see
+        :func:`recover_lumen`).
 
     Returns
     -------
@@ -186,13 +443,23 @@ def restore_lumen(
     >>> import numpy as np
     >>> t = np.ones((2, 60, 60), bool); t[:, 20:40, :] = False   # walls above/below
     >>> lumen = np.zeros_like(t); lumen[0, 20:40, :] = True         # slice 1 lost it
-    >>> out = restore_lumen(lumen, thresholded=t, sticks=np.ones_like(t))
+    >>> out = restore_lumen(lumen, thresholded=t, sticks=np.ones_like(t), method="grow")
     >>> int(out[1].sum()) == 20 * 60
     True
     """
     lum = check_ndim("restore_lumen", "lumen", lumen, (2, 3)).astype(bool)
+    check_choice("restore_lumen", "method", method, LUMEN_METHODS)
     _check(radius_px, steps)
-    if not restore or steps == 0 or not lum.any():
+    if not restore or not lum.any():
+        return lum.copy()
+    if method == "ball" and lum.ndim == 3 and voxel_size_um is not None and tissue is not None:
+        z_extend_slices = int(np.ceil(float(z_extend_um) / float(voxel_size_um[0]) - 1e-9))
+        return recover_lumen(lum, tissue=tissue, thresholded=thresholded,
+                             voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
+                             bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma,
+                             sticks=sticks, z_extend_slices=z_extend_slices,
+                             wide_radius_px=radius_px, at_stack_faces=at_stack_faces)
+    if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)
     wide = wide_background(thresholded, sticks, radius_px=radius_px)
