@@ -344,5 +344,6 @@ def test_params_dataclass():
         "method": "grid",
         "n_sticks": 1e7,
         "border": "extend",
+        "speck_area_px": 47.0,
     }
     assert math.isclose(StickParams(n_sticks=5).n_sticks, 5.0)
