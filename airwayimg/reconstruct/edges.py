@@ -82,7 +82,9 @@ class EdgeParams:
         Likewise the lumen is opened by a ball of this radius, um (0 = off): where a dim
         cell sits on the apical surface the lumen restoration bulges into it; the
         opening removes bulges narrower than the ball and keeps a lumen wider than it
-        (at most 8 um).
+        (at most 8 um). The pipeline skips it when the ball's radius is at most two
+        slice spacings (on so coarse a grid it shaves the lumen's first and last
+        slices).
     opening_fraction : float
         The pipeline opens the lumen by ``min(lumen_opening_um, opening_fraction *
         scale)``, ``scale`` the lumen radius estimated from the restored lumen (0.55).

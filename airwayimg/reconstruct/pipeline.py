@@ -737,6 +737,11 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             shown = despeckle(img_box, despeckle_px=tp.despeckle_px)
             opening = min(ep.lumen_opening_um,
                           ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
+            if opening <= 2.0 * float(voxel_size_um[0]):
+                # a ball spanning at most 5 slices is no ball on this grid: the union of
+                # those centred on slice centres loses the lumen's first and last slices
+                # (4 um slices: lumen radius -4 %)
+                opening = 0.0
             outer, lumen, diagnostics["edges"] = refine_edges(
                 shown, t_box | lumen, lumen, voxel_size_um=voxel_size_um, bright=clean,
                 **{**asdict(ep), "lumen_opening_um": opening},
