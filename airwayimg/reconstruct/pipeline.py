@@ -9,6 +9,7 @@ measurements. Every parameter used is recorded in :attr:`Reconstruction.paramete
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from functools import cached_property
 from typing import Any
@@ -17,13 +18,22 @@ import numpy as np
 
 from .._interrupt import check_cancelled
 from .._limits import check_box_memory, check_reconstruction
-from .._validate import check_choice, check_positive, check_spacing, is_grey_dtype, resolve_seed
+from .._validate import (
+    check_choice,
+    check_positive,
+    check_range,
+    check_spacing,
+    is_grey_dtype,
+    resolve_seed,
+)
 from ..errors import NoLumenError, NoTissueError, ParameterError
 from ..io import json_value
 from .axis import AxisParams, MinWidthResult, compute_axis
+from .background import BackgroundParams, FlattenedStack
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
-from .lumen import LumenParams, restore_lumen
-from .selection import SelectionParams, select_objects
+from .edges import EdgeParams, refine_edges
+from .lumen import LumenParams, lumen_scale_um, restore_lumen
+from .selection import AirwayParams, SelectionParams, keep_airway, select_objects
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
@@ -35,7 +45,7 @@ from .surfaces import (
     slice_areas_um2,
     surface_from_masks,
 )
-from .threshold import ThresholdParams, slice_threshold_values
+from .threshold import ThresholdParams, despeckle, remove_specks, slice_threshold_values
 from .types import Axis, Loop
 
 __all__ = [
@@ -70,21 +80,42 @@ class ReconstructionParams:
         lumen restoration cannot bring it back (a thin airway, or coarse pixels). When
         True (default), a first pass measures the lumen radius; if the longest stick
         exceeds ``STICK_TO_LUMEN_DIAMETER`` (0.8) of the lumen diameter, every stage
-        runs again with the stick lengths scaled down to that limit. The first-pass
-        radius and the scale are recorded (``stick_adaptation``).
+        runs again with the stick lengths scaled down to that limit. A first pass that
+        finds no lumen at all is run again once with sticks ``no_lumen_stick_scale``
+        (0.5) as long. The first-pass radius and the scale are recorded
+        (``stick_adaptation``).
+    airway_only : bool
+        Stack scope: of the components the marching paths hit, keep only those that
+        enclose lumen (:func:`~.selection.keep_airway`, parameters in ``airway``).
+    z_bridge_um : float
+        A background pixel lying between lumen in a slice above and one below, each at
+        most this far in z, is lumen too (``classify_lumen(z_bridge=...)`` with
+        ``ceil(z_bridge_um / dz)`` slices, at least 1), and the lumen restoration closes
+        its envelope over the same gaps. A dim cell where the wall meets the image
+        border spans several slices (a cell is ~9 um), and in each of them the lumen
+        joins the exterior. Default 12 um; 0 = no bridging.
+    no_lumen_stick_scale : float
+        ``adapt_sticks``: the stick scale of the retry when the first pass finds no
+        lumen at all (0.5).
     """
 
+    background: BackgroundParams = field(default_factory=BackgroundParams)
     threshold: ThresholdParams = field(default_factory=ThresholdParams)
     sticks: StickParams = field(default_factory=StickParams)
     smoothing: SmoothingParams = field(default_factory=SmoothingParams)
     selection: SelectionParams = field(default_factory=SelectionParams)
+    airway: AirwayParams = field(default_factory=AirwayParams)
     contours: ContourParams = field(default_factory=ContourParams)
     lumen: LumenParams = field(default_factory=LumenParams)
+    edges: EdgeParams = field(default_factory=EdgeParams)
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
     axis: AxisParams = field(default_factory=AxisParams)
     selection_scope: str = "stack"
     reference_pixel_um: float | None = 0.8
     adapt_sticks: bool = True
+    airway_only: bool = True
+    z_bridge_um: float = 12.0
+    no_lumen_stick_scale: float = 0.5
 
     def __post_init__(self):
         check_choice(
@@ -92,6 +123,15 @@ class ReconstructionParams:
         )
         if self.reference_pixel_um is not None:
             check_positive("ReconstructionParams", "reference_pixel_um", self.reference_pixel_um)
+        check_positive("ReconstructionParams", "z_bridge_um", self.z_bridge_um, allow_zero=True)
+        check_range("ReconstructionParams", "no_lumen_stick_scale", self.no_lumen_stick_scale,
+                    0.05, 1.0)
+
+    def z_bridge_slices(self, voxel_size_um) -> int:
+        """``z_bridge_um`` in slices of this voxel size (0 when off, else at least 1)."""
+        if self.z_bridge_um <= 0:
+            return 0
+        return max(1, int(np.ceil(self.z_bridge_um / float(voxel_size_um[0]) - 1e-9)))
 
     def pixel_scale(self, voxel_size_um) -> float:
         """Factor applied to pixel lengths for a stack of this voxel size (1 when off)."""
@@ -107,12 +147,14 @@ class ReconstructionParams:
             return self
         return replace(
             self,
-            sticks=self.sticks.scaled(f),
+            sticks=replace(self.sticks.scaled(f), speck_area_px=self.sticks.speck_area_px * f * f),
             lumen=replace(self.lumen, radius_px=max(1, int(round(self.lumen.radius_px * f)))),
+            # (ball_radius_um is physical: not scaled)
             smoothing=replace(self.smoothing, time_px2=self.smoothing.time_px2 * f * f),
             contours=replace(
                 self.contours, min_loop_area_px=self.contours.min_loop_area_px * f * f
             ),
+
         )
 
     def to_dict(self) -> dict:
@@ -148,6 +190,10 @@ class Reconstruction:
         Every parameter used.
     seed : int
         The seed the run used (drawn fresh when ``reconstruct_stack`` got None).
+    diagnostics : dict
+        What the stages beyond the method text found and did (JSON-able): the
+        background removed, the objects the selection dropped, the lumen recovered,
+        the edge offsets applied, and ``warnings`` (sentences).
     """
 
     voxel_size_um: tuple[float, float, float]
@@ -164,6 +210,7 @@ class Reconstruction:
     minwidth: MinWidthResult
     parameters: dict[str, Any]
     seed: int = 0
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
     @cached_property
     def lumen_areas_um2(self) -> np.ndarray:
@@ -249,9 +296,50 @@ class Reconstruction:
             "n_basal_loops": int(sum(lp.kind == "basal" for s in self.loops_by_slice for lp in s)),
             "threshold_values": [float(v) for v in self.threshold_values],
             "seed": int(self.seed),
+            **json_value(self.diagnostics),
+            "warnings": list(self.diagnostics.get("warnings", [])),
             "tree": branch_figures(ax),
             "parameters": self.parameters,
         }
+
+
+def _background_summary(coefficients, bp) -> dict:
+    """Per-slice background level at the field centre and its range over the field."""
+    if coefficients is None:
+        return {"method": "none"}
+    from .background import _terms
+
+    g = np.linspace(-1.0, 1.0, 9)
+    u, v = np.meshgrid(g, g)
+    terms = np.stack([np.broadcast_to(t, u.shape) for t in _terms(u, v, bp.degree)])
+    surf = np.einsum("zk,kyx->zyx", coefficients, terms)
+    return {
+        "method": bp.method,
+        "centre_level": [round(float(c), 4) for c in coefficients[:, 0]],
+        "range_over_field": [round(float(r), 4) for r in np.ptp(surf, axis=(1, 2))],
+        "note": "thresholds are heights above this background (image intensity units)",
+    }
+
+
+def _selection_report(dropped, tissue, voxel_size_um, messages) -> dict:
+    """What :func:`keep_airway` dropped; a warning (added to ``messages``) for each
+    large object."""
+    kept_um3 = float(np.count_nonzero(tissue)) * float(np.prod(voxel_size_um))
+    for d in dropped:
+        frac = d["volume_um3"] / max(kept_um3, 1e-9)
+        if d.get("large"):
+            (x0, x1), (y0, y1), (z0, z1) = d["box_um"]
+            messages.append(
+                f"the selection dropped an object of {d['volume_um3']:.3g} um^3 "
+                f"({100 * frac:.0f} % of the tube's tissue) at x {x0:.0f}-{x1:.0f}, "
+                f"y {y0:.0f}-{y1:.0f}, z {z0:.0f}-{z1:.0f} um: it encloses no lumen and "
+                "is not connected to the tube"
+            )
+    return {
+        "n_dropped": len(dropped),
+        "dropped_volume_um3": float(sum(d["volume_um3"] for d in dropped)),
+        "dropped": dropped[:20],
+    }
 
 
 def branch_figures(axis: Axis) -> dict:
@@ -386,9 +474,19 @@ def reconstruct_stack(
             f"the stack is constant (every pixel is {lo:g}): stage 'threshold' found no tissue"
         )
     applied = params.scaled_to(voxel_size_um)
-    rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
     adaptation = {"first_pass_lumen_radius_um": None, "stick_scale": 1.0}
-    if params.adapt_sticks:
+    try:
+        rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
+    except NoLumenError:
+        if not params.adapt_sticks:
+            raise
+        # sticks longer than a thin lumen is wide fill it in every slice: nothing to
+        # measure a first-pass radius on. Try once with sticks half as long.
+        f = float(params.no_lumen_stick_scale)
+        applied = replace(applied, sticks=applied.sticks.scaled(f))
+        adaptation.update(stick_scale=f, first_pass="no lumen")
+        rec = _reconstruct_once(arr, voxel_size_um, applied, seed, workers, progress)
+    if params.adapt_sticks and adaptation["stick_scale"] == 1.0:
         radius = rec.axis.lumen_radius_um
         radius = radius[np.isfinite(radius)]
         if radius.size:
@@ -408,6 +506,9 @@ def reconstruct_stack(
         "stick_adaptation": adaptation,
         "applied": applied.to_dict(),
     }
+    for message in rec.diagnostics.get("warnings", []):
+        # also in geometry.json ("warnings"); the CLI prints each as one line
+        warnings.warn(message, stacklevel=2)
     return rec
 
 
@@ -424,21 +525,37 @@ def _box_margin(params: ReconstructionParams, voxel_size_um) -> tuple[int, int, 
     behind a narrow neck and grown back (``2 leak_radius_px + 1``), the restoration's
     growth (``steps``) and the disks of its wide-background test (``2 radius_px + 1``),
     the box of its volume-preserving smoothing (``3 sigma + 1``) and the per-slice flow
-    of the restored lumen (one Gaussian kernel radius per step).
+    of the restored lumen (one Gaussian kernel radius per step); with the edge stage,
+    the outer closing's reach (a ball's diameter) plus the profile band, the border strip
+    the profile leaves out and the largest shift.
     """
     cp, lp, sp = params.contours, params.lumen, params.smoothing
     leak = 2 * int(cp.leak_radius_px) + 1
     if not lp.restore or lp.steps == 0:
-        return (2, leak + 2, leak + 2)
-    steps = int(lp.steps)
-    vol = [int(np.ceil(3.0 * float(s) / float(v))) + 1
-           for s, v in zip(lp.smooth_sigma_um, voxel_size_um, strict=True)]
-    flow = 0
-    if sp.method != "none" and sp.time_px2 > 0:
-        sigma = float(np.sqrt(2.0 * float(sp.time_px2) / int(sp.n_steps)))
-        flow = int(sp.n_steps) * (int(round(8.0 * sigma + 1.0)) // 2 + 1)
-    in_plane = [leak + steps + max(2 * int(lp.radius_px) + 1, v + flow) + 2 for v in vol[1:]]
-    return (steps + vol[0] + 2, *in_plane)
+        in_plane, z_reach = [leak + 2, leak + 2], 2
+    else:
+        steps = int(lp.steps)
+        vol = [int(np.ceil(3.0 * float(s) / float(v))) + 1
+               for s, v in zip(lp.smooth_sigma_um, voxel_size_um, strict=True)]
+        flow = 0
+        if sp.method != "none" and sp.time_px2 > 0:
+            sigma = float(np.sqrt(2.0 * float(sp.time_px2) / int(sp.n_steps)))
+            flow = int(sp.n_steps) * (int(round(8.0 * sigma + 1.0)) // 2 + 1)
+        in_plane = [leak + steps + max(2 * int(lp.radius_px) + 1, v + flow) + 2
+                    for v in vol[1:]]
+        z_reach = steps + vol[0] + 2
+    ep = params.edges
+    if ep.refine:
+        # the edge stage: the outer region's ball closing adds voxels at most a ball's
+        # diameter beyond it; the edge profile reads a band (and the border strip it
+        # leaves out) beyond the boundary, which moves by at most max_shift_um
+        reach_um = 2.0 * float(ep.outer_closing_um) + float(ep.band_um) + float(ep.max_shift_um)
+        in_plane = [max(m, int(np.ceil(reach_um / float(v)))
+                        + int(np.ceil(float(ep.band_um) / float(v))) + 4)
+                    for m, v in zip(in_plane, voxel_size_um[1:], strict=True)]
+        z_reach = max(z_reach, int(np.ceil(2.0 * float(ep.outer_closing_um)
+                                            / float(voxel_size_um[0]))) + 2)
+    return (z_reach, *in_plane)
 
 
 def _grown_box(mask: BoxMask, margin, shape) -> tuple:
@@ -477,16 +594,27 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     n_z = arr.shape[0]
     shape = tuple(int(v) for v in arr.shape)
 
+    # Stage 0: every slice minus its background surface, computed as the slice is read
+    # (thresholds are then heights above the local background; no copy of the stack)
+    bp = params.background
+    image = arr
+    if bp.method != "none":
+        image = FlattenedStack(arr, voxel_size_um=voxel_size_um,
+                               **{k: v for k, v in asdict(bp).items() if k != "method"})
+
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
     values = slice_threshold_values(
-        arr,
+        image,
         method=tp.method,
         scope=tp.scope,
         scale=tp.scale,
         despeckle_px=tp.despeckle_px,
         floor_fraction=tp.floor_fraction,
+        min_snr=tp.min_snr,
     )
+    diagnostics = {"warnings": [], "background": _background_summary(
+        image.all_coefficients() if bp.method != "none" else None, bp)}
 
     seeds = slice_seeds(seed, n_z)
     total = 2 * n_z
@@ -500,10 +628,10 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     # Stages 1-3, slice by slice as they are read; the masks kept bit-packed
     thresholded, sticks, smoothed = (PackedMasks(shape=shape) for _ in range(3))
 
-    def stages_1_to_3(z, image):
+    def stages_1_to_3(z, plane):
         check_cancelled()
         pre = preprocess_slice(
-            image,
+            plane,
             threshold=tp,
             sticks=params.sticks,
             smoothing=params.smoothing,
@@ -512,7 +640,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         )
         thresholded[z], sticks[z], smoothed[z] = pre.threshold, pre.sticks, pre.smoothed
 
-    for _ in map_slices(stages_1_to_3, iter_slices(arr), workers=workers):
+    for _ in map_slices(stages_1_to_3, iter_slices(image), workers=workers):
         tick()
 
     # Stage 4: marching object selection (3-D components by default), slice by slice.
@@ -535,35 +663,90 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             stage = "marching selection"
         raise NoTissueError(f"no tube found: stage '{stage}' left no tissue in any slice")
 
-    # Stage 5 and the lumen restoration work in the box of the tissue, grown by what they
-    # reach (grown further if a result still touches the box's side)
     cp = params.contours
     lumen_kwargs = cp.lumen_kwargs()
     if lumen_kwargs.get("max_border_run_px", 0) is None:
         # the default opening limit is the field's shorter side, not the box's
         lumen_kwargs["max_border_run_px"] = float(min(shape[1], shape[2]))
+    bridge = params.z_bridge_slices(voxel_size_um)
+    lumen_kwargs["z_bridge"] = bridge
+
+    # Stage 4b (stack scope): keep the components that enclose lumen. A web of noise or
+    # specks, or the lobe, met first by a marching path in some slice encloses none.
+    dropped = []
     margin = _box_margin(params, voxel_size_um)
+    if params.selection_scope == "stack" and params.airway_only:
+        box = _grown_box(tissue, margin, shape)
+        check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
+        origin = tuple(b.start for b in box)
+        t_box = tissue.region(box)
+        kept, dropped = keep_airway(
+            t_box, classify_lumen(t_box, **lumen_kwargs), voxel_size_um=voxel_size_um,
+            connectivity=params.selection.connectivity, origin_px=origin,
+            **asdict(params.airway),
+        )
+        if dropped:
+            tissue = BoxMask(kept, origin, shape)
+        del t_box, kept
+    diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um,
+                                                 diagnostics["warnings"])
+
+    # Stage 5 and the lumen restoration work in the box of the tissue, grown by what they
+    # reach (grown further if a result still touches the box's side)
+    lp, ep = params.lumen, params.edges
     for _attempt in range(4):
         box = _grown_box(tissue, margin, shape)
         check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
+        # the background-flattened image of the box (float32; the 3-D stages read it)
+        img_box = np.asarray(image[box], dtype=np.float32)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
         # slices), restoration of the lumen the sticks filled (3-D)
         lumen = classify_lumen(t_box, **lumen_kwargs)
+        # the stick filter threw its sticks on the threshold mask without specks; the
+        # lumen and edge stages read the same mask (a speck in the lumen is no wall)
+        clean = remove_specks(thresholded.region(box), min_area_px=params.sticks.speck_area_px)
+        dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
+        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um)
+        del dark
+        ball = float(min(lp.ball_radius_um, lp.ball_fraction * scale)) if scale > 0 \
+            else lp.ball_radius_um
+        ball = max(ball, 1.5 * max(voxel_size_um[1], voxel_size_um[2]))
+        diagnostics["lumen"] = {"dark_scale_um": scale, "ball_radius_um": ball}
         lumen = restore_lumen(
             lumen,
-            thresholded=thresholded.region(box),
+            thresholded=clean,
             sticks=sticks.region(box),
             voxel_size_um=voxel_size_um,
-            **asdict(params.lumen),
+            tissue=t_box,
+            bridge_slices=bridge,
+            image=img_box,
+            at_stack_faces=(box[0].start == 0, box[0].stop == n_z),
+            **{**asdict(lp), "ball_radius_um": ball},
         )
-        if params.lumen.restore:
+        if lp.restore:
             # the restored boundary follows the raw threshold edge: give it the same
             # gradient flow as the tissue (stage 3), slice by slice
             lumen = np.stack(list(map_slices(
                 _smooth_slice(params.smoothing), enumerate(lumen), workers=workers)))
         t_box &= ~lumen
+        if ep.refine:
+            # the threshold edge of a blurred wall is not its edge: move both surfaces to
+            # the half-way intensity between tissue and background (lumen)
+            shown = despeckle(img_box, despeckle_px=tp.despeckle_px)
+            opening = min(ep.lumen_opening_um,
+                          ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
+            outer, lumen, diagnostics["edges"] = refine_edges(
+                shown, t_box | lumen, lumen, voxel_size_um=voxel_size_um, bright=clean,
+                **{**asdict(ep), "lumen_opening_um": opening},
+            )
+            diagnostics["edges"]["lumen_opening_um"] = opening
+            diagnostics["edges"]["first_slice"] = int(box[0].start)
+            del shown
+            t_box = outer & ~lumen
+            del outer
+        del img_box, clean
         if _clear_of_inner_faces(box, shape, t_box, lumen):
             break
         margin = tuple(2 * m for m in margin)
@@ -619,4 +802,5 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         minwidth=minwidth,
         parameters=params.to_dict(),
         seed=seed,
+        diagnostics=diagnostics,
     )

@@ -60,6 +60,8 @@ __all__ = [
     "despeckle",
     "histogram_threshold",
     "integer_histogram",
+    "noise_floor",
+    "remove_specks",
     "slice_threshold_values",
     "threshold_mask",
     "threshold_value",
@@ -138,11 +140,51 @@ def despeckle(image, *, despeckle_px: int = 3) -> np.ndarray:
         return arr.copy()
     if arr.ndim == 3:
         return np.stack([despeckle(s, despeckle_px=k) for s in arr])
+    if arr.dtype == np.int32 and k in (3, 5) and arr.ndim == 2 and min(arr.shape) >= 2 \
+            and int(np.abs(arr).max()) < 2**24:
+        # (a background-flattened integer slice) exact in float32: OpenCV's fast median
+        return cv2.medianBlur(arr.astype(np.float32), k).astype(np.int32)
     fast = arr.dtype == np.uint8 or (arr.dtype in (np.uint16, np.float32) and k in (3, 5))
     if fast and arr.shape[0] >= 2 and arr.shape[1] >= 2:
         # OpenCV replicates the border, like scipy's mode='nearest'
         return cv2.medianBlur(np.ascontiguousarray(arr), k)
     return ndi.median_filter(arr, size=k, mode="nearest")
+
+
+def remove_specks(mask, *, min_area_px: float = 0.0) -> np.ndarray:
+    """Remove the white 8-connected components smaller than ``min_area_px`` pixels.
+
+    Parameters
+    ----------
+    mask : (M, N) or (Z, M, N) ndarray of bool
+        A thresholded slice, or a stack of them (each slice on its own).
+    min_area_px : float
+        Smallest area kept, pixels (0 keeps everything).
+
+    Returns
+    -------
+    ndarray of bool, same shape
+
+    Examples
+    --------
+    >>> m = np.zeros((20, 20), bool); m[2:4, 2:4] = True; m[8:18, 8:18] = True
+    >>> out = remove_specks(m, min_area_px=10)
+    >>> int(out[2:4, 2:4].sum()), int(out.sum())
+    (0, 100)
+    """
+    func = "remove_specks"
+    arr = check_ndim(func, "mask", mask, (2, 3)).astype(bool)
+    check_positive(func, "min_area_px", min_area_px, allow_zero=True)
+    if float(min_area_px) <= 1 or not arr.any():
+        return arr.copy()
+    if arr.ndim == 3:
+        return np.stack([remove_specks(s, min_area_px=min_area_px) for s in arr])
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(
+        np.ascontiguousarray(arr).view(np.uint8), connectivity=8, ltype=cv2.CV_32S
+    )
+    keep = stats[:, cv2.CC_STAT_AREA] >= float(min_area_px)
+    keep[0] = False
+    return keep[labels]
 
 
 def _check_image(func, image):
@@ -173,6 +215,12 @@ class ThresholdParams:
         whole-stack threshold (0 = no floor). A slice holding no tissue otherwise gets
         a threshold inside its noise, lets the noise through, and the 3-D selection
         can join unrelated objects to the tube through it.
+    min_snr : float
+        3-D stack: no threshold below the background level plus this many noise
+        standard deviations (:func:`noise_floor`; 0 = off). Whatever the background
+        and the slice, noise alone does not pass (4: a despeckled noise pixel passes
+        with a probability of ~3e-5, and a lone pixel is removed as a speck), while
+        tissue, tens of noise deviations above the background, does.
     """
 
     method: str = "li"
@@ -180,6 +228,7 @@ class ThresholdParams:
     scale: float = 1.0
     despeckle_px: int = 3
     floor_fraction: float = 0.5
+    min_snr: float = 4.0
 
     def __post_init__(self):
         _check_method("ThresholdParams", self.method)
@@ -187,6 +236,7 @@ class ThresholdParams:
         check_positive("ThresholdParams", "scale", self.scale)
         _check_despeckle("ThresholdParams", self.despeckle_px)
         check_range("ThresholdParams", "floor_fraction", self.floor_fraction, 0.0, 1.0)
+        check_positive("ThresholdParams", "min_snr", self.min_snr, allow_zero=True)
 
 
 def threshold_value(image, *, method="li", despeckle_px: int = 3) -> float:
@@ -391,6 +441,7 @@ def threshold_mask(
     value=None,
     despeckle_px: int = 3,
     floor_fraction: float = 0.5,
+    min_snr: float = 0.0,
 ) -> np.ndarray:
     """Binary mask of the pixels brighter than a threshold.
 
@@ -416,6 +467,8 @@ def threshold_mask(
     floor_fraction : float, optional
         3-D stack with ``scope='slice'``: no slice threshold below this fraction of the
         stack threshold (see :func:`slice_threshold_values`).
+    min_snr : float, optional
+        3-D stack: no threshold below :func:`noise_floor` (default 0 here: off).
 
     Returns
     -------
@@ -453,13 +506,55 @@ def threshold_mask(
     if arr.ndim == 2 or scope == "stack":
         return _apply(arr, method, float(scale))
     values = slice_threshold_values(
-        arr, method=method, scale=scale, despeckle_px=0, floor_fraction=floor_fraction
+        arr, method=method, scale=scale, despeckle_px=0, floor_fraction=floor_fraction,
+        min_snr=min_snr,
     )
     return arr > values[:, None, None]
 
 
+def noise_floor(stack, *, despeckle_px: int = 3, min_snr: float = 4.0) -> float:
+    """Background level plus ``min_snr`` noise standard deviations, intensity units.
+
+    Measured on up to 16 evenly spaced slices (every other row and column), despeckled
+    as the threshold sees them, read one at a time: the level is the median (most
+    voxels are background) and the noise the spread of the values below it (the median
+    minus the 15.9th percentile), which tissue, being brighter, does not reach.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> st = rng.normal(20, 5, (4, 64, 64)); st[:, 20:30] += 100   # 16 % tissue
+    >>> round(noise_floor(st, despeckle_px=0, min_snr=4.0), 1)  # 20 + 4 x 5 without tissue
+    43.3
+    """
+    from .stream import iter_slices
+
+    if not (hasattr(stack, "shape") and hasattr(stack, "dtype")):
+        stack = np.asarray(stack)
+    if len(stack.shape) != 3:
+        raise ParameterError(f"noise_floor: stack must be 3-D, got shape {tuple(stack.shape)}")
+    n_z = int(stack.shape[0])
+    picks = set(np.unique(np.linspace(0, n_z - 1, min(n_z, 16)).astype(int)).tolist())
+    sample = [np.asarray(despeckle(sl, despeckle_px=despeckle_px), np.float32)[::2, ::2]
+              for z, sl in iter_slices(stack) if z in picks]
+    return _noise_floor_of(np.stack(sample), min_snr)
+
+
+def _noise_floor_of(values, min_snr) -> float:
+    """Median plus ``min_snr`` times (median - 15.87th percentile) of finite ``values``
+    (every other row and column of the sampled slices)."""
+    vals = np.asarray(values, np.float32)
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return -np.inf
+    level = float(np.median(vals))
+    sigma = level - float(np.percentile(vals, 15.87))
+    return level + float(min_snr) * max(sigma, 0.0)
+
+
 def slice_threshold_values(
-    stack, *, method="li", scope="slice", scale=1.0, despeckle_px: int = 3, floor_fraction=0.5
+    stack, *, method="li", scope="slice", scale=1.0, despeckle_px: int = 3, floor_fraction=0.5,
+    min_snr: float = 0.0,
 ) -> np.ndarray:
     """The threshold applied to each slice of a stack, intensity units.
 
@@ -471,15 +566,16 @@ def slice_threshold_values(
         the whole-stack threshold comes from the sum of the slices' histograms
         (:func:`histogram_threshold`), so no copy of the stack is made; a float stack's
         despeckled slices are held together for it.
-    method, scope, scale, despeckle_px, floor_fraction
-        As :class:`ThresholdParams`.
+    method, scope, scale, despeckle_px, floor_fraction, min_snr
+        As :class:`ThresholdParams` (``min_snr`` default 0 here: off).
 
     Returns
     -------
     (Z,) ndarray of float
         ``scope='stack'``: the stack threshold times ``scale`` for every slice;
         ``scope='slice'``: ``max(slice threshold, floor_fraction * stack threshold)``
-        times ``scale``; ``inf`` for a constant slice (nothing passes).
+        times ``scale``; ``inf`` for a constant slice (nothing passes). With
+        ``min_snr > 0`` no value is below :func:`noise_floor` either.
 
     Examples
     --------
@@ -510,6 +606,10 @@ def slice_threshold_values(
     lo_all, hi_all = np.inf, -np.inf
     total, total_lo, despeckled = None, 0, []
     nan = False
+    # min_snr: a sample of up to 16 evenly spaced despeckled slices gives the noise floor
+    picks = set(np.unique(np.linspace(0, n_z - 1, min(n_z, 16)).astype(int)).tolist()) \
+        if float(min_snr) > 0 else set()
+    sample = []
     for z, sl in iter_slices(stack):
         lo, hi = float(np.min(sl)), float(np.max(sl))
         # NaN anywhere makes the stack's range undefined: nothing passes (as before)
@@ -519,6 +619,8 @@ def slice_threshold_values(
         if fixed is not None:
             continue
         d = despeckle(sl, despeckle_px=despeckle_px) if int(despeckle_px) > 1 else sl
+        if z in picks:
+            sample.append(np.asarray(d, dtype=np.float32)[::2, ::2])
         if integer:
             counts, c_lo = integer_histogram(d)
             if varies[z] and scope == "slice":
@@ -537,11 +639,12 @@ def slice_threshold_values(
         whole = histogram_threshold(total, total_lo, method=method)
     else:
         whole = threshold_value(np.stack(despeckled), method=method, despeckle_px=0)
+    snr_floor = _noise_floor_of(np.stack(sample), min_snr) if sample else -np.inf
     if scope == "stack":
-        return np.full(n_z, whole * float(scale))
+        return np.full(n_z, max(whole * float(scale), snr_floor))
     floor = float(floor_fraction) * whole
     values = np.where(varies, np.maximum(per, floor), np.inf)
-    return values * float(scale)
+    return np.maximum(values * float(scale), snr_floor)
 
 
 def _add_histograms(total, total_lo, counts, lo):
