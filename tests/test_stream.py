@@ -240,3 +240,18 @@ def test_memory_rule_counts_the_tissue_box_not_the_field(synthetic_stack, monkey
     assert 4 * stream_bytes < 0.5 * s.image.size * _limits.BOX_BYTES_PER_VOXEL
     with pytest.raises(ResourceLimitError, match="tissue's box of 24 x"):
         reconstruct_stack(s.image, voxel_size_um=s.voxel_size_um, params=params)
+
+
+def test_flattened_stack_box_reads_equal_the_full_array_cut():
+    """A box of the background-flattened stack (what the 3-D stages read) is the full
+    flattened array cut to it, read one plane at a time."""
+    from airwayimg.reconstruct.background import FlattenedStack
+
+    img = (np.random.default_rng(0).random((5, 40, 50)) * 200).astype(np.uint8)
+    img[:, 10:30, 12:40] += 40
+    flat = FlattenedStack(img, voxel_size_um=(1.0, 1.0, 1.0), block_um=8)
+    full = np.asarray(flat)
+    for key in [(slice(1, 4), slice(3, 20), slice(5, 30)), (slice(0, 5),),
+                (slice(2, 3), slice(None), slice(2, 9))]:
+        np.testing.assert_array_equal(flat[key], full[key])
+    assert flat[0:0, 2:5].shape == (0, 3, 50)

@@ -329,10 +329,14 @@ class FlattenedStack:
             return out[rest] if rest else out
         if isinstance(key, slice):
             zs = range(*key.indices(n))
-            block = np.asarray(self.stack[key]) if zs else None
-            planes = [self._flat(z, block[i]) for i, z in enumerate(zs)]
-            out = np.stack(planes) if planes else np.zeros((0, *self.shape[1:]), self.dtype)
-            return out[(slice(None), *rest)] if rest else out
+            crop = tuple(rest) if rest else (slice(None),)
+            # one full plane at a time (its background is fitted on the whole slice), cut
+            # to the requested region at once: a box of a wide field never holds the
+            # field's flattened planes
+            planes = [self._flat(z, np.asarray(self.stack[z]))[crop].copy() for z in zs]
+            if planes:
+                return np.stack(planes)
+            return np.zeros((0, *self.shape[1:]), self.dtype)[(slice(None), *crop)]
         raise TypeError(f"FlattenedStack: cannot index with {key!r}")
 
     def __array__(self, dtype=None, copy=None):
