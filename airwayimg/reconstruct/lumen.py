@@ -77,12 +77,11 @@ class LumenParams:
     ball_fraction : float
         'ball': the radius used is ``min(ball_radius_um, ball_fraction * scale)`` with
         ``scale`` the lumen radius estimated from the dark space inside the envelope
-        (:func:`lumen_scale_um`), so that a thin lumen still holds the ball (0.55). A
-        round channel of radius R is the union of the balls of any radius below R that
-        fit in it, so the fraction only has to leave room for the blur at the lumen's
-        edge; a smaller ball fits into dim cells (~9 um) and takes them as lumen (0.4
-        gave 3.7 um balls and +14 % lumen volume on a 10 um lumen with 29 % dim cells;
-        0.55: 5.0 um, +7.7 %).
+        (:func:`lumen_scale_um`), so that a thin lumen still holds the ball (0.4). A
+        smaller ball fits into dim cells (~9 um) and takes them as lumen (3.7 um balls:
+        +14 % lumen volume on a 10 um lumen with 29 % dim cells, 0.55 gave +7.7 %), a
+        larger one no longer fits where a curved tube's lumen narrows (0.55 lost 49 um
+        of the axis of a banana raised 50 degrees at 0.6 um pixels).
     dim_sigma : float
         'ball': dark voxels whose local median intensity exceeds the lumen's by this
         many robust standard deviations are dim cells and stay tissue (2.5; 0 = off). See
@@ -105,7 +104,7 @@ class LumenParams:
     restore: bool = True
     method: str = "ball"
     ball_radius_um: float = 6.0
-    ball_fraction: float = 0.55
+    ball_fraction: float = 0.4
     dim_sigma: float = 2.5
     z_extend_um: float = 4.0
     radius_px: int = 7
