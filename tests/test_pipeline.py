@@ -80,14 +80,15 @@ def test_axis_points_near_truth_line(case):
 
 
 #: Largest distance of an axis end from the truth end (cap centre, or the point where
-#: the tube leaves the stack), um. Measured: 1.7-3.8 um at closed tips, up to 3.3 um
-#: where a tube leaves through the top or bottom slice (on perfect masks 0.3-0.6 um,
-#: test_axis.py). Closed tips: the reconstructed lumen cap is ~2.3 um short of the
-#: true pole (the sticks fill the narrow end of the lumen, and where dim cells line it
-#: the restoration cannot tell lumen from cell), and the end moves back with it.
-#: Z faces: the last slices' lumen is shaved (no slice beyond to restore it from) and
-#: the cross-sections there are cut by the face.
+#: the tube leaves the stack), um: up to 3.3 um where a tube leaves through the top or
+#: bottom slice (the last slices' lumen is shaved, with no slice beyond to restore it
+#: from, and the cross-sections there are cut by the face). Closed tips have their own,
+#: tighter tolerance (CAP_TOLERANCE_UM).
 END_TOLERANCE_UM = 4.0
+
+#: Largest distance of an axis end from a closed tip's cap centre, um. Measured on the
+#: banana cases: 0.08-0.48 um (the end is placed from the lumen's and the outer cap).
+CAP_TOLERANCE_UM = 1.0
 
 
 def test_truth_line_near_axis(case):
@@ -116,6 +117,16 @@ def test_axis_ends(case):
     for truth_end in (stack.axis_points_um[0], stack.axis_points_um[-1]):
         err = np.linalg.norm(ends - truth_end, axis=1).min()
         assert err <= END_TOLERANCE_UM, f"{name}: axis end {err:.2f} um from {truth_end}"
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if CASES[n][0] == "banana"])
+def test_closed_tips_end_at_the_cap_centres(name, cases):
+    """Both ends of a banana are closed tips: the axis ends at the cap centres."""
+    stack, rec = cases(name)
+    ends = rec.axis.points_um[[0, -1]]
+    for truth_end in (stack.axis_points_um[0], stack.axis_points_um[-1]):
+        err = np.linalg.norm(ends - truth_end, axis=1).min()
+        assert err <= CAP_TOLERANCE_UM, f"{name}: axis end {err:.2f} um from the cap centre"
 
 
 def test_axis_length(case):

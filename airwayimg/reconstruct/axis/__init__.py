@@ -33,15 +33,14 @@ the end ray with EDT(c) >= |pole - c|), averaged with the centre implied by the
 shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). From the
 outer surface: the centre implied by the outer cap's cross-sections (radius measured
 1.5-2.2 outer radii behind its pole). The farther of the two, never beyond the lumen's
-pole. The segmentation shortens the lumen's cap: the sticks bridge the lumen where it
-narrows towards the tip and the restoration does not recover all of it (on synthetic
-pipeline masks the lumen's pole is 1.5-3 um short of the truth, 10 um for a 12 um bud,
-while the outer cap is within ~0.5 um where no dim cell dents it); a dim cell at the tip
-dents the outer cap instead; both move a centre back, never forward. On pipeline masks
-of bananas closed at both ends (36 caps: flat and rising 25 degrees, 3 seeds, xy x z
-voxels of 0.6 x 1.5, 0.8 x 2 and 1 x 3 um) the lumen alone ended up to 4.3 um short of
-the cap centre (mean 2.5); with the outer cap 0.03-1.2 um short (mean 0.6). On perfect
-masks either alone is within ~0.6 um.
+pole. A segmentation can shorten the lumen's cap (the sticks bridge the lumen where it
+narrows towards the tip), not the outer one; a dim cell at the tip dents the outer cap
+instead; both move a centre back, never forward. On pipeline masks of bananas closed at
+both ends (flat and rising 25 degrees, 3 seeds, xy x z voxels of 0.6 x 1.5, 0.8 x 2 and
+1 x 3 um) of an earlier segmentation, whose lumen poles were 1.5-3 um short, the lumen
+alone ended up to 4.3 um short of the cap centre (36 caps, mean 2.5), with the outer cap
+0.03-1.2 um short (mean 0.6); with the current segmentation both 0-0.6 um (one cap 1.1 um;
+24 caps). On perfect masks either alone is within ~0.6 um.
 (:func:`~.tree.tree_axis`, a branched airway, places its bud tips from the lumen alone.)
 
 Per-station measurements come from the same perpendicular cross-sections: the
