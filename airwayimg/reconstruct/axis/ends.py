@@ -132,16 +132,18 @@ def _sphere_centre(edt, pole, t, pts, radii, *, r_scale, step):
     return None
 
 
-def _section_centre(fld, e, t, s_pole, r_ref, *, r_scale, step):
+def _section_centre(fld, e, t, s_pole, r_ref, *, r_scale, step, grid_um, s_from=None):
     """Distance along ``t`` from ``e`` to the centre of a spherical cap of radius
     ``r_ref`` (um) whose pole is ``s_pole`` along the ray, from the areas of the cap's
-    cross-sections (a section a past the centre has radius sqrt(R^2 - a^2)); None when
-    fewer than 3 sections lie in the cap."""
-    probe = np.arange(-r_scale, s_pole, max(step, 0.05 * r_scale))
+    cross-sections (a section a past the centre has radius sqrt(R^2 - a^2)), probed from
+    ``s_from`` (default ``-r_scale``) to the pole, each sampled every ``grid_um``; None
+    when fewer than 3 sections lie in the cap."""
+    start = -r_scale if s_from is None else s_from
+    probe = np.arange(start, s_pole, max(step, 0.05 * r_scale))
     if len(probe) < 3:
         return None
     sec = _cross_sections(fld, e + probe[:, None] * t, np.tile(t, (len(probe), 1)),
-                          half_um=1.6 * r_scale + 2 * step, step_um=max(step, r_scale / 32.0),
+                          half_um=1.6 * r_scale + 2 * step, step_um=grid_um,
                           search_um=0.5 * r_scale)
     r = np.sqrt(sec.area / np.pi)
     cap = (sec.status == 0) & (r > 0.4 * r_ref) & (r < 0.92 * r_ref)
@@ -160,7 +162,7 @@ def _lumen_centre(fld, edt, e, t, s_pole, pts, radii, *, r_lumen, step):
     near = np.linalg.norm(pts - (e + s_pole * t), axis=1)
     use = (near >= 1.5 * r_lumen) & (near <= 2.2 * r_lumen) & np.isfinite(radii)
     r_ref = float(np.median(radii[use])) if use.any() else r_lumen
-    s_area = _section_centre(fld, e, t, s_pole, r_ref, r_scale=r_lumen, step=step)
+    s_area = _section_centre(fld, e, t, s_pole, r_ref, r_scale=r_lumen, step=step, grid_um=step)
     return s_centre if s_area is None else 0.5 * (s_centre + s_area)
 
 
@@ -175,14 +177,20 @@ def _outer_centre(outer, q, e, t, s, ray, *, r_outer, step):
     near = np.linalg.norm(q - (e + s_pole * t), axis=1)
     sel = np.flatnonzero((near >= 1.5 * r_outer) & (near <= 2.2 * r_outer))
     r_ref = float(r_outer)
+    # areas are integrals: a grid of 1/16 of the radius measures them to ~0.1 %
+    grid = max(step, r_outer / 16.0)
     if len(sel):
         sec = _cross_sections(fld, q[sel], _tangents_at(q, sel),
-                              half_um=1.6 * r_outer + 2 * step,
-                              step_um=max(step, r_outer / 32.0), search_um=0.5 * r_outer)
+                              half_um=1.6 * r_outer + 2 * step, step_um=grid,
+                              search_um=0.5 * r_outer)
         ok = sec.status == 0
         if ok.any():
             r_ref = float(np.median(np.sqrt(sec.area[ok] / np.pi)))
-    return _section_centre(fld, e, t, s_pole, r_ref, r_scale=r_ref, step=step)
+    # the sections used (radius 0.4-0.92 of the cap's) lie 0.08-0.61 radii before a
+    # spherical cap's pole: probing from 1.2 radii before it leaves room for a cap
+    # that is not quite spherical
+    return _section_centre(fld, e, t, s_pole, r_ref, r_scale=r_ref, step=step, grid_um=grid,
+                           s_from=max(-r_ref, s_pole - 1.2 * r_ref))
 
 
 def _tangents_at(q, idx):
