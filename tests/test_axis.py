@@ -825,7 +825,8 @@ def _sections(fld, st, tg, size_um, voxel):
                                            (24, 8, 60)])
 def test_circumference_of_circles_and_ellipses(voxel, a, b, rot_deg):
     """The section perimeter is the analytic one for circles and ellipses, at every pixel
-    size (measured within 0.5 %; the outline's own perimeter is 0.4-2.3 % long)."""
+    size (measured -0.5..+0.1 %; the total variation of the smoothed section indicator
+    gave -1.8..+1.0 %)."""
     c, s = math.cos(math.radians(rot_deg)), math.sin(math.radians(rot_deg))
 
     def inside(su, sv):

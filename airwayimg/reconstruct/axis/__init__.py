@@ -51,9 +51,11 @@ and the axis ratio of its second moments; :func:`.sections.ellipse_perimeter_fro
 That is exact for circles and ellipses, the common tube sections, and, made of
 integrals, is not lengthened by a rough outline: the perimeter of the outline itself (of
 a marching-squares contour, or the total variation of a smoothed indicator) grows with
-every wiggle of the segmented surface and the voxel staircase of an oblique cut
-(0.4-2.3 % long on perfect masks of circles and ellipses, ~1 % more on pipeline masks),
-while cell-scale dents cannot be told from real folds. A lobed or folded section is
+every wiggle of the segmented surface and the voxel staircase of an oblique cut, while
+smoothing that removes them shrinks a small section (the total variation with a sigma
+of half the largest voxel: -1.8..+1.0 % on perfect masks of circles and ellipses, the
+ellipse -0.5..+0.1 %; ~1 % long on pipeline masks), and cell-scale dents cannot be told
+from real folds. A lobed or folded section is
 measured as its ellipse (3 lobes of 10 %: 1.5-3 % under its outline). A cross-section
 cut by the stack's box gets NaN measurements.
 
