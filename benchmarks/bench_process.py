@@ -265,8 +265,10 @@ def _big(args, tmp):
         rows[-1] += (g["lumen_radius_um"], g["axis_length_um"])
         if args.zarr and field == max(args.fields):
             zp = _as_ome_zarr(tif, tmp / f"wide_{field}.zarr", voxel)
-            wall, cpu, peak = _run_child([*cmd[:1], zp, *cmd[2:]])
-            g = json.loads((tmp / f"big_{field}" / "geometry.json").read_text())
+            # its own folder: process refuses to replace the TIFF's result with another input's
+            zout = tmp / f"big_{field}_zarr"
+            wall, cpu, peak = _run_child([*cmd[:1], zp, "--out", zout, *cmd[4:]])
+            g = json.loads((zout / "geometry.json").read_text())
             rows.append(("ome-zarr", field, tif.stat().st_size, wall, cpu, peak,
                          g["lumen_radius_um"], g["axis_length_um"]))
             shutil.rmtree(zp)

@@ -181,12 +181,13 @@ def test_wide_empty_field_gives_the_stack_in_translated_coordinates(synthetic_st
     np.testing.assert_allclose(wide.axis.points_um, small.axis.points_um + shift_xyz, rtol=0,
                                atol=1e-6)
     for name in ("lumen_radius_um", "outer_radius_um", "apical_circumference_um"):
+        # the sections are sampled in float32 at translated positions: equal to ~1e-7
         np.testing.assert_allclose(getattr(wide.axis, name), getattr(small.axis, name),
-                                   rtol=1e-9, err_msg=name)
+                                   rtol=1e-6, err_msg=name)
     g_small, g_wide = small.geometry(), wide.geometry()
     for key in ("lumen_volume_um3", "wall_volume_um3", "apical_area_um2", "basal_area_um2",
                 "lumen_radius_um", "axis_length_um", "n_apical_loops"):
-        assert g_wide[key] == pytest.approx(g_small[key], rel=1e-9), key
+        assert g_wide[key] == pytest.approx(g_small[key], rel=1e-6), key
 
 
 def test_process_of_an_ome_zarr_folder_equals_process_of_the_tiff(synthetic_stack, tmp_path):
