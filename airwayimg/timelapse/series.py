@@ -256,10 +256,15 @@ def _map_frames(jobs, workers: int):
                 _discard_pending(f.result().pending)
 
 
-def _stop_workers(pool, jobs, grace_s: float = 10.0) -> None:
+def _stop_workers(pool, jobs, grace_s: float = 0.5) -> None:
     """Stop a frame pool's workers now (not after their frames): each is told to stop
     (SIGTERM: it removes what it staged), killed when it has not within ``grace_s``, and
-    the staging of any that died without its clean-up is removed here."""
+    the staging of any that died without its clean-up is removed here.
+
+    The grace is short: a worker inside a long compiled call (loading or compiling its
+    numba kernels as it starts) cannot run its handler before the call returns, and the
+    run must answer Ctrl-C within a second; what a killed worker staged is removed by
+    the parent all the same."""
     import signal
     import time
 
