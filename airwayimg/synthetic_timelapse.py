@@ -55,6 +55,7 @@ from .synthetic import (
     _tube_box,
     make_synthetic_stack,
 )
+from .timelapse.measures import TIMESERIES_COLUMNS
 
 __all__ = [
     "SERIES_GEOMETRIES",
@@ -87,21 +88,7 @@ TRACK_TRUTH_COLUMNS = [
 ]
 
 #: Columns of the per-frame truth table (those of ``timeseries.csv``).
-TRUTH_TIMESERIES_COLUMNS = [
-    "frame",
-    "time_min",
-    "axis_length_um",
-    "lumen_radius_um",
-    "outer_radius_um",
-    "wall_thickness_um",
-    "mid_wall_circumference_um",
-    "shape_index_rho",
-    "lumen_volume_um3",
-    "wall_volume_um3",
-    "drift_x_um",
-    "drift_y_um",
-    "drift_z_um",
-]
+TRUTH_TIMESERIES_COLUMNS = list(TIMESERIES_COLUMNS)
 
 # The seed stream of the tissue-fixed cells (frames use streams 0, 1, 2...).
 _TEXTURE_STREAM = 2**31 - 1
