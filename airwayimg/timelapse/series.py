@@ -55,13 +55,7 @@ from .measures import (
     kymograph_columns,
     timeseries_row,
 )
-from .registration import (
-    REGISTRATION,
-    axis_end_types,
-    frame_drift,
-    register_translation,
-    registration_bin,
-)
+from .registration import REGISTRATION, CellTracker, axis_end_types, frame_drift
 from .worker import FrameJob, run_frame, start_worker
 
 __all__ = [
@@ -186,13 +180,16 @@ def parse_frame_range(frames, n_frames: int) -> range:
 
 
 def _map_frames(jobs, workers: int):
-    """Yield each job's outcome in order, at most ``workers`` frames at a time."""
+    """Yield each job's outcome in order, at most ``workers`` frames being processed at a
+    time; a worker that finishes before the frame the caller waits for starts the next
+    frame at once (up to ``workers`` finished frames wait for the caller)."""
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
             yield run_frame(job)
         return
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
+    from concurrent.futures import wait as wait_any
     from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")  # no fork of a threaded parent
@@ -202,30 +199,38 @@ def _map_frames(jobs, workers: int):
     # at the same CPU time). The variable is set only while the workers start.
     saved = os.environ.get(_MMAP_ENV)
     os.environ.setdefault(_MMAP_ENV, str(4 << 20))
-    from .._interrupt import wait_result
+    from .._interrupt import _POLL_S as POLL_S
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                initializer=start_worker)
     todo = iter(jobs)
-    running = deque()
+    running = deque()  # submitted and not yet yielded, in frame order
     stopped = False
     waiting = None  # the frame being waited for
     try:
-        def submit(job):
-            fut = pool.submit(run_frame, job)
-            fut.frame = job.frame
-            running.append(fut)
+        def top_up():
+            busy = sum(not f.done() for f in running)
+            while busy < workers and len(running) - busy < workers:
+                job = next(todo, None)
+                if job is None:
+                    return
+                fut = pool.submit(run_frame, job)  # starts a worker while fewer than workers
+                fut.frame = job.frame
+                running.append(fut)
+                busy += 1
 
-        for job in todo:
-            submit(job)  # starts a worker process while there are fewer than ``workers``
-            if len(running) >= workers:
-                break
+        top_up()
         if saved is None:
             os.environ.pop(_MMAP_ENV, None)
         while running:
-            fut = waiting = running.popleft()
+            fut = waiting = running[0]
+            while not fut.done():  # short waits: a signal is answered at once
+                wait_any([f for f in running if not f.done()], timeout=POLL_S,
+                         return_when=FIRST_COMPLETED)
+                top_up()
+            running.popleft()
             try:
-                outcome = wait_result(fut)
+                outcome = fut.result()
                 waiting = None  # its files are the caller's from here
             except BrokenProcessPool:
                 raise AirwayImgError(
@@ -233,13 +238,11 @@ def _map_frames(jobs, workers: int):
                     f"{fut.frame} (killed, out of memory, or crashed: a crash leaves a "
                     "traceback above); try fewer --workers"
                 ) from None
-            nxt = next(todo, None)
-            if nxt is not None:
-                submit(nxt)
+            top_up()
             yield outcome
     except BaseException:  # interrupted, a frame failed, or the caller stopped early
         stopped = True
-        if waiting is not None:
+        if waiting is not None and (not running or running[0] is not waiting):
             running.appendleft(waiting)  # its files, should it finish, are dropped too
         raise
     finally:
@@ -448,15 +451,13 @@ def process_series(
     dz, dy, dx = stack.voxel_size_um
     nz, ny, nx = stack.frames.shape[1:]
     box_hi = np.array([(nx - 1) * dx, (ny - 1) * dy, (nz - 1) * dz])
-    b = registration_bin(stack.voxel_size_um)
-    vol_spacing = (dz, dy * b, dx * b)
     face_tol = 2.0 * max(dz, dy, dx)
 
     geometries, axis_frames, axes, ends, drift, how = [], [], [], [], [], []
     cells = np.zeros((len(selected), 3))
     times = [None if interval is None else t * interval for t in selected]
     entries = []  # the .pvd: (time, relative file) of each frame's drift-corrected surfaces
-    prev = None
+    tracker = CellTracker(stack.voxel_size_um)
     # the folder is locked from here (a second run refuses), an earlier result of another
     # input refused, and every frame's files published together at the end, or none
     known = Path(src).exists()
@@ -481,10 +482,7 @@ def process_series(
             axes.append(pts)
             ends.append(axis_end_types(pts, box_hi_um=box_hi, tolerance_um=face_tol))
             notes.extend(f"frame {outcome.frame}: {n}" for n in outcome.notes)
-            if prev is not None:
-                cells[i] = cells[i - 1] + register_translation(prev, outcome.volume,
-                                                               spacing_um=vol_spacing)
-            prev = outcome.volume
+            cells[i] = tracker.add(outcome.volume, pts, outcome.axis.get("branch_id"))
             gap = max(float(geometries[0].get("outer_radius_um") or 0.0), face_tol)
             d, m = (np.zeros(3), "reference") if i == 0 else frame_drift(
                 axes[0], ends[0], pts, ends[-1], cells[i], face_gap_um=gap)
@@ -492,12 +490,13 @@ def process_series(
             how.append(m)
             # this frame's surfaces in the tissue frame, written while the workers go on
             name = f"{_SERIES_MESH_DIR}/surfaces_{frame_dir_name(outcome.frame)}.vtu"
+            # uncompressed, as the frame's own surfaces.vtu (zlib: 0.7 s of the parent's
+            # CPU per 512 x 512 frame, against 0.14 s, while the workers need the cores)
             write_mesh(_shifted_mesh(outcome.surfaces, d), out / name,
-                       tmp_path=batch.path(out / name))
+                       tmp_path=batch.path(out / name), compress=False)
             entries.append((outcome.frame if times[i] is None else times[i], name))
             if progress is not None:
                 progress(i + 1, len(selected), f"frame {outcome.frame}")
-        del prev
         drift = np.array(drift)
         rows = [timeseries_row(t, tm, g, ax, d)
                 for t, tm, g, ax, d in zip(selected, times, geometries, axis_frames, drift,
@@ -535,9 +534,12 @@ def process_series(
                 "method": REGISTRATION,
                 "per_frame": [
                     {"frame": int(t), "drift_um": [float(v) for v in d], "measured_by": m,
-                     "cells_only_um": [float(v) for v in c], "axis_ends": list(e)}
-                    for t, d, m, c, e in zip(selected, drift, how, cells, ends, strict=True)
+                     "cells_only_um": [float(v) for v in c], "axis_ends": list(e),
+                     "cells_tiles": f}
+                    for t, d, m, c, e, f in zip(selected, drift, how, cells, ends,
+                                                tracker.fields, strict=True)
                 ],
+                "landmark_um": [float(v) for v in tracker.landmark_um],
             },
             "kymograph_landmark": landmark,
             "seed": int(seed),
