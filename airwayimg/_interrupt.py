@@ -34,6 +34,7 @@ _local = threading.local()  # .token: the Event of the pool a worker thread runs
 _critical_lock = threading.Lock()
 _critical_depth = 0
 _pending: list = []
+_stop_signum: list = []  # the first signal that stopped the run (its number), if any
 
 
 class _Token:
@@ -45,10 +46,14 @@ def check_cancelled() -> None:
     """Raise :class:`Interrupted` when the run this thread works for was stopped.
 
     Cheap (two flag reads); call it between slices, chunks or iterations of long work.
+    It also re-raises a signal whose :class:`Interrupted` was lost: Python swallows an
+    exception raised inside a ``__del__`` or a weakref callback ("Exception ignored"),
+    and a signal handler may run there; the stop flag it set stays, and the next check
+    raises with that signal's number.
     """
     token = getattr(_local, "token", None)
     if _STOP_ALL.is_set() or (token is not None and token.event.is_set()):
-        raise Interrupted(None)
+        raise Interrupted(_stop_signum[0] if _stop_signum else None)
 
 
 def _run(token, fn, args):
@@ -74,6 +79,7 @@ def wait_result(future):
     from concurrent.futures import TimeoutError as FutureTimeout
 
     while True:
+        check_cancelled()  # a signal whose exception was swallowed elsewhere
         try:
             return future.result(timeout=_POLL_S)
         except FutureTimeout:
@@ -143,8 +149,15 @@ def _handler(signum, frame):
         if _critical_depth > 0:
             _pending.append(signum)
             return
-    _STOP_ALL.set()
+    _stop(signum)
     raise Interrupted(signum)
+
+
+def _stop(signum) -> None:
+    """Set the process-wide stop flag, remembering the first signal's number."""
+    if not _stop_signum:
+        _stop_signum.append(signum)
+    _STOP_ALL.set()
 
 
 @contextlib.contextmanager
@@ -159,6 +172,7 @@ def handle_signals():
         return
     previous = {s: signal.getsignal(s) for s in HANDLED_SIGNALS}
     _STOP_ALL.clear()
+    _stop_signum.clear()
     for s in HANDLED_SIGNALS:
         signal.signal(s, _handler)
     try:
@@ -168,6 +182,7 @@ def handle_signals():
             signal.signal(s, h)
         _STOP_ALL.clear()
         _pending.clear()
+        _stop_signum.clear()
 
 
 @contextlib.contextmanager
@@ -175,7 +190,9 @@ def critical():
     """Defer :func:`handle_signals`' signals until the block ends (then raise the first).
 
     A signal that arrives inside is raised when the outermost ``critical`` block ends
-    without an exception of its own; nested blocks are allowed.
+    without an exception of its own; nested blocks are allowed. Code that publishes calls
+    :func:`check_cancelled` just before the block, so that a run stopped by a signal whose
+    exception was swallowed publishes nothing; clean-up blocks do not.
     """
     global _critical_depth
     with _critical_lock:
@@ -191,5 +208,5 @@ def critical():
             if _critical_depth == 0:
                 _pending.clear()
         if signum is not None and ok:
-            _STOP_ALL.set()
+            _stop(signum)
             raise Interrupted(signum)

@@ -36,7 +36,7 @@ import threading
 import time
 from pathlib import Path
 
-from ._interrupt import critical
+from ._interrupt import check_cancelled, critical
 from .errors import OutputError
 
 __all__ = ["OutputBatch", "folder_lock", "sweep_stale", "read_ledger", "LEDGER_NAME",
@@ -557,6 +557,7 @@ class OutputBatch:
         """
         if self._discarded:
             return []
+        check_cancelled()  # a run stopped by a signal publishes nothing
         with critical():
             done = self._publish()
             self._pending.clear()

@@ -95,7 +95,7 @@ def atomic_path(path, *, suffix: str | None = None):
     Path
         Where to write. Removed if the block raises.
     """
-    from ._interrupt import critical
+    from ._interrupt import check_cancelled, critical
     from ._publish import _make_dirs, _remove_empty
     from .errors import OutputError
 
@@ -116,6 +116,7 @@ def atomic_path(path, *, suffix: str | None = None):
     _default_mode(tmp)
     try:
         yield tmp
+        check_cancelled()  # a run stopped by a signal publishes nothing
         with critical():
             os.replace(tmp, path)
     except BaseException:

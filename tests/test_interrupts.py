@@ -230,3 +230,41 @@ def _wait_for_cpu(pid: int, seconds: float, timeout: float = 180.0) -> None:
             return
         time.sleep(0.2)
     raise AssertionError(f"process {pid} used under {seconds} s of CPU in {timeout} s")
+
+
+class _SignalledInAFinaliser:
+    """Runs the signal handler inside ``__del__``, where Python swallows its exception
+    ("Exception ignored"), as happens when a signal lands in a weakref callback."""
+
+    def __del__(self):
+        from airwayimg import _interrupt
+
+        _interrupt._handler(signal.SIGTERM, None)
+
+
+def test_a_signal_swallowed_in_a_finaliser_still_stops_the_run_with_its_number(
+        tmp_path, monkeypatch):
+    from airwayimg._interrupt import check_cancelled, handle_signals, thread_pool
+    from airwayimg.errors import Interrupted
+    from airwayimg.io import atomic_path
+
+    dest = tmp_path / "result.csv"
+    with handle_signals():
+        swallowed = []
+        monkeypatch.setattr(sys, "unraisablehook", swallowed.append)
+        obj = _SignalledInAFinaliser()
+        del obj  # the handler's Interrupted goes to sys.unraisablehook, not to the run
+        assert [type(u.exc_value) for u in swallowed] == [Interrupted]
+        with pytest.raises(Interrupted) as stopped:
+            check_cancelled()
+        assert stopped.value.signum == signal.SIGTERM  # exit 143, not 130
+        # nothing is published after the stop, and the temporary is removed
+        with pytest.raises(Interrupted):
+            with atomic_path(dest) as tmp:
+                tmp.write_text("x")
+        assert not dest.exists() and not list(tmp_path.iterdir())
+        # a main thread waiting on a worker notices it too
+        with pytest.raises(Interrupted), thread_pool(1) as pool:
+            pool.submit(time.sleep, 0.05).result()
+            list(pool.map(abs, [-1]))
+    check_cancelled()  # leaving handle_signals clears the stop
