@@ -259,9 +259,8 @@ def test_a_signal_swallowed_in_a_finaliser_still_stops_the_run_with_its_number(
             check_cancelled()
         assert stopped.value.signum == signal.SIGTERM  # exit 143, not 130
         # nothing is published after the stop, and the temporary is removed
-        with pytest.raises(Interrupted):
-            with atomic_path(dest) as tmp:
-                tmp.write_text("x")
+        with pytest.raises(Interrupted), atomic_path(dest) as tmp:
+            tmp.write_text("x")
         assert not dest.exists() and not list(tmp_path.iterdir())
         # a main thread waiting on a worker notices it too
         with pytest.raises(Interrupted), thread_pool(1) as pool:
