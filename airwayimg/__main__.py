@@ -1,8 +1,6 @@
 """``python -m airwayimg`` runs the command line."""
 
-import sys
-
-from .cli import main
+from .cli import console_main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

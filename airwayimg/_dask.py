@@ -17,7 +17,7 @@ import logging
 from ._optional import import_optional
 from .errors import ParameterError
 
-__all__ = ["dask_client", "local_cluster", "map_as_completed"]
+__all__ = ["dask_client", "local_cluster", "map_as_completed", "exit_after_interrupt"]
 
 
 def local_cluster(workers: int, *, command: str = "batch"):
@@ -119,8 +119,78 @@ def dask_client(*, workers: int = 2, scheduler: str | None = None, client=None,
         with client:
             yield client
         return
-    with local_cluster(workers, command=command) as cluster, distributed.Client(cluster) as c:
+    cluster = local_cluster(workers, command=command)
+    try:
+        c = distributed.Client(cluster)
+    except BaseException:
+        cluster.close()
+        raise
+    try:
         yield c
+    except KeyboardInterrupt:
+        # Ctrl-C or a signal: the workers are ours, so they are killed and reaped at once
+        # (the caller then removes what they were staging); a graceful close would wait
+        # 4-10 s for workers inside a long task.  The client and the cluster are left to
+        # the process's exit (exit_after_interrupt), which is what comes next.
+        _kill_workers(cluster)
+        _ABANDONED.append((c, cluster))
+        raise
+    except BaseException:
+        c.close()
+        cluster.close()
+        raise
+    c.close()
+    cluster.close()
+
+
+#: (client, cluster) pairs whose workers were killed by an interrupt; not closed.
+_ABANDONED: list = []
+
+
+def _kill_workers(cluster) -> None:
+    """Kill a LocalCluster's worker processes and wait until they are gone.
+
+    The nannies are told not to restart them; the workers are this process's
+    ``multiprocessing`` children (the nannies spawn them), and a LocalCluster is the only
+    thing that starts such children here.
+    """
+    import multiprocessing
+
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        with contextlib.suppress(Exception):
+            nanny.auto_restart = False
+    children = multiprocessing.active_children()
+    for child in children:
+        with contextlib.suppress(Exception):
+            child.kill()
+    for child in children:
+        with contextlib.suppress(Exception):
+            child.join(2.0)
+
+
+def exit_after_interrupt(status: int) -> None:
+    """End the process now when an interrupted ``batch`` or ``model-sweep`` killed its
+    LocalCluster's workers; return otherwise.
+
+    Every clean-up of the run has already happened as the interrupt travelled up (staging
+    removed, locks released); what remains is the cluster's own graceful teardown, which
+    waits 5-10 s on the workers it can no longer reach.  This runs ``multiprocessing``'s
+    exit hook (it releases the semaphores of the nannies' queues, so its resource tracker
+    has nothing to warn about), flushes the standard streams and leaves with ``status``.
+    Only the command line calls it, as the last thing before exiting.
+    """
+    if not _ABANDONED:
+        return
+    import multiprocessing.util
+    import os
+    import sys
+
+    with contextlib.suppress(Exception):
+        multiprocessing.util._exit_function()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(int(status))
 
 
 def map_as_completed(client, func, items):

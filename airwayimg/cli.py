@@ -13,7 +13,7 @@ import sys
 from . import __version__
 from .errors import AirwayImgError
 
-__all__ = ["main", "get_arg_parser"]
+__all__ = ["main", "console_main", "get_arg_parser"]
 
 
 # ---------------------------------------------------------------------------- process
@@ -1385,6 +1385,19 @@ def get_arg_parser(commands=None) -> argparse.ArgumentParser:
         add_args(sp)
         sp.set_defaults(_run=run)
     return parser
+
+
+def console_main() -> None:
+    """The ``airwayimg`` console command and ``python -m airwayimg``: :func:`main`, then exit
+    with its status (at once after an interrupted ``batch`` or ``model-sweep``, whose
+    cluster would otherwise take seconds to wind down; see
+    :func:`airwayimg._dask.exit_after_interrupt`)."""
+    status = main()
+    if "airwayimg._dask" in sys.modules:
+        from ._dask import exit_after_interrupt
+
+        exit_after_interrupt(status)
+    sys.exit(status)
 
 
 def main(argv=None) -> int:

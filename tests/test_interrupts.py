@@ -267,3 +267,25 @@ def test_a_signal_swallowed_in_a_finaliser_still_stops_the_run_with_its_number(
             pool.submit(time.sleep, 0.05).result()
             list(pool.map(abs, [-1]))
     check_cancelled()  # leaving handle_signals clears the stop
+
+
+def test_an_interrupted_batch_stops_at_once_and_keeps_only_complete_stacks(stack, tmp_path):
+    pytest.importorskip("distributed", reason="batch runs on dask.distributed")
+    inputs = []
+    for i in range(4):
+        d = tmp_path / "in" / f"lung{i}"
+        d.mkdir(parents=True)
+        shutil.copy(stack["S"], d / "stack.tif")
+        inputs.append(d / "stack.tif")
+    out = tmp_path / "batch"
+    run = Run(["batch", *inputs, "--out", out, "--workers", "2"])
+    assert run.wait_for("batch: 1/4"), "".join(run.err)
+    seconds = run.stop(signal.SIGINT)
+    assert run.proc.returncode == 130, "".join(run.err)
+    assert "interrupted (SIGINT)" in run.err[-1]
+    # the workers are killed, not waited for (a graceful Dask close took 4-6 s)
+    assert seconds < 3, seconds
+    assert not _leftovers(out)
+    for d in out.iterdir():  # a stack's folder is there only with its complete result
+        assert (d / "batch_record.json").is_file() and (d / "process" / "geometry.json").is_file()
+    assert not [d for d in out.rglob("*") if d.is_dir() and not any(d.iterdir())]
