@@ -13,10 +13,12 @@ outside: a region cut by the stack's box is not eroded there.
 from __future__ import annotations
 
 import cv2
+import numba
 import numpy as np
 from scipy import ndimage as ndi
 
 from .._validate import check_ndim, check_positive, check_spacing
+from .stream import per_slice
 
 __all__ = ["ball_closing", "ball_opening", "distance_inside_um"]
 
@@ -34,7 +36,13 @@ def _plane_distance(plane, dy, dx):
     return ndi.distance_transform_edt(plane, sampling=(dy, dx)).astype(np.float32)
 
 
-def distance_inside_um(mask, *, voxel_size_um, cap_um: float) -> np.ndarray:
+def _slabs(n: int, workers: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` ranges splitting ``range(n)`` into one slab per worker."""
+    bounds = np.linspace(0, n, max(1, min(int(workers), n)) + 1).astype(int)
+    return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
+def distance_inside_um(mask, *, voxel_size_um, cap_um: float, workers: int = 1) -> np.ndarray:
     """Distance (um) from each True voxel to the nearest False voxel, capped.
 
     Parameters
@@ -44,6 +52,8 @@ def distance_inside_um(mask, *, voxel_size_um, cap_um: float) -> np.ndarray:
         ``(dz, dy, dx)`` in um.
     cap_um : float
         Distances are exact up to this value and ``cap_um`` beyond it.
+    workers : int
+        Threads (the result does not depend on them).
 
     Returns
     -------
@@ -63,22 +73,46 @@ def distance_inside_um(mask, *, voxel_size_um, cap_um: float) -> np.ndarray:
     check_positive(func, "cap_um", cap_um)
     cap = np.float32(cap_um)
     d2 = np.empty(m.shape, np.float32)
-    for z in range(m.shape[0]):
+
+    def plane(z):
         np.minimum(_plane_distance(m[z], dy, dx), cap, out=d2[z])
-    np.square(d2, out=d2)
-    out = d2.copy()
-    for k in range(1, int(np.ceil(float(cap_um) / dz)) + 1):
-        if k >= m.shape[0]:
-            break
-        step = np.float32((k * dz) ** 2)
-        np.minimum(out[k:], d2[:-k] + step, out=out[k:])
-        np.minimum(out[:-k], d2[k:] + step, out=out[:-k])
-    np.sqrt(out, out=out)
-    np.minimum(out, cap, out=out)
+        np.square(d2[z], out=d2[z])
+
+    per_slice(plane, m.shape[0], workers)
+    # the slices within the cap above and below; (k dz)^2 rounded to float32 as added
+    reach = min(int(np.ceil(float(cap_um) / dz)), m.shape[0] - 1)
+    steps = np.array([(k * dz) ** 2 for k in range(1, reach + 1)], np.float32)
+    out = np.empty_like(d2)
+    slabs = _slabs(m.shape[0], workers)
+    per_slice(lambda i: _z_pass(d2, steps, cap, out, *slabs[i]), len(slabs), workers)
     return out
 
 
-def ball_opening(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _z_pass(d2, steps, cap, out, z0, z1):
+    """``out[z] = min(sqrt(min_k(d2[z + k] + steps[|k| - 1])), cap)`` for ``z0 <= z <
+    z1``, over the slices ``|k| <= len(steps)`` in the array (k = 0: ``d2[z]`` itself),
+    row by row (float32 throughout: the same sums as the whole-array form)."""
+    nz, ny, nx = d2.shape
+    reach = steps.shape[0]
+    for z in range(z0, z1):
+        for y in range(ny):
+            o = out[z, y]
+            o[:] = d2[z, y]
+            for k in range(1, reach + 1):
+                s = steps[k - 1]
+                for zz in (z - k, z + k):
+                    if 0 <= zz < nz:
+                        a = d2[zz, y]
+                        for x in range(nx):
+                            v = a[x] + s
+                            if v < o[x]:
+                                o[x] = v
+            for x in range(nx):
+                v = np.sqrt(o[x])
+                o[x] = v if v < cap else cap
+
+def ball_opening(mask, *, voxel_size_um, radius_um: float, workers: int = 1) -> np.ndarray:
     """The union of the balls of ``radius_um`` that fit inside ``mask`` (3-D opening).
 
     A ball fits where every voxel centre closer than ``radius_um`` to its centre (a
@@ -93,6 +127,8 @@ def ball_opening(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
         ``(dz, dy, dx)`` in um.
     radius_um : float
         Ball radius, um.
+    workers : int
+        Threads (the result does not depend on them).
 
     Returns
     -------
@@ -119,15 +155,16 @@ def ball_opening(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
     pad = [int(np.ceil(r / v)) for v in voxel]
     big = np.pad(m, [(p, p) for p in pad], mode="edge")
     # a centre fits when its nearest False voxel is at least r away
-    centres = distance_inside_um(big, voxel_size_um=voxel, cap_um=r) >= np.float32(r)
+    centres = distance_inside_um(big, voxel_size_um=voxel, cap_um=r,
+                                 workers=workers) >= np.float32(r)
     if not centres.any():
         return np.zeros(m.shape, bool)
-    near = distance_inside_um(~centres, voxel_size_um=voxel, cap_um=r)
+    near = distance_inside_um(~centres, voxel_size_um=voxel, cap_um=r, workers=workers)
     inner = tuple(slice(p, p + n) for p, n in zip(pad, m.shape, strict=True))
     return (near[inner] < np.float32(r)) & m
 
 
-def ball_closing(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
+def ball_closing(mask, *, voxel_size_um, radius_um: float, workers: int = 1) -> np.ndarray:
     """The complement of the balls of ``radius_um`` that fit outside ``mask`` (3-D closing).
 
     Fills dents and gaps of the region narrower than the ball's diameter (the space
@@ -140,6 +177,8 @@ def ball_closing(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
         ``(dz, dy, dx)`` in um.
     radius_um : float
         Ball radius, um.
+    workers : int
+        Threads (the result does not depend on them).
 
     Returns
     -------
@@ -157,4 +196,5 @@ def ball_closing(mask, *, voxel_size_um, radius_um: float) -> np.ndarray:
     (True, False)
     """
     m = check_ndim("ball_closing", "mask", mask, 3).astype(bool, copy=False)
-    return ~ball_opening(~m, voxel_size_um=voxel_size_um, radius_um=radius_um)
+    return ~ball_opening(~m, voxel_size_um=voxel_size_um, radius_um=radius_um,
+                         workers=workers)

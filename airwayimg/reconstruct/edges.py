@@ -46,6 +46,7 @@ import numpy as np
 from .._validate import check_ndim, check_positive, check_spacing
 from ..errors import ParameterError
 from .distance import _plane_distance, ball_closing, ball_opening
+from .stream import per_slice
 
 __all__ = ["EdgeParams", "edge_offsets", "refine_edges"]
 
@@ -133,7 +134,7 @@ def _check(func, band_um, plateau_um, bin_um, smooth_slices, max_shift_um, min_p
 _PROBIT_SIGMA_PX = 1.5
 
 
-def _signed_distance(mask, voxel_size_um, cap_um):
+def _signed_distance(mask, voxel_size_um, cap_um, workers=1):
     """Signed in-plane distance (um, > 0 inside) to each slice's boundary, sub-pixel.
 
     Near the boundary (within ~2 sigma) it is ``sigma * probit(f)`` of the indicator
@@ -149,14 +150,15 @@ def _signed_distance(mask, voxel_size_um, cap_um):
     sig = _PROBIT_SIGMA_PX
     out = np.empty(mask.shape, np.float32)
     cap = np.float32(cap_um)
-    for z in range(mask.shape[0]):
+
+    def plane(z):
         m = np.ascontiguousarray(mask[z])
         if not m.any():
             out[z] = -cap
-            continue
+            return
         if m.all():
             out[z] = cap
-            continue
+            return
         d_in = cv2.distanceTransform(m.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         d_out = cv2.distanceTransform((~m).view(np.uint8), cv2.DIST_L2,
                                       cv2.DIST_MASK_PRECISE)
@@ -165,7 +167,26 @@ def _signed_distance(mask, voxel_size_um, cap_um):
         near = (f > 0.01) & (f < 0.99)
         g[near] = (ndtri(f[near].astype(np.float64)) * sig * px).astype(np.float32)
         np.clip(g, -cap, cap, out=out[z])
+
+    per_slice(plane, mask.shape[0], workers)
     return out
+
+
+def _bright_distance(bright, voxel_size_um, workers=1):
+    """In-plane distance (um) of each pixel to the nearest bright pixel, per slice
+    (float32), and which slices have any bright pixel (the others are not measured)."""
+    _dz, dy, dx = voxel_size_um
+    b = np.asarray(bright, dtype=bool)
+    has = b.any(axis=(1, 2))
+    d_b = np.zeros(b.shape, np.float32)
+    todo = np.flatnonzero(has)
+
+    def plane(i):
+        z = todo[i]
+        d_b[z] = _plane_distance(~np.ascontiguousarray(b[z]), dy, dx)
+
+    per_slice(plane, len(todo), workers)
+    return d_b, has
 
 
 def _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside):
@@ -266,6 +287,17 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
         raise ParameterError(f"{func}: mask shape {m.shape} differs from image {img.shape}")
     voxel = check_spacing(func, "voxel_size_um", voxel_size_um)
     g = _signed_distance(m, voxel, band_um + 1.0) if distance is None else distance
+    near_bright = None if bright is None else _bright_distance(bright, voxel)
+    return _offsets(img, m, g, near_bright, voxel_size_um=voxel, tissue_inside=tissue_inside,
+                    band_um=band_um, plateau_um=plateau_um, bin_um=bin_um,
+                    min_pixels=min_pixels, support_um=support_um)
+
+
+def _offsets(img, m, g, near_bright, *, voxel_size_um, tissue_inside, band_um, plateau_um,
+             bin_um, min_pixels, support_um, workers=1):
+    """:func:`edge_offsets` given the signed distance ``g`` and the distance to the
+    bright tissue (:func:`_bright_distance`, or None)."""
+    voxel = voxel_size_um
     n_bins = int(np.ceil(2 * band_um / bin_um))
     centres = -band_um + (np.arange(n_bins) + 0.5) * bin_um
     lo, hi = plateau_um
@@ -275,25 +307,27 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
     # bent by the border (the sticks and the flow see nothing beyond it), and where a
     # wall leaves the field obliquely that bend would pull the measured edge inwards
     edge = int(np.ceil(float(band_um) / float(min(voxel[1], voxel[2])))) + 2
-    for z in range(m.shape[0]):
+
+    def measure(z):
         gz = g[z, edge:-edge, edge:-edge]
         sel = np.abs(gz) < band_um
         n = int(np.count_nonzero(sel))
         counts[z] = n
         if n < min_pixels or not m[z].any() or m[z].all():
-            continue
-        if bright is not None:
-            b = np.ascontiguousarray(bright[z])
-            if not b.any():
-                continue
-            d_b = _plane_distance(~b, voxel[1], voxel[2])[edge:-edge, edge:-edge]
+            return
+        if near_bright is not None:
+            if not near_bright[1][z]:
+                return
+            d_b = near_bright[0][z, edge:-edge, edge:-edge]
             t_side = gz > 0 if tissue_inside else gz < 0
             sel &= np.where(t_side, d_b <= support_um, d_b <= np.abs(gz) + support_um)
             if np.count_nonzero(sel) < min_pixels:
-                continue
+                return
         vals = img[z, edge:-edge, edge:-edge][sel].astype(np.float64)
         bins = np.clip(((gz[sel] + band_um) / bin_um).astype(np.int64), 0, n_bins - 1)
         offsets[z] = _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside)
+
+    per_slice(measure, m.shape[0], workers)
     return offsets, counts
 
 
@@ -313,7 +347,24 @@ def _smooth_offsets(offsets, smooth_slices, max_shift_um):
     return np.clip(sm, -max_shift_um, max_shift_um)
 
 
-def _in_box(op, mask, voxel, radius_um):
+def _bright_support(g, near_bright, tissue_inside, support_um, workers=1):
+    """Where the wall is bright, as :func:`edge_offsets` measures it: a tissue-side pixel
+    within ``support_um`` of a bright pixel, a dark-side one whose nearest bright pixel
+    is at most ``support_um`` farther than the boundary (False in slices without any)."""
+    d_b, has = near_bright
+    supp = np.zeros(g.shape, bool)
+    todo = np.flatnonzero(has)
+
+    def plane(i):
+        z = todo[i]
+        t_side = g[z] > 0 if tissue_inside else g[z] < 0
+        supp[z] = np.where(t_side, d_b[z] <= support_um, d_b[z] <= np.abs(g[z]) + support_um)
+
+    per_slice(plane, len(todo), workers)
+    return supp
+
+
+def _in_box(op, mask, voxel, radius_um, workers=1):
     """``op`` (a ball opening or closing) on the bounding box of ``mask`` plus a margin."""
     margin = [int(np.ceil(radius_um / v)) + 1 for v in voxel]
     idx = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != ax)))
@@ -321,14 +372,14 @@ def _in_box(op, mask, voxel, radius_um):
     box = tuple(slice(max(int(i[0]) - g, 0), min(int(i[-1]) + g + 1, n))
                 for i, g, n in zip(idx, margin, mask.shape, strict=True))
     out = np.zeros_like(mask)
-    out[box] = op(mask[box], voxel_size_um=voxel, radius_um=radius_um)
+    out[box] = op(mask[box], voxel_size_um=voxel, radius_um=radius_um, workers=workers)
     return out
 
 
 def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5,
                  plateau_um=(2.5, 5.0), bin_um=0.1, smooth_slices=5, max_shift_um=2.0,
                  min_pixels=300, outer_closing_um=0.0, lumen_opening_um=0.0,
-                 opening_fraction=None, bright=None, support_um=1.5):
+                 opening_fraction=None, bright=None, support_um=1.5, workers=1):
     """Move the basal (outer) and apical (lumen) boundaries to the half-way intensity.
 
     Parameters
@@ -349,6 +400,8 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
         The thresholded tissue (see :func:`edge_offsets`).
     support_um : float
         As :class:`EdgeParams`.
+    workers : int
+        Threads for the per-slice work (the result does not depend on them).
 
     Returns
     -------
@@ -385,32 +438,27 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
         return o.copy(), lum.copy(), {"refined": False}
     report = {"refined": True}
     if outer_closing_um > 0:
-        o = _in_box(ball_closing, o, voxel, outer_closing_um)
+        o = _in_box(ball_closing, o, voxel, outer_closing_um, workers)
     if lumen_opening_um > 0 and lum.any():
-        lum = _in_box(ball_opening, lum, voxel, lumen_opening_um) & o
+        lum = _in_box(ball_opening, lum, voxel, lumen_opening_um, workers) & o
     kw = dict(voxel_size_um=voxel, band_um=band_um, plateau_um=tuple(plateau_um),
               bin_um=bin_um, min_pixels=min_pixels)
     cap = float(band_um) + 1.0
+    # the distance to the bright tissue, once for both surfaces
+    near_bright = None if bright is None else _bright_distance(bright, voxel, workers)
     new = {}
     for name, mask, tissue_inside in (("basal", o, True), ("apical", lum, False)):
         if not mask.any():
             new[name] = mask.copy()
             continue
-        g = _signed_distance(mask, voxel, cap)
-        raw, counts = edge_offsets(img, mask, tissue_inside=tissue_inside, distance=g,
-                                   bright=bright, support_um=support_um, **kw)
+        g = _signed_distance(mask, voxel, cap, workers)
+        raw, counts = _offsets(img, mask, g, near_bright, tissue_inside=tissue_inside,
+                               support_um=support_um, workers=workers, **kw)
         shift = _smooth_offsets(raw, smooth_slices, max_shift_um)
         moved = g > shift[:, None, None].astype(np.float32)
-        if bright is not None:
+        if near_bright is not None:
             # move the boundary only where the wall is bright (as measured)
-            supp = np.zeros(mask.shape, bool)
-            for z in range(mask.shape[0]):
-                b = np.ascontiguousarray(bright[z])
-                if not b.any():
-                    continue
-                d_b = _plane_distance(~b, voxel[1], voxel[2])
-                t_side = g[z] > 0 if tissue_inside else g[z] < 0
-                supp[z] = np.where(t_side, d_b <= support_um, d_b <= np.abs(g[z]) + support_um)
+            supp = _bright_support(g, near_bright, tissue_inside, support_um, workers)
             moved = np.where(supp, moved, mask)
         new[name] = moved
         # report outward moves of the surface: -shift for both (g > 0 inside the mask)

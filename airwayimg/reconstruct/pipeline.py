@@ -37,7 +37,15 @@ from .selection import AirwayParams, SelectionParams, keep_airway, select_object
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
-from .stream import BoxMask, PackedMasks, iter_slices, map_slices, select_stack, stack_range
+from .stream import (
+    BoxMask,
+    PackedMasks,
+    iter_slices,
+    map_slices,
+    per_slice,
+    select_stack,
+    stack_range,
+)
 from .surfaces import (
     SurfaceParams,
     TriSurface,
@@ -583,6 +591,21 @@ def _clear_of_inner_faces(box, shape, *masks, depth: int = 3) -> bool:
     return True
 
 
+def _image_box(image, box, workers) -> np.ndarray:
+    """``image[box]`` as float32, its slices read (and flattened) on ``workers`` threads
+    (a chunked array is read at once: its chunks hold several slices)."""
+    if getattr(image, "chunks", None) is not None:
+        return np.asarray(image[box], dtype=np.float32)
+    z0 = box[0].start
+    out = np.empty(tuple(b.stop - b.start for b in box), np.float32)
+
+    def read(k):
+        out[k] = image[(z0 + k, *box[1:])]
+
+    per_slice(read, out.shape[0], workers)
+    return out
+
+
 def _smooth_slice(smoothing: SmoothingParams):
     """``(z, mask) -> smooth_mask(mask, ...)`` with these stage-3 parameters."""
     kw = asdict(smoothing)
@@ -601,6 +624,10 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     if bp.method != "none":
         image = FlattenedStack(arr, voxel_size_um=voxel_size_um,
                                **{k: v for k, v in asdict(bp).items() if k != "method"})
+        if isinstance(arr, np.ndarray):
+            # fit the slices' backgrounds on the threads (the threshold pass below reads
+            # the slices one after another; a chunked array is read a chunk at a time)
+            per_slice(image.coefficients, n_z, workers)
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
@@ -700,7 +727,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
         # the background-flattened image of the box (float32; the 3-D stages read it)
-        img_box = np.asarray(image[box], dtype=np.float32)
+        img_box = _image_box(image, box, workers)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
         # slices), restoration of the lumen the sticks filled (3-D)
         lumen = classify_lumen(t_box, **lumen_kwargs)
@@ -744,7 +771,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
                 opening = 0.0
             outer, lumen, diagnostics["edges"] = refine_edges(
                 shown, t_box | lumen, lumen, voxel_size_um=voxel_size_um, bright=clean,
-                **{**asdict(ep), "lumen_opening_um": opening},
+                workers=workers, **{**asdict(ep), "lumen_opening_um": opening},
             )
             diagnostics["edges"]["lumen_opening_um"] = opening
             diagnostics["edges"]["first_slice"] = int(box[0].start)

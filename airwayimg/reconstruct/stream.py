@@ -38,6 +38,7 @@ __all__ = [
     "PackedMasks",
     "iter_slices",
     "map_slices",
+    "per_slice",
     "select_stack",
     "stack_range",
 ]
@@ -175,6 +176,23 @@ def map_slices(func, slices, *, workers: int = 1, in_flight: int | None = None):
                 yield pending.popleft().result()
         while pending:
             yield pending.popleft().result()
+
+
+def per_slice(func, n: int, workers: int = 1) -> None:
+    """``func(z)`` for ``z`` in ``range(n)``, on ``workers`` threads (for functions
+    that fill their own slice of an output and spend their time in compiled code that
+    releases the GIL: OpenCV, SciPy, numba ``nogil`` kernels).
+
+    Examples
+    --------
+    >>> out = np.zeros(4)
+    >>> per_slice(lambda z: out.__setitem__(z, z * z), 4, workers=2)
+    >>> out.tolist()
+    [0.0, 1.0, 4.0, 9.0]
+    """
+    for _ in map_slices(lambda z, _none: func(z), ((z, None) for z in range(int(n))),
+                        workers=max(1, min(int(workers), int(n)))):
+        pass
 
 
 class PackedMasks:
