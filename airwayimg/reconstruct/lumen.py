@@ -201,7 +201,7 @@ def smooth_volume_preserving(mask, *, sigma_vox) -> np.ndarray:
     return out
 
 
-def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
+def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0, workers: int = 1) -> float:
     """Radius (um) of the widest channel of a region, from its 3-D distance map.
 
     For a cylinder of radius R the distance from a voxel to the boundary exceeds ``x``
@@ -209,7 +209,8 @@ def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
     thin parts of the region (dim cells in a wall, say, when the region is the dark
     space inside a tube's envelope) add voxels of small distance and barely move it.
     The lumen stages use it to keep their balls well inside the lumen. 0 for an empty
-    region.
+    region. ``workers`` threads compute the distance map (the result does not depend on
+    them).
 
     Examples
     --------
@@ -226,7 +227,8 @@ def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
                 for i, n in zip(idx, m.shape, strict=True))
     sub = m[box]
     # the box faces do not count as boundary: pad with False where the box is inside
-    d = distance_inside_um(np.pad(sub, 1), voxel_size_um=voxel_size_um, cap_um=cap_um)
+    d = distance_inside_um(np.pad(sub, 1), voxel_size_um=voxel_size_um, cap_um=cap_um,
+                           workers=workers)
     vals = d[1:-1, 1:-1, 1:-1][sub]
     return float(np.percentile(vals, 99) / 0.9)
 
@@ -255,7 +257,8 @@ def _dim_tissue(image, lumen, k):
 def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                   ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
                   dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
-                  wide_radius_px: int = 7, at_stack_faces=(True, True)) -> np.ndarray:
+                  wide_radius_px: int = 7, at_stack_faces=(True, True),
+                  workers: int = 1) -> np.ndarray:
     """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
 
     Parameters
@@ -295,6 +298,8 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     at_stack_faces : (bool, bool)
         Whether the first and the last slice of the arrays are the stack's first and
         last (False when the arrays are a box inside the stack: no growth at that end).
+    workers : int
+        Threads of the 3-D distance transforms (the result does not depend on them).
 
     Returns
     -------
@@ -339,12 +344,14 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         # only away from bright tissue (in 3-D): beside a bright wall, and above or below
         # one, the blur raises the lumen
         far = distance_inside_um(~thr[box], voxel_size_um=voxel_size_um,
-                                 cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+                                 cap_um=DIM_MARGIN_UM + 1.0, workers=workers) > DIM_MARGIN_UM
         dim &= far
         # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
-        dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
+        dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM,
+                           workers=workers)
         dark &= ~dim | lb
-    opened = ball_opening(dark, voxel_size_um=voxel_size_um, radius_um=ball_radius_um)
+    opened = ball_opening(dark, voxel_size_um=voxel_size_um, radius_um=ball_radius_um,
+                          workers=workers)
     candidate = opened | lb
     labels, n = ndi.label(candidate)
     keep = np.zeros(n + 1, bool)
@@ -390,6 +397,7 @@ def restore_lumen(
     dim_sigma: float = 2.5,
     z_extend_um: float = 4.0,
     at_stack_faces=(True, True),
+    workers: int = 1,
 ) -> np.ndarray:
     """Bring back the lumen the stick filter filled (see the module docstring).
 
@@ -428,6 +436,9 @@ def restore_lumen(
     at_stack_faces : (bool, bool)
         'ball': whether the arrays' first and last slices are the stack's (see
         :func:`recover_lumen`).
+    workers : int
+        'ball': threads of its 3-D distance transforms (the result does not depend on
+        them).
 
     Returns
     -------
@@ -457,7 +468,8 @@ def restore_lumen(
                              voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
                              bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma,
                              sticks=sticks, z_extend_slices=z_extend_slices,
-                             wide_radius_px=radius_px, at_stack_faces=at_stack_faces)
+                             wide_radius_px=radius_px, at_stack_faces=at_stack_faces,
+                             workers=workers)
     if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)

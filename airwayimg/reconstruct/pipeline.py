@@ -735,7 +735,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # lumen and edge stages read the same mask (a speck in the lumen is no wall)
         clean = remove_specks(thresholded.region(box), min_area_px=params.sticks.speck_area_px)
         dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
-        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um)
+        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um, workers=workers)
         del dark
         ball = float(min(lp.ball_radius_um, lp.ball_fraction * scale)) if scale > 0 \
             else lp.ball_radius_um
@@ -750,6 +750,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             bridge_slices=bridge,
             image=img_box,
             at_stack_faces=(box[0].start == 0, box[0].stop == n_z),
+            workers=workers,
             **{**asdict(lp), "ball_radius_um": ball},
         )
         if lp.restore:
@@ -762,8 +763,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)
             shown = despeckle(img_box, despeckle_px=tp.despeckle_px)
-            opening = min(ep.lumen_opening_um,
-                          ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
+            opening = min(ep.lumen_opening_um, ep.opening_fraction
+                          * lumen_scale_um(lumen, voxel_size_um=voxel_size_um, workers=workers))
             if opening <= 2.0 * float(voxel_size_um[0]):
                 # a ball spanning at most 5 slices is no ball on this grid: the union of
                 # those centred on slice centres loses the lumen's first and last slices
