@@ -1122,17 +1122,9 @@ def _synth_command(args) -> str:
     return "airwayimg synth " + " ".join(parts)
 
 
-def _run_synth_series(args, margins, series_kw) -> int:
-    from pathlib import Path
-
-    from ._progress import ProgressBar
-    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
-
-    series = make_synthetic_series(
-        args.geometry,
-        n_frames=args.frames,
-        n_tracks=args.n_spindles,
-        seed=args.seed,
+def _synth_tube_kwargs(args, margins) -> dict:
+    """The generator keywords a stack and a series share (the tube and its imaging)."""
+    return dict(
         shape=tuple(args.shape),
         voxel_size_um=tuple(args.voxel_size),
         lumen_radius_um=args.lumen_radius,
@@ -1154,7 +1146,22 @@ def _run_synth_series(args, margins, series_kw) -> int:
         attenuation_length_um=args.attenuation_length,
         n_wall_specks=args.wall_specks,
         n_lumen_specks=args.lumen_specks,
+    )
+
+
+def _run_synth_series(args, margins, series_kw) -> int:
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
+
+    series = make_synthetic_series(
+        args.geometry,
+        n_frames=args.frames,
+        n_tracks=args.n_spindles,
+        seed=args.seed,
         dtype=args.dtype,
+        **_synth_tube_kwargs(args, margins),
         **series_kw,
     )
     bar = ProgressBar(f"synth {args.frames} frames", quiet=args.quiet)
@@ -1208,27 +1215,7 @@ def _synth_stack(args, margins, batch, out) -> list:
 
     stack = make_synthetic_stack(
         args.geometry,
-        shape=tuple(args.shape),
-        voxel_size_um=tuple(args.voxel_size),
-        lumen_radius_um=args.lumen_radius,
-        wall_thickness_um=args.wall_thickness,
-        angle_deg=args.angle,
-        azimuth_deg=args.azimuth,
-        elevation_deg=args.elevation,
-        arc_span_deg=args.arc_span,
-        noise=args.noise,
-        noise_model=args.noise_model,
-        background=args.background,
-        photons=args.photons,
-        dark_cell_fraction=args.dark_cell_fraction,
-        psf_sigma_um=tuple(args.psf_sigma),
-        margin_slices=margins,
-        background_gradient=args.background_gradient,
-        gradient_azimuth_deg=args.gradient_azimuth,
-        vignetting=args.vignetting,
-        attenuation_length_um=args.attenuation_length,
-        n_wall_specks=args.wall_specks,
-        n_lumen_specks=args.lumen_specks,
+        **_synth_tube_kwargs(args, margins),
         branch_angle_deg=args.branch_angle,
         branch_ratio=args.branch_ratio,
         branch_length_um=args.branch_length,
