@@ -100,7 +100,7 @@ def parse_ims_info(image_attrs, time_attrs, path) -> dict:
     StackReadError
         Missing or unreadable image size.
     """
-    from ..io import _um_per
+    from ..io.stacks import _um_per
 
     size = []
     for ax in "ZYX":

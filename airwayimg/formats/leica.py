@@ -59,7 +59,7 @@ def parse_lif_dimensions(xml_element, path) -> dict:
     >>> parse_lif_dimensions(el, "a.lif")["voxel_size_um"]
     (2.0, 0.5, 0.5)
     """
-    from ..io import _um_per
+    from ..io.stacks import _um_per
 
     dims = xml_element.findall("./Data/Image/ImageDescription/Dimensions/DimensionDescription")
     if not dims:

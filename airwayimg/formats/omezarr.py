@@ -152,7 +152,7 @@ def parse_multiscales(attrs: dict, path) -> dict:
 
 def _voxel_um(md, path):
     """(dz, dy, dx) in um (None where absent) and the frame interval in minutes."""
-    from ..io import _um_per
+    from ..io.stacks import _um_per
 
     out = {}
     assumed = []
