@@ -91,26 +91,34 @@ def distance_inside_um(mask, *, voxel_size_um, cap_um: float, workers: int = 1) 
 @numba.njit(cache=True, nogil=True)
 def _z_pass(d2, steps, cap, out, z0, z1):
     """``out[z] = min(sqrt(min_k(d2[z + k] + steps[|k| - 1])), cap)`` for ``z0 <= z <
-    z1``, over the slices ``|k| <= len(steps)`` in the array (k = 0: ``d2[z]`` itself),
-    row by row (float32 throughout: the same sums as the whole-array form)."""
-    nz, ny, nx = d2.shape
+    z1``, over the slices ``|k| <= len(steps)`` in the array (k = 0: ``d2[z]`` itself);
+    float32 throughout, the same sums as the whole-array form. The slices are walked
+    as flat rows (C-contiguous arrays), which LLVM vectorises."""
+    nz = d2.shape[0]
+    n = d2.shape[1] * d2.shape[2]
+    flat = d2.reshape(nz, n)
+    res = out.reshape(nz, n)
     reach = steps.shape[0]
     for z in range(z0, z1):
-        for y in range(ny):
-            o = out[z, y]
-            o[:] = d2[z, y]
-            for k in range(1, reach + 1):
-                s = steps[k - 1]
-                for zz in (z - k, z + k):
-                    if 0 <= zz < nz:
-                        a = d2[zz, y]
-                        for x in range(nx):
-                            v = a[x] + s
-                            if v < o[x]:
-                                o[x] = v
-            for x in range(nx):
-                v = np.sqrt(o[x])
-                o[x] = v if v < cap else cap
+        o = res[z]
+        src = flat[z]
+        for i in range(n):
+            o[i] = src[i]
+        for k in range(1, reach + 1):
+            s = steps[k - 1]
+            if z - k >= 0:
+                a = flat[z - k]
+                for i in range(n):
+                    v = a[i] + s
+                    o[i] = v if v < o[i] else o[i]
+            if z + k < nz:
+                a = flat[z + k]
+                for i in range(n):
+                    v = a[i] + s
+                    o[i] = v if v < o[i] else o[i]
+        for i in range(n):
+            v = np.sqrt(o[i])
+            o[i] = v if v < cap else cap
 
 def ball_opening(mask, *, voxel_size_um, radius_um: float, workers: int = 1) -> np.ndarray:
     """The union of the balls of ``radius_um`` that fit inside ``mask`` (3-D opening).
