@@ -1,6 +1,6 @@
 """End-to-end benchmark of ``airwayimg process``: speed, first run, big stacks, accuracy.
 
-Run:  python benchmarks/bench_process.py [--sections speed big accuracy] [--workers N]
+Run:  python benchmarks/bench_process.py [--sections speed big accuracy profile] [--workers N]
       [--big-slices 200] [--fields 512 1024 2048] [--zarr]
 
 Every ``process`` runs in a fresh child process, which reports its own peak memory
@@ -12,6 +12,11 @@ speed (issue 15): a 64 x 512 x 512 synthetic banana (uint8, uncompressed TIFF),
     on the way is compiled; then warm runs on that cache (median of 3). Prints the warm
     end-to-end time against the 3 s target and the first run's extra time (compiling
     and caching the kernels) against the 5 s limit.
+profile (issue 15): ``reconstruct_stack`` of the speed section's banana in this process
+  (kernels warmed on a smaller crop first) under cProfile with the thread's CPU clock,
+  one thread (``--workers`` does not apply): the CPU seconds of each stage, the table
+  to compare before and after a speed change (the stages run on the threads
+  otherwise, so their wall times on 2 cores are roughly half of the per-slice ones).
 big (issue 15): the same kind of banana (Z x 512 x 512) in the middle of a wide field of
   background, noise and speckle (Z x F x F for F in --fields, default 200 slices; 800 MB
   at 2048^2), thresholded with Otsu (Li's threshold falls into the background noise when
@@ -199,6 +204,59 @@ def _speed(args, tmp):
           f"{extra / 5.0:6.2f}   ({n_cached} kernels cached)")
 
 
+#: (label, function name as cProfile records it) of the profile section's rows
+_PROFILE_ROWS = (
+    ("total: reconstruct_stack", "reconstruct_stack"),
+    ("threshold values", "slice_threshold_values"),
+    ("background fits", "_fit_slice"),
+    ("stages 1-3 (per slice)", "preprocess_slice"),
+    ("stage 4: marching selection", "select_stack"),
+    ("lumen classification", "classify_lumen"),
+    ("airway selection", "keep_airway"),
+    ("lumen scale (distance map)", "lumen_scale_um"),
+    ("lumen restoration", "restore_lumen"),
+    ("smoothing (stage 3 + lumen)", "smooth_mask"),
+    ("edge stage", "refine_edges"),
+    ("  ball closing (outer)", "ball_closing"),
+    ("  signed distances", "_signed_distance"),
+    ("  edge profiles", "_offsets"),
+    ("3-D distance maps (all)", "distance_inside_um"),
+    ("contours (per slice)", "find_loops"),
+    ("surfaces (2)", "surface_from_masks"),
+    ("axis", "compute_axis"),
+)
+
+
+def _profile(args):
+    import cProfile
+    import pstats
+
+    from airwayimg.reconstruct.pipeline import reconstruct_stack
+
+    stack = _banana(64, args.seed)
+    image = np.ascontiguousarray(stack.image)
+    reconstruct_stack(image[:, :256, :256], voxel_size_um=stack.voxel_size_um, seed=0)
+    prof = cProfile.Profile(time.thread_time)
+    t0, c0 = time.perf_counter(), time.process_time()
+    prof.enable()
+    reconstruct_stack(image, voxel_size_um=stack.voxel_size_um, seed=0, workers=1)
+    prof.disable()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+    by_name = {}
+    for (_file, _line, name), (_cc, nc, _tt, ct, _callers) in stats.items():
+        calls, cum = by_name.get(name, (0, 0.0))
+        by_name[name] = (calls + nc, cum + ct)
+    print(f"\n== profile (issue 15): reconstruct_stack of a 64x512x512 banana, one thread; "
+          f"{_load()}")
+    print(f"wall {wall:.2f} s, process CPU {cpu:.2f} s (OpenCV's own threads included)")
+    print(f"{'stage':<30} {'calls':>6} {'CPU s':>7}")
+    for label, name in _PROFILE_ROWS:
+        calls, cum = by_name.get(name, (0, 0.0))
+        print(f"{label:<30} {calls:6d} {cum:7.2f}")
+    print("CPU s: this thread's CPU time inside the function (cumulative; rows overlap)")
+
+
 def _wide_field_tiff(path, z, field, seed):
     """The banana's Z x 512 x 512 block in the middle of a Z x field x field background
     (the synthetic's background level, noise and speckle), written slice by slice."""
@@ -296,7 +354,7 @@ def _big(args, tmp):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sections", nargs="+", default=["speed", "big", "accuracy"],
-                    choices=["speed", "big", "accuracy"])
+                    choices=["speed", "big", "accuracy", "profile"])
     ap.add_argument("--geometry", nargs="+", default=["banana", "straight", "tilted"])
     ap.add_argument("--workers", type=int, default=None,
                     help="process --workers (default: process's own, the cores; the "
@@ -309,6 +367,8 @@ def main():
     print(f"machine: {os.cpu_count()} cores, {_load()}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if "profile" in args.sections:
+            _profile(args)
         if "speed" in args.sections:
             _speed(args, tmp)
         if "big" in args.sections:

@@ -24,7 +24,13 @@ __all__ = ["ball_closing", "ball_opening", "distance_inside_um"]
 
 
 def _plane_distance(plane, dy, dx):
-    """In-plane distance (um) of True pixels to the nearest False pixel (float32)."""
+    """In-plane distance (um) of True pixels to the nearest False pixel (float32).
+
+    Call it from one thread at a time: OpenCV's precise transform rounds its last bit
+    differently with the number of its pool's threads the call gets (all of them when
+    no other OpenCV call runs, one when another holds the pool), so concurrent calls
+    would make the distances, and masks thresholded on them, vary from run to run.
+    """
     if not plane.any():
         return np.zeros(plane.shape, np.float32)
     if plane.all():
@@ -53,7 +59,7 @@ def distance_inside_um(mask, *, voxel_size_um, cap_um: float, workers: int = 1) 
     cap_um : float
         Distances are exact up to this value and ``cap_um`` beyond it.
     workers : int
-        Threads (the result does not depend on them).
+        Threads of the z pass (the result does not depend on them).
 
     Returns
     -------
@@ -73,12 +79,11 @@ def distance_inside_um(mask, *, voxel_size_um, cap_um: float, workers: int = 1) 
     check_positive(func, "cap_um", cap_um)
     cap = np.float32(cap_um)
     d2 = np.empty(m.shape, np.float32)
-
-    def plane(z):
+    # the slice transforms one after another on this thread (OpenCV runs each on its
+    # own threads: see _plane_distance)
+    for z in range(m.shape[0]):
         np.minimum(_plane_distance(m[z], dy, dx), cap, out=d2[z])
         np.square(d2[z], out=d2[z])
-
-    per_slice(plane, m.shape[0], workers)
     # the slices within the cap above and below; (k dz)^2 rounded to float32 as added
     reach = min(int(np.ceil(float(cap_um) / dz)), m.shape[0] - 1)
     steps = np.array([(k * dz) ** 2 for k in range(1, reach + 1)], np.float32)

@@ -140,7 +140,9 @@ def _signed_distance(mask, voxel_size_um, cap_um, workers=1):
     Near the boundary (within ~2 sigma) it is ``sigma * probit(f)`` of the indicator
     ``f`` blurred by a Gaussian of ``sigma = 1.5`` px, exact for a straight edge (a
     blurred step is the normal CDF of the distance); farther away, the distance to the
-    nearest pixel across the boundary minus half a pixel, clipped to ``cap_um``.
+    nearest pixel across the boundary minus half a pixel, clipped to ``cap_um``. The
+    distance transforms run on this thread (see :func:`~.distance._plane_distance`),
+    the blur and the probit on ``workers`` threads.
     """
     import cv2
     from scipy.special import ndtri
@@ -150,42 +152,43 @@ def _signed_distance(mask, voxel_size_um, cap_um, workers=1):
     sig = _PROBIT_SIGMA_PX
     out = np.empty(mask.shape, np.float32)
     cap = np.float32(cap_um)
-
-    def plane(z):
+    edged = []  # slices with a boundary
+    for z in range(mask.shape[0]):
         m = np.ascontiguousarray(mask[z])
         if not m.any():
             out[z] = -cap
-            return
+            continue
         if m.all():
             out[z] = cap
-            return
+            continue
         d_in = cv2.distanceTransform(m.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         d_out = cv2.distanceTransform((~m).view(np.uint8), cv2.DIST_L2,
                                       cv2.DIST_MASK_PRECISE)
-        g = np.where(m, d_in - 0.5, 0.5 - d_out) * np.float32(px)
+        out[z] = np.where(m, d_in - 0.5, 0.5 - d_out) * np.float32(px)
+        edged.append(z)
+
+    def near_boundary(i):
+        z = edged[i]
+        m = np.ascontiguousarray(mask[z])
+        g = out[z]
         f = cv2.GaussianBlur(m.astype(np.float32), (0, 0), sig, borderType=cv2.BORDER_REPLICATE)
         near = (f > 0.01) & (f < 0.99)
         g[near] = (ndtri(f[near].astype(np.float64)) * sig * px).astype(np.float32)
-        np.clip(g, -cap, cap, out=out[z])
+        np.clip(g, -cap, cap, out=g)
 
-    per_slice(plane, mask.shape[0], workers)
+    per_slice(near_boundary, len(edged), workers)
     return out
 
 
-def _bright_distance(bright, voxel_size_um, workers=1):
+def _bright_distance(bright, voxel_size_um):
     """In-plane distance (um) of each pixel to the nearest bright pixel, per slice
     (float32), and which slices have any bright pixel (the others are not measured)."""
     _dz, dy, dx = voxel_size_um
     b = np.asarray(bright, dtype=bool)
     has = b.any(axis=(1, 2))
     d_b = np.zeros(b.shape, np.float32)
-    todo = np.flatnonzero(has)
-
-    def plane(i):
-        z = todo[i]
+    for z in np.flatnonzero(has):  # on this thread: see _plane_distance
         d_b[z] = _plane_distance(~np.ascontiguousarray(b[z]), dy, dx)
-
-    per_slice(plane, len(todo), workers)
     return d_b, has
 
 
@@ -445,7 +448,7 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
               bin_um=bin_um, min_pixels=min_pixels)
     cap = float(band_um) + 1.0
     # the distance to the bright tissue, once for both surfaces
-    near_bright = None if bright is None else _bright_distance(bright, voxel, workers)
+    near_bright = None if bright is None else _bright_distance(bright, voxel)
     new = {}
     for name, mask, tissue_inside in (("basal", o, True), ("apical", lum, False)):
         if not mask.any():

@@ -591,6 +591,12 @@ def _clear_of_inner_faces(box, shape, *masks, depth: int = 3) -> bool:
     return True
 
 
+#: A stack whose background-flattened copy takes at most this many bytes is flattened
+#: once (on the threads) and kept for the threshold, slice and box passes; a bigger one
+#: is flattened slice by slice as each pass reads it.
+FLAT_CACHE_BYTES = 128 * 2**20
+
+
 def _image_box(image, box, workers) -> np.ndarray:
     """``image[box]`` as float32, its slices read (and flattened) on ``workers`` threads
     (a chunked array is read at once: its chunks hold several slices)."""
@@ -606,6 +612,18 @@ def _image_box(image, box, workers) -> np.ndarray:
     return out
 
 
+def _slicewise(func, stack, workers) -> np.ndarray:
+    """``np.stack([func(s) for s in stack])`` (a per-slice 2-D stage applied to a stack),
+    the slices on ``workers`` threads."""
+    out = [None] * len(stack)
+
+    def one(z):
+        out[z] = func(stack[z])
+
+    per_slice(one, len(stack), workers)
+    return np.stack(out)
+
+
 def _smooth_slice(smoothing: SmoothingParams):
     """``(z, mask) -> smooth_mask(mask, ...)`` with these stage-3 parameters."""
     kw = asdict(smoothing)
@@ -618,16 +636,23 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     shape = tuple(int(v) for v in arr.shape)
 
     # Stage 0: every slice minus its background surface, computed as the slice is read
-    # (thresholds are then heights above the local background; no copy of the stack)
+    # (thresholds are then heights above the local background; no copy of a big stack)
     bp = params.background
-    image = arr
+    image = flattened = arr
     if bp.method != "none":
-        image = FlattenedStack(arr, voxel_size_um=voxel_size_um,
-                               **{k: v for k, v in asdict(bp).items() if k != "method"})
+        image = flattened = FlattenedStack(
+            arr, voxel_size_um=voxel_size_um,
+            **{k: v for k, v in asdict(bp).items() if k != "method"})
         if isinstance(arr, np.ndarray):
-            # fit the slices' backgrounds on the threads (the threshold pass below reads
-            # the slices one after another; a chunked array is read a chunk at a time)
-            per_slice(image.coefficients, n_z, workers)
+            # the slices' backgrounds fitted on the threads (the threshold pass below
+            # reads the slices one after another; a chunked array is read a chunk at a
+            # time and fitted as it is read)
+            if np.prod(shape) * flattened.dtype.itemsize <= FLAT_CACHE_BYTES:
+                # a small stack: flattened once, kept for the passes below
+                image = np.empty(shape, flattened.dtype)
+                per_slice(lambda z: image.__setitem__(z, flattened[z]), n_z, workers)
+            else:
+                per_slice(flattened.coefficients, n_z, workers)
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
@@ -641,7 +666,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         min_snr=tp.min_snr,
     )
     diagnostics = {"warnings": [], "background": _background_summary(
-        image.all_coefficients() if bp.method != "none" else None, bp)}
+        flattened.all_coefficients() if bp.method != "none" else None, bp)}
 
     seeds = slice_seeds(seed, n_z)
     total = 2 * n_z
@@ -700,20 +725,22 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
 
     # Stage 4b (stack scope): keep the components that enclose lumen. A web of noise or
     # specks, or the lobe, met first by a marching path in some slice encloses none.
-    dropped = []
+    dropped, classified = [], None
     margin = _box_margin(params, voxel_size_um)
     if params.selection_scope == "stack" and params.airway_only:
         box = _grown_box(tissue, margin, shape)
         check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
+        classified = (box, classify_lumen(t_box, **lumen_kwargs))
         kept, dropped = keep_airway(
-            t_box, classify_lumen(t_box, **lumen_kwargs), voxel_size_um=voxel_size_um,
+            t_box, classified[1], voxel_size_um=voxel_size_um,
             connectivity=params.selection.connectivity, origin_px=origin,
             **asdict(params.airway),
         )
         if dropped:
             tissue = BoxMask(kept, origin, shape)
+            classified = None
         del t_box, kept
     diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um,
                                                  diagnostics["warnings"])
@@ -730,10 +757,16 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         img_box = _image_box(image, box, workers)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
         # slices), restoration of the lumen the sticks filled (3-D)
-        lumen = classify_lumen(t_box, **lumen_kwargs)
+        if classified is not None and classified[0] == box:
+            # the same tissue in the same box as the airway selection classified
+            lumen = classified[1]
+        else:
+            lumen = classify_lumen(t_box, **lumen_kwargs)
+        classified = None
         # the stick filter threw its sticks on the threshold mask without specks; the
         # lumen and edge stages read the same mask (a speck in the lumen is no wall)
-        clean = remove_specks(thresholded.region(box), min_area_px=params.sticks.speck_area_px)
+        clean = _slicewise(lambda m: remove_specks(m, min_area_px=params.sticks.speck_area_px),
+                           thresholded.region(box), workers)
         dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
         scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um, workers=workers)
         del dark
@@ -762,7 +795,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         if ep.refine:
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)
-            shown = despeckle(img_box, despeckle_px=tp.despeckle_px)
+            shown = _slicewise(lambda im: despeckle(im, despeckle_px=tp.despeckle_px), img_box,
+                               workers)
             opening = min(ep.lumen_opening_um, ep.opening_fraction
                           * lumen_scale_um(lumen, voxel_size_um=voxel_size_um, workers=workers))
             if opening <= 2.0 * float(voxel_size_um[0]):
