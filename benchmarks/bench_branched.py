@@ -51,7 +51,7 @@ VOXELS = {
     "1.0x3": ((3.0, 1.0, 1.0), (44, 260, 330)),
 }
 
-#: name -> (voxel key, branch angle, ratio, seed, parent direction, roll)
+#: name -> (voxel key, branch angle, ratio, seed, parent direction, roll[, elevation])
 STACKS = {
     "a35_r0.6_0.8x2": ("0.8x2", 35.0, 0.6, 1, 10.0, 0.0),
     "a50_r0.75_0.8x2": ("0.8x2", 50.0, 0.75, 2, -20.0, 15.0),
@@ -60,16 +60,22 @@ STACKS = {
     "a60_r0.7_0.6x1.5": ("0.6x1.5", 60.0, 0.7, 5, 25.0, 10.0),
     "a40_r0.8_1.0x3": ("1.0x3", 40.0, 0.8, 6, -10.0, 0.0),
     "a65_r0.85_1.0x3": ("1.0x3", 65.0, 0.85, 7, 15.0, 20.0),
+    "a48_r0.65_0.6x1.5": ("0.6x1.5", 48.0, 0.65, 8, -35.0, 30.0),
+    "a55_r0.8_1.0x3": ("1.0x3", 55.0, 0.8, 9, 5.0, -15.0, 4.0),
+    "a38_r0.7_0.8x2": ("0.8x2", 38.0, 0.7, 10, 40.0, -30.0),
+    "a68_r0.6_0.8x2": ("0.8x2", 68.0, 0.6, 11, -5.0, 25.0, -4.0),
+    "a58_r0.9_0.6x1.5": ("0.6x1.5", 58.0, 0.9, 12, -30.0, 5.0),
 }
 QUICK = ["a50_r0.75_0.8x2", "a45_r0.9_0.6x1.5", "a40_r0.8_1.0x3"]
 
 
 def make_stack(name):
-    vk, angle, ratio, seed, direction, roll = STACKS[name]
+    vk, angle, ratio, seed, direction, roll, *rest = STACKS[name]
     voxel, shape = VOXELS[vk]
     return make_synthetic_stack(
         "ybranch", shape=shape, voxel_size_um=voxel, lumen_radius_um=16.0,
-        wall_thickness_um=12.0, angle_deg=direction, branch_angle_deg=angle, branch_ratio=ratio,
+        wall_thickness_um=12.0, angle_deg=direction, elevation_deg=rest[0] if rest else 0.0,
+        branch_angle_deg=angle, branch_ratio=ratio,
         branch_roll_deg=roll, dark_cell_fraction=0.1 + 0.02 * seed, n_wall_specks=10,
         n_lumen_specks=4, seed=seed,
     )
@@ -90,6 +96,28 @@ def _truth_loops(lumen):
                             np.any((rc < 0) | (rc > hi), axis=1)))
         out.append(row)
     return out
+
+
+def _pipeline_masks(stack, name, cache_dir):
+    """The pipeline's lumen and outer masks and loops of a stack (cached by name)."""
+    import pickle
+    from pathlib import Path
+
+    path = Path(cache_dir) / f"{name}.pkl" if cache_dir else None
+    if path is not None and path.exists():
+        with open(path, "rb") as fh:
+            return pickle.load(fh)
+    from airwayimg.reconstruct.pipeline import reconstruct_stack
+
+    rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, seed=0)
+    got = (rec.lumen, rec.outer, rec.loops_by_slice)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(got, fh)
+        tmp.replace(path)
+    return got
 
 
 def ours(loops, lumen, outer, voxel):
@@ -167,15 +195,24 @@ def score(stack, branches, radii, bps):
     return row
 
 
+def _or_inf(values):
+    return [v if np.isfinite(v) else np.inf for v in values]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--mask", choices=["pipeline", "truth"], default="pipeline")
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
     ap.add_argument("--only", nargs="+", choices=list(STACKS))
     ap.add_argument("--json", metavar="PATH")
+    ap.add_argument("--no-peer", action="store_true", help="score our tree only")
+    ap.add_argument("--cache", metavar="DIR",
+                    help="keep each stack's pipeline masks here (reused by later runs: the "
+                         "centre-line methods re-scored without re-segmenting)")
     args = ap.parse_args(argv)
     try:
-        import skan  # noqa: F401
+        if not args.no_peer:
+            import skan  # noqa: F401
     except ImportError:
         print("bench_branched: the skeleton peer needs skan: pip install \"airwayimg[bench]\"",
               file=sys.stderr)
@@ -194,15 +231,13 @@ def main(argv=None):
             outer = lumen | stack.wall_mask
             loops = _truth_loops(lumen)
         else:
-            from airwayimg.reconstruct.pipeline import reconstruct_stack
-
-            rec = reconstruct_stack(stack.image, voxel_size_um=voxel, seed=0)
-            lumen, outer, loops = rec.lumen, rec.outer, rec.loops_by_slice
+            lumen, outer, loops = _pipeline_masks(stack, name, args.cache)
+            lumen, outer = np.asarray(lumen, bool), np.asarray(outer, bool)
         from scipy import ndimage
 
         lab, n = ndimage.label(lumen)
         main_lumen = lab == np.argmax(np.bincount(lab.ravel())[1:]) + 1 if n > 1 else lumen
-        for method in ("ours", "skeleton"):
+        for method in ("ours",) if args.no_peer else ("ours", "skeleton"):
             try:
                 if method == "ours":
                     got = ours(loops, lumen, outer, voxel)
@@ -220,12 +255,13 @@ def main(argv=None):
                 f"{row[c]:6.2f}" if isinstance(row[c], float) else f"{row[c]:6d}" for c in cols),
                 flush=True)
     print("\ntargets met (stacks):")
-    for method in ("ours", "skeleton"):
+    for method in ("ours",) if args.no_peer else ("ours", "skeleton"):
         mine = [r for r in rows if r["method"] == method and "error" not in r]
+        # a branch without a figure (not found) fails the target
         checks = {
             "covered>=90%": lambda r: min(r["cov0"], r["cov1"], r["cov2"]) >= 0.9,
-            "mean<=1": lambda r: np.nanmax([r["mean0"], r["mean1"], r["mean2"]]) <= 1.0,
-            "max<=3": lambda r: np.nanmax([r["max0"], r["max1"], r["max2"]]) <= 3.0,
+            "mean<=1": lambda r: max(_or_inf([r["mean0"], r["mean1"], r["mean2"]])) <= 1.0,
+            "max<=3": lambda r: max(_or_inf([r["max0"], r["max1"], r["max2"]])) <= 3.0,
             "bp<=3": lambda r: r["bp"] <= 3.0,
             "no spur": lambda r: r["spur"] == 0,
             "radius<=3%": lambda r: r["dR%"] <= 3.0,

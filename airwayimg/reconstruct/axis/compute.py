@@ -361,11 +361,16 @@ def compute_axis(
     if graph is not None and graph.n_junctions > 0:
         # a branch of the lumen must be a branch of the tube: pockets and crevices of a
         # noisy lumen mask branch its skeleton, but not the outer tube's
-        outer_graph = skeleton_graph(outer, voxel, origin_px=origin, stack_shape=shape)
+        outer_graph = skeleton_graph(outer, voxel, origin_px=origin, stack_shape=shape,
+                                     fill_holes=True)
         if outer_graph.n_junctions == 0:
             tree_failure = ("the lumen's skeleton branches but the outer tube's does not: "
                             "one tube")
             graph = None
+        else:
+            # cycles (a lobe of lumen joining two branches twice) are cut where the
+            # lumen's skeleton strays from the outer tube's
+            graph = graph.guided(outer_graph.points_um(0.5 * graph.spacing_um))
     if graph is not None and graph.n_junctions > 0:
         from .tree import tree_axis
 

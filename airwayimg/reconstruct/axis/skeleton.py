@@ -11,7 +11,10 @@ edges. Terminal edges that protrude less than one lumen radius beyond the lumen 
 their junction (``length - EDT(junction) < r``) are spurs of a rough surface, not
 branches: they are removed, repeatedly, and nodes left with two edges are merged.
 Cycles (a skeleton around a hole in the mask) are broken by dropping their shortest
-edge. The result is a tree; an unbranched tube gives one edge.
+edge, or, given a guide (the skeleton of the outer tube, which has no such hole), the
+edge that strays farthest from the guide: a lobe of lumen beside a junction that joins
+a daughter to its parent a second time makes a cycle whose wrong edge is often the
+longer one. The result is a tree; an unbranched tube gives one edge.
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ class SkeletonGraph:
         Spurs removed.
     node_radius_um : (N,) ndarray of float
         Distance transform of the lumen at each node, um.
+    n_cycles : int
+        Edges dropped to break cycles.
     """
 
     nodes_um: np.ndarray
@@ -60,6 +65,52 @@ class SkeletonGraph:
     spacing_um: float
     n_pruned: int = 0
     node_radius_um: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    n_cycles: int = 0
+    _raw: tuple | None = field(default=None, repr=False, compare=False)
+
+    def guided(self, guide_um) -> SkeletonGraph:
+        """The same skeleton with its cycles broken by a guide (see the module notes).
+
+        Parameters
+        ----------
+        guide_um : (M, 3) ndarray of float
+            Points of a guide line (x, y, z) um, closely spaced: each cycle loses the
+            edge whose points lie farthest (on average) from them.
+
+        Returns
+        -------
+        SkeletonGraph
+            ``self`` when it had no cycle.
+        """
+        if self.n_cycles == 0 or self._raw is None or len(guide_um) == 0:
+            return self
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.asarray(guide_um, float))
+
+        def cost(path):
+            return float(tree.query(path, k=1)[0].mean())
+
+        nodes, node_r, edges, paths, radius_at = self._raw
+        graph = _prune(nodes, node_r, edges, paths, self.radius_um, radius_at, cost)
+        return SkeletonGraph(*graph[:4], radius_um=self.radius_um, spacing_um=self.spacing_um,
+                             n_pruned=graph[4], node_radius_um=graph[5], n_cycles=graph[6],
+                             _raw=self._raw)
+
+    def points_um(self, step_um: float) -> np.ndarray:
+        """Every edge's points, at most ``step_um`` apart, (M, 3) um."""
+        out = [np.zeros((0, 3))]
+        for p in self.paths_um:
+            if len(p) < 2:
+                out.append(np.asarray(p, float).reshape(-1, 3))
+                continue
+            seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+            n = np.maximum(np.ceil(seg / step_um).astype(int), 1)
+            t = np.concatenate([np.arange(k) / k for k in n])
+            i = np.repeat(np.arange(len(seg)), n)
+            out.append(p[i] + t[:, None] * (p[i + 1] - p[i]))
+            out.append(p[-1:])
+        return np.concatenate(out)
 
     @property
     def n_junctions(self) -> int:
@@ -191,8 +242,22 @@ def _trace_edges(adj, is_node, node_of):
     return edges
 
 
+def _fill_across(mask):
+    """``mask`` with the holes of its 2-D slices along each axis filled: a tube whose
+    inside is missing from the mask (a hollow outer mask where the lumen was not
+    found) is enclosed in the slices that cut across it."""
+    out = mask.copy()
+    for ax in range(3):
+        st = np.zeros((3, 3, 3), bool)
+        plane = [slice(None)] * 3
+        plane[ax] = 1
+        st[tuple(plane)] = ndimage.generate_binary_structure(2, 1)
+        out |= ndimage.binary_fill_holes(mask, structure=st)
+    return out
+
+
 def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
-                   stack_shape=None) -> SkeletonGraph:
+                   stack_shape=None, fill_holes=False) -> SkeletonGraph:
     """Pruned skeleton tree of the lumen (see the module notes).
 
     Parameters
@@ -211,6 +276,10 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
         whole stack's mask (the coarse grid is the stack's, and the tube continues
         beyond the stack's faces only). The box is cut down to the lumen's bounding box
         here anyway: only the lumen's neighbourhood is resampled and thinned.
+    fill_holes : bool, optional
+        Fill the holes of the coarse mask's 2-D slices along each axis first (for an
+        outer mask, whose inside may lack a lumen the segmentation missed: its
+        skeleton is then a centre line, not a medial surface of the wall).
 
     Returns
     -------
@@ -250,6 +319,8 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
             m0, first0, n0 = _coarse_mask(lumen, voxel, h0, origin, shape)
         else:
             m0, first0, n0 = lumen, origin, shape
+        if fill_holes:
+            m0 = _fill_across(m0)
         edt0 = ndimage.distance_transform_edt(_pad_in_stack(m0, first0, n0, 1), sampling=h0)
         radius_um = 3.0 * float(edt0[1:-1, 1:-1, 1:-1][m0].mean()) if m0.any() else h0
     r = float(radius_um)
@@ -261,6 +332,8 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
     for f in (1.0, 1.13, 0.89, 1.27):
         h = h0 * f
         mask, first, n = _coarse_mask(lumen, voxel, h, origin, shape)
+        if fill_holes:
+            mask = _fill_across(mask)
         pad = int(np.ceil(2.0 * r / h)) + 2
         big = _pad_in_stack(mask, first, n, pad)
         skel = skeletonize(big)[pad:-pad, pad:-pad, pad:-pad] & mask
@@ -320,7 +393,8 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
 
     graph = _prune(nodes, node_r, edges, paths, radius_skel, radius_at)
     return SkeletonGraph(*graph[:4], radius_um=radius_skel, spacing_um=h, n_pruned=graph[4],
-                         node_radius_um=graph[5])
+                         node_radius_um=graph[5], n_cycles=graph[6],
+                         _raw=(nodes, node_r, edges, paths, radius_at))
 
 
 def _length(p):
@@ -339,11 +413,18 @@ def _thin(path, base_r, r, radius_at):
     return bool(len(beyond) and np.median(radius_at(beyond)) < 0.45 * r)
 
 
-def _prune(nodes, node_r, edges, paths, r, radius_at=None):
-    """Remove spurs and cycles; merge two-edge nodes. Returns the compacted tree."""
+def _prune(nodes, node_r, edges, paths, r, radius_at=None, cost=None):
+    """Remove spurs and cycles; merge two-edge nodes. Returns the compacted tree.
+
+    Each cycle loses its edge of the highest ``cost(path)`` (default: the shortest
+    edge, i.e. the cost is minus the length)."""
     edges = [tuple(e) for e in edges]
     paths = list(paths)
     n_pruned = 0
+    n_cycles = 0
+    if cost is None:
+        def cost(path):
+            return -_length(path)
     # self-loops and cycles
     keep = [i for i, (a, b) in enumerate(edges) if a != b]
     edges, paths = [edges[i] for i in keep], [paths[i] for i in keep]
@@ -353,23 +434,29 @@ def _prune(nodes, node_r, edges, paths, r, radius_at=None):
         # break cycles: maximum spanning tree by length (keep long edges)
         n = len(nodes)
         if edges:
+            costs = [cost(p) for p in paths]
             best = {}
             for i, (a, b) in enumerate(edges):
                 key = (min(a, b), max(a, b))
-                if key not in best or _length(paths[i]) > _length(paths[best[key]]):
+                if key not in best or costs[i] < costs[best[key]]:
                     best[key] = i
             if len(best) < len(edges):
                 keep = sorted(best.values())
+                n_cycles += len(edges) - len(keep)
                 edges, paths = [edges[i] for i in keep], [paths[i] for i in keep]
+                costs = [costs[i] for i in keep]
                 changed = True
-            lengths = np.array([_length(p) for p in paths])
-            w = lengths.max() + 1.0 - lengths
+            # minimum spanning tree of the costs (shifted positive: a sparse matrix
+            # drops zero weights)
+            w = np.asarray(costs, float)
+            w = w - w.min() + 1.0
             a_, b_ = np.array(edges).T
             g = coo_matrix((w, (a_, b_)), shape=(n, n)).tocsr()
             mst = minimum_spanning_tree(g + g.T).tocoo()
             in_tree = {(min(i, j), max(i, j)) for i, j in zip(mst.row, mst.col, strict=True)}
             keep = [i for i, (a, b) in enumerate(edges) if (min(a, b), max(a, b)) in in_tree]
             if len(keep) < len(edges):
+                n_cycles += len(edges) - len(keep)
                 edges, paths = [edges[i] for i in keep], [paths[i] for i in keep]
                 changed = True
         deg = np.bincount(np.array(edges).ravel(), minlength=len(nodes)) if edges else \
@@ -414,4 +501,5 @@ def _prune(nodes, node_r, edges, paths, r, radius_at=None):
     nodes_c = nodes[used] if used else np.zeros((0, 3))
     deg = np.bincount(np.array(edges).ravel(), minlength=len(used)) if edges else \
         np.zeros(len(used), int)
-    return nodes_c, deg, edges, paths, n_pruned, node_r[used] if used else np.zeros(0)
+    return (nodes_c, deg, edges, paths, n_pruned, node_r[used] if used else np.zeros(0),
+            n_cycles)

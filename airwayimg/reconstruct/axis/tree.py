@@ -348,7 +348,7 @@ def _extrapolate_child(child, parent_line, r_parent, r_child):
 
 def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, smoothing_um,
               max_iterations, tolerance_um, box_um, progress=None, origin_px=(0, 0, 0),
-              stack_shape=None):
+              stack_shape=None, measure_lumen=None):
     """Refined, measured axis tree of a branched lumen (see the module notes).
 
     Parameters
@@ -366,6 +366,10 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
     origin_px, stack_shape : optional
         ``lumen`` and ``outer`` are a box of the stack whose first voxel is at
         ``origin_px`` (z, y, x), in a stack of ``stack_shape`` (default: the stack).
+    measure_lumen : (Z, Y, X) ndarray of bool, optional
+        The lumen the radii and circumferences are measured on, when ``lumen`` (the
+        guide of the refinement) holds more (a stand-in for a lumen the segmentation
+        lost, :mod:`.pieces`); default ``lumen``.
 
     Returns
     -------
@@ -388,14 +392,20 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
     margin = 3.0 * max(r0, 1.0) + 4 * float(voxel.max())
     part_l = _Partition(lumen, voxel, shape, margin, origin)
     part_o = _Partition(outer, voxel, shape, margin, origin)
+    part_m = part_l if measure_lumen is None else _Partition(measure_lumen, voxel, shape,
+                                                             margin, origin)
     info = {"n_paths": len(paths), "iterations": [], "converged": [],
             "n_pruned": graph.n_pruned}
+    # the outer radius scale of the refinement's cap rule: lumen radius + the wall
+    # measured on the root's guide
+    wall_guide = _wall_estimate(outer, voxel, paths, step, origin, shape)
     n_rounds = 2
     total = n_rounds * len(paths)
     done = 0
     for rnd in range(n_rounds):
-        flds = part_l.fields([p.line_um for p in paths], [p.radius_um for p in paths],
-                             0.25 * step)
+        lines = [p.line_um for p in paths]
+        flds = part_l.fields(lines, [p.radius_um for p in paths], 0.25 * step)
+        flds_o = part_o.fields(lines, [p.radius_um + wall_guide for p in paths], 0.25 * step)
         iters, conv = [], []
         for i, p in enumerate(paths):
             fld, sub, lo = flds[i]
@@ -409,7 +419,9 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
             ref = refine_axis(start, fld, _CropEDT(sub, lo, voxel), box_um,
                               lumen_radius_um=p.radius_um, step_um=step, spacing_um=spacing_um,
                               smoothing_um=smoothing_um, max_iterations=max_iterations,
-                              tolerance_um=tolerance_um, anchor_start_um=anchor)
+                              tolerance_um=tolerance_um, anchor_start_um=anchor,
+                              outer_field=flds_o[i][0],
+                              outer_radius_um=p.radius_um + wall_guide)
             p.line_um = ref.stations_um
             iters.append(ref.iterations)
             conv.append(ref.converged)
@@ -420,6 +432,8 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
         # radii of each path from its sections away from the junctions (there the
         # partition of this round is exact enough: it only cuts near junctions)
         junctions = [p.line_um[0] for p in paths if p.parent >= 0]
+        flds_m = flds if part_m is part_l else part_m.fields(
+            [p.line_um for p in paths], [p.radius_um for p in paths], 0.25 * step)
         for i, p in enumerate(paths):
             st = p.line_um
             far = np.ones(len(st), bool)
@@ -428,7 +442,7 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
                 far &= np.linalg.norm(st - j, axis=1) > 2.0 * max(p.radius_um, r0)
             if far.sum() < 3:
                 far[:] = True
-            sec = _measure(flds[i][0], st[far], _tangents(st)[far], half_um=1.6 * p.radius_um
+            sec = _measure(flds_m[i][0], st[far], _tangents(st)[far], half_um=1.6 * p.radius_um
                            + 2 * step, step_um=max(step, p.radius_um / 16), search_um=p.radius_um,
                            smooth_um=0.0, max_half_um=4 * p.radius_um)
             r = np.sqrt(sec.area / np.pi)
@@ -467,7 +481,7 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
     # the children start at their branch points
     bps = [(p.parent, p.anchor_um) for p in paths if p.parent >= 0]
     # split the paths at their branch points into branches
-    return _assemble(paths, bps, part_l, part_o, voxel, step, spacing_um, box_um, info)
+    return _assemble(paths, bps, part_m, part_o, voxel, step, spacing_um, box_um, info)
 
 
 def _wall_estimate(outer, voxel, paths, step, origin, shape):

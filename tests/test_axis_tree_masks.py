@@ -1,0 +1,98 @@
+"""The axis tree on imperfect masks: a lobe of lumen that closes a loop beside the
+junction, a bud whose segmented lumen cap is shortened."""
+
+import numpy as np
+import pytest
+from skimage.measure import find_contours
+
+from airwayimg.reconstruct.axis import compute_axis
+from airwayimg.reconstruct.axis.skeleton import skeleton_graph
+from airwayimg.reconstruct.types import Loop
+from airwayimg.synthetic import make_synthetic_stack
+from airwayimg.synthetic_branch import _segment_distance
+
+
+def _apical_loops(sl):
+    hi = np.array(sl.shape) - 1
+    out = []
+    for c in find_contours(np.pad(sl, 1).astype(float), 0.5):
+        rc = c[:-1] - 1
+        out.append(Loop(np.clip(rc, 0, hi), "apical", np.any((rc < 0) | (rc > hi), axis=1)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def ybranch():
+    return make_synthetic_stack("ybranch", shape=(40, 180, 240), voxel_size_um=(2.0, 0.8, 0.8),
+                                lumen_radius_um=8.0, wall_thickness_um=6.0, branch_angle_deg=50,
+                                branch_ratio=0.75, angle_deg=20.0, seed=2)
+
+
+def _frame(s):
+    """Branch point B, cap centre C, unit parent direction t (downstream), daughter d."""
+    nodes = {n["node_id"]: np.asarray(n["xyz_um"], float) for n in s.tree["nodes"]}
+    br = {b["branch_id"]: b for b in s.tree["branches"]}
+    b, c, f = nodes[br[2]["start_node"]], nodes[br[2]["end_node"]], nodes[br[1]["end_node"]]
+    return b, c, (f - b) / np.linalg.norm(f - b), (c - b) / np.linalg.norm(c - b)
+
+
+def _grid(s):
+    return np.meshgrid(*[np.arange(k) * v for k, v in zip(s.lumen_mask.shape, s.voxel_size_um,
+                                                          strict=True)], indexing="ij")
+
+
+def _tree(lumen, outer, s):
+    return compute_axis([_apical_loops(z) for z in lumen], lumen, outer,
+                        voxel_size_um=s.voxel_size_um)[0]
+
+
+# (along the parent, along the daughter, daughter offset along the parent, bulge, radius) um
+LOBES = {"thin": (20.0, 28.0, 0.0, 6.0, 2.5), "wide": (22.0, 30.0, -4.0, 8.0, 3.0)}
+
+
+@pytest.mark.parametrize("lobe", list(LOBES))
+def test_a_lobe_closing_a_loop_is_cut_off_the_outer_tube(ybranch, lobe):
+    """A lobe of lumen in the crotch of the junction joins the daughter to the parent a
+    second time: the skeleton has a cycle, cut where it strays from the outer tube's
+    skeleton (cutting its shortest edge gave a fourth branch or swapped the parent's
+    continuation for the daughter). Three branches, branch point within 3 um."""
+    s = ybranch
+    b, c, t, d = _frame(s)
+    n = d - (d @ t) * t
+    n /= np.linalg.norm(n)
+    s1, s2, off, bulge, radius = LOBES[lobe]
+    a, e = b + s1 * t + 7.0 * n, b + s2 * d + off * t
+    m = 0.5 * (a + e) + bulge * (t + d) / np.linalg.norm(t + d)
+    zz, yy, xx = _grid(s)
+    lobe_mask = np.minimum(_segment_distance(xx, yy, zz, a, m),
+                           _segment_distance(xx, yy, zz, m, e)) < radius
+    outer = s.lumen_mask | s.wall_mask
+    assert not (lobe_mask & ~outer).any() and (lobe_mask & ~s.lumen_mask).any()
+    lumen = s.lumen_mask | lobe_mask
+    assert skeleton_graph(lumen, s.voxel_size_um).n_cycles >= 1
+    ax = _tree(lumen, outer, s)
+    assert ax.n_branches == 3
+    t_ = ax.tree
+    ours = t_.nodes_um[t_.node_types.index("branch point")]
+    assert np.linalg.norm(ours - b) <= 3.0
+    cap = t_.nodes_um[t_.node_types.index("cap")]
+    assert np.linalg.norm(cap - c) <= 2.0
+    lengths = sorted(ax.branch_length_um(k) for k in range(3))
+    truth = sorted(np.linalg.norm(np.diff(s.branch_points_um(k), axis=0), axis=1).sum()
+                   for k in range(3))
+    np.testing.assert_allclose(lengths, truth, atol=4.0)
+
+
+def test_a_shortened_bud_cap_ends_at_the_outer_caps_centre(ybranch):
+    """The segmentation shortens a bud's lumen cap (here by half the daughter's radius),
+    not its outer cap: the daughter ends at the cap centre placed from the outer cap
+    as well, as a single tube's closed tip does."""
+    s = ybranch
+    _b, c, _t, d = _frame(s)
+    r_d = s.tree["branches"][2]["lumen_radius_um"]
+    zz, yy, xx = _grid(s)
+    beyond = ((xx - c[0]) * d[0] + (yy - c[1]) * d[1] + (zz - c[2]) * d[2]) > 0.5 * r_d
+    lumen = s.lumen_mask & ~beyond
+    ax = _tree(lumen, s.lumen_mask | s.wall_mask, s)
+    cap = ax.tree.nodes_um[ax.tree.node_types.index("cap")]
+    assert np.linalg.norm(cap - c) <= 1.0
