@@ -37,7 +37,15 @@ from .selection import AirwayParams, SelectionParams, keep_airway, select_object
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
-from .stream import BoxMask, PackedMasks, iter_slices, map_slices, select_stack, stack_range
+from .stream import (
+    BoxMask,
+    PackedMasks,
+    iter_slices,
+    map_slices,
+    per_slice,
+    select_stack,
+    stack_range,
+)
 from .surfaces import (
     SurfaceParams,
     TriSurface,
@@ -583,6 +591,21 @@ def _clear_of_inner_faces(box, shape, *masks, depth: int = 3) -> bool:
     return True
 
 
+def _image_box(image, box, workers) -> np.ndarray:
+    """``image[box]`` as float32, its slices read (and flattened) on ``workers`` threads
+    (a chunked array is read at once: its chunks hold several slices)."""
+    if getattr(image, "chunks", None) is not None:
+        return np.asarray(image[box], dtype=np.float32)
+    z0 = box[0].start
+    out = np.empty(tuple(b.stop - b.start for b in box), np.float32)
+
+    def read(k):
+        out[k] = image[(z0 + k, *box[1:])]
+
+    per_slice(read, out.shape[0], workers)
+    return out
+
+
 def _smooth_slice(smoothing: SmoothingParams):
     """``(z, mask) -> smooth_mask(mask, ...)`` with these stage-3 parameters."""
     kw = asdict(smoothing)
@@ -601,6 +624,10 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     if bp.method != "none":
         image = FlattenedStack(arr, voxel_size_um=voxel_size_um,
                                **{k: v for k, v in asdict(bp).items() if k != "method"})
+        if isinstance(arr, np.ndarray):
+            # fit the slices' backgrounds on the threads (the threshold pass below reads
+            # the slices one after another; a chunked array is read a chunk at a time)
+            per_slice(image.coefficients, n_z, workers)
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
@@ -700,7 +727,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
         # the background-flattened image of the box (float32; the 3-D stages read it)
-        img_box = np.asarray(image[box], dtype=np.float32)
+        img_box = _image_box(image, box, workers)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
         # slices), restoration of the lumen the sticks filled (3-D)
         lumen = classify_lumen(t_box, **lumen_kwargs)
@@ -708,7 +735,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         # lumen and edge stages read the same mask (a speck in the lumen is no wall)
         clean = remove_specks(thresholded.region(box), min_area_px=params.sticks.speck_area_px)
         dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
-        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um)
+        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um, workers=workers)
         del dark
         ball = float(min(lp.ball_radius_um, lp.ball_fraction * scale)) if scale > 0 \
             else lp.ball_radius_um
@@ -723,6 +750,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             bridge_slices=bridge,
             image=img_box,
             at_stack_faces=(box[0].start == 0, box[0].stop == n_z),
+            workers=workers,
             **{**asdict(lp), "ball_radius_um": ball},
         )
         if lp.restore:
@@ -735,8 +763,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)
             shown = despeckle(img_box, despeckle_px=tp.despeckle_px)
-            opening = min(ep.lumen_opening_um,
-                          ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
+            opening = min(ep.lumen_opening_um, ep.opening_fraction
+                          * lumen_scale_um(lumen, voxel_size_um=voxel_size_um, workers=workers))
             if opening <= 2.0 * float(voxel_size_um[0]):
                 # a ball spanning at most 5 slices is no ball on this grid: the union of
                 # those centred on slice centres loses the lumen's first and last slices
@@ -744,7 +772,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
                 opening = 0.0
             outer, lumen, diagnostics["edges"] = refine_edges(
                 shown, t_box | lumen, lumen, voxel_size_um=voxel_size_um, bright=clean,
-                **{**asdict(ep), "lumen_opening_um": opening},
+                workers=workers, **{**asdict(ep), "lumen_opening_um": opening},
             )
             diagnostics["edges"]["lumen_opening_um"] = opening
             diagnostics["edges"]["first_slice"] = int(box[0].start)
