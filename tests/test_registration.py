@@ -16,6 +16,7 @@ from airwayimg.timelapse.registration import (
     CellTracker,
     axis_centroid_um,
     fit_field,
+    frame_drift,
     register_translation,
     registration_bin,
     registration_volume,
@@ -109,3 +110,17 @@ def test_axis_centroid_of_a_tree_skips_the_jumps_between_branches():
     ids = np.r_[np.zeros(101, int), np.ones(51, int)]
     # 100 um at (50, 0) and 50 um at (50, 25): the centroid is at y = 25 / 3
     np.testing.assert_allclose(axis_centroid_um(pts, ids), [50.0, 25.0 / 3, 0.0], atol=1e-9)
+
+
+def test_a_branched_axis_takes_the_cells():
+    a = np.column_stack([np.linspace(0, 100, 51), np.full(51, 20.0), np.full(51, 8.0)])
+    cells = [1.0, -0.5, 0.25]
+    d, how = frame_drift(a, ("face", "face"), a + [3, 0, 0], ("face", "face"), cells,
+                         face_gap_um=5.0, branched=True)
+    assert how == "cells"
+    np.testing.assert_array_equal(d, cells)
+    # one straight tube: across it the axis decides (here y and z), along it the cells
+    d, how = frame_drift(a, ("face", "face"), a + [3, 2, 1], ("face", "face"), cells,
+                         face_gap_um=5.0)
+    assert how == "cells + axis"
+    np.testing.assert_allclose(d, [1.0, 2.0, 1.0], atol=1e-9)

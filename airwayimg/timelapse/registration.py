@@ -13,7 +13,7 @@ combined by :func:`frame_drift`:
   tissue mask, softly eroded, so what it holds is the texture of the cells inside the
   wall, not the wall's outline. Each frame is registered against the one before it tile
   by tile (:func:`local_displacements`: gaussian windows of 20 um on the previous
-  frame's axis stations, 30 um apart, cross-correlated with the next frame at sub-voxel
+  frame's axis stations, 40 um apart, cross-correlated with the next frame at sub-voxel
   precision, :func:`register_translation`); a linear field fitted to the tiles
   (:func:`fit_field`) gives the step of the landmark, and the steps are summed. The
   outline is left out on purpose: as the tube widens its walls move outwards on every
@@ -60,7 +60,7 @@ REGISTRATION = {
     "blurred 1.5 um and thresholded at half (soft erosion), blurred 1 um (at least 1 "
     "voxel), binned in x and y to ~1.6 um",
     "cells": "consecutive frames, tile by tile: gaussian windows (sigma 20 um) on the "
-    "previous frame's axis stations 30 um apart, 4-10 um from the field's faces faded out, "
+    "previous frame's axis stations 40 um apart, 4-10 um from the field's faces faded out, "
     "cross-correlated with the next frame (no spectral whitening, the peak refined to "
     "1/20 voxel by the upsampled DFT and a parabola); a linear field fitted to the tiles "
     "(least squares, one pass of outlier removal) gives the step of the landmark (frame "
@@ -78,6 +78,7 @@ _LOWPASS_MIN_VOXELS = 1.0
 _FACE_GAP_UM = 4.0
 _FACE_RAMP_UM = 6.0
 _UPSAMPLE = 20
+_BAND_CYCLES = 0.35  # per voxel: what the low-pass of at least one voxel leaves
 _PAD = 6  # voxels of zeros around the content: more than a frame's drift
 
 
@@ -183,7 +184,8 @@ def _as_cropped(v) -> CroppedVolume:
     return v if isinstance(v, CroppedVolume) else CroppedVolume(v, (0, 0, 0))
 
 
-def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
+def register_translation(reference, moving, *, spacing_um, max_frequency=None,
+                         pad_voxels=_PAD) -> np.ndarray:
     """How far the content moved from ``reference`` to ``moving``, (x, y, z) um.
 
     Cross-correlation of the two volumes on the union of their boxes (plus 6 voxels of
@@ -200,6 +202,13 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
         cropped volumes of :func:`registration_volume`).
     spacing_um : tuple of 3 float
         Voxel size of the volumes ``(dz, dy, dx)``, um.
+    max_frequency : float, optional
+        The volumes hold no power above this frequency (cycles per voxel, every axis):
+        the refinement leaves the higher terms out (0.35 for volumes blurred by a voxel or
+        more keeps 1/3 of the terms and what they hold but 1 %).
+    pad_voxels : int
+        Zeros added around the content on every side: shifts up to about this many voxels
+        are found (the correlation is circular).
 
     Returns
     -------
@@ -220,8 +229,8 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     ref, mov = _as_cropped(reference), _as_cropped(moving)
     if ref.data.size == 0 or mov.data.size == 0:
         return np.zeros(3)
-    lo = [min(a, b) - _PAD for a, b in zip(ref.offset, mov.offset, strict=True)]
-    hi = [max(a + n, b + m) + _PAD for a, n, b, m in
+    lo = [min(a, b) - pad_voxels for a, b in zip(ref.offset, mov.offset, strict=True)]
+    hi = [max(a + n, b + m) + pad_voxels for a, n, b, m in
           zip(ref.offset, ref.shape, mov.offset, mov.shape, strict=True)]
     # padded up to sizes the FFT is fast at (the zeros only widen the margin)
     shape = tuple(fft.next_fast_len(h - low, real=True) for h, low in zip(hi, lo, strict=True))
@@ -245,16 +254,16 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
     # except at 0 and Nyquist
     size = int(np.ceil(1.5 * _UPSAMPLE))
     grid = (np.arange(size) - size // 2) / _UPSAMPLE
+    freqs = [fft.fftfreq(shape[0]), fft.fftfreq(shape[1]), fft.rfftfreq(shape[2])]
+    if max_frequency is not None:  # content without power above it: drop those terms
+        keep = [np.flatnonzero(np.abs(f) <= max_frequency) for f in freqs]
+        cross = cross[np.ix_(*keep)]
+        freqs = [f[k] for f, k in zip(freqs, keep, strict=True)]
     fine = cross
     for ax in range(3):
-        if ax < 2:
-            freq, weight = fft.fftfreq(shape[ax]), None
-        else:
-            freq = fft.rfftfreq(shape[ax])
-            weight = np.full(len(freq), 2.0)
-            weight[0] = 1.0
-            if shape[ax] % 2 == 0:
-                weight[-1] = 1.0
+        freq, weight = freqs[ax], None
+        if ax == 2:
+            weight = np.where((freq == 0) | (freq == 0.5), 1.0, 2.0)
         kernel = np.exp(2j * np.pi * np.outer(freq, shift[ax] + grid))
         if weight is not None:
             kernel *= weight[:, None]
@@ -280,7 +289,7 @@ def register_translation(reference, moving, *, spacing_um) -> np.ndarray:
 #: Tiles of the local registration: gaussian windows of this sigma, um, centred on axis
 #: stations at least ``_TILE_STEP_UM`` apart.
 _TILE_SIGMA_UM = 20.0
-_TILE_STEP_UM = 30.0
+_TILE_STEP_UM = 40.0
 _TILE_REACH = 2.0  # the tile's box reaches this many sigmas from its centre
 
 
@@ -366,7 +375,7 @@ def local_displacements(reference, moving, *, voxel_size_um, stations_um, predic
         Maps (N, 3) positions to the expected (N, 3) displacements (x, y, z, um), e.g.
         the previous step's :class:`LinearField`; default no motion.
     sigma_um, step_um : float, optional
-        Window size and spacing of the tiles, um (default 20 and 30).
+        Window size and spacing of the tiles, um (default 20 and 40).
 
     Returns
     -------
@@ -389,7 +398,7 @@ def local_displacements(reference, moving, *, voxel_size_um, stations_um, predic
     >>> axis = np.column_stack([np.arange(10.0, 110, 5), np.full(20, 60.0), np.full(20, 30.0)])
     >>> c, u = local_displacements(ref, mov, voxel_size_um=(2, 1, 1), stations_um=axis)
     >>> len(c), bool(np.abs(u - [2, -1, 0.5]).max() < 0.25)
-    (4, True)
+    (3, True)
     """
     sigma_um = _TILE_SIGMA_UM if sigma_um is None else float(sigma_um)
     step_um = _TILE_STEP_UM if step_um is None else float(step_um)
@@ -401,6 +410,7 @@ def local_displacements(reference, moving, *, voxel_size_um, stations_um, predic
     guess = (np.zeros_like(stations) if predicted is None
              else np.asarray(predicted(stations), float).reshape(-1, 3))
     reach = _TILE_REACH * sigma_um
+    slack_um = 10.0 if predicted is None else 4.0
     centres, moves, energy = [], [], []
     for c_xyz, g_xyz in zip(stations, guess, strict=True):
         c = np.asarray(c_xyz, float)[::-1]  # z, y, x
@@ -419,15 +429,18 @@ def local_displacements(reference, moving, *, voxel_size_um, stations_um, predic
         where = [float((e.sum(axis=tuple(j for j in range(3) if j != k))
                         * (origin[k] + (lo[k] + np.arange(a.shape[k])) * spacing[k])).sum())
                  / total for k in range(3)]
-        # the moving frame, not windowed, on the box the reference's content can reach
-        extra = np.ceil((np.abs(np.asarray(g_xyz, float)[::-1]) + 3.0) / spacing).astype(int)
+        # the moving frame, not windowed, on the box the reference's content can reach:
+        # the prediction plus 4 um (10 um without one); the reference's zeros around its
+        # window leave the circular correlation unwrapped that far
+        extra = np.ceil((np.abs(np.asarray(g_xyz, float)[::-1]) + slack_um) / spacing).astype(int)
         b = _box_of(mov, lo - extra, hi + extra)
         if not b.any():
             continue
         big = np.zeros(b.shape, np.float32)
         big[tuple(slice(e_, e_ + n) for e_, n in zip(extra, a.shape, strict=True))] = a
         centres.append(where[::-1])
-        moves.append(register_translation(big, b, spacing_um=tuple(spacing)))
+        moves.append(register_translation(big, b, spacing_um=tuple(spacing),
+                                          max_frequency=_BAND_CYCLES, pad_voxels=0))
         energy.append(total)
     if not centres:
         return np.zeros((0, 3)), np.zeros((0, 3))
@@ -690,7 +703,8 @@ def _axis_offset(ref_points, points, drift, *, face_gap_um, n_iter=5, rank_tol=0
     return d
 
 
-def frame_drift(axis0, ends0, axis_t, ends_t, cells_um, *, face_gap_um) -> tuple:
+def frame_drift(axis0, ends0, axis_t, ends_t, cells_um, *, face_gap_um,
+                branched=False) -> tuple:
     """The drift of one frame from frame 0, (x, y, z) um, and how it was measured.
 
     Parameters
@@ -704,14 +718,20 @@ def frame_drift(axis0, ends0, axis_t, ends_t, cells_um, *, face_gap_um) -> tuple
         summed from frame 0 (x, y, z), um.
     face_gap_um : float
         Stations this close to an end of their axis are left out of the axis fit.
+    branched : bool
+        Either axis is a tree of branches: the drift is the cells' estimate. The axis'
+        centroid and its offset across the tube assume one tube growing about its middle;
+        growth moves a daughter branch sideways (it does not run through the landmark),
+        which the axis would read as drift (2.8 um by frame 9 on a synthetic Y-branch
+        growing 1 % per frame, against 0.8 um for the cells alone).
 
     Returns
     -------
     drift : (3,) ndarray
         Position in frame t minus position in frame 0, um.
     method : str
-        ``'axis centroid'`` (both axes end at closed tips inside the stack) or
-        ``'cells + axis'``.
+        ``'axis centroid'`` (both axes end at closed tips inside the stack),
+        ``'cells + axis'``, or ``'cells'`` (a branched axis).
 
     Examples
     --------
@@ -723,6 +743,8 @@ def frame_drift(axis0, ends0, axis_t, ends_t, cells_um, *, face_gap_um) -> tuple
     >>> np.round(d, 6).tolist(), how
     ([1.0, 2.0, 0.5], 'axis centroid')
     """
+    if branched:
+        return np.asarray(cells_um, float) + 0.0, "cells"
     if tuple(ends0) == ("tip", "tip") and tuple(ends_t) == ("tip", "tip"):
         return axis_centroid_um(axis_t) - axis_centroid_um(axis0), "axis centroid"
     d = _axis_offset(np.asarray(axis0, float), np.asarray(axis_t, float),

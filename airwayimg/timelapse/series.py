@@ -458,6 +458,7 @@ def process_series(
     times = [None if interval is None else t * interval for t in selected]
     entries = []  # the .pvd: (time, relative file) of each frame's drift-corrected surfaces
     tracker = CellTracker(stack.voxel_size_um)
+    branched = []  # whether each frame's axis is a tree
     # the folder is locked from here (a second run refuses), an earlier result of another
     # input refused, and every frame's files published together at the end, or none
     known = Path(src).exists()
@@ -482,10 +483,13 @@ def process_series(
             axes.append(pts)
             ends.append(axis_end_types(pts, box_hi_um=box_hi, tolerance_um=face_tol))
             notes.extend(f"frame {outcome.frame}: {n}" for n in outcome.notes)
-            cells[i] = tracker.add(outcome.volume, pts, outcome.axis.get("branch_id"))
+            branch_id = outcome.axis.get("branch_id")
+            cells[i] = tracker.add(outcome.volume, pts, branch_id)
+            branched.append(branch_id is not None and len(np.unique(branch_id)) > 1)
             gap = max(float(geometries[0].get("outer_radius_um") or 0.0), face_tol)
             d, m = (np.zeros(3), "reference") if i == 0 else frame_drift(
-                axes[0], ends[0], pts, ends[-1], cells[i], face_gap_um=gap)
+                axes[0], ends[0], pts, ends[-1], cells[i], face_gap_um=gap,
+                branched=branched[0] or branched[-1])
             drift.append(d)
             how.append(m)
             # this frame's surfaces in the tissue frame, written while the workers go on
