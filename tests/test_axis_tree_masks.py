@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from skimage.measure import find_contours
 
+from airwayimg._geometry import polyline_distance
 from airwayimg.reconstruct.axis import compute_axis
 from airwayimg.reconstruct.axis.skeleton import skeleton_graph
 from airwayimg.reconstruct.types import Loop
@@ -96,3 +97,48 @@ def test_a_shortened_bud_cap_ends_at_the_outer_caps_centre(ybranch):
     ax = _tree(lumen, s.lumen_mask | s.wall_mask, s)
     cap = ax.tree.nodes_um[ax.tree.node_types.index("cap")]
     assert np.linalg.norm(cap - c) <= 1.0
+
+
+def _covered(ax, s, bp):
+    """Coverage of each truth branch (>= 90 % within 5 um of our axis) and the error of
+    our branch point."""
+    pts = [ax.branch(k).points_um for k in range(ax.n_branches)]
+    cover = []
+    for b in s.tree["branches"]:
+        tb = s.branch_points_um(b["branch_id"])
+        d = np.min([polyline_distance(tb, p) for p in pts], axis=0)
+        cover.append(float(np.mean(d <= 5.0)))
+    t = ax.tree
+    ours = t.nodes_um[[k for k, ty in enumerate(t.node_types) if ty == "branch point"]]
+    return cover, float(np.min(np.linalg.norm(ours - bp, axis=1))) if len(ours) else np.inf
+
+
+@pytest.mark.parametrize("loss", ["broken", "lost to the face"])
+def test_a_lumen_lost_over_part_of_the_parent_is_completed_along_the_outer_tube(ybranch, loss):
+    """Dim cells break the parent's segmented lumen (a 10 um slab missing, two pieces),
+    or the segmentation loses it from 30 um downstream of the junction to the face (the
+    outer mask there a hollow shell): every branch is still found, along the outer
+    tube where the lumen is missing, whose stations have no lumen radius."""
+    s = ybranch
+    b, c, t, _d = _frame(s)
+    zz, yy, xx = _grid(s)
+    along = (xx - b[0]) * t[0] + (yy - b[1]) * t[1] + (zz - b[2]) * t[2]
+    if loss == "broken":
+        gone = (along < -30.0) & (along > -40.0)
+    else:
+        r_d = s.tree["branches"][2]["lumen_radius_um"]
+        gone = (along > 30.0) & (_segment_distance(xx, yy, zz, b, c) > r_d + 2.0)
+    lumen = s.lumen_mask & ~gone
+    outer = lumen | s.wall_mask
+    if loss == "broken":
+        outer = outer | s.lumen_mask  # dim cells: the outer mask stays whole
+    ax = _tree(lumen, outer, s)
+    cover, bp_err = _covered(ax, s, b)
+    assert ax.n_branches == 3
+    assert min(cover) >= 0.9, cover
+    assert bp_err <= 3.0
+    # stations in the missing stretch have no lumen section
+    p = ax.points_um
+    down = (p @ t - b @ t > 45.0) & (_segment_distance(p[:, 0], p[:, 1], p[:, 2], b, c) > 15.0)
+    if loss != "broken":
+        assert down.any() and np.isnan(ax.lumen_radius_um[down]).all()

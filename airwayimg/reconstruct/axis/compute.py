@@ -19,6 +19,7 @@ from ...errors import NoLumenError, ParameterError
 from ..types import Axis, AxisTree
 from .ends import _TipEDT
 from .minwidth import MinWidthResult, minwidth_axis
+from .pieces import _MIN_FRACTION, _STAND_IN_RADII, lumen_gaps, lumen_pieces, outer_stand_in
 from .polyline import _tangents
 from .refinement import Refinement, refine_axis
 from .sections import _IN_PLANE, _box_um, _Field, _measure, _region
@@ -112,18 +113,32 @@ class AxisDiagnostics(MinWidthResult):
     tree_failure: str | None = None
 
 
-def _main_component(loops_by_slice, lumen, outer, origin, stack_shape):
+def _main_component(loops_by_slice, lumen, outer, origin, stack_shape, voxel=None):
     """Keep the largest 6-connected lumen component, its outer component and its loops.
 
     ``lumen`` and ``outer`` are a box of the stack whose first voxel is at ``origin``;
     the components returned are in the same box (loops are in stack coordinates).
+    Given ``voxel``, the other pieces of the tube's lumen are kept too (:mod:`.pieces`):
+    ``(lumen, outer, loops, n_ignored_components, n_ignored_loops, outer_graph)``, the
+    outer mask's skeleton graph when pieces were joined (else None).
     """
     lab, n = ndimage.label(lumen)
     if n <= 1:
-        return lumen, outer, loops_by_slice, 0, 0
+        return lumen, outer, loops_by_slice, 0, 0, None
     sizes = np.bincount(lab.ravel(), minlength=n + 1)
     sizes[0] = 0
-    main = lab == int(np.argmax(sizes))
+    keep, outer_graph = [int(np.argmax(sizes))], None
+    if voxel is not None and np.sort(sizes)[-2] >= _MIN_FRACTION * sizes.max():
+        # a second sizeable piece: does the outer tube's centre line run through it?
+        from .skeleton import skeleton_graph
+
+        outer_graph = skeleton_graph(outer, voxel, origin_px=origin, stack_shape=stack_shape,
+                                     fill_holes=True)
+        keep = lumen_pieces(lab, sizes, outer_graph, voxel, origin)
+        if len(keep) == 1:
+            outer_graph = None
+    main = lab == keep[0] if len(keep) == 1 else np.isin(lab, keep)
+    n = n + 1 - len(keep)
     del lab
     lab_o, n_o = ndimage.label(outer | main)
     if n_o > 1:
@@ -161,8 +176,8 @@ def _main_component(loops_by_slice, lumen, outer, origin, stack_shape):
                 dropped += 1
         kept.append(row)
     if not any(kept):  # loops inconsistent with the mask: keep them all
-        return main, outer_main, loops_by_slice, n - 1, 0
-    return main, outer_main, kept, n - 1, dropped
+        return main, outer_main, loops_by_slice, n - 1, 0, outer_graph
+    return main, outer_main, kept, n - 1, dropped, outer_graph
 
 
 def _tube_box(mask, origin, stack_shape):
@@ -328,8 +343,9 @@ def compute_axis(
     origin = lo
     # the tube's lumen is the largest connected lumen component; other components
     # (holes in unrelated tissue) and their apical loops would drag the axis off
-    lumen, outer, loops, n_comp, n_loops = _main_component(apical_loops_by_slice, lumen, outer,
-                                                           origin, stack_shape)
+    lumen, outer, loops, n_comp, n_loops, outer_graph = _main_component(
+        apical_loops_by_slice, lumen, outer, origin, stack_shape,
+        voxel if method == "refined" else None)
     mw = minwidth_axis(loops, voxel_size_um=voxel, spacing_um=spacing_um)
     if len(mw.points_um) == 0:
         raise NoLumenError("no lumen: compute_axis found no cutting line meeting two apical "
@@ -358,11 +374,26 @@ def compute_axis(
 
         graph = skeleton_graph(lumen, voxel, origin_px=origin, stack_shape=shape)
     tree_failure = None
+    lumen_axis, gaps = lumen, np.zeros((0, 3))
+    if graph is not None and outer_graph is None:
+        # the outer tube's skeleton: a branch of the lumen must be one of the tube, and
+        # a branch of the tube whose lumen the segmentation lost is found along it
+        outer_graph = skeleton_graph(outer, voxel, origin_px=origin, stack_shape=shape,
+                                     fill_holes=True)
+    if graph is not None and (graph.n_junctions > 0 or outer_graph.n_junctions > 0):
+        # where the tube has no lumen (the segmentation lost it, or broke it into
+        # pieces), the outer tube stands in for it (.pieces): a lumen-sized tube for
+        # the topology, the outer tube's sections for the refinement
+        gaps = lumen_gaps(lumen, outer_graph, voxel, origin, shape, graph.radius_um)
+        if len(gaps):
+            wall_um = max(outer_graph.radius_um - graph.radius_um, 0.0)
+            lumen_axis = lumen | outer_stand_in(outer, gaps, voxel, origin, wall_um,
+                                                _STAND_IN_RADII * outer_graph.radius_um)
+            graph = skeleton_graph(lumen_axis, voxel, origin_px=origin, stack_shape=shape,
+                                   radius_um=graph.radius_um)
     if graph is not None and graph.n_junctions > 0:
         # a branch of the lumen must be a branch of the tube: pockets and crevices of a
         # noisy lumen mask branch its skeleton, but not the outer tube's
-        outer_graph = skeleton_graph(outer, voxel, origin_px=origin, stack_shape=shape,
-                                     fill_holes=True)
         if outer_graph.n_junctions == 0:
             tree_failure = ("the lumen's skeleton branches but the outer tube's does not: "
                             "one tube")
@@ -375,11 +406,12 @@ def compute_axis(
         from .tree import tree_axis
 
         try:
-            axis, info = tree_axis(graph, lumen, outer, voxel_size_um=voxel,
+            axis, info = tree_axis(graph, lumen_axis, outer, voxel_size_um=voxel,
                                    spacing_um=spacing_um, smoothing_um=smoothing_um,
                                    max_iterations=max_iterations, tolerance_um=tolerance_um,
                                    box_um=box, progress=progress, origin_px=origin,
-                                   stack_shape=shape)
+                                   stack_shape=shape,
+                                   measure_lumen=lumen if len(gaps) else None)
         except (ValueError, IndexError, np.linalg.LinAlgError) as exc:
             # a degenerate tree (a branch that collapses to a stub while refined): the
             # one-tube axis instead, with the reason recorded

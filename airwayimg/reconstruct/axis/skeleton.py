@@ -243,9 +243,11 @@ def _trace_edges(adj, is_node, node_of):
 
 
 def _fill_across(mask):
-    """``mask`` with the holes of its 2-D slices along each axis filled: a tube whose
-    inside is missing from the mask (a hollow outer mask where the lumen was not
-    found) is enclosed in the slices that cut across it."""
+    """``mask`` with the holes of its 2-D slices along each axis filled (a tube whose
+    inside is missing from the mask, a hollow outer mask where the lumen was not found,
+    is enclosed in the slices that cut across it), then its 3-D cavities, with the
+    box's faces capped by their filled face slices (the part of a hollow tube near a
+    face it leaves through obliquely is enclosed by the cap, not by any slice)."""
     out = mask.copy()
     for ax in range(3):
         st = np.zeros((3, 3, 3), bool)
@@ -253,7 +255,7 @@ def _fill_across(mask):
         plane[ax] = 1
         st[tuple(plane)] = ndimage.generate_binary_structure(2, 1)
         out |= ndimage.binary_fill_holes(mask, structure=st)
-    return out
+    return ndimage.binary_fill_holes(np.pad(out, 1, mode="edge"))[1:-1, 1:-1, 1:-1]
 
 
 def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
