@@ -80,7 +80,7 @@ def main():
                   f"{1e3 * r['forces+move']:.1f}, divide {1e3 * r['divide']:.1f} ms]", flush=True)
     for method in methods:
         rr = [(n, r["per_step_s"]) for m, n, r in rows if m == method]
-        for (n0, s0), (n1, s1) in zip(rr, rr[1:]):
+        for (n0, s0), (n1, s1) in zip(rr, rr[1:], strict=False):
             print(f"{method}: {n0} -> {n1} cells: cost x{s1 / s0:.1f} for x{n1 / n0:.0f} cells "
                   f"(exponent {math.log(s1 / s0) / math.log(n1 / n0):.2f})")
 

@@ -136,7 +136,7 @@ def main():
     rates = (p < 0.05).mean(0)
     print(
         f"3. isotropic spindles, {reps} x {n}: KS rejection rate at 0.05 = "
-        + ", ".join(f"{c} {r:.3f}" for c, r in zip(ANG, rates))
+        + ", ".join(f"{c} {r:.3f}" for c, r in zip(ANG, rates, strict=True))
         + f" (binomial sd {np.sqrt(0.05 * 0.95 / reps):.3f})"
     )
 

@@ -53,7 +53,7 @@ def main() -> None:
              "5 contours (lumen + loops)"]
     med = np.median(rows, axis=0)
     print(f"2-D stages on {len(slices)} synthetic 512x512 slices, median ms per slice:")
-    for n, v in zip(names, med):
+    for n, v in zip(names, med, strict=True):
         print(f"  {n:28s} {v:7.1f} ms")
     print(f"  {'total':28s} {np.median(rows.sum(axis=1)):7.1f} ms "
           f"(max {rows.sum(axis=1).max():.1f} ms)")

@@ -28,8 +28,8 @@ import numpy as np
 from scipy import ndimage as ndi
 
 from airwayimg.reconstruct import sticks
-from airwayimg.testing import grid_stick_filter_reference
 from airwayimg.reconstruct.sticks import stick_filter, stick_offsets
+from airwayimg.testing import grid_stick_filter_reference
 
 
 def realistic_slice(seed=0):

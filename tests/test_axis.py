@@ -265,7 +265,7 @@ def test_minwidth_axis_straight_tube_exact(straight):
     assert np.allclose(np.diff(mw.cut_positions_um), 2.0)
     assert np.all(mw.n_points >= 2)
     assert len(mw.points_um) == len(mw.cut_index)
-    for k, p in zip(mw.cut_index, mw.points_um):
+    for k, p in zip(mw.cut_index, mw.points_um, strict=True):
         assert np.allclose(mw.intersections_um[k].mean(axis=0), p)
         assert np.allclose(mw.intersections_um[k][:, :2] @ mw.direction,
                            mw.cut_positions_um[k])

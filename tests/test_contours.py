@@ -3,6 +3,8 @@
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 from scipy import ndimage as ndi
 from shapes import annulus
 
@@ -95,7 +97,7 @@ def test_annulus_on_image_edge_lumen_still_apical():
     np.testing.assert_array_equal(lumen, truth)
     loops = find_loops(tissue)
     assert [lp.kind for lp in loops] == ["basal", "apical"]
-    for lp, radius in zip(loops, (60, 40)):
+    for lp, radius in zip(loops, (60, 40), strict=True):
         assert lp.on_border.any()
         pts = lp.points_rc
         assert pts[:, 0].min() >= 0 and pts[:, 0].max() <= 139
@@ -207,7 +209,8 @@ def test_banana_tip_slices_two_apical_loops(banana):
     n_truth = [ndi.label(banana.lumen_mask[z])[1] for z in range(banana.shape[0])]
     sizes = [np.bincount(ndi.label(banana.lumen_mask[z])[0].ravel())[1:]
              for z in range(banana.shape[0])]
-    twos = [z for z, (n, sz) in enumerate(zip(n_truth, sizes)) if n == 2 and sz.min() >= 100]
+    twos = [z for z, (n, sz) in enumerate(zip(n_truth, sizes, strict=True))
+            if n == 2 and sz.min() >= 100]
     assert twos
     for z in twos:
         loops = find_loops(banana.wall_mask[z])
@@ -315,9 +318,6 @@ def test_params_match_function_keywords():
 
 # ------------------------------------------------------------------ laws (hypothesis)
 
-from hypothesis import given, settings
-from hypothesis import strategies as hst
-
 
 @settings(max_examples=25, deadline=None)
 @given(
@@ -334,7 +334,7 @@ def test_annulus_law(cr, cc, r_in, wall):
     tissue = annulus((160, 160), (cr, cc), r_in, r_out)
     loops = find_loops(tissue)
     assert [lp.kind for lp in loops] == ["basal", "apical"]
-    for lp, radius in zip(loops, (r_out, r_in)):
+    for lp, radius in zip(loops, (r_out, r_in), strict=True):
         assert radial_error(lp, (cr, cc), radius) <= 0.5 + 1.0 / (2 * radius) + 1e-6
         assert signed_area(lp.points_rc) > 0
         rr, cc_ = np.mgrid[:160, :160]
@@ -349,7 +349,7 @@ def test_loops_move_with_the_tissue(dr, dc):
     shifted = np.roll(base, (dr, dc), axis=(0, 1))
     a, b = find_loops(base), find_loops(shifted)
     assert [lp.kind for lp in a] == [lp.kind for lp in b]
-    for la, lb in zip(a, b):
+    for la, lb in zip(a, b, strict=True):
         assert la.points_rc.shape == lb.points_rc.shape
         np.testing.assert_allclose(np.sort(lb.points_rc[:, 0]), np.sort(la.points_rc[:, 0]) + dr,
                                    atol=1e-9)

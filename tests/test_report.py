@@ -14,9 +14,9 @@ import pandas as pd
 import pytest
 
 from airwayimg import report as rp
-from airwayimg.model.figures import bin_fractions
 from airwayimg.cli import main
 from airwayimg.errors import AirwayImgError, ParameterError
+from airwayimg.model.figures import bin_fractions
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_synthetic"
 MODEL_STEPS = 40

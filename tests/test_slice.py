@@ -123,7 +123,7 @@ def test_same_seed_identical_result():
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
         assert a.threshold_value == b.threshold_value
         assert len(a.loops) == len(b.loops)
-        for la, lb in zip(a.loops, b.loops):
+        for la, lb in zip(a.loops, b.loops, strict=True):
             assert la.kind == lb.kind
             np.testing.assert_array_equal(la.points_rc, lb.points_rc)
             np.testing.assert_array_equal(la.on_border, lb.on_border)

@@ -141,10 +141,7 @@ def _random_spindles(geom, rng, n, *, isotropic=True):
         c, t, nn, b0 = geom.frame(u[i])
         r = np.cos(beta[i]) * nn + np.sin(beta[i]) * b0
         m = c + d[i] * r
-        if isotropic:
-            v = _unit(rng.normal(size=3))
-        else:
-            v = _unit(t + rng.normal(scale=0.05, size=3))
+        v = _unit(rng.normal(size=3) if isotropic else t + rng.normal(scale=0.05, size=3))
         v = v * rng.uniform(4.0, 10.0)
         p1.append(m - v / 2)
         p2.append(m + v / 2)

@@ -136,7 +136,8 @@ def test_grid_equals_reference_random(seed):
         assert np.array_equal(got, grid_stick_filter_reference(mask, length_px)), (shape, length_px)
         # 'extend' is the reference on the edge-padded mask, cropped
         pad = math.ceil(max(length_px)) + 1
-        ref = grid_stick_filter_reference(np.pad(mask, pad, mode="edge"), length_px)[pad:-pad, pad:-pad]
+        padded = np.pad(mask, pad, mode="edge")
+        ref = grid_stick_filter_reference(padded, length_px)[pad:-pad, pad:-pad]
         assert np.array_equal(stick_filter(mask, length_px=length_px), ref), (shape, length_px)
 
 
@@ -272,7 +273,8 @@ def test_all_white_edges(shape):
     mc = stick_filter(mask, method="montecarlo", n_sticks=1e8, seed=0, border="black")
     assert not (mc & ~grid).any()
     assert np.array_equal(
-        stick_filter(mask, length_px=(2, 12), border="black"), grid_stick_filter_reference(mask, (2, 12))
+        stick_filter(mask, length_px=(2, 12), border="black"),
+        grid_stick_filter_reference(mask, (2, 12)),
     )
     assert stick_filter(mask).all()  # extended border: an all-white slice stays white
 

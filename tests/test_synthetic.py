@@ -59,7 +59,7 @@ def test_shapes_and_dtypes(geometry, dtype):
     assert not (s.lumen_mask & s.wall_mask).any()
     assert s.outer_radius_um == pytest.approx(14.0)
     if dtype == "float32":
-        assert 0 <= s.image.min() and s.image.max() <= 1
+        assert s.image.min() >= 0 and s.image.max() <= 1
 
 
 def test_volume_and_area_against_masks(medium):

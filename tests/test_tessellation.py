@@ -137,7 +137,7 @@ def test_deterministic(jittered):
     np.testing.assert_array_equal(t.areas, t2.areas)
     np.testing.assert_array_equal(t.edge_i, t2.edge_i)
     np.testing.assert_array_equal(t.edge_normal, t2.edge_normal)
-    for p, q in zip(t.polygons, t2.polygons):
+    for p, q in zip(t.polygons, t2.polygons, strict=True):
         np.testing.assert_array_equal(p, q)
 
 
