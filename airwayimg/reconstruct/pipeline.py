@@ -591,12 +591,6 @@ def _clear_of_inner_faces(box, shape, *masks, depth: int = 3) -> bool:
     return True
 
 
-#: A stack whose background-flattened copy takes at most this many bytes is flattened
-#: once (on the threads) and kept for the threshold, slice and box passes; a bigger one
-#: is flattened slice by slice as each pass reads it.
-FLAT_CACHE_BYTES = 128 * 2**20
-
-
 def _image_box(image, box, workers) -> np.ndarray:
     """``image[box]`` as float32, its slices read (and flattened) on ``workers`` threads
     (a chunked array is read at once: its chunks hold several slices)."""
@@ -636,7 +630,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     shape = tuple(int(v) for v in arr.shape)
 
     # Stage 0: every slice minus its background surface, computed as the slice is read
-    # (thresholds are then heights above the local background; no copy of a big stack)
+    # (thresholds are then heights above the local background; no copy of the stack)
     bp = params.background
     image = flattened = arr
     if bp.method != "none":
@@ -647,12 +641,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             # the slices' backgrounds fitted on the threads (the threshold pass below
             # reads the slices one after another; a chunked array is read a chunk at a
             # time and fitted as it is read)
-            if np.prod(shape) * flattened.dtype.itemsize <= FLAT_CACHE_BYTES:
-                # a small stack: flattened once, kept for the passes below
-                image = np.empty(shape, flattened.dtype)
-                per_slice(lambda z: image.__setitem__(z, flattened[z]), n_z, workers)
-            else:
-                per_slice(flattened.coefficients, n_z, workers)
+            per_slice(flattened.coefficients, n_z, workers)
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
@@ -797,6 +786,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             # the half-way intensity between tissue and background (lumen)
             shown = _slicewise(lambda im: despeckle(im, despeckle_px=tp.despeckle_px), img_box,
                                workers)
+            img_box = None  # (the edge stage reads the despeckled image only)
             opening = min(ep.lumen_opening_um, ep.opening_fraction
                           * lumen_scale_um(lumen, voxel_size_um=voxel_size_um, workers=workers))
             if opening <= 2.0 * float(voxel_size_um[0]):
@@ -813,7 +803,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             del shown
             t_box = outer & ~lumen
             del outer
-        del img_box, clean
+        img_box = clean = None
         if _clear_of_inner_faces(box, shape, t_box, lumen):
             break
         margin = tuple(2 * m for m in margin)
