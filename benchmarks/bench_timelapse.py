@@ -2,7 +2,7 @@
 
 Run:  python benchmarks/bench_timelapse.py [--frames 10] [--shape 60 512 512] [--workers 2]
                                           [--geometry banana] [--tracks 200] [--seed 0]
-                                          [--class-seeds 5] [--keep DIR]
+                                          [--class-seeds 5] [--keep DIR] [--drift-sweep]
 
 It writes a synthetic series with ``airwayimg synth --frames N`` (a tube that lengthens 1 %
 and widens 0.25 um per frame and drifts 1.2, -0.8, 0.4 um per frame, spindle tracks of known
@@ -26,6 +26,15 @@ rotation with 2 degrees of noise per component), then prints:
   >= 95 % correct.
 
 Timings depend on the machine's load: the load average is printed before and after.
+
+``--drift-sweep`` instead runs ``process`` on series of 10 frames of 40 x 256 x 256 (unless
+``--shape`` is given) that vary the geometry, seed, drift speed and direction, voxel size and
+orientation, and prints for each the worst drift error over the frames (target 1 um), the
+last frame's error and the cells-only estimate's, and how the drift was measured. The
+Y-branch (which ``synth --frames`` does not make) is one synthetic Y-branch stack, larger
+than the field, warped frame by frame by the series' own map (scaled 1 % per frame about
+frame 0's axis centroid, moved by the drift) and cropped to the field; its truth drift is
+the drift of that map.
 """
 
 from __future__ import annotations
@@ -134,10 +143,112 @@ def _classification_only(n_each: int, noise_deg: float, seed: int = 11) -> dict:
     return out
 
 
+#: The drift sweep: (name, geometry, synth options); 40 x 256 x 256, 2 x 0.8 x 0.8 um unless set.
+DRIFT_SWEEP = [
+    ("straight", "straight", []),
+    ("straight, along y, fast", "straight",
+     ["--seed", "1", "--angle", "80", "--drift", "-0.6", "2.5", "0.3"]),
+    ("straight, fast", "straight", ["--seed", "3", "--drift", "2.5", "-2.0", "0.8"]),
+    ("straight, 0.5 um pixels", "straight",
+     ["--seed", "5", "--voxel-size", "1.5", "0.5", "0.5", "--shape", "50", "384", "384"]),
+    ("straight, 3 um slices", "straight",
+     ["--seed", "8", "--voxel-size", "3", "1", "1", "--shape", "30", "200", "200",
+      "--drift", "0.8", "1.2", "0.6"]),
+    ("tilted (leaves through z)", "tilted", ["--seed", "2"]),
+    ("tilted 60, z drift", "tilted", ["--seed", "4", "--angle", "60",
+                                      "--drift", "0.3", "0.5", "1.5"]),
+    ("banana (closed)", "banana", ["--seed", "6", "--shape", "60", "320", "320"]),
+    ("s-shape (closed)", "sshape", ["--seed", "7"]),
+    ("y-branch (warped)", "ybranch", ["--seed", "1"]),
+]
+
+
+def _warped_ybranch(out, *, n_frames, shape, voxel_size_um, seed, drift_um_per_frame,
+                    growth_per_frame=0.01, pad=40):
+    """A Y-branch series: one larger synthetic Y-branch stack warped frame by frame by the
+    series' map (see the module notes); returns the truth drift (T, 3), um."""
+    from scipy import ndimage
+
+    from airwayimg.io import write_hyperstack_tiff
+    from airwayimg.synthetic import make_synthetic_stack
+    from airwayimg.timelapse.registration import axis_centroid_um
+
+    nz, ny, nx = shape
+    big = make_synthetic_stack("ybranch", shape=(nz, ny + 2 * pad, nx + 2 * pad),
+                               voxel_size_um=voxel_size_um, lumen_radius_um=10.0,
+                               wall_thickness_um=8.0, seed=seed)
+    vox = np.asarray(voxel_size_um, float)  # z, y, x
+    crop_um = np.array([pad * vox[2], pad * vox[1], 0.0])
+    pts = big.axis_points_um - crop_um
+    hi = np.array([(nx - 1) * vox[2], (ny - 1) * vox[1], (nz - 1) * vox[0]])
+    inside = np.all((pts >= 0) & (pts <= hi), axis=1)
+    landmark = axis_centroid_um(pts[inside], big.axis_branch_id[inside])
+    drift = np.arange(n_frames)[:, None] * np.asarray(drift_um_per_frame, float)[None]
+    growth = 1.0 + growth_per_frame * np.arange(n_frames)
+    at = (landmark + crop_um)[::-1] / vox  # the landmark, big-stack voxels (z, y, x)
+    image = big.image.astype(np.float32)
+
+    def frames():
+        for t in range(n_frames):
+            # output voxel i (field) shows the big stack's voxel at + (i + crop - at - d) / g
+            offset = at + (np.array([0, pad, pad]) - at - drift[t][::-1] / vox) / growth[t]
+            img = ndimage.affine_transform(image, np.full(3, 1.0 / growth[t]), offset=offset,
+                                           output_shape=tuple(shape), order=1, mode="nearest")
+            yield np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_hyperstack_tiff(out / "stack.tif", frames(), shape=(n_frames, *shape),
+                          dtype="uint8", voxel_size_um=tuple(voxel_size_um),
+                          frame_interval_min=5.0)
+    return drift
+
+
+def _drift_sweep(args, work) -> int:
+    from airwayimg.cli import main as cli
+
+    print("drift sweep: 10 frames each; errors = |measured - true drift|, um (target 1)")
+    print(f"{'series':<28} {'worst':>6} {'last':>6} {'cells-only worst':>17}  measured by")
+    worst = 0.0
+    for name, geometry, extra in DRIFT_SWEEP:
+        opts = list(extra)
+        if "--shape" not in opts:
+            opts += ["--shape", *map(str, args.shape or (40, 256, 256))]
+        if "--voxel-size" not in opts:
+            opts += ["--voxel-size", "2", "0.8", "0.8"]
+        series = work / name.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "")
+        if geometry == "ybranch":
+            shape = [int(v) for v in opts[opts.index("--shape") + 1:][:3]]
+            voxel = [float(v) for v in opts[opts.index("--voxel-size") + 1:][:3]]
+            seed = int(opts[opts.index("--seed") + 1])
+            true = _warped_ybranch(series, n_frames=10, shape=shape, voxel_size_um=voxel,
+                                   seed=seed, drift_um_per_frame=(1.2, -0.8, 0.4))
+        else:
+            assert cli(["synth", "--out", str(series), "--frames", "10", "--geometry",
+                        geometry, "--n-spindles", "0", "--quiet", *opts]) == 0
+            true = pd.read_csv(series / "truth_timeseries.csv")[
+                ["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy(float)
+        out = series / "out"
+        assert cli(["process", str(series / "stack.tif"), "--out", str(out), "--workers",
+                    str(args.workers), "--quiet"]) == 0
+        ts = pd.read_csv(out / "timeseries.csv")
+        got = ts[["drift_x_um", "drift_y_um", "drift_z_um"]].to_numpy(float)
+        info = json.loads((out / "series.json").read_text())["drift"]["per_frame"]
+        cells = np.array([p["cells_only_um"] for p in info])
+        err = np.linalg.norm(got - true, axis=1)
+        err_cells = np.linalg.norm(cells - true, axis=1)
+        how = ", ".join(sorted({p["measured_by"] for p in info} - {"reference"}))
+        print(f"{name:<28} {err.max():6.2f} {err[-1]:6.2f} {err_cells.max():17.2f}  {how}",
+              flush=True)
+        worst = max(worst, float(err.max()))
+    print(f"worst drift error {worst:.2f} um (target 1: {'met' if worst <= 1 else 'NOT met'})")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--shape", type=int, nargs=3, default=[60, 512, 512])
+    ap.add_argument("--shape", type=int, nargs=3, default=None,
+                    help="frame shape (default 60 512 512; the drift sweep 40 256 256)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--geometry", default="banana")
     ap.add_argument("--tracks", type=int, default=200)
@@ -145,6 +256,9 @@ def main(argv=None) -> int:
     ap.add_argument("--class-seeds", type=int, default=5,
                     help="seeds of the directions-only classification check")
     ap.add_argument("--keep", metavar="DIR", help="work in DIR and keep the files")
+    ap.add_argument("--drift-sweep", action="store_true",
+                    help="drift only, on series of several geometries, seeds, drifts and "
+                    "voxel sizes (see the module notes)")
     args = ap.parse_args(argv)
 
     from airwayimg.cli import main as cli
@@ -153,6 +267,15 @@ def main(argv=None) -> int:
 
     load0 = os.getloadavg()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_tl_"))
+    if args.drift_sweep:
+        try:
+            return _drift_sweep(args, work)
+        finally:
+            if not args.keep:
+                import shutil
+
+                shutil.rmtree(work, ignore_errors=True)
+    args.shape = args.shape or [60, 512, 512]
     syn = work / "series"
     synth = ["synth", "--out", str(syn), "--frames", str(args.frames), "--geometry",
              args.geometry, "--shape", *map(str, args.shape), "--n-spindles", str(args.tracks),
