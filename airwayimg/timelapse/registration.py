@@ -354,14 +354,15 @@ def local_displacements(reference, moving, *, voxel_size_um, stations_um, predic
     """How far the cells moved from ``reference`` to ``moving``, tile by tile.
 
     Each tile is a gaussian window (``sigma_um``) centred on an axis station ``c`` of the
-    reference frame (stations at least ``step_um`` apart): it weights the reference
-    around ``c`` and the moving frame around ``c + u``, ``u`` the tile's displacement,
-    and the two are registered by :func:`register_translation`. A window left in place
-    would pull the estimate towards no motion (by about 1 % of the motion for a 20 um
-    window), so ``u`` starts from ``predicted`` and the tile is registered again with
-    the window moved when the first estimate is more than 0.25 um from it. A tile's
-    displacement is that of its cells at the centroid of the windowed reference's
-    energy (where its texture is).
+    reference frame (stations at least ``step_um`` apart). The windowed reference is
+    registered (:func:`register_translation`) against the moving frame, not windowed (a
+    window at the same place in both would pull the estimate towards no motion, by about
+    1 % of the motion for a 20 um window), and the moving frame, windowed around where
+    the tile is predicted to be, against the reference, not windowed; the tile's
+    displacement is the mean of the two (so swapping the frames only flips its sign).
+    Content 4-10 um from the stack's faces is faded out of the windowed frame (the
+    faces stay where they are while the tissue moves). A tile's displacement is that of
+    its cells at the centroid of the windowed reference's energy (where its texture is).
 
     Parameters
     ----------
@@ -432,15 +433,32 @@ def local_displacements(reference, moving, *, voxel_size_um, stations_um, predic
         # the moving frame, not windowed, on the box the reference's content can reach:
         # the prediction plus 4 um (10 um without one); the reference's zeros around its
         # window leave the circular correlation unwrapped that far
-        extra = np.ceil((np.abs(np.asarray(g_xyz, float)[::-1]) + slack_um) / spacing).astype(int)
+        g = np.asarray(g_xyz, float)[::-1]
+        extra = np.ceil((np.abs(g) + slack_um) / spacing).astype(int)
         b = _box_of(mov, lo - extra, hi + extra)
         if not b.any():
             continue
         big = np.zeros(b.shape, np.float32)
         big[tuple(slice(e_, e_ + n) for e_, n in zip(extra, a.shape, strict=True))] = a
+        forward = register_translation(big, b, spacing_um=tuple(spacing),
+                                       max_frequency=_BAND_CYCLES, pad_voxels=0)
+        # and back: the moving frame windowed where the tile went, against the reference
+        # unwindowed; the mean of the two is the same whichever frame is which (two equal
+        # frames give exactly no motion)
+        at = np.round(g / spacing).astype(int)
+        inner = tuple(slice(e_ + k, e_ + k + n) for e_, k, n in zip(extra, at, a.shape,
+                                                                     strict=True))
+        b_lo = lo + at
+        back = np.zeros(b.shape, np.float32)
+        back[inner] = b[inner] * _gaussian_window(b_lo, a.shape, origin, spacing, c + g,
+                                                  sigma_um)
+        if mov.full_shape is not None:
+            back[inner] *= _face_ramp(b_lo, a.shape, mov.full_shape, spacing)
+        a_big = _box_of(ref, lo - extra, hi + extra)
+        backward = register_translation(back, a_big, spacing_um=tuple(spacing),
+                                        max_frequency=_BAND_CYCLES, pad_voxels=0)
         centres.append(where[::-1])
-        moves.append(register_translation(big, b, spacing_um=tuple(spacing),
-                                          max_frequency=_BAND_CYCLES, pad_voxels=0))
+        moves.append(0.5 * (forward - backward))
         energy.append(total)
     if not centres:
         return np.zeros((0, 3)), np.zeros((0, 3))
