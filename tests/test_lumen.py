@@ -91,3 +91,54 @@ def test_bad_parameters():
         LumenParams(smooth_sigma_um=(1, 2))
     with pytest.raises(ParameterError, match="lumen"):
         restore_lumen(np.zeros(5, bool), thresholded=np.zeros(5, bool), sticks=np.zeros(5, bool))
+
+
+def _tube_with_dim_patch(seed=0, excess=0.03, noise=0.05):
+    """A tube along x (2 x 1 x 1 um voxels, lumen radius 14 um, wall 10 um) whose lumen
+    the sticks filled above and below 8 um from its centre, and a patch of dim cells
+    (16 x 14 um, the wall's whole depth) on the lumen's top: brighter than the lumen by
+    ``excess`` under gaussian noise of ``noise`` (the wall is 0.6)."""
+    z, y, x = np.mgrid[0:26, 0:64, 0:48]
+    zu, yu = z * 2.0 - 25.0, y - 31.5
+    r = np.hypot(zu, yu)
+    lumen = r < 14
+    wall = (r >= 14) & (r < 24)
+    dim = wall & (zu > 0) & (np.abs(yu) < 7) & (x >= 16) & (x < 32)
+    rng = np.random.default_rng(seed)
+    image = np.where(wall, 0.6, 0.0) + rng.normal(0, noise, lumen.shape)
+    image[dim] = excess + rng.normal(0, noise, int(dim.sum()))
+    classified = lumen & (np.abs(zu) < 8)
+    tissue = (wall | lumen) & ~classified
+    return lumen, dim, classified, tissue, wall & ~dim, image.astype(np.float32)
+
+
+def test_dim_cells_wider_than_the_ball_stay_tissue():
+    """The ball fits into a patch of dim cells on the lumen wider than its diameter; their
+    local mean (dark voxels only, ~75 of them) tells them from the lumen even when they
+    are brighter by less than the noise (0.03 under 0.05), and the lumen is recovered."""
+    from airwayimg.reconstruct.lumen import recover_lumen
+
+    lumen, dim, classified, tissue, bright, image = _tube_with_dim_patch()
+    kw = dict(tissue=tissue, thresholded=bright, voxel_size_um=(2.0, 1.0, 1.0),
+              ball_radius_um=5.0, image=image)
+    blind = recover_lumen(classified, dim_sigma=0.0, **kw)
+    assert blind[dim].mean() > 0.5  # without the intensity test the ball takes the patch
+    out = recover_lumen(classified, dim_sigma=2.5, **kw)
+    assert out[dim].mean() < 0.1, f"{out[dim].mean():.1%} of the dim patch taken as lumen"
+    assert out[lumen].mean() > 0.97, f"lumen recovered {out[lumen].mean():.1%}"
+    assert not out[bright].any()
+
+
+def test_dim_cell_test_keeps_clear_of_specks():
+    """A bright speck in the lumen (removed from the threshold mask, as the pipeline does
+    before the sticks) does not make a hole: ``bright`` holds it."""
+    from airwayimg.reconstruct.lumen import recover_lumen
+
+    lumen, _dim, classified, tissue, bright, image = _tube_with_dim_patch()
+    speck = np.zeros_like(lumen)
+    speck[12:14, 30:33, 40:43] = True  # inside the lumen, 1 um from nothing bright
+    image[speck] = 0.9
+    kw = dict(tissue=tissue, thresholded=bright, voxel_size_um=(2.0, 1.0, 1.0),
+              ball_radius_um=5.0, image=image, dim_sigma=2.5)
+    out = recover_lumen(classified, bright=bright | speck, **kw)
+    assert out[lumen & ~speck].mean() > 0.97

@@ -58,6 +58,8 @@ DIM_MARGIN_UM = 2.0
 #: Dim voxels count only in blobs that hold a ball of this radius (um): single voxels
 #: above the level are noise.
 DIM_BLOB_UM = 1.5
+#: Half-width (um) of the window of the local mean that tells dim cells from the lumen.
+DIM_WINDOW_UM = 2.5
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,7 @@ class LumenParams:
         larger one no longer fits where a curved tube's lumen narrows (0.55 lost 49 um
         of the axis of a banana raised 50 degrees at 0.6 um pixels).
     dim_sigma : float
-        'ball': dark voxels whose local median intensity exceeds the lumen's by this
+        'ball': dark voxels whose local mean intensity exceeds the lumen's by this
         many robust standard deviations are dim cells and stay tissue (2.5; 0 = off). See
         :func:`recover_lumen`.
     z_extend_um : float
@@ -231,31 +233,40 @@ def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
     return float(np.percentile(vals, 99) / 0.9)
 
 
-def _dim_tissue(image, lumen, k):
-    """Voxels whose local median is ``k`` robust sigmas above the lumen's (dim cells).
+def _dim_tissue(image, lumen, k, *, weights, voxel_size_um):
+    """Voxels whose local mean is ``k`` robust sigmas above the lumen's (dim cells).
 
-    The local median is a 5 x 5 in-plane median of each slice: a bright wall next to
-    the lumen does not raise it (unlike a mean) beyond a pixel or two from the wall,
-    while a dim cell, brighter than the empty lumen by a little, does. The lumen's
-    level and spread are those of the local medians inside ``lumen``.
+    The local mean is that of the ``weights`` voxels (the dark voxels away from bright
+    tissue and specks) in a box of ``2 * DIM_WINDOW_UM`` um in-plane and as many slices
+    as come closest to it in z (at least 3): a bright wall or speck beside the lumen
+    does not raise it, and it averages over ~75 voxels at any voxel size (a 5 x 5
+    in-plane median read only 25, too few to tell a dim cell 0.02-0.08 above the
+    background from the lumen under noise of 0.05). The lumen's level and spread are
+    those of the local means inside ``lumen``. Voxels whose window holds less than a
+    quarter of ``weights`` voxels are not judged (False).
     """
-    import cv2
-
-    med = np.empty(image.shape, np.float32)
-    for z in range(image.shape[0]):
-        med[z] = cv2.medianBlur(np.ascontiguousarray(image[z], dtype=np.float32), 5)
-    vals = med[lumen]
+    dz, dy, dx = (float(v) for v in voxel_size_um)
+    half = (max(1, int(round(DIM_WINDOW_UM / dz))), max(2, int(round(DIM_WINDOW_UM / dy))),
+            max(2, int(round(DIM_WINDOW_UM / dx))))
+    size = tuple(2 * h + 1 for h in half)
+    w = np.asarray(weights, dtype=np.float32)
+    num = ndi.uniform_filter(np.asarray(image, dtype=np.float32) * w, size=size, mode="nearest")
+    den = ndi.uniform_filter(w, size=size, mode="nearest")
+    judged = den > 0.25
+    mean = np.where(judged, num / np.maximum(den, np.float32(1e-6)), np.float32(0))
+    vals = mean[lumen & judged]
     if vals.size < 100:
-        return np.zeros(image.shape, bool)
+        return np.zeros(np.shape(image), bool)
     level = float(np.median(vals))
     spread = 1.4826 * float(np.median(np.abs(vals - level)))
-    return med > level + k * max(spread, 1e-6)
+    return judged & (mean > level + k * max(spread, 1e-6))
 
 
 def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                   ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
                   dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
-                  wide_radius_px: int = 7, at_stack_faces=(True, True)) -> np.ndarray:
+                  wide_radius_px: int = 7, at_stack_faces=(True, True),
+                  bright=None) -> np.ndarray:
     """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
 
     Parameters
@@ -277,12 +288,17 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         of the slices on either side bounds it.
     image : (Z, Y, X) ndarray, optional
         The background-flattened stack. With ``dim_sigma > 0``, dark voxels whose local
-        (5 x 5 in-plane) median exceeds the lumen's by ``dim_sigma`` robust standard
-        deviations are dim cells, not lumen, and are left out (a dim cell is a little
-        brighter than the empty lumen; the median is not raised by a bright wall
-        beside the lumen).
+        mean (over the dark voxels more than ``DIM_MARGIN_UM`` from bright tissue, in a
+        window ``2 * DIM_WINDOW_UM`` um wide) exceeds the lumen's by ``dim_sigma``
+        robust standard deviations are dim cells, not lumen, and are left out (a dim
+        cell is a little brighter than the empty lumen; the blur of a bright wall
+        beside the lumen does not enter the mean).
     dim_sigma : float
         See ``image`` (0 = off).
+    bright : (Z, Y, X) ndarray of bool, optional
+        Bright voxels the dim-cell test keeps ``DIM_MARGIN_UM`` from, besides
+        ``thresholded`` (the threshold mask with its specks, which ``thresholded`` may
+        have lost: the blur of a speck is no dim cell).
     sticks : (Z, Y, X) ndarray of bool, optional
         The stick masks; with ``z_extend_slices > 0`` the lumen then also grows from
         slice to slice (along z only, at most that many slices) into background wide
@@ -335,11 +351,14 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     lb = lum[box]
     dark = (envelope[box] & ~thr[box]) | lb
     if image is not None and dim_sigma > 0:
-        dim = _dim_tissue(np.asarray(image)[box], lb, dim_sigma)
-        # only away from bright tissue (in 3-D): beside a bright wall, and above or below
-        # one, the blur raises the lumen
-        far = distance_inside_um(~thr[box], voxel_size_um=voxel_size_um,
+        # only away from bright tissue and specks (in 3-D): beside a bright wall, and
+        # above or below one, the blur raises the lumen
+        lit = thr[box] if bright is None else np.asarray(bright, dtype=bool)[box] | thr[box]
+        far = distance_inside_um(~lit, voxel_size_um=voxel_size_um,
                                  cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+        del lit
+        dim = _dim_tissue(np.asarray(image)[box], lb, dim_sigma, weights=dark & far,
+                          voxel_size_um=voxel_size_um)
         dim &= far
         # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
         dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
@@ -390,6 +409,7 @@ def restore_lumen(
     dim_sigma: float = 2.5,
     z_extend_um: float = 4.0,
     at_stack_faces=(True, True),
+    bright=None,
 ) -> np.ndarray:
     """Bring back the lumen the stick filter filled (see the module docstring).
 
@@ -428,6 +448,8 @@ def restore_lumen(
     at_stack_faces : (bool, bool)
         'ball': whether the arrays' first and last slices are the stack's (see
         :func:`recover_lumen`).
+    bright : ndarray of bool, optional
+        'ball': see :func:`recover_lumen`.
 
     Returns
     -------
@@ -457,7 +479,8 @@ def restore_lumen(
                              voxel_size_um=voxel_size_um, ball_radius_um=ball_radius_um,
                              bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma,
                              sticks=sticks, z_extend_slices=z_extend_slices,
-                             wide_radius_px=radius_px, at_stack_faces=at_stack_faces)
+                             wide_radius_px=radius_px, at_stack_faces=at_stack_faces,
+                             bright=bright)
     if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)

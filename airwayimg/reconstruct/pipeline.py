@@ -706,7 +706,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         lumen = classify_lumen(t_box, **lumen_kwargs)
         # the stick filter threw its sticks on the threshold mask without specks; the
         # lumen and edge stages read the same mask (a speck in the lumen is no wall)
-        clean = remove_specks(thresholded.region(box), min_area_px=params.sticks.speck_area_px)
+        raw = thresholded.region(box)
+        clean = remove_specks(raw, min_area_px=params.sticks.speck_area_px)
         dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
         scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um)
         del dark
@@ -723,8 +724,10 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             bridge_slices=bridge,
             image=img_box,
             at_stack_faces=(box[0].start == 0, box[0].stop == n_z),
+            bright=raw,  # specks too: the dim-cell test keeps clear of them
             **{**asdict(lp), "ball_radius_um": ball},
         )
+        del raw
         if lp.restore:
             # the restored boundary follows the raw threshold edge: give it the same
             # gradient flow as the tissue (stage 3), slice by slice
