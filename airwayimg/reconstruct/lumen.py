@@ -37,6 +37,7 @@ from scipy import ndimage as ndi
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 from .contours import bridge_slices as _bridge
+from .dimcells import DIM_BLOB_UM, above_reference, dark_window_mean, far_from_bright
 from .distance import ball_opening, distance_inside_um
 
 __all__ = [
@@ -51,16 +52,6 @@ __all__ = [
 
 #: Choices of ``LumenParams.method``.
 LUMEN_METHODS = ("ball", "grow")
-
-#: Dim voxels closer than this to bright tissue (um) stay candidates for the lumen: the
-#: blur of a bright wall raises the lumen beside it.
-DIM_MARGIN_UM = 2.0
-#: Dim voxels count only in blobs that hold a ball of this radius (um): single voxels
-#: above the level are noise.
-DIM_BLOB_UM = 1.5
-#: Half-width (um) of the window of the local mean that tells dim cells from the lumen.
-DIM_WINDOW_UM = 2.5
-
 
 @dataclass(frozen=True)
 class LumenParams:
@@ -233,35 +224,6 @@ def lumen_scale_um(region, *, voxel_size_um, cap_um: float = 30.0) -> float:
     return float(np.percentile(vals, 99) / 0.9)
 
 
-def _dim_tissue(image, lumen, k, *, weights, voxel_size_um):
-    """Voxels whose local mean is ``k`` robust sigmas above the lumen's (dim cells).
-
-    The local mean is that of the ``weights`` voxels (the dark voxels away from bright
-    tissue and specks) in a box of ``2 * DIM_WINDOW_UM`` um in-plane and as many slices
-    as come closest to it in z (at least 3): a bright wall or speck beside the lumen
-    does not raise it, and it averages over ~75 voxels at any voxel size (a 5 x 5
-    in-plane median read only 25, too few to tell a dim cell 0.02-0.08 above the
-    background from the lumen under noise of 0.05). The lumen's level and spread are
-    those of the local means inside ``lumen``. Voxels whose window holds less than a
-    quarter of ``weights`` voxels are not judged (False).
-    """
-    dz, dy, dx = (float(v) for v in voxel_size_um)
-    half = (max(1, int(round(DIM_WINDOW_UM / dz))), max(2, int(round(DIM_WINDOW_UM / dy))),
-            max(2, int(round(DIM_WINDOW_UM / dx))))
-    size = tuple(2 * h + 1 for h in half)
-    w = np.asarray(weights, dtype=np.float32)
-    num = ndi.uniform_filter(np.asarray(image, dtype=np.float32) * w, size=size, mode="nearest")
-    den = ndi.uniform_filter(w, size=size, mode="nearest")
-    judged = den > 0.25
-    mean = np.where(judged, num / np.maximum(den, np.float32(1e-6)), np.float32(0))
-    vals = mean[lumen & judged]
-    if vals.size < 100:
-        return np.zeros(np.shape(image), bool)
-    level = float(np.median(vals))
-    spread = 1.4826 * float(np.median(np.abs(vals - level)))
-    return judged & (mean > level + k * max(spread, 1e-6))
-
-
 def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                   ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
                   dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
@@ -354,12 +316,12 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         # only away from bright tissue and specks (in 3-D): beside a bright wall, and
         # above or below one, the blur raises the lumen
         lit = thr[box] if bright is None else np.asarray(bright, dtype=bool)[box] | thr[box]
-        far = distance_inside_um(~lit, voxel_size_um=voxel_size_um,
-                                 cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+        far = far_from_bright(lit, voxel_size_um=voxel_size_um)
         del lit
-        dim = _dim_tissue(np.asarray(image)[box], lb, dim_sigma, weights=dark & far,
-                          voxel_size_um=voxel_size_um)
-        dim &= far
+        mean, judged = dark_window_mean(np.asarray(image)[box], dark & far,
+                                        voxel_size_um=voxel_size_um)
+        dim = above_reference(mean, judged, lb, dim_sigma) & far
+        del mean, judged
         # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
         dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
         dark &= ~dim | lb

@@ -31,6 +31,7 @@ from ..io import json_value
 from .axis import AxisParams, MinWidthResult, compute_axis
 from .background import BackgroundParams, FlattenedStack
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
+from .dimcells import DimCellParams, dim_cells_outside
 from .edges import EdgeParams, refine_edges
 from .lumen import LumenParams, lumen_scale_um, restore_lumen
 from .selection import AirwayParams, SelectionParams, keep_airway, select_objects
@@ -107,6 +108,7 @@ class ReconstructionParams:
     airway: AirwayParams = field(default_factory=AirwayParams)
     contours: ContourParams = field(default_factory=ContourParams)
     lumen: LumenParams = field(default_factory=LumenParams)
+    dim_cells: DimCellParams = field(default_factory=DimCellParams)
     edges: EdgeParams = field(default_factory=EdgeParams)
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
     axis: AxisParams = field(default_factory=AxisParams)
@@ -727,13 +729,20 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             bright=raw,  # specks too: the dim-cell test keeps clear of them
             **{**asdict(lp), "ball_radius_um": ball},
         )
-        del raw
         if lp.restore:
             # the restored boundary follows the raw threshold edge: give it the same
             # gradient flow as the tissue (stage 3), slice by slice
             lumen = np.stack(list(map_slices(
                 _smooth_slice(params.smoothing), enumerate(lumen), workers=workers)))
         t_box &= ~lumen
+        # dim cells in the outer surface's dents (bridged by chords of the sticks)
+        added = dim_cells_outside(t_box | lumen, image=img_box, bright=raw,
+                                  voxel_size_um=voxel_size_um, **asdict(params.dim_cells))
+        del raw
+        diagnostics["dim_cells"] = {
+            "outer_added_um3": float(np.count_nonzero(added)) * float(np.prod(voxel_size_um))}
+        t_box |= added
+        del added
         if ep.refine:
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)

@@ -1,0 +1,202 @@
+"""Dim cells: dark tissue told from the empty lumen and the exterior by its local mean.
+
+A dim cell is dark in the threshold mask, a little brighter than the background
+(0.02-0.1 of the wall's brightness in our stacks, less than the noise of one voxel).
+Under noise no single voxel shows it, the mean of the dark voxels around it does: the
+mean of ~75 voxels has a tenth of the noise. :func:`dark_window_mean` is that mean, over
+the dark voxels more than ``DIM_MARGIN_UM`` from bright tissue and specks (beside a
+bright wall, and above or below one, the blur raises the dark side).
+
+Two stages read it. The lumen recovery (:func:`~.lumen.recover_lumen`) keeps dim cells
+on the apical surface out of the lumen. :func:`dim_cells_outside` puts dim cells on the
+outer surface back into the tube: where a cluster of them sits on the wall the stick
+filter bridges it by chords, a dent in the outer surface wider than the closing ball of
+the edge stage (the tube's wall volume was 3-5 % low on stacks with 20-30 % dim cells).
+Only voxels measurably brighter than the background around the tube are added, so no
+tissue is made from background.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage as ndi
+
+from .._validate import check_positive
+from .distance import ball_closing, ball_opening, distance_inside_um
+
+__all__ = ["DimCellParams", "above_reference", "dark_window_mean", "dim_cells_outside",
+           "far_from_bright"]
+
+#: Dim voxels closer than this to bright tissue (um) are not judged: the blur of a
+#: bright wall raises the dark voxels beside it.
+DIM_MARGIN_UM = 2.0
+#: Dim voxels count only in blobs that hold a ball of this radius (um): single voxels
+#: above the level are noise.
+DIM_BLOB_UM = 1.5
+#: The blur of a two-photon stack is about this many times longer in z than in-plane:
+#: distances in z count this much less towards ``DIM_MARGIN_UM``.
+Z_BLUR_RATIO = 2.0
+#: Half-width (um) of the window of the local mean.
+DIM_WINDOW_UM = 2.5
+#: The exterior reference: dark voxels this far (um) beyond the closed outer region.
+_SHELL_UM = 10.0
+
+
+@dataclass(frozen=True)
+class DimCellParams:
+    """Parameters of :func:`dim_cells_outside` (the pipeline's ``dim_cells``).
+
+    Attributes
+    ----------
+    outer_reach_um : float
+        Dim cells are looked for in the dents of the outer region that a ball of this
+        radius closes, um (20; 0 = off). Larger than the edge stage's closing ball
+        (8 um), which fills only dents narrower than a dim cell or two.
+    sigma : float
+        A dark voxel is dim tissue when its local mean exceeds the exterior's by this
+        many robust standard deviations of the exterior's local means (2.5).
+    """
+
+    outer_reach_um: float = 20.0
+    sigma: float = 2.5
+
+    def __post_init__(self):
+        check_positive("DimCellParams", "outer_reach_um", self.outer_reach_um, allow_zero=True)
+        check_positive("DimCellParams", "sigma", self.sigma)
+
+
+def far_from_bright(bright, *, voxel_size_um) -> np.ndarray:
+    """Voxels more than ``DIM_MARGIN_UM`` from every ``bright`` voxel, z distances
+    divided by ``Z_BLUR_RATIO`` (the blur of a bright wall above or below reaches
+    farther than beside it)."""
+    dz, dy, dx = (float(v) for v in voxel_size_um)
+    return distance_inside_um(~np.asarray(bright, dtype=bool),
+                              voxel_size_um=(dz / Z_BLUR_RATIO, dy, dx),
+                              cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+
+
+def dark_window_mean(image, weights, *, voxel_size_um):
+    """Mean of ``image`` over the ``weights`` voxels in a window around each voxel.
+
+    The window is ``2 * DIM_WINDOW_UM`` um wide in-plane (at least 5 pixels) and as
+    many slices as come closest to that in z (at least 3).
+
+    Parameters
+    ----------
+    image : (Z, Y, X) ndarray
+        Background-flattened stack.
+    weights : (Z, Y, X) ndarray of bool
+        The voxels averaged (the dark voxels away from bright tissue).
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+
+    Returns
+    -------
+    mean : (Z, Y, X) ndarray of float32
+        The local mean (0 where not judged).
+    judged : (Z, Y, X) ndarray of bool
+        Voxels whose window holds at least a quarter of ``weights`` voxels.
+
+    Examples
+    --------
+    >>> img = np.zeros((5, 20, 20), np.float32); img[:, :, 10:] = 1.0
+    >>> mean, judged = dark_window_mean(img, np.ones(img.shape, bool),
+    ...                                 voxel_size_um=(2.0, 1.0, 1.0))
+    >>> float(mean[2, 10, 2]), float(mean[2, 10, 17]), bool(judged.all())
+    (0.0, 1.0, True)
+    """
+    dz, dy, dx = (float(v) for v in voxel_size_um)
+    half = (max(1, int(round(DIM_WINDOW_UM / dz))), max(2, int(round(DIM_WINDOW_UM / dy))),
+            max(2, int(round(DIM_WINDOW_UM / dx))))
+    size = tuple(2 * h + 1 for h in half)
+    w = np.asarray(weights, dtype=np.float32)
+    num = ndi.uniform_filter(np.asarray(image, dtype=np.float32) * w, size=size, mode="nearest")
+    den = ndi.uniform_filter(w, size=size, mode="nearest")
+    judged = den > 0.25
+    mean = np.where(judged, num / np.maximum(den, np.float32(1e-6)), np.float32(0))
+    return mean.astype(np.float32, copy=False), judged
+
+
+def above_reference(mean, judged, reference, k) -> np.ndarray:
+    """``judged`` voxels whose mean exceeds the ``reference`` voxels' median by ``k``
+    robust standard deviations of theirs (all False when fewer than 100 references)."""
+    vals = mean[reference & judged]
+    if vals.size < 100:
+        return np.zeros(mean.shape, bool)
+    level = float(np.median(vals))
+    spread = 1.4826 * float(np.median(np.abs(vals - level)))
+    return judged & (mean > level + k * max(spread, 1e-6))
+
+
+def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.0,
+                      sigma=2.5):
+    """Dim tissue in the dents of the outer region, to be added to it.
+
+    Parameters
+    ----------
+    outer : (Z, Y, X) ndarray of bool
+        The tube's outer region (tissue + lumen).
+    image : (Z, Y, X) ndarray
+        Background-flattened stack.
+    bright : (Z, Y, X) ndarray of bool
+        The threshold mask with its specks (bright voxels of any object).
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    outer_reach_um, sigma : float
+        As :class:`DimCellParams`.
+
+    Returns
+    -------
+    added : (Z, Y, X) ndarray of bool
+        Dark voxels outside ``outer`` inside its closing by a ball of
+        ``outer_reach_um``, in blobs (holding a ball of ``DIM_BLOB_UM``) whose local
+        mean (:func:`dark_window_mean`) exceeds that of the exterior around the tube
+        (``_SHELL_UM`` beyond the closing) by ``sigma`` robust standard deviations,
+        each grown by ``DIM_MARGIN_UM + 1`` um within the dents (its voxels near the
+        bright wall) and joined to ``outer``. Empty when off or when none.
+
+    Examples
+    --------
+    A slab of bright tissue with a 16 x 16 voxel dent holding a dim cell (0.05 above
+    the background, under noise 0.05) and an equal dent holding background:
+
+    >>> rng = np.random.default_rng(0)
+    >>> img = rng.normal(0, 0.05, (30, 40, 70)).astype(np.float32)
+    >>> outer = np.zeros(img.shape, bool); outer[:, :20] = True; img[:, :20] = 1.0
+    >>> cell = rng.normal(0.05, 0.05, (16, 16, 16))
+    >>> outer[8:24, 4:20, 10:26] = False; img[8:24, 4:20, 10:26] = cell  # a dim cell
+    >>> outer[8:24, 4:20, 44:60] = False; img[8:24, 4:20, 44:60] = cell - 0.05  # none
+    >>> added = dim_cells_outside(outer, image=img, bright=img > 0.5,
+    ...                           voxel_size_um=(1.0, 1.0, 1.0), outer_reach_um=12.0)
+    >>> bool(added[8:24, 4:20, 10:26].mean() > 0.8), int(added[:, :, 40:].sum())
+    (True, 0)
+    """
+    o = np.asarray(outer, dtype=bool)
+    out = np.zeros(o.shape, bool)
+    if outer_reach_um <= 0 or not o.any():
+        return out
+    lit = np.asarray(bright, dtype=bool)
+    closed = ball_closing(o, voxel_size_um=voxel_size_um, radius_um=float(outer_reach_um))
+    dents = closed & ~o & ~lit
+    if not dents.any():
+        return out
+    far = far_from_bright(lit, voxel_size_um=voxel_size_um)
+    shell = distance_inside_um(~closed, voxel_size_um=voxel_size_um, cap_um=_SHELL_UM + 1.0)
+    shell = (shell > 0) & (shell <= _SHELL_UM) & ~lit & far
+    mean, judged = dark_window_mean(image, ~o & ~lit & far, voxel_size_um=voxel_size_um)
+    dim = above_reference(mean, judged, shell, sigma) & dents & far
+    del mean, judged, shell
+    dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
+    if not dim.any():
+        return out
+    near = distance_inside_um(~dim, voxel_size_um=voxel_size_um,
+                              cap_um=DIM_MARGIN_UM + 2.0) <= DIM_MARGIN_UM + 1.0
+    grown = dim | (near & dents)
+    labels, n = ndi.label(grown)
+    touch = ndi.binary_dilation(o, structure=ndi.generate_binary_structure(3, 1)) & grown
+    keep = np.zeros(n + 1, bool)
+    keep[np.unique(labels[touch])] = True
+    keep[0] = False
+    return keep[labels]
