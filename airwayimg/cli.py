@@ -151,6 +151,14 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
         help="lumen bridged across wall gaps up to this far in z, um (default 12; 0 = off)",
     )
     p.add_argument(
+        "--dim-reach",
+        type=float,
+        default=None,
+        metavar="UM",
+        help="dim cells measurably brighter than the background are added to the tube in the "
+        "dents of its outer surface that a ball of this radius closes, um (default 20; 0 = off)",
+    )
+    p.add_argument(
         "--threshold-edges",
         action="store_true",
         help="keep the surfaces at the threshold edge (default: moved to the half-way "
@@ -180,6 +188,7 @@ def _stage_options(args) -> dict:
         z_bridge_um=args.z_bridge,
         refine_edges=False if args.threshold_edges else None,
         airway_only=False if args.keep_all_objects else None,
+        dim_reach_um=args.dim_reach,
     )
 
 

@@ -72,6 +72,7 @@ def process_params(
     z_bridge_um=None,
     refine_edges=None,
     airway_only=None,
+    dim_reach_um=None,
 ) -> ReconstructionParams:
     """``ReconstructionParams`` from the defaults and the main options that are given.
 
@@ -103,6 +104,9 @@ def process_params(
     airway_only : bool, optional
         Keep only the 3-D components that enclose lumen (False: every component a
         marching path meets).
+    dim_reach_um : float, optional
+        Dim cells are added to the tube in the dents of its outer surface that a ball
+        of this radius closes, um (0 = off).
 
     Returns
     -------
@@ -148,6 +152,8 @@ def process_params(
         top["edges"] = replace(p.edges, refine=bool(refine_edges))
     if airway_only is not None:
         top["airway_only"] = bool(airway_only)
+    if dim_reach_um is not None:
+        top["dim_cells"] = replace(p.dim_cells, outer_reach_um=float(dim_reach_um))
     return replace(
         p,
         threshold=replace(p.threshold, **th),

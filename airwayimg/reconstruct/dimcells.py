@@ -3,9 +3,10 @@
 A dim cell is dark in the threshold mask, a little brighter than the background
 (0.02-0.1 of the wall's brightness in our stacks, less than the noise of one voxel).
 Under noise no single voxel shows it, the mean of the dark voxels around it does: the
-mean of ~75 voxels has a tenth of the noise. :func:`dark_window_mean` is that mean, over
+mean of 50-120 voxels has a tenth of the noise or less. :func:`dark_window_mean` is that mean, over
 the dark voxels more than ``DIM_MARGIN_UM`` from bright tissue and specks (beside a
-bright wall, and above or below one, the blur raises the dark side).
+bright wall, and above or below one, the blur raises the dark side), in a 6 um square
+of the voxel's slice (81 voxels at 0.8 um pixels, 49 at 1 um).
 
 Two stages read it. The lumen recovery (:func:`~.lumen.recover_lumen`) keeps dim cells
 on the apical surface out of the lumen. :func:`dim_cells_outside` puts dim cells on the
@@ -38,8 +39,8 @@ DIM_BLOB_UM = 1.5
 #: The blur of a two-photon stack is about this many times longer in z than in-plane:
 #: distances in z count this much less towards ``DIM_MARGIN_UM``.
 Z_BLUR_RATIO = 2.0
-#: Half-width (um) of the window of the local mean.
-DIM_WINDOW_UM = 2.5
+#: Half-width (um) of the in-plane window of the local mean.
+DIM_WINDOW_UM = 3.0
 #: The exterior reference: dark voxels this far (um) beyond the closed outer region.
 _SHELL_UM = 10.0
 
@@ -80,8 +81,9 @@ def far_from_bright(bright, *, voxel_size_um) -> np.ndarray:
 def dark_window_mean(image, weights, *, voxel_size_um):
     """Mean of ``image`` over the ``weights`` voxels in a window around each voxel.
 
-    The window is ``2 * DIM_WINDOW_UM`` um wide in-plane (at least 5 pixels) and as
-    many slices as come closest to that in z (at least 3).
+    The window is ``2 * DIM_WINDOW_UM`` um wide (at least 5 pixels) in the voxel's own
+    slice: across slices the blur is longer, and a window spanning them would give the
+    lumen beside a dim cell above or below it the dim cell's mean.
 
     Parameters
     ----------
@@ -95,39 +97,59 @@ def dark_window_mean(image, weights, *, voxel_size_um):
     Returns
     -------
     mean : (Z, Y, X) ndarray of float32
-        The local mean (0 where not judged).
-    judged : (Z, Y, X) ndarray of bool
-        Voxels whose window holds at least a quarter of ``weights`` voxels.
+        The local mean (0 where the window holds none of ``weights``).
+    fill : (Z, Y, X) ndarray of float32
+        The fraction of the window's voxels that are ``weights`` voxels (the mean's
+        variance is inversely proportional to it).
 
     Examples
     --------
     >>> img = np.zeros((5, 20, 20), np.float32); img[:, :, 10:] = 1.0
-    >>> mean, judged = dark_window_mean(img, np.ones(img.shape, bool),
-    ...                                 voxel_size_um=(2.0, 1.0, 1.0))
-    >>> float(mean[2, 10, 2]), float(mean[2, 10, 17]), bool(judged.all())
-    (0.0, 1.0, True)
+    >>> mean, fill = dark_window_mean(img, np.ones(img.shape, bool),
+    ...                               voxel_size_um=(2.0, 1.0, 1.0))
+    >>> float(mean[2, 10, 2]), float(mean[2, 10, 17]), float(fill.min())
+    (0.0, 1.0, 1.0)
     """
-    dz, dy, dx = (float(v) for v in voxel_size_um)
-    half = (max(1, int(round(DIM_WINDOW_UM / dz))), max(2, int(round(DIM_WINDOW_UM / dy))),
-            max(2, int(round(DIM_WINDOW_UM / dx))))
-    size = tuple(2 * h + 1 for h in half)
+    size = tuple(2 * h + 1 for h in window_half(voxel_size_um))
     w = np.asarray(weights, dtype=np.float32)
     num = ndi.uniform_filter(np.asarray(image, dtype=np.float32) * w, size=size, mode="nearest")
-    den = ndi.uniform_filter(w, size=size, mode="nearest")
-    judged = den > 0.25
-    mean = np.where(judged, num / np.maximum(den, np.float32(1e-6)), np.float32(0))
-    return mean.astype(np.float32, copy=False), judged
+    fill = ndi.uniform_filter(w, size=size, mode="nearest")
+    mean = np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.float32(0))
+    return mean.astype(np.float32, copy=False), fill
 
 
-def above_reference(mean, judged, reference, k) -> np.ndarray:
-    """``judged`` voxels whose mean exceeds the ``reference`` voxels' median by ``k``
-    robust standard deviations of theirs (all False when fewer than 100 references)."""
-    vals = mean[reference & judged]
+def window_half(voxel_size_um):
+    """Half-sizes (z, y, x) of the window of :func:`dark_window_mean`, voxels.
+
+    Examples
+    --------
+    >>> window_half((2.0, 0.8, 0.8)), window_half((3.0, 1.0, 1.0))
+    ((0, 4, 4), (0, 3, 3))
+    """
+    _dz, dy, dx = (float(v) for v in voxel_size_um)
+    return (0, max(2, int(round(DIM_WINDOW_UM / dy))), max(2, int(round(DIM_WINDOW_UM / dx))))
+
+
+def above_reference(mean, fill, reference, k) -> np.ndarray:
+    """Voxels whose local mean exceeds the ``reference`` voxels' by ``k`` deviations.
+
+    The deviation of a voxel's mean is the robust standard deviation of the reference
+    voxels' means scaled by ``sqrt(f_ref / f)``, with ``f`` the voxel's window fill and
+    ``f_ref`` the reference's median fill: a mean over fewer voxels is noisier (a thin
+    sliver of lumen beside the wall would otherwise pass for a dim cell). Voxels whose
+    window is less than a quarter full are not judged. All False when fewer than 100
+    reference voxels are judged.
+    """
+    judged = fill > 0.25
+    ref = reference & judged
+    vals = mean[ref]
     if vals.size < 100:
         return np.zeros(mean.shape, bool)
     level = float(np.median(vals))
     spread = 1.4826 * float(np.median(np.abs(vals - level)))
-    return judged & (mean > level + k * max(spread, 1e-6))
+    f_ref = float(np.median(fill[ref]))
+    limit = k * max(spread, 1e-6) * np.sqrt(f_ref / np.maximum(fill, np.float32(1e-3)))
+    return judged & (mean - level > limit)
 
 
 def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.0,
@@ -170,7 +192,7 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
     >>> outer[8:24, 4:20, 44:60] = False; img[8:24, 4:20, 44:60] = cell - 0.05  # none
     >>> added = dim_cells_outside(outer, image=img, bright=img > 0.5,
     ...                           voxel_size_um=(1.0, 1.0, 1.0), outer_reach_um=12.0)
-    >>> bool(added[8:24, 4:20, 10:26].mean() > 0.8), int(added[:, :, 40:].sum())
+    >>> bool(added[8:24, 4:20, 10:26].mean() > 0.6), int(added[:, :, 40:].sum())
     (True, 0)
     """
     o = np.asarray(outer, dtype=bool)
@@ -185,9 +207,9 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
     far = far_from_bright(lit, voxel_size_um=voxel_size_um)
     shell = distance_inside_um(~closed, voxel_size_um=voxel_size_um, cap_um=_SHELL_UM + 1.0)
     shell = (shell > 0) & (shell <= _SHELL_UM) & ~lit & far
-    mean, judged = dark_window_mean(image, ~o & ~lit & far, voxel_size_um=voxel_size_um)
-    dim = above_reference(mean, judged, shell, sigma) & dents & far
-    del mean, judged, shell
+    mean, fill = dark_window_mean(image, ~o & ~lit & far, voxel_size_um=voxel_size_um)
+    dim = above_reference(mean, fill, shell, sigma) & dents & far
+    del mean, fill, shell
     dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
     if not dim.any():
         return out

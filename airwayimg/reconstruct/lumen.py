@@ -251,7 +251,7 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     image : (Z, Y, X) ndarray, optional
         The background-flattened stack. With ``dim_sigma > 0``, dark voxels whose local
         mean (over the dark voxels more than ``DIM_MARGIN_UM`` from bright tissue, in a
-        window ``2 * DIM_WINDOW_UM`` um wide) exceeds the lumen's by ``dim_sigma``
+        in-plane window ``2 * DIM_WINDOW_UM`` um wide) exceeds the lumen's by ``dim_sigma``
         robust standard deviations are dim cells, not lumen, and are left out (a dim
         cell is a little brighter than the empty lumen; the blur of a bright wall
         beside the lumen does not enter the mean).
@@ -318,10 +318,10 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         lit = thr[box] if bright is None else np.asarray(bright, dtype=bool)[box] | thr[box]
         far = far_from_bright(lit, voxel_size_um=voxel_size_um)
         del lit
-        mean, judged = dark_window_mean(np.asarray(image)[box], dark & far,
-                                        voxel_size_um=voxel_size_um)
-        dim = above_reference(mean, judged, lb, dim_sigma) & far
-        del mean, judged
+        mean, fill = dark_window_mean(np.asarray(image)[box], dark & far,
+                                      voxel_size_um=voxel_size_um)
+        dim = above_reference(mean, fill, lb, dim_sigma) & far
+        del mean, fill
         # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
         dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
         dark &= ~dim | lb
