@@ -38,6 +38,12 @@ CASES = {
                                          **HARD)),
 }
 
+#: The padding test's own stack: straight_margins on a smaller field (the padded copy is
+#: reconstructed again, so its size is the test's cost)
+PADDED_BASE = ("straight", dict(shape=(24, 160, 160), lumen_radius_um=12.0,
+                                wall_thickness_um=9.0, margin_slices=(4, 3),
+                                dark_cell_fraction=0.25, seed=36, **HARD))
+
 _CACHE: dict = {}
 
 
@@ -115,7 +121,9 @@ def _padding(rng, n, shape_yx, level, gradient, noise):
 def test_padding_with_empty_slices_changes_nothing():
     """15 empty slices (noise on a rising background) above and below: the same loops in
     the tissue slices, volumes within 1 %, no loop in the padding."""
-    stack, rec = _case("straight_margins")
+    geometry, kw = PADDED_BASE
+    stack = make_synthetic_stack(geometry, **kw)
+    rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, workers=2)
     rng = np.random.default_rng(7)
     pad = 15
     top = _padding(rng, pad, stack.shape[1:], 0.08, 1.5, 0.05)

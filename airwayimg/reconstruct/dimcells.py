@@ -152,6 +152,27 @@ def above_reference(mean, fill, reference, k) -> np.ndarray:
     return judged & (mean - level > limit)
 
 
+def _closing_and_shell(outer, voxel_size_um, reach_um):
+    """The closing of ``outer`` by a ball of ``reach_um`` and the shell ``_SHELL_UM``
+    beyond it, computed on a grid of ~2 um pixels (a 20 um ball needs no finer one;
+    the dents are judged voxel by voxel afterwards) and repeated back."""
+    dz, dy, dx = (float(v) for v in voxel_size_um)
+    fy, fx = max(1, int(2.0 // dy)), max(1, int(2.0 // dx))
+    nz, ny, nx = outer.shape
+    py, px = (-ny) % fy, (-nx) % fx
+    o = np.pad(outer, ((0, 0), (0, py), (0, px)), mode="edge") if (py or px) else outer
+    coarse = o.reshape(nz, o.shape[1] // fy, fy, o.shape[2] // fx, fx).any(axis=(2, 4))
+    vc = (dz, dy * fy, dx * fx)
+    closed = ball_closing(coarse, voxel_size_um=vc, radius_um=reach_um)
+    d = distance_inside_um(~closed, voxel_size_um=vc, cap_um=_SHELL_UM + 1.0)
+    shell = (d > 0) & (d <= _SHELL_UM)
+
+    def fine(m):
+        return np.repeat(np.repeat(m, fy, axis=1), fx, axis=2)[:, :ny, :nx]
+
+    return fine(closed) | outer, fine(shell) & ~outer
+
+
 def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.0,
                       sigma=2.5):
     """Dim tissue in the dents of the outer region, to be added to it.
@@ -200,13 +221,12 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
     if outer_reach_um <= 0 or not o.any():
         return out
     lit = np.asarray(bright, dtype=bool)
-    closed = ball_closing(o, voxel_size_um=voxel_size_um, radius_um=float(outer_reach_um))
+    closed, shell = _closing_and_shell(o, voxel_size_um, float(outer_reach_um))
     dents = closed & ~o & ~lit
     if not dents.any():
         return out
     far = far_from_bright(lit, voxel_size_um=voxel_size_um)
-    shell = distance_inside_um(~closed, voxel_size_um=voxel_size_um, cap_um=_SHELL_UM + 1.0)
-    shell = (shell > 0) & (shell <= _SHELL_UM) & ~lit & far
+    shell &= ~lit & far
     mean, fill = dark_window_mean(image, ~o & ~lit & far, voxel_size_um=voxel_size_um)
     dim = above_reference(mean, fill, shell, sigma) & dents & far
     del mean, fill, shell
