@@ -13,7 +13,7 @@ import sys
 from . import __version__
 from .errors import AirwayImgError
 
-__all__ = ["main", "get_arg_parser"]
+__all__ = ["main", "console_main", "get_arg_parser"]
 
 
 # ---------------------------------------------------------------------------- process
@@ -1131,17 +1131,9 @@ def _synth_command(args) -> str:
     return "airwayimg synth " + " ".join(parts)
 
 
-def _run_synth_series(args, margins, series_kw) -> int:
-    from pathlib import Path
-
-    from ._progress import ProgressBar
-    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
-
-    series = make_synthetic_series(
-        args.geometry,
-        n_frames=args.frames,
-        n_tracks=args.n_spindles,
-        seed=args.seed,
+def _synth_tube_kwargs(args, margins) -> dict:
+    """The generator keywords a stack and a series share (the tube and its imaging)."""
+    return dict(
         shape=tuple(args.shape),
         voxel_size_um=tuple(args.voxel_size),
         lumen_radius_um=args.lumen_radius,
@@ -1163,7 +1155,22 @@ def _run_synth_series(args, margins, series_kw) -> int:
         attenuation_length_um=args.attenuation_length,
         n_wall_specks=args.wall_specks,
         n_lumen_specks=args.lumen_specks,
+    )
+
+
+def _run_synth_series(args, margins, series_kw) -> int:
+    from pathlib import Path
+
+    from ._progress import ProgressBar
+    from .synthetic_timelapse import make_synthetic_series, write_synthetic_series
+
+    series = make_synthetic_series(
+        args.geometry,
+        n_frames=args.frames,
+        n_tracks=args.n_spindles,
+        seed=args.seed,
         dtype=args.dtype,
+        **_synth_tube_kwargs(args, margins),
         **series_kw,
     )
     bar = ProgressBar(f"synth {args.frames} frames", quiet=args.quiet)
@@ -1217,27 +1224,7 @@ def _synth_stack(args, margins, batch, out) -> list:
 
     stack = make_synthetic_stack(
         args.geometry,
-        shape=tuple(args.shape),
-        voxel_size_um=tuple(args.voxel_size),
-        lumen_radius_um=args.lumen_radius,
-        wall_thickness_um=args.wall_thickness,
-        angle_deg=args.angle,
-        azimuth_deg=args.azimuth,
-        elevation_deg=args.elevation,
-        arc_span_deg=args.arc_span,
-        noise=args.noise,
-        noise_model=args.noise_model,
-        background=args.background,
-        photons=args.photons,
-        dark_cell_fraction=args.dark_cell_fraction,
-        psf_sigma_um=tuple(args.psf_sigma),
-        margin_slices=margins,
-        background_gradient=args.background_gradient,
-        gradient_azimuth_deg=args.gradient_azimuth,
-        vignetting=args.vignetting,
-        attenuation_length_um=args.attenuation_length,
-        n_wall_specks=args.wall_specks,
-        n_lumen_specks=args.lumen_specks,
+        **_synth_tube_kwargs(args, margins),
         branch_angle_deg=args.branch_angle,
         branch_ratio=args.branch_ratio,
         branch_length_um=args.branch_length,
@@ -1394,6 +1381,19 @@ def get_arg_parser(commands=None) -> argparse.ArgumentParser:
         add_args(sp)
         sp.set_defaults(_run=run)
     return parser
+
+
+def console_main() -> None:
+    """The ``airwayimg`` console command and ``python -m airwayimg``: :func:`main`, then exit
+    with its status (at once after an interrupted ``batch`` or ``model-sweep``, whose
+    cluster would otherwise take seconds to wind down; see
+    :func:`airwayimg._dask.exit_after_interrupt`)."""
+    status = main()
+    if "airwayimg._dask" in sys.modules:
+        from ._dask import exit_after_interrupt
+
+        exit_after_interrupt(status)
+    sys.exit(status)
 
 
 def main(argv=None) -> int:

@@ -68,14 +68,14 @@ class DimCellParams:
         check_positive("DimCellParams", "sigma", self.sigma)
 
 
-def far_from_bright(bright, *, voxel_size_um) -> np.ndarray:
+def far_from_bright(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
     """Voxels more than ``DIM_MARGIN_UM`` from every ``bright`` voxel, z distances
     divided by ``Z_BLUR_RATIO`` (the blur of a bright wall above or below reaches
     farther than beside it)."""
     dz, dy, dx = (float(v) for v in voxel_size_um)
     return distance_inside_um(~np.asarray(bright, dtype=bool),
                               voxel_size_um=(dz / Z_BLUR_RATIO, dy, dx),
-                              cap_um=DIM_MARGIN_UM + 1.0) > DIM_MARGIN_UM
+                              cap_um=DIM_MARGIN_UM + 1.0, workers=workers) > DIM_MARGIN_UM
 
 
 def dark_window_mean(image, weights, *, voxel_size_um):
@@ -152,7 +152,7 @@ def above_reference(mean, fill, reference, k) -> np.ndarray:
     return judged & (mean - level > limit)
 
 
-def _closing_and_shell(outer, voxel_size_um, reach_um):
+def _closing_and_shell(outer, voxel_size_um, reach_um, workers=1):
     """The closing of ``outer`` by a ball of ``reach_um`` and the shell ``_SHELL_UM``
     beyond it, computed on a grid of ~2 um pixels (a 20 um ball needs no finer one;
     the dents are judged voxel by voxel afterwards) and repeated back."""
@@ -163,8 +163,8 @@ def _closing_and_shell(outer, voxel_size_um, reach_um):
     o = np.pad(outer, ((0, 0), (0, py), (0, px)), mode="edge") if (py or px) else outer
     coarse = o.reshape(nz, o.shape[1] // fy, fy, o.shape[2] // fx, fx).any(axis=(2, 4))
     vc = (dz, dy * fy, dx * fx)
-    closed = ball_closing(coarse, voxel_size_um=vc, radius_um=reach_um)
-    d = distance_inside_um(~closed, voxel_size_um=vc, cap_um=_SHELL_UM + 1.0)
+    closed = ball_closing(coarse, voxel_size_um=vc, radius_um=reach_um, workers=workers)
+    d = distance_inside_um(~closed, voxel_size_um=vc, cap_um=_SHELL_UM + 1.0, workers=workers)
     shell = (d > 0) & (d <= _SHELL_UM)
 
     def fine(m):
@@ -174,7 +174,7 @@ def _closing_and_shell(outer, voxel_size_um, reach_um):
 
 
 def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.0,
-                      sigma=2.5):
+                      sigma=2.5, workers=1):
     """Dim tissue in the dents of the outer region, to be added to it.
 
     Parameters
@@ -189,6 +189,8 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
         ``(dz, dy, dx)`` in um.
     outer_reach_um, sigma : float
         As :class:`DimCellParams`.
+    workers : int
+        Threads of the 3-D distance transforms (the result does not depend on them).
 
     Returns
     -------
@@ -221,20 +223,21 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
     if outer_reach_um <= 0 or not o.any():
         return out
     lit = np.asarray(bright, dtype=bool)
-    closed, shell = _closing_and_shell(o, voxel_size_um, float(outer_reach_um))
+    closed, shell = _closing_and_shell(o, voxel_size_um, float(outer_reach_um), workers)
     dents = closed & ~o & ~lit
     if not dents.any():
         return out
-    far = far_from_bright(lit, voxel_size_um=voxel_size_um)
+    far = far_from_bright(lit, voxel_size_um=voxel_size_um, workers=workers)
     shell &= ~lit & far
     mean, fill = dark_window_mean(image, ~o & ~lit & far, voxel_size_um=voxel_size_um)
     dim = above_reference(mean, fill, shell, sigma) & dents & far
     del mean, fill, shell
-    dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM)
+    dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM,
+                       workers=workers)
     if not dim.any():
         return out
-    near = distance_inside_um(~dim, voxel_size_um=voxel_size_um,
-                              cap_um=DIM_MARGIN_UM + 2.0) <= DIM_MARGIN_UM + 1.0
+    near = distance_inside_um(~dim, voxel_size_um=voxel_size_um, cap_um=DIM_MARGIN_UM + 2.0,
+                              workers=workers) <= DIM_MARGIN_UM + 1.0
     grown = dim | (near & dents)
     labels, n = ndi.label(grown)
     touch = ndi.binary_dilation(o, structure=ndi.generate_binary_structure(3, 1)) & grown

@@ -38,7 +38,15 @@ from .selection import AirwayParams, SelectionParams, keep_airway, select_object
 from .slice import preprocess_slice
 from .smoothing import SmoothingParams, smooth_mask
 from .sticks import StickParams
-from .stream import BoxMask, PackedMasks, iter_slices, map_slices, select_stack, stack_range
+from .stream import (
+    BoxMask,
+    PackedMasks,
+    iter_slices,
+    map_slices,
+    per_slice,
+    select_stack,
+    stack_range,
+)
 from .surfaces import (
     SurfaceParams,
     TriSurface,
@@ -585,6 +593,33 @@ def _clear_of_inner_faces(box, shape, *masks, depth: int = 3) -> bool:
     return True
 
 
+def _image_box(image, box, workers) -> np.ndarray:
+    """``image[box]`` as float32, its slices read (and flattened) on ``workers`` threads
+    (a chunked array is read at once: its chunks hold several slices)."""
+    if getattr(image, "chunks", None) is not None:
+        return np.asarray(image[box], dtype=np.float32)
+    z0 = box[0].start
+    out = np.empty(tuple(b.stop - b.start for b in box), np.float32)
+
+    def read(k):
+        out[k] = image[(z0 + k, *box[1:])]
+
+    per_slice(read, out.shape[0], workers)
+    return out
+
+
+def _slicewise(func, stack, workers) -> np.ndarray:
+    """``np.stack([func(s) for s in stack])`` (a per-slice 2-D stage applied to a stack),
+    the slices on ``workers`` threads."""
+    out = [None] * len(stack)
+
+    def one(z):
+        out[z] = func(stack[z])
+
+    per_slice(one, len(stack), workers)
+    return np.stack(out)
+
+
 def _smooth_slice(smoothing: SmoothingParams):
     """``(z, mask) -> smooth_mask(mask, ...)`` with these stage-3 parameters."""
     kw = asdict(smoothing)
@@ -599,10 +634,16 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
     # Stage 0: every slice minus its background surface, computed as the slice is read
     # (thresholds are then heights above the local background; no copy of the stack)
     bp = params.background
-    image = arr
+    image = flattened = arr
     if bp.method != "none":
-        image = FlattenedStack(arr, voxel_size_um=voxel_size_um,
-                               **{k: v for k, v in asdict(bp).items() if k != "method"})
+        image = flattened = FlattenedStack(
+            arr, voxel_size_um=voxel_size_um,
+            **{k: v for k, v in asdict(bp).items() if k != "method"})
+        if isinstance(arr, np.ndarray):
+            # the slices' backgrounds fitted on the threads (the threshold pass below
+            # reads the slices one after another; a chunked array is read a chunk at a
+            # time and fitted as it is read)
+            per_slice(flattened.coefficients, n_z, workers)
 
     # Stage 1 threshold values: once for the stack, or per slice.
     tp = params.threshold
@@ -616,7 +657,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         min_snr=tp.min_snr,
     )
     diagnostics = {"warnings": [], "background": _background_summary(
-        image.all_coefficients() if bp.method != "none" else None, bp)}
+        flattened.all_coefficients() if bp.method != "none" else None, bp)}
 
     seeds = slice_seeds(seed, n_z)
     total = 2 * n_z
@@ -675,20 +716,22 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
 
     # Stage 4b (stack scope): keep the components that enclose lumen. A web of noise or
     # specks, or the lobe, met first by a marching path in some slice encloses none.
-    dropped = []
+    dropped, classified = [], None
     margin = _box_margin(params, voxel_size_um)
     if params.selection_scope == "stack" and params.airway_only:
         box = _grown_box(tissue, margin, shape)
         check_box_memory("reconstruct_stack", tuple(b.stop - b.start for b in box))
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
+        classified = (box, classify_lumen(t_box, **lumen_kwargs))
         kept, dropped = keep_airway(
-            t_box, classify_lumen(t_box, **lumen_kwargs), voxel_size_um=voxel_size_um,
+            t_box, classified[1], voxel_size_um=voxel_size_um,
             connectivity=params.selection.connectivity, origin_px=origin,
             **asdict(params.airway),
         )
         if dropped:
             tissue = BoxMask(kept, origin, shape)
+            classified = None
         del t_box, kept
     diagnostics["selection"] = _selection_report(dropped, tissue, voxel_size_um,
                                                  diagnostics["warnings"])
@@ -702,16 +745,22 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         origin = tuple(b.start for b in box)
         t_box = tissue.region(box)
         # the background-flattened image of the box (float32; the 3-D stages read it)
-        img_box = np.asarray(image[box], dtype=np.float32)
+        img_box = _image_box(image, box, workers)
         # Stage 5: lumen classification (per slice, bridged across neighbouring
         # slices), restoration of the lumen the sticks filled (3-D)
-        lumen = classify_lumen(t_box, **lumen_kwargs)
+        if classified is not None and classified[0] == box:
+            # the same tissue in the same box as the airway selection classified
+            lumen = classified[1]
+        else:
+            lumen = classify_lumen(t_box, **lumen_kwargs)
+        classified = None
         # the stick filter threw its sticks on the threshold mask without specks; the
         # lumen and edge stages read the same mask (a speck in the lumen is no wall)
         raw = thresholded.region(box)
-        clean = remove_specks(raw, min_area_px=params.sticks.speck_area_px)
+        clean = _slicewise(lambda m: remove_specks(m, min_area_px=params.sticks.speck_area_px),
+                           raw, workers)
         dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
-        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um)
+        scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um, workers=workers)
         del dark
         ball = float(min(lp.ball_radius_um, lp.ball_fraction * scale)) if scale > 0 \
             else lp.ball_radius_um
@@ -727,6 +776,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             image=img_box,
             at_stack_faces=(box[0].start == 0, box[0].stop == n_z),
             bright=raw,  # specks too: the dim-cell test keeps clear of them
+            workers=workers,
             **{**asdict(lp), "ball_radius_um": ball},
         )
         if lp.restore:
@@ -737,7 +787,8 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         t_box &= ~lumen
         # dim cells in the outer surface's dents (bridged by chords of the sticks)
         added = dim_cells_outside(t_box | lumen, image=img_box, bright=raw,
-                                  voxel_size_um=voxel_size_um, **asdict(params.dim_cells))
+                                  voxel_size_um=voxel_size_um, workers=workers,
+                                  **asdict(params.dim_cells))
         del raw
         diagnostics["dim_cells"] = {
             "outer_added_um3": float(np.count_nonzero(added)) * float(np.prod(voxel_size_um))}
@@ -746,9 +797,11 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         if ep.refine:
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)
-            shown = despeckle(img_box, despeckle_px=tp.despeckle_px)
-            opening = min(ep.lumen_opening_um,
-                          ep.opening_fraction * lumen_scale_um(lumen, voxel_size_um=voxel_size_um))
+            shown = _slicewise(lambda im: despeckle(im, despeckle_px=tp.despeckle_px), img_box,
+                               workers)
+            img_box = None  # (the edge stage reads the despeckled image only)
+            opening = min(ep.lumen_opening_um, ep.opening_fraction
+                          * lumen_scale_um(lumen, voxel_size_um=voxel_size_um, workers=workers))
             if opening <= 2.0 * float(voxel_size_um[0]):
                 # a ball spanning at most 5 slices is no ball on this grid: the union of
                 # those centred on slice centres loses the lumen's first and last slices
@@ -756,14 +809,14 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
                 opening = 0.0
             outer, lumen, diagnostics["edges"] = refine_edges(
                 shown, t_box | lumen, lumen, voxel_size_um=voxel_size_um, bright=clean,
-                **{**asdict(ep), "lumen_opening_um": opening},
+                workers=workers, **{**asdict(ep), "lumen_opening_um": opening},
             )
             diagnostics["edges"]["lumen_opening_um"] = opening
             diagnostics["edges"]["first_slice"] = int(box[0].start)
             del shown
             t_box = outer & ~lumen
             del outer
-        del img_box, clean
+        img_box = clean = None
         if _clear_of_inner_faces(box, shape, t_box, lumen):
             break
         margin = tuple(2 * m for m in margin)
