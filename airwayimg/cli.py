@@ -156,7 +156,15 @@ def _add_stage_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="UM",
         help="dim cells measurably brighter than the background are added to the tube in the "
-        "dents of its outer surface that a ball of this radius closes, um (default 20; 0 = off)",
+        "dents of its outer surface that a ball of this radius closes, um (default 0 = off; "
+        "20 is the measured setting)",
+    )
+    p.add_argument(
+        "--dim-test",
+        choices=("median", "mean"),
+        default=None,
+        help="how the lumen recovery tells dim cells from the lumen: the 5 x 5 in-plane median "
+        "(default) or the mean of the dark voxels in a 6 um square (sees dimmer cells)",
     )
     p.add_argument(
         "--threshold-edges",
@@ -189,6 +197,7 @@ def _stage_options(args) -> dict:
         refine_edges=False if args.threshold_edges else None,
         airway_only=False if args.keep_all_objects else None,
         dim_reach_um=args.dim_reach,
+        dim_test=args.dim_test,
     )
 
 

@@ -73,6 +73,7 @@ def process_params(
     refine_edges=None,
     airway_only=None,
     dim_reach_um=None,
+    dim_test=None,
 ) -> ReconstructionParams:
     """``ReconstructionParams`` from the defaults and the main options that are given.
 
@@ -107,6 +108,8 @@ def process_params(
     dim_reach_um : float, optional
         Dim cells are added to the tube in the dents of its outer surface that a ball
         of this radius closes, um (0 = off).
+    dim_test : {'median', 'mean'}, optional
+        The lumen recovery's dim-cell test (``LumenParams.dim_test``).
 
     Returns
     -------
@@ -154,6 +157,8 @@ def process_params(
         top["airway_only"] = bool(airway_only)
     if dim_reach_um is not None:
         top["dim_cells"] = replace(p.dim_cells, outer_reach_um=float(dim_reach_um))
+    if dim_test is not None:
+        top["lumen"] = replace(p.lumen, dim_test=dim_test)
     return replace(
         p,
         threshold=replace(p.threshold, **th),

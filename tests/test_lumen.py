@@ -123,7 +123,9 @@ def test_dim_cells_wider_than_the_ball_stay_tissue():
               ball_radius_um=5.0, image=image)
     blind = recover_lumen(classified, dim_sigma=0.0, **kw)
     assert blind[dim].mean() > 0.5  # without the intensity test the ball takes the patch
-    out = recover_lumen(classified, dim_sigma=2.5, **kw)
+    median = recover_lumen(classified, dim_sigma=2.5, dim_test="median", **kw)
+    assert median[dim].mean() > 0.3  # the 5 x 5 median (the default) takes much of it
+    out = recover_lumen(classified, dim_sigma=2.5, dim_test="mean", **kw)
     assert out[dim].mean() < 0.1, f"{out[dim].mean():.1%} of the dim patch taken as lumen"
     assert out[lumen].mean() > 0.97, f"lumen recovered {out[lumen].mean():.1%}"
     assert not out[bright].any()
@@ -139,6 +141,6 @@ def test_dim_cell_test_keeps_clear_of_specks():
     speck[12:14, 30:33, 40:43] = True  # inside the lumen, 1 um from nothing bright
     image[speck] = 0.9
     kw = dict(tissue=tissue, thresholded=bright, voxel_size_um=(2.0, 1.0, 1.0),
-              ball_radius_um=5.0, image=image, dim_sigma=2.5)
+              ball_radius_um=5.0, image=image, dim_sigma=2.5, dim_test="mean")
     out = recover_lumen(classified, bright=bright | speck, **kw)
     assert out[lumen & ~speck].mean() > 0.97

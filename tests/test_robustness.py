@@ -80,10 +80,12 @@ def test_radii(case):
 
 
 #: Cases that do not meet the 3 % volume target yet, and the bound they do meet (a
-#: regression beyond it fails). None now: the steep tube at 0.6 x 1.5 um (lumen +3.0 %,
-#: wall -4.6 % while dim cells in the apical and outer surfaces were judged by a 5 x 5
-#: median) measures +0.3 % and -1.1 %.
-VOLUME_KNOWN_GAP: dict = {}
+#: regression beyond it fails): the steep tube at 0.6 x 1.5 um loses wall where clusters
+#: of dim cells sit on the outer surface (dents wider than the closing ball) and its
+#: lumen bulges into those on the apical surface (lumen +3.0 %, wall -4.6 % measured;
+#: +0.3 % and -1.1 % with ``dim_test='mean'`` and ``outer_reach_um=20``, which are not
+#: the defaults yet: see docs/method.md, *Dim cells*).
+VOLUME_KNOWN_GAP = {"steep_fine": (0.035, 0.05)}
 
 
 def test_volumes(case):

@@ -27,8 +27,12 @@ from scipy import ndimage as ndi
 from .._validate import check_positive
 from .distance import ball_closing, ball_opening, distance_inside_um
 
-__all__ = ["DimCellParams", "above_reference", "dark_window_mean", "dim_cells_outside",
-           "far_from_bright"]
+__all__ = ["DIM_TESTS", "DimCellParams", "above_reference", "dark_window_mean",
+           "dim_cells_outside", "far_from_bright", "median_dim_test"]
+
+#: Choices of ``LumenParams.dim_test``: the 5 x 5 in-plane median (default) or the
+#: dark-voxel window mean.
+DIM_TESTS = ("median", "mean")
 
 #: Dim voxels closer than this to bright tissue (um) are not judged: the blur of a
 #: bright wall raises the dark voxels beside it.
@@ -53,19 +57,42 @@ class DimCellParams:
     ----------
     outer_reach_um : float
         Dim cells are looked for in the dents of the outer region that a ball of this
-        radius closes, um (20; 0 = off). Larger than the edge stage's closing ball
-        (8 um), which fills only dents narrower than a dim cell or two.
+        radius closes, um (0 = off, the default; 20 is the measured setting, see
+        ``docs/method.md``). Larger than the edge stage's closing ball (8 um), which
+        fills only dents narrower than a dim cell or two.
     sigma : float
         A dark voxel is dim tissue when its local mean exceeds the exterior's by this
         many robust standard deviations of the exterior's local means (2.5).
     """
 
-    outer_reach_um: float = 20.0
+    outer_reach_um: float = 0.0
     sigma: float = 2.5
 
     def __post_init__(self):
         check_positive("DimCellParams", "outer_reach_um", self.outer_reach_um, allow_zero=True)
         check_positive("DimCellParams", "sigma", self.sigma)
+
+
+def median_dim_test(image, lumen, k):
+    """Voxels whose 5 x 5 in-plane median is ``k`` robust sigmas above the lumen's.
+
+    The earlier dim-cell test of the lumen recovery (``LumenParams.dim_test='median'``):
+    a bright wall next to the lumen does not raise a median beyond a pixel or two from
+    the wall, while a dim cell does; 25 voxels, though, show a dim cell only when it is
+    brighter than the lumen by about the noise of one voxel. The lumen's level and
+    spread are those of the medians inside ``lumen``.
+    """
+    import cv2
+
+    med = np.empty(image.shape, np.float32)
+    for z in range(image.shape[0]):
+        med[z] = cv2.medianBlur(np.ascontiguousarray(image[z], dtype=np.float32), 5)
+    vals = med[lumen]
+    if vals.size < 100:
+        return np.zeros(image.shape, bool)
+    level = float(np.median(vals))
+    spread = 1.4826 * float(np.median(np.abs(vals - level)))
+    return med > level + k * max(spread, 1e-6)
 
 
 def far_from_bright(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:

@@ -37,7 +37,15 @@ from scipy import ndimage as ndi
 from .._validate import check_choice, check_ndim, check_positive
 from ..errors import ParameterError
 from .contours import bridge_slices as _bridge
-from .dimcells import DIM_BLOB_UM, above_reference, dark_window_mean, far_from_bright
+from .dimcells import (
+    DIM_BLOB_UM,
+    DIM_MARGIN_UM,
+    DIM_TESTS,
+    above_reference,
+    dark_window_mean,
+    far_from_bright,
+    median_dim_test,
+)
 from .distance import ball_opening, distance_inside_um
 
 __all__ = [
@@ -76,9 +84,14 @@ class LumenParams:
         larger one no longer fits where a curved tube's lumen narrows (0.55 lost 49 um
         of the axis of a banana raised 50 degrees at 0.6 um pixels).
     dim_sigma : float
-        'ball': dark voxels whose local mean intensity exceeds the lumen's by this
-        many robust standard deviations are dim cells and stay tissue (2.5; 0 = off). See
+        'ball': dark voxels whose local intensity exceeds the lumen's by this many
+        robust standard deviations are dim cells and stay tissue (2.5; 0 = off). See
         :func:`recover_lumen`.
+    dim_test : {'median', 'mean'}
+        'ball': the local intensity of that test: 'median' (default), the 5 x 5
+        in-plane median of each slice; 'mean', the mean of the dark voxels away from
+        bright tissue in a 6 um square of the slice (:mod:`~.dimcells`; sees dim cells
+        under more noise, measured in ``docs/method.md``).
     z_extend_um : float
         'ball': after the ball rule the lumen grows along z, by up to this many um,
         into background wide enough to hold the disk of ``radius_px`` (4 um; a slice
@@ -99,6 +112,7 @@ class LumenParams:
     ball_radius_um: float = 6.0
     ball_fraction: float = 0.4
     dim_sigma: float = 2.5
+    dim_test: str = "median"
     z_extend_um: float = 4.0
     radius_px: int = 7
     steps: int = 4
@@ -109,6 +123,7 @@ class LumenParams:
         check_positive("LumenParams", "ball_radius_um", self.ball_radius_um)
         check_positive("LumenParams", "ball_fraction", self.ball_fraction)
         check_positive("LumenParams", "dim_sigma", self.dim_sigma, allow_zero=True)
+        check_choice("LumenParams", "dim_test", self.dim_test, DIM_TESTS)
         check_positive("LumenParams", "z_extend_um", self.z_extend_um, allow_zero=True)
         _check(self.radius_px, self.steps)
         _check_sigma(self.smooth_sigma_um)
@@ -230,7 +245,7 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                   ball_radius_um: float = 6.0, bridge_slices: int = 0, image=None,
                   dim_sigma: float = 0.0, sticks=None, z_extend_slices: int = 0,
                   wide_radius_px: int = 7, at_stack_faces=(True, True),
-                  bright=None, workers: int = 1) -> np.ndarray:
+                  bright=None, workers: int = 1, dim_test: str = "median") -> np.ndarray:
     """The 3-D ball rule: dark voxels of the envelope a ball reaches from the lumen.
 
     Parameters
@@ -259,8 +274,11 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
         beside the lumen does not enter the mean).
     dim_sigma : float
         See ``image`` (0 = off).
+    dim_test : {'median', 'mean'}
+        The local intensity of the dim-cell test (see :class:`LumenParams`); the
+        description of ``image`` is of 'mean'.
     bright : (Z, Y, X) ndarray of bool, optional
-        Bright voxels the dim-cell test keeps ``DIM_MARGIN_UM`` from, besides
+        'mean': bright voxels the dim-cell test keeps ``DIM_MARGIN_UM`` from, besides
         ``thresholded`` (the threshold mask with its specks, which ``thresholded`` may
         have lost: the blur of a speck is no dim cell).
     sticks : (Z, Y, X) ndarray of bool, optional
@@ -317,15 +335,22 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     lb = lum[box]
     dark = (envelope[box] & ~thr[box]) | lb
     if image is not None and dim_sigma > 0:
-        # only away from bright tissue and specks (in 3-D): beside a bright wall, and
-        # above or below one, the blur raises the lumen
-        lit = thr[box] if bright is None else np.asarray(bright, dtype=bool)[box] | thr[box]
-        far = far_from_bright(lit, voxel_size_um=voxel_size_um, workers=workers)
-        del lit
-        mean, fill = dark_window_mean(np.asarray(image)[box], dark & far,
-                                      voxel_size_um=voxel_size_um)
-        dim = above_reference(mean, fill, lb, dim_sigma) & far
-        del mean, fill
+        if dim_test == "mean":
+            # only away from bright tissue and specks (in 3-D): beside a bright wall, and
+            # above or below one, the blur raises the lumen
+            lit = thr[box] if bright is None else np.asarray(bright, dtype=bool)[box] | thr[box]
+            far = far_from_bright(lit, voxel_size_um=voxel_size_um, workers=workers)
+            del lit
+            mean, fill = dark_window_mean(np.asarray(image)[box], dark & far,
+                                          voxel_size_um=voxel_size_um)
+            dim = above_reference(mean, fill, lb, dim_sigma) & far
+            del mean, fill
+        else:
+            dim = median_dim_test(np.asarray(image)[box], lb, dim_sigma)
+            # only away from bright tissue (in 3-D)
+            far = distance_inside_um(~thr[box], voxel_size_um=voxel_size_um,
+                                     cap_um=DIM_MARGIN_UM + 1.0, workers=workers) > DIM_MARGIN_UM
+            dim &= far
         # a dim cell is a blob, noise a scatter of voxels (which would stop every ball)
         dim = ball_opening(dim, voxel_size_um=voxel_size_um, radius_um=DIM_BLOB_UM,
                            workers=workers)
@@ -379,6 +404,7 @@ def restore_lumen(
     at_stack_faces=(True, True),
     bright=None,
     workers: int = 1,
+    dim_test: str = "median",
 ) -> np.ndarray:
     """Bring back the lumen the stick filter filled (see the module docstring).
 
@@ -452,7 +478,7 @@ def restore_lumen(
                              bridge_slices=bridge_slices, image=image, dim_sigma=dim_sigma,
                              sticks=sticks, z_extend_slices=z_extend_slices,
                              wide_radius_px=radius_px, at_stack_faces=at_stack_faces,
-                             bright=bright, workers=workers)
+                             bright=bright, workers=workers, dim_test=dim_test)
     if steps == 0:
         return lum.copy()
     _check_sigma(smooth_sigma_um)
