@@ -89,20 +89,19 @@ def distance_inside_um(mask, *, voxel_size_um, cap_um: float, workers: int = 1) 
     steps = np.array([(k * dz) ** 2 for k in range(1, reach + 1)], np.float32)
     out = np.empty_like(d2)
     slabs = _slabs(m.shape[0], workers)
-    per_slice(lambda i: _z_pass(d2, steps, cap, out, *slabs[i]), len(slabs), workers)
+    # each slice as one flat row (C-contiguous: views), which LLVM vectorises
+    flat, res = d2.reshape(m.shape[0], -1), out.reshape(m.shape[0], -1)
+    per_slice(lambda i: _z_pass(flat, steps, cap, res, *slabs[i]), len(slabs), workers)
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _z_pass(d2, steps, cap, out, z0, z1):
-    """``out[z] = min(sqrt(min_k(d2[z + k] + steps[|k| - 1])), cap)`` for ``z0 <= z <
-    z1``, over the slices ``|k| <= len(steps)`` in the array (k = 0: ``d2[z]`` itself);
-    float32 throughout, the same sums as the whole-array form. The slices are walked
-    as flat rows (C-contiguous arrays), which LLVM vectorises."""
-    nz = d2.shape[0]
-    n = d2.shape[1] * d2.shape[2]
-    flat = d2.reshape(nz, n)
-    res = out.reshape(nz, n)
+def _z_pass(flat, steps, cap, res, z0, z1):
+    """``res[z] = min(sqrt(min_k(flat[z + k] + steps[|k| - 1])), cap)`` for ``z0 <= z <
+    z1``, over the slices ``|k| <= len(steps)`` in the array (k = 0: ``flat[z]``
+    itself), each slice a flat row; float32 throughout, the same sums as the
+    whole-array form."""
+    nz, n = flat.shape
     reach = steps.shape[0]
     for z in range(z0, z1):
         o = res[z]
