@@ -23,7 +23,9 @@ of the method's points nearest that branch, outside the junction zone (one outer
 around the true branch point); the branch-point error (nearest junction node, um);
 ``spur``: method branches with more than one lumen radius of length farther than 5 um
 from every true branch; ``dR%``: our per-branch lumen radius (median) against the truth
-(the skeleton gives no radius); ``s``: wall-clock seconds of the centre-line step on
+(the skeleton gives no radius), ``dRm%`` the same against the radius of the mask's own
+sections on the truth axis (the measurement's error alone) and ``mask%`` that mask
+radius against the truth (the segmentation's error); ``s``: wall-clock seconds of the centre-line step on
 the mask (the segmentation is not timed), ``cpu_s`` its CPU seconds (steadier than
 wall time on a loaded machine). Then, per method, how many stacks meet each target:
 every branch covered >= 90 %, per-branch mean <= 1 um and max <= 3 um, branch point
@@ -157,7 +159,31 @@ def skeleton_tree(lumen, voxel, prune_um):
             cpu)
 
 
-def score(stack, branches, radii, bps):
+def mask_radii(stack, lumen):
+    """Per truth branch, the median radius (sqrt(area / pi)) of ``lumen``'s sections
+    perpendicular to the truth axis, two outer radii or more from the branch point:
+    what a faithful measurement of that mask gives (its difference from the truth is
+    the segmentation's)."""
+    from airwayimg.reconstruct.axis.polyline import _tangents
+    from airwayimg.reconstruct.axis.sections import _Field, _measure
+
+    voxel = stack.voxel_size_um
+    fld = _Field(lumen, voxel, (0, 0, 0), lumen.shape, lumen.shape)
+    bp = np.asarray(stack.tree["nodes"][1]["xyz_um"])
+    out = []
+    for b in stack.tree["branches"]:
+        line = stack.branch_points_um(b["branch_id"])
+        far = np.linalg.norm(line - bp, axis=1) > 2 * stack.outer_radius_um
+        r_t = b["lumen_radius_um"]
+        sec = _measure(fld, line[far], _tangents(line)[far], half_um=1.6 * r_t + 2,
+                       step_um=max(min(voxel), r_t / 16), search_um=r_t, smooth_um=0.0,
+                       max_half_um=4 * r_t)
+        r = np.sqrt(sec.area / np.pi)
+        out.append(float(np.nanmedian(r)) if np.isfinite(r).any() else float("nan"))
+    return out
+
+
+def score(stack, branches, radii, bps, mask_r=None):
     truth_bp = np.asarray(stack.tree["nodes"][1]["xyz_um"])
     zone = stack.outer_radius_um
     r = stack.lumen_radius_um
@@ -192,6 +218,16 @@ def score(stack, branches, radii, bps):
         truth_r = stack.tree["branches"][k]["lumen_radius_um"]
         dr.append(100 * (radii[j] / truth_r - 1) if j >= 0 else float("nan"))
     row["dR%"] = float(np.nanmax(np.abs(dr))) if np.isfinite(dr).any() else float("nan")
+    if mask_r is not None:
+        # against the mask's own radius on the truth axis (the measurement's error)
+        dm = []
+        for k, line in tb.items():
+            med = [np.median(polyline_distance(b, line)) for b in branches]
+            j = int(np.argmin(med)) if med else -1
+            dm.append(100 * (radii[j] / mask_r[k] - 1) if j >= 0 else float("nan"))
+        row["dRm%"] = float(np.nanmax(np.abs(dm))) if np.isfinite(dm).any() else float("nan")
+        row["mask%"] = float(np.nanmax(np.abs([100 * (m / stack.tree["branches"][k][
+            "lumen_radius_um"] - 1) for k, m in enumerate(mask_r)])))
     return row
 
 
@@ -220,7 +256,7 @@ def main(argv=None):
     names = args.only or (QUICK if args.quick else list(STACKS))
     rows = []
     cols = ["cov0", "cov1", "cov2", "mean0", "max0", "mean1", "max1", "mean2", "max2", "bp",
-            "spur", "dR%", "s", "cpu_s"]
+            "spur", "dR%", "dRm%", "mask%", "s", "cpu_s"]
     print(f"mask: {args.mask}; ours first, then the skeleton tree (skan)")
     print(f"{'stack':20s} {'method':8s} " + " ".join(f"{c:>6s}" for c in cols))
     for name in names:
@@ -237,14 +273,15 @@ def main(argv=None):
 
         lab, n = ndimage.label(lumen)
         main_lumen = lab == np.argmax(np.bincount(lab.ravel())[1:]) + 1 if n > 1 else lumen
+        mask_r = mask_radii(stack, lumen)
         for method in ("ours",) if args.no_peer else ("ours", "skeleton"):
             try:
                 if method == "ours":
                     got = ours(loops, lumen, outer, voxel)
                 else:
                     got = skeleton_tree(main_lumen, voxel, stack.lumen_radius_um)
-                row = {"stack": name, "method": method, **score(stack, *got[:3]), "s": got[3],
-                       "cpu_s": got[4]}
+                row = {"stack": name, "method": method, **score(stack, *got[:3], mask_r),
+                       "s": got[3], "cpu_s": got[4]}
             except Exception as exc:  # a failed run is a row, not the end of the table
                 row = {"stack": name, "method": method, "error": str(exc)}
             rows.append(row)
@@ -265,6 +302,7 @@ def main(argv=None):
             "bp<=3": lambda r: r["bp"] <= 3.0,
             "no spur": lambda r: r["spur"] == 0,
             "radius<=3%": lambda r: r["dR%"] <= 3.0,
+            "radius<=3% of the mask's": lambda r: r.get("dRm%", np.nan) <= 3.0,
         }
         print(f"  {method:8s} " + ", ".join(
             f"{k} {sum(bool(f(r)) for r in mine)}/{len(names)}" for k, f in checks.items()))
