@@ -38,6 +38,12 @@ CASES = {
                                          **HARD)),
 }
 
+#: The padding test's own stack: straight_margins on a smaller field (the padded copy is
+#: reconstructed again, so its size is the test's cost)
+PADDED_BASE = ("straight", dict(shape=(24, 160, 160), lumen_radius_um=12.0,
+                                wall_thickness_um=9.0, margin_slices=(4, 3),
+                                dark_cell_fraction=0.25, seed=36, **HARD))
+
 _CACHE: dict = {}
 
 
@@ -76,7 +82,9 @@ def test_radii(case):
 #: Cases that do not meet the 3 % volume target yet, and the bound they do meet (a
 #: regression beyond it fails): the steep tube at 0.6 x 1.5 um loses wall where clusters
 #: of dim cells sit on the outer surface (dents wider than the closing ball) and its
-#: lumen bulges into those on the apical surface (lumen +3.0 %, wall -4.6 % measured).
+#: lumen bulges into those on the apical surface (lumen +3.0 %, wall -4.6 % measured;
+#: +0.3 % and -1.1 % with ``dim_test='mean'`` and ``outer_reach_um=20``, which are not
+#: the defaults yet: see docs/method.md, *Dim cells*).
 VOLUME_KNOWN_GAP = {"steep_fine": (0.035, 0.05)}
 
 
@@ -115,7 +123,9 @@ def _padding(rng, n, shape_yx, level, gradient, noise):
 def test_padding_with_empty_slices_changes_nothing():
     """15 empty slices (noise on a rising background) above and below: the same loops in
     the tissue slices, volumes within 1 %, no loop in the padding."""
-    stack, rec = _case("straight_margins")
+    geometry, kw = PADDED_BASE
+    stack = make_synthetic_stack(geometry, **kw)
+    rec = reconstruct_stack(stack.image, voxel_size_um=stack.voxel_size_um, workers=2)
     rng = np.random.default_rng(7)
     pad = 15
     top = _padding(rng, pad, stack.shape[1:], 0.08, 1.5, 0.05)
