@@ -31,6 +31,7 @@ from ..io import json_value
 from .axis import AxisParams, MinWidthResult, compute_axis
 from .background import BackgroundParams, FlattenedStack
 from .contours import ContourParams, classify_lumen, find_loops, loops_frame
+from .dimcells import DimCellParams, dim_cells_outside
 from .edges import EdgeParams, refine_edges
 from .lumen import LumenParams, lumen_scale_um, restore_lumen
 from .selection import AirwayParams, SelectionParams, keep_airway, select_objects
@@ -115,6 +116,7 @@ class ReconstructionParams:
     airway: AirwayParams = field(default_factory=AirwayParams)
     contours: ContourParams = field(default_factory=ContourParams)
     lumen: LumenParams = field(default_factory=LumenParams)
+    dim_cells: DimCellParams = field(default_factory=DimCellParams)
     edges: EdgeParams = field(default_factory=EdgeParams)
     surfaces: SurfaceParams = field(default_factory=SurfaceParams)
     axis: AxisParams = field(default_factory=AxisParams)
@@ -754,8 +756,9 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
         classified = None
         # the stick filter threw its sticks on the threshold mask without specks; the
         # lumen and edge stages read the same mask (a speck in the lumen is no wall)
+        raw = thresholded.region(box)
         clean = _slicewise(lambda m: remove_specks(m, min_area_px=params.sticks.speck_area_px),
-                           thresholded.region(box), workers)
+                           raw, workers)
         dark = (t_box | lumen) & ~clean | lumen  # the lumen channel and dim cells
         scale = lumen_scale_um(dark, voxel_size_um=voxel_size_um, workers=workers)
         del dark
@@ -772,6 +775,7 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             bridge_slices=bridge,
             image=img_box,
             at_stack_faces=(box[0].start == 0, box[0].stop == n_z),
+            bright=raw,  # specks too: the dim-cell test keeps clear of them
             workers=workers,
             **{**asdict(lp), "ball_radius_um": ball},
         )
@@ -781,6 +785,15 @@ def _reconstruct_once(arr, voxel_size_um, params, seed, workers, progress) -> Re
             lumen = np.stack(list(map_slices(
                 _smooth_slice(params.smoothing), enumerate(lumen), workers=workers)))
         t_box &= ~lumen
+        # dim cells in the outer surface's dents (bridged by chords of the sticks)
+        added = dim_cells_outside(t_box | lumen, image=img_box, bright=raw,
+                                  voxel_size_um=voxel_size_um, workers=workers,
+                                  **asdict(params.dim_cells))
+        del raw
+        diagnostics["dim_cells"] = {
+            "outer_added_um3": float(np.count_nonzero(added)) * float(np.prod(voxel_size_um))}
+        t_box |= added
+        del added
         if ep.refine:
             # the threshold edge of a blurred wall is not its edge: move both surfaces to
             # the half-way intensity between tissue and background (lumen)
