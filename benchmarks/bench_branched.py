@@ -25,9 +25,9 @@ around the true branch point); the branch-point error (nearest junction node, um
 from every true branch; ``dR%``: our per-branch lumen radius (median) against the truth
 (the skeleton gives no radius), ``dRm%`` the same against the radius of the mask's own
 sections on the truth axis (the measurement's error alone) and ``mask%`` that mask
-radius against the truth (the segmentation's error); ``s``: wall-clock seconds of the centre-line step on
-the mask (the segmentation is not timed), ``cpu_s`` its CPU seconds (steadier than
-wall time on a loaded machine). Then, per method, how many stacks meet each target:
+radius against the truth (the segmentation's error); ``s``: wall-clock seconds of the
+centre-line step on the mask (the segmentation is not timed), ``cpu_s`` its CPU seconds
+(steadier than wall time on a loaded machine). Then, per method, how many stacks meet each target:
 every branch covered >= 90 %, per-branch mean <= 1 um and max <= 3 um, branch point
 within 3 um, no spurious branch, radius within 3 %. Timings are of a shared 2-core
 machine: compare the two methods' columns, not runs on different days.

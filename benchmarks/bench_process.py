@@ -162,7 +162,8 @@ def _accuracy(args):
         f = lambda e: f"{e[0]:5.2f}/{e[1]:5.2f} | {e[2]:5.2f}/{e[3]:5.2f}"  # noqa: E731
         print(f"{geom:<9} {f(ours):>27} {f(mw):>27} {f(sk):>27}")
     print("\nours (refined) / skeleton, ratios (< 1: ours better)")
-    print(f"{'geometry':<9} {'mean err':>9} {'max err':>8} {'time (ours=process, skel=skeletonize)':>40}")
+    timing = "time (ours=process, skel=skeletonize)"
+    print(f"{'geometry':<9} {'mean err':>9} {'max err':>8} {timing:>40}")
     for geom, wall, _, _, ours, _, _, sk, t_sk, *_ in rows:
         print(f"{geom:<9} {ours[0] / sk[0]:9.2f} {ours[1] / sk[1]:8.2f} "
               f"{wall:8.2f} s / {t_sk:6.2f} s = {wall / t_sk:5.2f}")

@@ -77,7 +77,8 @@ def test_restore_off_and_2d_input():
     t, sticks = _strip_stack(n=1)
     lum = np.zeros(t.shape[1:], bool)
     lum[45:50, :] = True
-    assert np.array_equal(restore_lumen(lum, thresholded=t[0], sticks=sticks[0], restore=False), lum)
+    unchanged = restore_lumen(lum, thresholded=t[0], sticks=sticks[0], restore=False)
+    assert np.array_equal(unchanged, lum)
     out = restore_lumen(lum, thresholded=t[0], sticks=sticks[0], steps=20)
     assert out[42:58].all()
 
