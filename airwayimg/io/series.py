@@ -367,12 +367,7 @@ def _tiff_series(path: Path, src_path, override, channel, *, read_interval=True)
         if ("T" not in axes or "Y" not in axes or len(axes) != len(shape)
                 or shape[axes.index("T")] <= 1):
             return None
-        try:
-            voxel, src, unit = _tiff_voxel(tf, path)
-        except StackReadError:
-            raise
-        except Exception as exc:
-            raise StackReadError(f"{path} has unreadable metadata ({exc})") from None
+        voxel, src, unit = _tiff_voxel(tf, path)
         interval, interval_field = (
             _tiff_frame_interval(tf, path) if read_interval else (None, None)
         )

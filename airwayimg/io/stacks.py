@@ -280,7 +280,20 @@ def _resolution_um(page, factor):
 
 
 def _tiff_voxel(tf, path):
-    """Voxel size (dz, dy, dx; None where unknown), its source and the unit."""
+    """Voxel size (dz, dy, dx; None where unknown), its source and the unit.
+
+    Metadata that cannot be read (malformed OME XML or ImageJ tags) is a
+    :class:`StackReadError` naming the file.
+    """
+    try:
+        return _tiff_voxel_unchecked(tf, path)
+    except StackReadError:
+        raise
+    except Exception as exc:
+        raise StackReadError(f"{path} has unreadable metadata ({exc})") from None
+
+
+def _tiff_voxel_unchecked(tf, path):
     page = tf.pages.first if hasattr(tf.pages, "first") else tf.pages[0]
     if tf.is_ome and tf.ome_metadata:
         (dz, dy, dx), _ = _ome_voxel(tf, path)
@@ -305,6 +318,22 @@ def _tiff_voxel(tf, path):
         if dyx is not None and not (dyx[0] == dyx[1] == factor / 72.0):  # 72 dpi: a default
             return (None, dyx[0], dyx[1]), "tiff-resolution", "um"
     return (None, None, None), "tiff-resolution", None
+
+
+def _choose_channel(path, n_channels: int, channel) -> int:
+    """The channel index to read: ``channel``, or 0 for a single-channel file; a file with
+    several channels needs one named, and it must exist."""
+    if n_channels > 1 and channel is None:
+        raise StackReadError(
+            f"{path} has {n_channels} channels; pass --channel N (0 to {n_channels - 1})"
+        )
+    c = 0 if channel is None else channel
+    if not 0 <= c < n_channels:
+        raise StackReadError(
+            f"{path} has {n_channels} channel(s); "
+            f"--channel {channel} is not in 0 to {n_channels - 1}"
+        )
+    return c
 
 
 def _to_grey(data, path, axis):
@@ -353,17 +382,8 @@ def _select_axes(data, axes, path, channel):
     if "C" in axes:
         i = axes.index("C")
         n_channels = data.shape[i]
-        if n_channels > 1 and channel is None:
-            raise StackReadError(
-                f"{path} has {n_channels} channels; pass --channel N (0 to {n_channels - 1})"
-            )
-        c = 0 if channel is None else channel
-        if not 0 <= c < n_channels:
-            raise StackReadError(
-                f"{path} has {n_channels} channel(s); "
-                f"--channel {channel} is not in 0 to {n_channels - 1}"
-            )
-        data = np.take(data, c, axis=i) if n_channels > 1 else np.take(data, 0, axis=i)
+        c = _choose_channel(path, n_channels, channel)
+        data = np.take(data, c, axis=i)
         axes.pop(i)
         extra["channel"] = int(c)
     elif channel not in (None, 0):
@@ -413,12 +433,7 @@ def _read_tiff_logged(path, channel, work_bytes_per_voxel, messages):
             raise StackReadError(cut)
         if series is None or page is None:
             raise StackReadError(f"{path} contains no image data")
-        try:
-            voxel, src, unit = _tiff_voxel(tf, path)
-        except StackReadError:
-            raise
-        except Exception as exc:
-            raise StackReadError(f"{path} has unreadable metadata ({exc})") from None
+        voxel, src, unit = _tiff_voxel(tf, path)
         dims = dict(zip(axes, series.shape, strict=False))
         if int(dims.get("T", 1)) > 1:
             raise StackReadError(
@@ -702,16 +717,7 @@ def _open_vendor(entry: StackReader, path: Path, src_path, override, channel) ->
     """A lazy :class:`Stack` from a vendor file: choose the channel, check the voxel size."""
     img = entry.open(path)
     t, n_channels, nz, ny, nx = (int(v) for v in img.frames.shape)
-    if n_channels > 1 and channel is None:
-        raise StackReadError(
-            f"{path} has {n_channels} channels; pass --channel N (0 to {n_channels - 1})"
-        )
-    c = 0 if channel is None else channel
-    if not 0 <= c < n_channels:
-        raise StackReadError(
-            f"{path} has {n_channels} channel(s); --channel {channel} is not in 0 to "
-            f"{n_channels - 1}"
-        )
+    c = _choose_channel(path, n_channels, channel)
     if nz < 2:
         raise StackReadError(
             f"{path} is a single 2-D image (1 slice); a Z-stack of at least 2 slices is needed"
