@@ -143,6 +143,9 @@ def dask_client(*, workers: int = 2, scheduler: str | None = None, client=None,
     cluster.close()
 
 
+#: Seconds without a new worker process before the killing stops, and at most in all.
+_SETTLE_S, _KILL_WITHIN_S = 0.15, 3.0
+
 #: (client, cluster) pairs whose workers were killed by an interrupt; not closed.
 _ABANDONED: list = []
 
@@ -150,22 +153,43 @@ _ABANDONED: list = []
 def _kill_workers(cluster) -> None:
     """Kill a LocalCluster's worker processes and wait until they are gone.
 
-    The nannies are told not to restart them; the workers are this process's
+    The nannies are stopped from restarting them; the workers are this process's
     ``multiprocessing`` children (the nannies spawn them), and a LocalCluster is the only
     thing that starts such children here.
     """
     import multiprocessing
+    import time
 
+    from distributed.core import Status
+
+    # a nanny whose worker dies restarts it unless the nanny is no longer running; marking
+    # it failed stops that (and nothing else runs on it: this process exits next)
     for nanny in list(getattr(cluster, "workers", {}).values()):
         with contextlib.suppress(Exception):
-            nanny.auto_restart = False
-    children = multiprocessing.active_children()
-    for child in children:
-        with contextlib.suppress(Exception):
-            child.kill()
-    for child in children:
-        with contextlib.suppress(Exception):
-            child.join(2.0)
+            nanny.status = Status.failed
+    # a nanny may be spawning its worker right now (a worker still starting when the
+    # interrupt came): that child joins active_children() only when its spawn returns, and
+    # if this process exits first it prints an EOFError traceback; so kill until no child
+    # has appeared for _SETTLE_S
+    deadline = time.monotonic() + _KILL_WITHIN_S
+    quiet_since = None
+    while time.monotonic() < deadline:
+        children = multiprocessing.active_children()
+        if children:
+            quiet_since = None
+            for child in children:
+                with contextlib.suppress(Exception):
+                    child.kill()
+            for child in children:
+                with contextlib.suppress(Exception):
+                    child.join(2.0)
+            continue
+        now = time.monotonic()
+        if quiet_since is None:
+            quiet_since = now
+        elif now - quiet_since >= _SETTLE_S:
+            break
+        time.sleep(0.02)
 
 
 def exit_after_interrupt(status: int) -> None:

@@ -282,7 +282,7 @@ def test_an_interrupted_batch_stops_at_once_and_keeps_only_complete_stacks(stack
     assert run.wait_for("batch: 1/4"), "".join(run.err)
     seconds = run.stop(signal.SIGINT)
     assert run.proc.returncode == 130, "".join(run.err)
-    assert "interrupted (SIGINT)" in run.err[-1]
+    assert "interrupted (SIGINT)" in run.err[-1], "".join(run.err)
     # the workers are killed, not waited for (a graceful Dask close took 4-6 s)
     assert seconds < 3, seconds
     assert not _leftovers(out)
