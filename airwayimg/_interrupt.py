@@ -21,8 +21,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 from .errors import Interrupted
 
-__all__ = ["handle_signals", "thread_pool", "check_cancelled", "critical", "wait_result",
-           "HANDLED_SIGNALS"]
+__all__ = ["handle_signals", "thread_pool", "check_cancelled", "critical", "wait_first",
+           "wait_result", "HANDLED_SIGNALS"]
 
 #: The signals :func:`handle_signals` turns into :class:`Interrupted`.
 HANDLED_SIGNALS = tuple(
@@ -69,23 +69,29 @@ def _run(token, fn, args):
 _POLL_S = 0.1
 
 
-def wait_result(future):
-    """``future.result()``, waiting in short steps so that a signal is answered at once.
+def wait_first(futures) -> None:
+    """Return when one of ``futures`` is done, waiting in short steps so that a signal is
+    answered at once.
 
     A signal may be delivered to any thread of the process; a main thread blocked in one
-    long lock wait would not see it until the result came (seconds or minutes later),
-    while a wait in short steps runs the handler within :data:`_POLL_S` seconds.
+    long lock wait would not see it until a result came (seconds or minutes later),
+    while a wait in short steps runs the handler within :data:`_POLL_S` seconds, and
+    :func:`check_cancelled` between the steps re-raises a signal whose exception was
+    swallowed elsewhere.
     """
-    from concurrent.futures import TimeoutError as FutureTimeout
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     while True:
-        check_cancelled()  # a signal whose exception was swallowed elsewhere
-        try:
-            return future.result(timeout=_POLL_S)
-        except FutureTimeout:
-            if future.done():  # a result that raises TimeoutError itself
-                return future.result()
-            continue
+        check_cancelled()
+        done, _ = wait(futures, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+        if done:
+            return
+
+
+def wait_result(future):
+    """``future.result()``, waited for with :func:`wait_first`."""
+    wait_first([future])
+    return future.result()
 
 
 class _CancellablePool:

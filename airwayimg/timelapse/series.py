@@ -188,8 +188,7 @@ def _map_frames(jobs, workers: int):
             yield run_frame(job)
         return
     import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
-    from concurrent.futures import wait as wait_any
+    from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")  # no fork of a threaded parent
@@ -199,7 +198,7 @@ def _map_frames(jobs, workers: int):
     # at the same CPU time). The variable is set only while the workers start.
     saved = os.environ.get(_MMAP_ENV)
     os.environ.setdefault(_MMAP_ENV, str(4 << 20))
-    from .._interrupt import _POLL_S as POLL_S
+    from .._interrupt import wait_first
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                initializer=start_worker)
@@ -225,8 +224,7 @@ def _map_frames(jobs, workers: int):
         while running:
             fut = waiting = running[0]
             while not fut.done():  # short waits: a signal is answered at once
-                wait_any([f for f in running if not f.done()], timeout=POLL_S,
-                         return_when=FIRST_COMPLETED)
+                wait_first([f for f in running if not f.done()])
                 top_up()
             running.popleft()
             try:
