@@ -611,13 +611,7 @@ def _image_box(image, box, workers) -> np.ndarray:
 def _slicewise(func, stack, workers) -> np.ndarray:
     """``np.stack([func(s) for s in stack])`` (a per-slice 2-D stage applied to a stack),
     the slices on ``workers`` threads."""
-    out = [None] * len(stack)
-
-    def one(z):
-        out[z] = func(stack[z])
-
-    per_slice(one, len(stack), workers)
-    return np.stack(out)
+    return np.stack(list(map_slices(lambda _z, s: func(s), enumerate(stack), workers=workers)))
 
 
 def _smooth_slice(smoothing: SmoothingParams):
