@@ -14,8 +14,8 @@ Two methods:
     cut the lumen with the plane perpendicular to the local tangent at each station
     (trilinear samples on a square grid, step ~ the smallest voxel size), move the
     station to the indicator-weighted centroid of its cross-section, smooth lightly,
-    and iterate until the axis (away from its ends) moves less than ``tolerance_um``
-    and its ends less than half a voxel. One global cutting direction is exact only
+    and iterate until, twice running, the axis (away from its ends) moves less than
+    ``tolerance_um`` and its ends less than half a voxel. One global cutting direction is exact only
     for a straight tube: on a strongly bent ("banana") tube the minimal-width axis
     errs by several um near the tips, the refined one by < 1 um. A cross-section cut
     by the stack's box has a biased centroid and is not used: near a face the axis is

@@ -253,7 +253,8 @@ def compute_axis(
         Maximum number of refinement iterations.
     tolerance_um : float, optional
         Convergence: largest displacement of the axis between iterations, um (away
-        from the ends; the ends must also move less than half a voxel). A sub-voxel
+        from the ends; the ends must also move less than half a voxel), in two
+        iterations running. A sub-voxel
         limit cycle that stops improving for 3 iterations also ends the iteration
         (``minwidth.converged`` is then False).
     progress : callable(done, total), optional

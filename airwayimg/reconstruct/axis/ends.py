@@ -1,17 +1,23 @@
-"""The ends of the axis: straight to the stack's face, or to the centre of a closed tip.
+"""The ends of the axis: to the stack's face, or to the centre of a closed tip.
 
-Where the tube leaves the stack the axis runs straight along its end tangent to the
-stack's face. At a closed bud tip it ends at the centre of the tip's cap. From the
-lumen: the centre of the largest sphere that fits the tip and touches its pole (for a
-hemispherical cap of radius R, R back from the pole), found with an anisotropic
-Euclidean distance transform of the lumen, averaged with the centre implied by the
-shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). From the
-outer (basal) surface, when the caller gives it: the centre implied by the outer cap's
-cross-sections. The segmentation shortens a lumen's cap (sticks bridge the lumen where
-it narrows, and the restoration does not recover all of it) but not the outer one; a
-dim cell at the tip dents the outer cap instead. Both errors move a centre back, so the
-farther of the two centres is taken, never beyond the lumen's pole. See
-:mod:`airwayimg.reconstruct.axis` for the measured accuracy.
+Where the tube leaves the stack, its sections perpendicular to the axis are cut by the
+face over the last ~R cot(theta) of the tube (R its radius, theta its angle to the
+face). There the axis follows the centroids of the lumen's sections *parallel* to the
+face (every plane cut of a cylinder has its centroid on the axis), from a lumen radius
+before the last perpendicular station down to the face, through a least-squares line
+fitted to them: the end is measured, not extrapolated from a tangent (a tangent 3
+degrees off, or the bend of a curved tube, put the face end 2-4 um off). A tube that
+meets the face at less than ~24 degrees, or whose face sections are not found, is
+extrapolated along its end tangent as before.
+
+At a closed bud tip the axis ends at the centre of the tip's cap: one tube radius
+behind the cap's pole, for the lumen (its pole on the end ray, the radius measured
+1.5-2.2 radii behind it) and for the outer (basal) surface when the caller gives it.
+The segmentation shortens a lumen's cap (sticks bridge the lumen where it narrows,
+lumen near the tip is lost to the dim-cell test) and a dim cell at the tip dents the
+outer cap: both move a centre back, so the farther of the two is taken, the outer one
+at most 0.6 lumen radii beyond the lumen's (a speck joined to the outer cap must not
+carry the end out). See :mod:`airwayimg.reconstruct.axis` for the measured accuracy.
 """
 
 from __future__ import annotations
@@ -98,99 +104,98 @@ def _ray_pole(val, s):
     return float(s[j - 1] + (v0 - 0.5) / max(v0 - v1, 1e-12) * (s[j] - s[j - 1])), j
 
 
-def _sphere_centre(edt, pole, t, pts, radii, *, r_scale, step):
-    """Distance behind ``pole`` (along -t) of the centre of the largest sphere on the end
-    ray that touches the pole and fits the mask (``edt``: its tip distance transform);
-    ``pts``, ``radii``: stations behind the tip and their section radii, um."""
-    margin = 1.5 * r_scale + 2 * step
-    reach = 2.2 * r_scale
-    seg = (pole, pole - reach * t)
-    sc = np.arange(0.0, 2.0 * r_scale, 0.25 * step)
-    dist_edt = edt.sample(pole - sc[:, None] * t, *seg, margin)
-    # calibrate the bias of the interpolated EDT (voxel-centre distances, trilinear
-    # interpolation under-estimates near the axis) against the measured radii of the
-    # cross-sections 1.5-2.2 radii behind the pole, where the tube is cylindrical; the
-    # spread of that bias (rough surfaces) is the tolerance of the fit test
-    corr, tol = 0.5 * step, 0.25 * step
-    near = np.linalg.norm(pts - pole, axis=1)
-    use = (near >= 1.5 * r_scale) & (near <= reach) & np.isfinite(radii)
-    if use.any():
-        bias = edt.sample(pts[use], *seg, margin) - radii[use]
-        corr = float(np.median(bias))
-        if use.sum() >= 3:
-            tol = max(tol, 2.0 * 1.4826 * float(np.median(np.abs(bias - corr))))
-    # behind the cap centre g = -(distance behind it); in the cap g ~ 0 (+- roughness):
-    # the centre is the farthest point from the pole with g >= -tol, moved by tol
-    g = dist_edt - corr - sc
-    fits = np.flatnonzero(g >= -tol)
-    if len(fits) and fits[-1] + 1 < len(sc):
-        jj = int(fits[-1])
-        g0, g1 = g[jj] + tol, g[jj + 1] + tol
-        return sc[jj] + g0 / max(g0 - g1, 1e-12) * (sc[jj + 1] - sc[jj]) - tol
-    if len(fits):
-        return sc[-1]  # an elongated tip: the sphere fits 2 radii back
-    return None
-
-
-def _section_centre(fld, e, t, s_pole, r_ref, *, r_scale, step, grid_um, s_from=None):
-    """Distance along ``t`` from ``e`` to the centre of a spherical cap of radius
-    ``r_ref`` (um) whose pole is ``s_pole`` along the ray, from the areas of the cap's
-    cross-sections (a section a past the centre has radius sqrt(R^2 - a^2)), probed from
-    ``s_from`` (default ``-r_scale``) to the pole, each sampled every ``grid_um``; None
-    when fewer than 3 sections lie in the cap."""
-    start = -r_scale if s_from is None else s_from
-    probe = np.arange(start, s_pole, max(step, 0.05 * r_scale))
-    if len(probe) < 3:
+def _cap_radius(fld, q, pole, *, r_scale, step):
+    """Median radius (um) of the sections of ``fld`` at the stations of ``q`` 1.5-2.2
+    ``r_scale`` behind ``pole``, where the tube is cylindrical; None when none is found."""
+    near = np.linalg.norm(q - pole, axis=1)
+    sel = np.flatnonzero((near >= 1.5 * r_scale) & (near <= 2.2 * r_scale))
+    if len(sel) == 0:
         return None
-    sec = _cross_sections(fld, e + probe[:, None] * t, np.tile(t, (len(probe), 1)),
-                          half_um=1.6 * r_scale + 2 * step, step_um=grid_um,
+    # areas are integrals: a grid of 1/16 of the radius measures them to ~0.1 %
+    sec = _cross_sections(fld, q[sel], _tangents_at(q, sel),
+                          half_um=1.6 * r_scale + 2 * step, step_um=max(step, r_scale / 16.0),
                           search_um=0.5 * r_scale)
-    r = np.sqrt(sec.area / np.pi)
-    cap = (sec.status == 0) & (r > 0.4 * r_ref) & (r < 0.92 * r_ref)
-    if cap.sum() < 3:
-        return None
-    return float(np.median(probe[cap] - np.sqrt(r_ref ** 2 - r[cap] ** 2)))
+    ok = sec.status == 0
+    return float(np.median(np.sqrt(sec.area[ok] / np.pi))) if ok.any() else None
 
 
-def _lumen_centre(fld, edt, e, t, s_pole, pts, radii, *, r_lumen, step):
-    """Distance along ``t`` from ``e`` to the lumen's tip centre: the largest-sphere
-    centre (EDT) averaged with the centre implied by the cap's sections. Areas are
-    integrals, robust to rough surfaces where the EDT (a minimum) is not; the EDT is
-    better where a segmentation flattens the cap."""
-    s_fit = _sphere_centre(edt, e + s_pole * t, t, pts, radii, r_scale=r_lumen, step=step)
-    s_centre = s_pole - (min(r_lumen, s_pole) if s_fit is None else s_fit)
+def _cap_centre(ok_r, q, e, t, s, ray, s_pole, *, r_lumen, step, outer=None,
+                r_outer=None):
+    """Distance along ``t`` from ``e`` to a closed tip's centre: its pole on the end ray
+    (``ray``, samples at distances ``s``) less the tube's radius behind the cap, the
+    farther of the lumen's and the outer surface's, the outer's at most
+    ``_OUTER_LEAD`` lumen radii beyond the lumen's (see the module docstring).
+    ``ok_r``: the stations and lumen radii of the iteration's sections."""
+    pts, radii = ok_r
     near = np.linalg.norm(pts - (e + s_pole * t), axis=1)
     use = (near >= 1.5 * r_lumen) & (near <= 2.2 * r_lumen) & np.isfinite(radii)
-    r_ref = float(np.median(radii[use])) if use.any() else r_lumen
-    s_area = _section_centre(fld, e, t, s_pole, r_ref, r_scale=r_lumen, step=step, grid_um=step)
-    return s_centre if s_area is None else 0.5 * (s_centre + s_area)
+    r_l = float(np.median(radii[use])) if use.any() else r_lumen
+    s_centre = s_pole - r_l
+    if outer is None:
+        return s_centre
+    s_pole_o, _ = _ray_pole(outer.sample(outer.index(ray)), s)
+    if s_pole_o is None:
+        return s_centre
+    r_o = _cap_radius(outer, q, e + s_pole_o * t, r_scale=r_outer, step=step)
+    s_outer = s_pole_o - (r_outer if r_o is None else r_o)
+    return max(s_centre, min(s_outer, s_centre + _OUTER_LEAD * r_l))
 
 
-def _outer_centre(outer, q, e, t, s, ray, *, r_outer, step):
-    """Distance along ``t`` from ``e`` to the centre of the outer (basal) cap, from the
-    areas of its cross-sections, with the cap radius measured 1.5-2.2 outer radii behind
-    its pole; None when the outer pole or cap is not inside the stack."""
-    fld = outer
-    s_pole, _ = _ray_pole(fld.sample(fld.index(ray)), s)
-    if s_pole is None:
+def _face_end(q, fld, t, box, *, spacing, r_lumen, step, back):
+    """Stations from the end of ``q`` (unit end tangent ``t``) to the stack's face it
+    runs through, from the lumen's sections parallel to that face; None when the tube
+    meets the face at less than ~24 degrees or fewer than 3 such sections are found.
+
+    The planes run every ``spacing`` of axis length from ``back`` before the end of
+    ``q`` to the face; the centroids of the valid sections (area 0.5-1.6 x that of the
+    tube's oblique cut) are fitted by a line (least squares in the height above the
+    face, refitted once without outliers beyond 3 median deviations), sampled below
+    the end of ``q``.
+    """
+    lo, hi = (np.asarray(b, float) for b in box)
+    e = q[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta = np.where(t > 1e-12, (hi - e) / t, np.where(t < -1e-12, (lo - e) / t, np.inf))
+    i = int(np.argmin(ta))
+    cos = float(abs(t[i]))
+    if cos < _FACE_MIN_COS:
         return None
-    near = np.linalg.norm(q - (e + s_pole * t), axis=1)
-    sel = np.flatnonzero((near >= 1.5 * r_outer) & (near <= 2.2 * r_outer))
-    r_ref = float(r_outer)
-    # areas are integrals: a grid of 1/16 of the radius measures them to ~0.1 %
-    grid = max(step, r_outer / 16.0)
-    if len(sel):
-        sec = _cross_sections(fld, q[sel], _tangents_at(q, sel),
-                              half_um=1.6 * r_outer + 2 * step, step_um=grid,
-                              search_um=0.5 * r_outer)
-        ok = sec.status == 0
-        if ok.any():
-            r_ref = float(np.median(np.sqrt(sec.area[ok] / np.pi)))
-    # the sections used (radius 0.4-0.92 of the cap's) lie 0.08-0.61 radii before a
-    # spherical cap's pole: probing from 1.2 radii before it leaves room for a cap
-    # that is not quite spherical
-    return _section_centre(fld, e, t, s_pole, r_ref, r_scale=r_ref, step=step, grid_um=grid,
-                           s_from=max(-r_ref, s_pole - 1.2 * r_ref))
+    normal = np.zeros(3)
+    normal[i] = 1.0
+    face = hi[i] if t[i] > 0 else lo[i]
+    h_e = float(abs(face - e[i]))  # height of the end above the face
+    dh = spacing * cos
+    h = np.append(np.arange(h_e + back * cos, 0.0, -dh), 0.0)
+    centres = e + ((h_e - h) / cos)[:, None] * t
+    sec = _cross_sections(fld, centres, np.tile(normal, (len(h), 1)),
+                          half_um=2.0 * r_lumen / cos + 2 * step, step_um=step,
+                          search_um=r_lumen)
+    oblique = np.pi * r_lumen ** 2 / cos
+    ok = (sec.status == 0) & (sec.area > 0.5 * oblique) & (sec.area < 1.6 * oblique)
+    if ok.sum() < 3:
+        return None
+    hk, ck = h[ok], sec.centroid[ok]
+    coef = np.polyfit(hk, ck, 1)
+    res = np.linalg.norm(ck - (np.outer(hk, coef[0]) + coef[1]), axis=1)
+    inlier = res <= max(3.0 * 1.4826 * float(np.median(res)), step)
+    if 3 <= inlier.sum() < len(hk):
+        coef = np.polyfit(hk[inlier], ck[inlier], 1)
+    below = h[h < h_e - 0.5 * dh]
+    if len(below) == 0:
+        return None
+    return np.outer(below, coef[0]) + coef[1]
+
+
+#: A closed tip's centre from the outer cap lies at most this many lumen radii beyond
+#: the lumen's own: a lumen cap shortened by half a radius is recovered, a speck joined
+#: to the outer cap cannot carry the end far.
+_OUTER_LEAD = 0.6
+
+#: A face end is measured on sections parallel to the face only where the tube meets
+#: the face at more than ~24 degrees (|cos| of its angle to the face's normal): a
+#: shallower tube's face sections are longer than 2.5 diameters and run into the
+#: stack's other faces.
+_FACE_MIN_COS = 0.4
 
 
 def _tangents_at(q, idx):
@@ -204,9 +209,11 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step, outer=None,
                r_outer=None):
     """Continue the polyline ``q`` (ending at its last point) to a face or tip centre.
 
-    ``outer`` (the outer mask's field) and ``r_outer`` (its radius scale, um), when
-    given, place a closed tip's centre from the outer (basal) cap as well: the farther
-    of the two centres, never beyond the lumen's pole (see the module docstring).
+    ``ok_r`` = (stations, lumen radii) of the iteration's sections; ``fld`` the lumen
+    field; ``box`` the (lo, hi) box of pixel centres, um. ``outer`` (the outer mask's
+    field) and ``r_outer`` (its radius scale, um), when given, place a closed tip's
+    centre from the outer (basal) cap as well (see the module docstring). ``edt`` is
+    not used (tips are no longer fitted with a sphere); it is kept for the callers.
     """
     lo, hi = box
     back = max(2.0 * spacing, min(r_lumen, 0.25 * arc_length(q)[-1]))
@@ -228,18 +235,16 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step, outer=None,
         if np.any(polyline_distance(run, body) < r_lumen):
             return q
     if s_pole is None:
-        # the lumen reaches the stack's face: run straight to it
+        # the lumen reaches the stack's face: the face's own sections, else straight on
+        ext = _face_end(q, fld, t, box, spacing=spacing, r_lumen=r_lumen, step=step,
+                        back=back)
+        if ext is not None:
+            return np.concatenate([q, ext])
         ext = e + np.arange(1, int(np.floor(d_box / spacing)) + 1)[:, None] * spacing * t
         face = e + d_box * t
         return np.concatenate([q, ext, face[None]]) if d_box > 1e-9 else q
-    pts, radii = ok_r
-    s_centre = _lumen_centre(fld, edt, e, t, s_pole, pts, radii, r_lumen=r_lumen, step=step)
-    if outer is not None:
-        # the segmentation shortens a lumen's cap (sticks bridge its narrowing end),
-        # not the outer one's: the outer cap's centre, when it lies farther out
-        s_outer = _outer_centre(outer, q, e, t, s, ray, r_outer=r_outer, step=step)
-        if s_outer is not None:
-            s_centre = min(max(s_centre, s_outer), s_pole)
+    s_centre = _cap_centre(ok_r, q, e, t, s, ray, s_pole, r_lumen=r_lumen, step=step,
+                           outer=outer, r_outer=r_outer)
     centre = e + s_centre * t
     return _trim_or_extend(q, e, t, centre, spacing)
 

@@ -3,8 +3,8 @@
 Start from the minimal-width axis, resample it every ``spacing_um`` of arc length, cut
 the lumen with the plane perpendicular to the local tangent at each station, move the
 station to the indicator-weighted centroid of its cross-section, smooth lightly, close
-both ends (:mod:`.ends`), and iterate until the axis (away from its ends) moves less
-than ``tolerance_um`` and its ends less than half a voxel.
+both ends (:mod:`.ends`), and iterate until, in two iterations running, the axis (away
+from its ends) moves less than ``tolerance_um`` and its ends less than half a voxel.
 """
 
 from __future__ import annotations
@@ -40,9 +40,9 @@ class Refinement:
     iterations : int
         Iterations run.
     converged : bool
-        True when the last iteration moved the axis (apart from one lumen radius at
-        each end, which the end rules re-place) less than ``tolerance_um`` and its
-        ends less than half a voxel; False when it stopped at ``max_iterations`` or
+        True when the last two iterations each moved the axis (apart from one lumen
+        radius at each end, which the end rules re-place) less than ``tolerance_um``
+        and its ends less than half a voxel; False when it stopped at ``max_iterations`` or
         because the move stagnated (a voxel-scale limit cycle, typically a tip centre
         flipping by ~0.1 voxel).
     final_move_um : float
@@ -118,7 +118,7 @@ def refine_axis(
     it_step = max(step, r_lumen / 12.0)
     p = _dedupe(np.asarray(start_um, float))
     anchor = None if anchor_start_um is None else np.asarray(anchor_start_um, float)
-    best_move, stale = np.inf, 0
+    best_move, stale, calm = np.inf, 0, 0
     # iterates that are simple curves ordered along the tube, with their move;
     # the start (minimal-width axis) is the fallback of last resort
     valid = [(np.inf, float("nan"), p)]
@@ -166,7 +166,13 @@ def refine_axis(
         if progress is not None:
             progress(it + 1, max_iterations)
         final_move = move
-        if move < tolerance_um and end_move < max(tolerance_um, 0.5 * step):
+        # a fixed point is confirmed by a second calm iteration: after the end rules
+        # trimmed an end far back (a first tip centre placed from a station off the
+        # axis), the next iterate's end stretch lies close to the trimmed one although
+        # it is still swinging towards the axis (1.4 um off, then 0.45, then 0.04)
+        calm = calm + 1 if (move < tolerance_um
+                            and end_move < max(tolerance_um, 0.5 * step)) else 0
+        if calm >= 2:
             converged = last_valid
             break
         # voxel-scale limit cycles (a tip centre flipping by ~0.1 voxel): stop when
