@@ -18,30 +18,26 @@ Two methods:
     ``tolerance_um`` and its ends less than half a voxel. One global cutting direction is exact only
     for a straight tube: on a strongly bent ("banana") tube the minimal-width axis
     errs by several um near the tips, the refined one by < 1 um. A cross-section cut
-    by the stack's box has a biased centroid and is not used: near a face the axis is
-    extrapolated along its end tangent.
+    by the stack's box has a biased centroid and is not used: near a face the
+    sections parallel to the face place the axis (see "Ends").
 
 Ends (only ``'refined'`` places ends; 'minwidth' keeps the method text's points):
-where the tube leaves the stack the axis runs straight along its end tangent to the
-stack's face; at a closed bud tip it ends at the centre of the tip's cap. From the
-lumen: the centre of the largest sphere that fits the tip and touches its pole (for a
-hemispherical cap of radius R, R back from the pole), found with an anisotropic
-Euclidean distance transform of the lumen
-(``scipy.ndimage.distance_transform_edt(..., sampling=voxel_size_um)``, its bias
-calibrated on the measured cross-sections: the farthest point c from the pole on
-the end ray with EDT(c) >= |pole - c|), averaged with the centre implied by the
-shrinking cap cross-sections (radius sqrt(R^2 - a^2) at a past the centre). From the
-outer surface: the centre implied by the outer cap's cross-sections (radius measured
-1.5-2.2 outer radii behind its pole). The farther of the two, never beyond the lumen's
-pole. A segmentation can shorten the lumen's cap (the sticks bridge the lumen where it
-narrows towards the tip), not the outer one; a dim cell at the tip dents the outer cap
-instead; both move a centre back, never forward. On pipeline masks of bananas closed at
-both ends (flat and rising 25 degrees, 3 seeds, xy x z voxels of 0.6 x 1.5, 0.8 x 2 and
-1 x 3 um) of an earlier segmentation, whose lumen poles were 1.5-3 um short, the lumen
-alone ended up to 4.3 um short of the cap centre (36 caps, mean 2.5), with the outer cap
-0.03-1.2 um short (mean 0.6); with the current segmentation both 0-0.6 um (one cap 1.1 um;
-24 caps). On perfect masks either alone is within ~0.6 um.
-(:func:`~.tree.tree_axis`, a branched airway, places its bud tips from the lumen alone.)
+where the tube leaves the stack, its perpendicular sections are cut by the face over
+the last ~R cot(theta) of the tube (theta its angle to the face); there the axis
+follows the centroids of the lumen's sections *parallel* to the face (any plane cut of
+a cylinder has its centroid on the axis), through a least-squares line fitted from a
+lumen radius before the last perpendicular station to the face. A tube meeting the
+face at less than ~24 degrees is extrapolated along its end tangent to the face. At
+a closed bud tip the axis ends at the centre of the tip's cap: one radius behind the
+cap's pole on the end ray, for the lumen (its radius measured 1.5-2.2 radii behind the
+pole) and for the outer surface; the farther of the two, the outer's at most 0.6
+lumen radii beyond the lumen's. A segmentation can shorten the lumen's cap (the sticks
+bridge the lumen where it narrows, the dim-cell test takes lumen near the tip), a dim
+cell at the tip dents the outer cap: both move a centre back, never forward. Measured
+on the robustness stacks and a sweep of 44 more (other seeds, tilts 30-50 degrees,
+0.6 x 1.5 / 0.8 x 2 / 1 x 3 um voxels, 30 % dim cells, curved tubes cropped to leave
+through a face), ``benchmarks/bench_axis_ends.py``: see ``docs/method.md``.
+(:func:`~.tree.tree_axis`, a branched airway, places its bud tips and face ends the same way.)
 
 Per-station measurements come from the same perpendicular cross-sections: the
 lumen (outer) radius is ``sqrt(area / pi)`` of the lumen (outer = tissue | lumen)
