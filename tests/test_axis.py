@@ -941,3 +941,40 @@ def test_tip_centre_keeps_the_lumen_estimate_when_the_outer_cap_is_dented():
     axis, _ = tube.axis()
     d = [float(np.linalg.norm(axis.points_um[i] - p)) for i, p in ((0, p0), (-1, p1))]
     assert max(d) <= 1.0, d
+
+
+def test_curved_tube_leaving_through_the_top_face_ends_on_its_centre_line():
+    """A banana whose arms rise 60 degrees leaves the stack through the top (z) face
+    with both arms: the face's own sections place the ends (extrapolating the end
+    tangents of the bent arms missed the face points by 6.5 um)."""
+    tube = banana(tilt_deg=60.0, shift=(0.0, 0.0, 30.0))
+    z_face = (SHAPE[0] - 1) * VOXEL[0]
+    axis, _ = tube.axis()
+    ends = axis.points_um[[0, -1]]
+    assert np.allclose(ends[:, 2], z_face, atol=1e-6)
+    e = polyline_distance(ends, tube.line)
+    assert e.max() <= 1.0, e
+    mean, mx, cover = errors(axis, tube)
+    assert mean <= 0.5 and mx <= 2.0 and cover <= 2.0, (mean, mx, cover)
+
+
+def test_narrowed_tip_does_not_carry_the_end_past_the_cap_centre():
+    """A tip whose lumen lost its sides (the cap's radius at a past its centre is
+    sqrt(R^2 - a^2) (1 - 0.5 a / R), as the dim-cell test leaves some tips): the end is
+    the cap centre, one radius behind the pole. The largest sphere that fits such a tip
+    is small, and its centre lay beyond the cap's."""
+    p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
+    tube = capsule(p0, p1)
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    x, y, z = _grid(tube.lumen.shape, VOXEL)
+    rx, ry, rz = x - p1[0], y - p1[1], z - p1[2]
+    along = rx * t[0] + ry * t[1] + rz * t[2]
+    radial = np.sqrt(np.maximum(rx * rx + ry * ry + rz * rz - along * along, 0.0))
+    a = np.clip(along / R_LUMEN, 0.0, 1.0)
+    narrow = R_LUMEN * np.sqrt(1.0 - a * a) * (1.0 - 0.5 * a)
+    tube.lumen = tube.lumen & ~((along > 0.0) & (radial > narrow))
+    tube.loops = loops_from_lumen(tube.lumen)
+    axis, _ = tube.axis()
+    end = axis.points_um[-1]
+    assert (end - p1) @ t <= 1.0  # not past the centre
+    assert np.linalg.norm(end - p1) <= 1.0
