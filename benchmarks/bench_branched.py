@@ -51,6 +51,10 @@ VOXELS = {
     "0.6x1.5": ((1.5, 0.6, 0.6), (88, 430, 550)),
     "0.8x2": ((2.0, 0.8, 0.8), (66, 325, 410)),
     "1.0x3": ((3.0, 1.0, 1.0), (44, 260, 330)),
+    # the wider set's other voxel sizes, the same box
+    "0.7x1.75": ((1.75, 0.7, 0.7), (75, 372, 472)),
+    "0.9x2.5": ((2.5, 0.9, 0.9), (53, 289, 367)),
+    "1.2x3": ((3.0, 1.2, 1.2), (44, 217, 275)),
 }
 
 #: name -> (voxel key, branch angle, ratio, seed, parent direction, roll[, elevation])
@@ -68,19 +72,47 @@ STACKS = {
     "a68_r0.6_0.8x2": ("0.8x2", 68.0, 0.6, 11, -5.0, 25.0, -4.0),
     "a58_r0.9_0.6x1.5": ("0.6x1.5", 58.0, 0.9, 12, -30.0, 5.0),
 }
+#: the wider set: other seeds, voxel sizes (0.6-1.2 um in xy, 1.5-3 um in z), dim-cell
+#: fractions 0.05-0.35, parent directions all round the field, elevations -8..8 degrees,
+#: daughter rolls -45..50 degrees, lumen radii 14-18 um and walls 10-14 um.
+#: name -> (voxel key, branch angle, ratio, seed, parent direction, roll, elevation,
+#: dim-cell fraction, lumen radius, wall thickness)
+WIDE = {
+    "w21_a42_r0.62_0.7x1.75": ("0.7x1.75", 42.0, 0.62, 21, 70.0, -10.0, 0.0, 0.05, 16, 12),
+    "w22_a63_r0.83_0.9x2.5": ("0.9x2.5", 63.0, 0.83, 22, -55.0, 35.0, 6.0, 0.30, 17, 11),
+    "w23_a52_r0.7_1.2x3": ("1.2x3", 52.0, 0.70, 23, 120.0, 0.0, -3.0, 0.20, 16, 12),
+    "w24_a36_r0.88_0.6x1.5": ("0.6x1.5", 36.0, 0.88, 24, 85.0, -40.0, 0.0, 0.25, 16, 12),
+    "w25_a69_r0.66_0.8x2": ("0.8x2", 69.0, 0.66, 25, 160.0, 20.0, 8.0, 0.15, 16, 12),
+    "w26_a45_r0.6_1.0x3": ("1.0x3", 45.0, 0.60, 26, -80.0, -25.0, 0.0, 0.35, 15, 14),
+    "w27_a58_r0.77_0.7x1.75": ("0.7x1.75", 58.0, 0.77, 27, 5.0, 50.0, -6.0, 0.10, 16, 12),
+    "w28_a39_r0.72_0.9x2.5": ("0.9x2.5", 39.0, 0.72, 28, 50.0, -5.0, 0.0, 0.28, 14, 10),
+    "w29_a55_r0.9_0.8x2": ("0.8x2", 55.0, 0.90, 29, -100.0, 10.0, 3.0, 0.22, 16, 12),
+    "w30_a66_r0.8_1.2x3": ("1.2x3", 66.0, 0.80, 30, 30.0, -35.0, 0.0, 0.12, 16, 12),
+    "w31_a48_r0.6_0.6x1.5": ("0.6x1.5", 48.0, 0.60, 31, -150.0, 0.0, 5.0, 0.18, 18, 13),
+    "w32_a61_r0.68_1.0x3": ("1.0x3", 61.0, 0.68, 32, 100.0, 45.0, -8.0, 0.08, 16, 12),
+}
 QUICK = ["a50_r0.75_0.8x2", "a45_r0.9_0.6x1.5", "a40_r0.8_1.0x3"]
+SETS = {"old": list(STACKS), "wide": list(WIDE), "all": list(STACKS) + list(WIDE)}
+
+
+def stack_params(name):
+    """The keyword arguments of ``make_synthetic_stack('ybranch', ...)`` for a named stack."""
+    if name in STACKS:
+        vk, angle, ratio, seed, direction, roll, *rest = STACKS[name]
+        elevation, dim, lumen_r, wall = (rest[0] if rest else 0.0), 0.1 + 0.02 * seed, 16, 12
+    else:
+        vk, angle, ratio, seed, direction, roll, elevation, dim, lumen_r, wall = WIDE[name]
+    voxel, shape = VOXELS[vk]
+    return dict(
+        shape=shape, voxel_size_um=voxel, lumen_radius_um=float(lumen_r),
+        wall_thickness_um=float(wall), angle_deg=direction, elevation_deg=elevation,
+        branch_angle_deg=angle, branch_ratio=ratio, branch_roll_deg=roll,
+        dark_cell_fraction=dim, n_wall_specks=10, n_lumen_specks=4, seed=seed,
+    )
 
 
 def make_stack(name):
-    vk, angle, ratio, seed, direction, roll, *rest = STACKS[name]
-    voxel, shape = VOXELS[vk]
-    return make_synthetic_stack(
-        "ybranch", shape=shape, voxel_size_um=voxel, lumen_radius_um=16.0,
-        wall_thickness_um=12.0, angle_deg=direction, elevation_deg=rest[0] if rest else 0.0,
-        branch_angle_deg=angle, branch_ratio=ratio,
-        branch_roll_deg=roll, dark_cell_fraction=0.1 + 0.02 * seed, n_wall_specks=10,
-        n_lumen_specks=4, seed=seed,
-    )
+    return make_synthetic_stack("ybranch", **stack_params(name))
 
 
 def _truth_loops(lumen):
@@ -239,7 +271,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--mask", choices=["pipeline", "truth"], default="pipeline")
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
-    ap.add_argument("--only", nargs="+", choices=list(STACKS))
+    ap.add_argument("--set", choices=list(SETS), default="old",
+                    help="old: the first twelve stacks; wide: twelve more of other seeds, "
+                         "voxel sizes, dim-cell fractions, radii and orientations; all: both")
+    ap.add_argument("--only", nargs="+", choices=SETS["all"])
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--no-peer", action="store_true", help="score our tree only")
     ap.add_argument("--cache", metavar="DIR",
@@ -253,7 +288,7 @@ def main(argv=None):
         print("bench_branched: the skeleton peer needs skan: pip install \"airwayimg[bench]\"",
               file=sys.stderr)
         return 2
-    names = args.only or (QUICK if args.quick else list(STACKS))
+    names = args.only or (QUICK if args.quick else SETS[args.set])
     rows = []
     cols = ["cov0", "cov1", "cov2", "mean0", "max0", "mean1", "max1", "mean2", "max2", "bp",
             "spur", "dR%", "dRm%", "mask%", "s", "cpu_s"]
