@@ -1,12 +1,16 @@
 """Branched airways: our axis tree against a skeleton tree (scikit-image + skan).
 
-Run:  python benchmarks/bench_branched.py [--mask pipeline|truth] [--quick] [--json out.json]
+Run:  python benchmarks/bench_branched.py [--mask pipeline|truth] [--set old|wide|all]
+      [--quick] [--cache DIR] [--json out.json]
 
 Needs the ``bench`` extra for the peer (``pip install "airwayimg[bench]"``: skan, BSD-3).
 
 Stacks: ``make_synthetic_stack('ybranch')`` at branch angles 35-70 degrees, daughter /
 parent lumen ratios 0.6-0.9, several seeds and orientations, at the three voxel sizes
-0.6 x 1.5, 0.8 x 2 and 1.0 x 3 um (xy x z), with dim cells, noise and specks. Both
+0.6 x 1.5, 0.8 x 2 and 1.0 x 3 um (xy x z), with dim cells, noise and specks (``--set
+old``, the default); ``--set wide`` twelve more of other seeds, voxel sizes (also 0.7 x 1.75,
+0.9 x 2.5 and 1.2 x 3 um), dim-cell fractions (0.05-0.35), lumen radii (14-18 um), walls
+(10-14 um), parent directions, elevations and daughter rolls; ``--set all`` both. Both
 methods work on the same lumen mask: ``--mask pipeline`` (default) the one
 ``reconstruct_stack`` segments from the image (as a user's run), ``--mask truth`` the
 truth lumen (the centre-line methods alone, without the segmentation's losses).

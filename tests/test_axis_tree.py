@@ -181,6 +181,32 @@ def test_short_bump_is_pruned():
     bud = ((zz - 15) ** 2 + (xx - 80) ** 2 < 25) & (yy >= 30) & (yy <= 70)
     g = skeleton_graph(tube | bud, (1.0, 1.0, 1.0))
     assert g.n_junctions == 1 and len(g.edges) == 3
+    # an outer mask (tip reach counted): the bump is still a spur, the bud a branch
+    g = skeleton_graph(tube | bump, (1.0, 1.0, 1.0), fill_holes=True)
+    assert g.n_junctions == 0 and len(g.edges) == 1
+    g = skeleton_graph(tube | bud, (1.0, 1.0, 1.0), fill_holes=True)
+    assert g.n_junctions == 1 and len(g.edges) == 3
+
+
+def test_tip_reach_keeps_a_wide_bud_whose_skeleton_stops_short():
+    """A terminal edge protruding less than a radius beyond its junction is a spur,
+    unless (tip reach) the mask reaches a radius beyond its tip: the thinned outer tube
+    of a wide bud at a shallow angle forks far up the bud and stops short of its cap."""
+    from airwayimg.reconstruct.axis.skeleton import _prune
+
+    nodes = np.array([[0.0, 0, 0], [-100, 0, 0], [100, 0, 0], [0, 20, 0]])
+    node_r = np.array([10.0, 10, 10, 12])
+    edges = [(0, 1), (0, 2), (0, 3)]
+    paths = [np.linspace(nodes[0], nodes[k], 41) for k in (1, 2, 3)]
+
+    def tip_radius(r_tip):
+        # the mask's radius: 10 um along the tube (y = 0), r_tip at the edge's end
+        return lambda p: np.where(np.asarray(p)[:, 1] > 19.0, r_tip, 10.0)
+
+    r = 15.0  # 20 um edge - 10 um junction radius = 10 um < r: a spur by length alone
+    for reach, r_tip, junctions in ((False, 12.0, 0), (True, 12.0, 1), (True, 1.0, 0)):
+        got = _prune(nodes, node_r, edges, paths, r, tip_radius(r_tip), tip_reach=reach)
+        assert int(np.count_nonzero(got[1] >= 3)) == junctions, (reach, r_tip)
 
 
 def test_mesh_axis_lines_carry_branch_id(tree_case):

@@ -91,8 +91,9 @@ class SkeletonGraph:
         def cost(path):
             return float(tree.query(path, k=1)[0].mean())
 
-        nodes, node_r, edges, paths, radius_at = self._raw
-        graph = _prune(nodes, node_r, edges, paths, self.radius_um, radius_at, cost)
+        nodes, node_r, edges, paths, radius_at, tip_reach = self._raw
+        graph = _prune(nodes, node_r, edges, paths, self.radius_um, radius_at, cost,
+                       tip_reach=tip_reach)
         return SkeletonGraph(*graph[:4], radius_um=self.radius_um, spacing_um=self.spacing_um,
                              n_pruned=graph[4], node_radius_um=graph[5], n_cycles=graph[6],
                              _raw=self._raw)
@@ -259,7 +260,7 @@ def _fill_across(mask):
 
 
 def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
-                   stack_shape=None, fill_holes=False) -> SkeletonGraph:
+                   stack_shape=None, fill_holes=False, tip_reach=None) -> SkeletonGraph:
     """Pruned skeleton tree of the lumen (see the module notes).
 
     Parameters
@@ -282,6 +283,16 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
         Fill the holes of the coarse mask's 2-D slices along each axis first (for an
         outer mask, whose inside may lack a lumen the segmentation missed: its
         skeleton is then a centre line, not a medial surface of the wall).
+    tip_reach : bool, optional
+        Measure a terminal edge's protrusion beyond its junction to the mask's end
+        (its length plus the mask's radius at its tip) instead of to the skeleton's
+        end. Default: ``fill_holes``. The thinned outer tube of a bud that leaves its
+        parent at a shallow angle (35-40 degrees, a daughter of 0.9 of the parent's
+        radius) forks only where the two outer tubes part, far up the daughter, and
+        its end stops about an outer radius short of the cap: the skeleton edge then
+        protrudes less than an outer radius although the bud stands out of the
+        parent by two. A bump of a rough surface ends at the surface (its tip radius
+        is small) and is pruned either way.
 
     Returns
     -------
@@ -393,10 +404,11 @@ def skeleton_graph(lumen, voxel_size_um, *, radius_um=None, origin_px=None,
         idx = np.clip(np.rint(np.asarray(pts_um)[:, ::-1] / h).astype(int) - first, 0, top)
         return edt[tuple(idx.T)] + 0.5 * h
 
-    graph = _prune(nodes, node_r, edges, paths, radius_skel, radius_at)
+    tip_reach = bool(fill_holes if tip_reach is None else tip_reach)
+    graph = _prune(nodes, node_r, edges, paths, radius_skel, radius_at, tip_reach=tip_reach)
     return SkeletonGraph(*graph[:4], radius_um=radius_skel, spacing_um=h, n_pruned=graph[4],
                          node_radius_um=graph[5], n_cycles=graph[6],
-                         _raw=(nodes, node_r, edges, paths, radius_at))
+                         _raw=(nodes, node_r, edges, paths, radius_at, tip_reach))
 
 
 def _length(p):
@@ -415,11 +427,12 @@ def _thin(path, base_r, r, radius_at):
     return bool(len(beyond) and np.median(radius_at(beyond)) < 0.45 * r)
 
 
-def _prune(nodes, node_r, edges, paths, r, radius_at=None, cost=None):
+def _prune(nodes, node_r, edges, paths, r, radius_at=None, cost=None, tip_reach=False):
     """Remove spurs and cycles; merge two-edge nodes. Returns the compacted tree.
 
     Each cycle loses its edge of the highest ``cost(path)`` (default: the shortest
-    edge, i.e. the cost is minus the length)."""
+    edge, i.e. the cost is minus the length). With ``tip_reach`` a terminal edge's
+    protrusion counts the mask's radius at its tip (see :func:`skeleton_graph`)."""
     edges = [tuple(e) for e in edges]
     paths = list(paths)
     n_pruned = 0
@@ -470,6 +483,8 @@ def _prune(nodes, node_r, edges, paths, r, radius_at=None, cost=None):
                 if deg[tip] == 1 and deg[base] >= 3:
                     protrusion = _length(paths[i]) - node_r[base]
                     from_base = paths[i] if edges[i][0] == base else paths[i][::-1]
+                    if tip_reach and radius_at is not None:
+                        protrusion += float(radius_at(from_base[-1:])[0])
                     if protrusion < r or _thin(from_base, node_r[base], r, radius_at):
                         spurs.append((protrusion, i))
         if spurs:
