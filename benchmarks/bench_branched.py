@@ -95,7 +95,8 @@ WIDE = {
     "w31_a48_r0.6_0.6x1.5": ("0.6x1.5", 48.0, 0.60, 31, -150.0, 0.0, 5.0, 0.18, 18, 13),
     "w32_a61_r0.68_1.0x3": ("1.0x3", 61.0, 0.68, 32, 100.0, 45.0, -8.0, 0.08, 16, 12),
 }
-QUICK = ["a50_r0.75_0.8x2", "a45_r0.9_0.6x1.5", "a40_r0.8_1.0x3"]
+#: a cheap cross-section of both sets (each voxel size class, a wide shallow daughter)
+QUICK = ["a50_r0.75_0.8x2", "a40_r0.8_1.0x3", "w24_a36_r0.88_0.6x1.5", "w30_a66_r0.8_1.2x3"]
 SETS = {"old": list(STACKS), "wide": list(WIDE), "all": list(STACKS) + list(WIDE)}
 
 
@@ -271,6 +272,19 @@ def _or_inf(values):
     return [v if np.isfinite(v) else np.inf for v in values]
 
 
+#: The targets, each a test of one scored row (a branch without a figure, not found,
+#: fails)
+TARGETS = {
+    "covered>=90%": lambda r: min(r["cov0"], r["cov1"], r["cov2"]) >= 0.9,
+    "mean<=1": lambda r: max(_or_inf([r["mean0"], r["mean1"], r["mean2"]])) <= 1.0,
+    "max<=3": lambda r: max(_or_inf([r["max0"], r["max1"], r["max2"]])) <= 3.0,
+    "bp<=3": lambda r: r["bp"] <= 3.0,
+    "no spur": lambda r: r["spur"] == 0,
+    "radius<=3%": lambda r: r["dR%"] <= 3.0,
+    "radius<=3% of the mask's": lambda r: r.get("dRm%", np.nan) <= 3.0,
+}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--mask", choices=["pipeline", "truth"], default="pipeline")
@@ -333,16 +347,7 @@ def main(argv=None):
     print("\ntargets met (stacks):")
     for method in ("ours",) if args.no_peer else ("ours", "skeleton"):
         mine = [r for r in rows if r["method"] == method and "error" not in r]
-        # a branch without a figure (not found) fails the target
-        checks = {
-            "covered>=90%": lambda r: min(r["cov0"], r["cov1"], r["cov2"]) >= 0.9,
-            "mean<=1": lambda r: max(_or_inf([r["mean0"], r["mean1"], r["mean2"]])) <= 1.0,
-            "max<=3": lambda r: max(_or_inf([r["max0"], r["max1"], r["max2"]])) <= 3.0,
-            "bp<=3": lambda r: r["bp"] <= 3.0,
-            "no spur": lambda r: r["spur"] == 0,
-            "radius<=3%": lambda r: r["dR%"] <= 3.0,
-            "radius<=3% of the mask's": lambda r: r.get("dRm%", np.nan) <= 3.0,
-        }
+        checks = TARGETS
         print(f"  {method:8s} " + ", ".join(
             f"{k} {sum(bool(f(r)) for r in mine)}/{len(names)}" for k, f in checks.items()))
     if args.json:
