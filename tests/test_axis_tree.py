@@ -390,3 +390,28 @@ def test_partition_by_blocks_is_the_voxel_rule(tree_case):
         n_lost.append(int(np.count_nonzero(lumen[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
                                            & ~sub)))
     assert min(n_lost) > 0  # each path does lose the other's voxels near the junction
+
+
+def test_stand_in_keeps_clear_of_a_face_its_tube_grazes():
+    """A hollow outer tube (its lumen lost) cut along its side by the bottom face: the
+    stand-in for the lumen must not run along that face (every section of it would be
+    cut by the box and place no station), and stays on the tube's centre line."""
+    from airwayimg.reconstruct.axis.pieces import outer_stand_in
+
+    voxel = np.array([2.0, 1.0, 1.0])  # (dz, dy, dx) um
+    zz, yy, xx = np.mgrid[:24, :90, :120]
+    z_um, y_um = zz * voxel[0], yy * voxel[1]
+    centre_z, centre_y, r_lumen, r_outer = 18.0, 45.0, 14.0, 24.0  # bottom of the wall below z=0
+    d = np.hypot(z_um - centre_z, y_um - centre_y)
+    shell = (d <= r_outer) & (d > r_lumen)  # the outer mask with no lumen in it
+    gaps = np.stack([np.arange(20.0, 100.0, 2.0), np.full(40, centre_y),
+                     np.full(40, centre_z)], axis=1)  # (x, y, z) um on the centre line
+    got = outer_stand_in(shell, gaps, voxel, (0, 0, 0), r_outer - r_lumen, 1.3 * r_outer)
+    assert got.sum() > 1000
+    assert not got[0].any()  # clear of the face slice
+    # still a tube on the centre line: its middle in y on the axis, its top a lumen
+    # radius above it
+    _, gy, _ = np.nonzero(got)
+    assert abs(gy.mean() * voxel[1] - centre_y) < 0.5
+    top_um = np.flatnonzero(got.any(axis=(1, 2)))[-1] * voxel[0]
+    assert abs(top_um - (centre_z + r_lumen)) <= voxel[0]

@@ -228,7 +228,14 @@ def outer_stand_in(outer, gap_um, voxel_size_um, origin_px, wall_um, reach_um):
     idx = np.clip(np.rint(c).astype(int) - lo, 0, np.array(filled.shape) - 1)
     seeds[tuple(idx.T)] = False
     near = ndimage.distance_transform_edt(seeds, sampling=voxel) <= reach_um
-    out[box] = filled & (depth >= wall_um) & near
+    # a stand-in must stay a voxel clear of the box's faces: where the tube is cut along
+    # its side by a face it only grazes (a parent leaving through an edge of the box),
+    # the depth beyond the face is unknown and the stand-in would run along the face,
+    # and a section cut by the box places no station (the stand-in's whole stretch was
+    # then extrapolated along a tangent: w22 of the branched benchmark, 7.5 um off)
+    clear = np.zeros(filled.shape, bool)
+    clear[1:-1, 1:-1, 1:-1] = True
+    out[box] = filled & (depth >= wall_um) & near & clear
     return out
 
 
