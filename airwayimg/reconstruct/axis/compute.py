@@ -407,7 +407,8 @@ def compute_axis(
         if len(gaps):
             wall_um = max(outer_graph.radius_um - graph.radius_um, 0.0)
             lumen_axis = lumen | outer_stand_in(outer, gaps, voxel, origin, wall_um,
-                                                _STAND_IN_RADII * outer_graph.radius_um)
+                                                _STAND_IN_RADII * outer_graph.radius_um,
+                                                lumen=lumen)
             graph = skeleton_graph(lumen_axis, voxel, origin_px=origin, stack_shape=shape,
                                    radius_um=graph.radius_um)
     if graph is not None and graph.n_junctions > 0:

@@ -198,10 +198,12 @@ def lumen_gaps(lumen, outer_graph, voxel_size_um, origin_px, stack_shape, min_le
     return pts[np.isin(comp, good)] if good else np.zeros((0, 3))
 
 
-def outer_stand_in(outer, gap_um, voxel_size_um, origin_px, wall_um, reach_um):
+def outer_stand_in(outer, gap_um, voxel_size_um, origin_px, wall_um, reach_um, lumen=None):
     """A stand-in for the lumen near the points ``gap_um``: the voxels of the filled
     outer tube deeper than ``wall_um`` inside it and within ``reach_um`` of a point, a
-    (Z, Y, X) bool mask of the box of ``outer`` (see the module notes)."""
+    (Z, Y, X) bool mask of the box of ``outer`` (see the module notes). Given the
+    segmented ``lumen`` (the same array as ``outer``), the stand-in stays off each
+    face of the array that the lumen does not reach anywhere."""
     from scipy import ndimage
 
     from .skeleton import _fill_across
@@ -228,13 +230,19 @@ def outer_stand_in(outer, gap_um, voxel_size_um, origin_px, wall_um, reach_um):
     idx = np.clip(np.rint(c).astype(int) - lo, 0, np.array(filled.shape) - 1)
     seeds[tuple(idx.T)] = False
     near = ndimage.distance_transform_edt(seeds, sampling=voxel) <= reach_um
-    # a stand-in must stay a voxel clear of the box's faces: where the tube is cut along
-    # its side by a face it only grazes (a parent leaving through an edge of the box),
-    # the depth beyond the face is unknown and the stand-in would run along the face,
-    # and a section cut by the box places no station (the stand-in's whole stretch was
-    # then extrapolated along a tangent: w22 of the branched benchmark, 7.5 um off)
-    clear = np.zeros(filled.shape, bool)
-    clear[1:-1, 1:-1, 1:-1] = True
+    # the depth beyond a stack face is unknown (the padding above takes the tube on as
+    # it is at the face): where the face cuts the outer tube along its side (a parent
+    # leaving through an edge of the box) the stand-in would run along the face, where
+    # every section of it is cut by the box and places no station. So it stays off a
+    # face the segmented lumen meets nowhere (where the lumen meets it, the tube lies
+    # against that face and its sections there are cut anyway: left as before)
+    clear = np.ones(filled.shape, bool)
+    for ax in range(3):
+        for at, is_face in ((0, lo[ax] == 0), (-1, hi[ax] == shape[ax])):
+            face = [slice(None)] * 3
+            face[ax] = at
+            if is_face and (lumen is None or not np.take(lumen, at, axis=ax).any()):
+                clear[tuple(face)] = False
     out[box] = filled & (depth >= wall_um) & near & clear
     return out
 
