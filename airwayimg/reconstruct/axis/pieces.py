@@ -15,7 +15,9 @@ the filled outer tube deeper than the wall thickness (the median outer radius of
 outer skeleton minus the lumen's): a tube of the lumen's size on the outer tube's
 centre line, within 1.3 outer radii of the gaps' outer skeleton. The topology
 (skeleton graph) and the refinement see the lumen plus its stand-in; the radii are
-measured on the lumen alone (none in a gap: NaN).
+measured on the lumen alone (none in a gap: NaN). The stand-in stays off a stack face the
+segmented lumen meets nowhere: the outer tube's depth beyond a face is unknown, and a
+stand-in along a face that cuts the outer tube's side has every section cut by the box.
 """
 
 from __future__ import annotations
