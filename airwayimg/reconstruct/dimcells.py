@@ -30,9 +30,9 @@ from scipy import ndimage as ndi
 from .._validate import check_positive
 from .distance import ball_closing, ball_opening, distance_inside_um
 
-__all__ = ["DIM_TESTS", "DimCellParams", "above_reference", "dark_window_mean",
-           "dim_above_lumen", "dim_cells_outside", "dim_pockets",
-           "far_from_bright", "median_dim_test"]
+__all__ = ["DIM_TESTS", "DimCellParams", "above_reference", "bright_distance_um",
+           "dark_window_mean", "dim_above_lumen", "dim_cells_outside", "dim_interface",
+           "dim_pockets", "far_from_bright", "median_dim_test"]
 
 #: Choices of ``LumenParams.dim_test``: the dark-voxel window mean against its local
 #: noise (default), the 5 x 5 in-plane median, or the window mean against the lumen's
@@ -50,6 +50,12 @@ DIM_BLOB_UM = 1.5
 Z_BLUR_RATIO = 2.0
 #: Half-width (um) of the in-plane window of the local mean.
 DIM_WINDOW_UM = 3.0
+#: :func:`dim_pockets` with distances: pocket voxels this close (um) to bright tissue
+#: are not averaged (the blur there depends on the neighbour's own brightness).
+POCKET_NEAR_UM = 1.0
+#: Bins (um) of the core lumen's rise with the distance from bright tissue.
+PROFILE_BIN_UM = 0.25
+_PROFILE_MIN = 50
 #: The exterior reference: dark voxels this far (um) beyond the closed outer region.
 _SHELL_UM = 10.0
 
@@ -100,14 +106,29 @@ def median_dim_test(image, lumen, k):
     return med > level + k * max(spread, 1e-6)
 
 
-def far_from_bright(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
-    """Voxels more than ``DIM_MARGIN_UM`` from every ``bright`` voxel, z distances
-    divided by ``Z_BLUR_RATIO`` (the blur of a bright wall above or below reaches
-    farther than beside it)."""
+def bright_distance_um(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
+    """Distance (um) of each voxel from the nearest ``bright`` voxel, z distances divided
+    by ``Z_BLUR_RATIO`` (the blur of a bright wall above or below reaches farther than
+    beside it), capped at ``DIM_MARGIN_UM + 1``; 0 on bright voxels.
+
+    Examples
+    --------
+    >>> b = np.zeros((5, 1, 9), bool); b[2, 0, 0] = True
+    >>> d = bright_distance_um(b, voxel_size_um=(2.0, 1.0, 1.0))
+    >>> float(d[2, 0, 0]), float(d[2, 0, 2]), float(d[3, 0, 0]), float(d[2, 0, 8])
+    (0.0, 2.0, 1.0, 3.0)
+    """
     dz, dy, dx = (float(v) for v in voxel_size_um)
     return distance_inside_um(~np.asarray(bright, dtype=bool),
                               voxel_size_um=(dz / Z_BLUR_RATIO, dy, dx),
-                              cap_um=DIM_MARGIN_UM + 1.0, workers=workers) > DIM_MARGIN_UM
+                              cap_um=DIM_MARGIN_UM + 1.0, workers=workers)
+
+
+def far_from_bright(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
+    """Voxels more than ``DIM_MARGIN_UM`` from every ``bright`` voxel
+    (:func:`bright_distance_um`)."""
+    return bright_distance_um(bright, voxel_size_um=voxel_size_um,
+                              workers=workers) > DIM_MARGIN_UM
 
 
 def dark_window_mean(image, weights, *, voxel_size_um):
@@ -222,7 +243,7 @@ def dim_above_lumen(image, dark, far, reference, k, *, voxel_size_um) -> np.ndar
     return judged & (mean - np.float32(level) > limit)
 
 
-def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
+def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20, near_um=None):
     """Labels of the pockets whose mean exceeds the lumen's around them by ``k`` deviations.
 
     A window of 50-80 voxels sees a dim cell only when it is brighter than the lumen by
@@ -251,7 +272,16 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
     voxel_size_um : tuple of 3 float
         ``(dz, dy, dx)`` in um.
     min_voxels : int
-        Pockets with fewer ``far`` voxels are not judged.
+        Pockets with fewer voxels averaged are not judged.
+    near_um : (Z, Y, X) ndarray of float, optional
+        The distance of each voxel from bright tissue (:func:`bright_distance_um`).
+        When given, the voxels averaged are those more than ``POCKET_NEAR_UM`` from
+        bright tissue, not only the ``far`` ones, each less the rise the blur gives the
+        core lumen at its distance (the median, in bins of ``PROFILE_BIN_UM``, of the
+        core's voxels less the lumen's level around them; 0 beyond ``DIM_MARGIN_UM``).
+        A dim cell beside the lumen in a slice cut lengthwise through a tube's wall
+        has bright cells above or below it in the next slice: none of its voxels is
+        ``far``, and it went unjudged into the lumen.
 
     Returns
     -------
@@ -288,11 +318,18 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
         se2 = var_core / (float(np.median(wfill[judged])) * n_window)
         extra2 = max(s2 - se2, 0.0)
     del mean, mean2, wfill, judged
-    sel = (lab > 0) & np.asarray(far, dtype=bool) & np.isfinite(level)
+    if near_um is None:
+        sel = (lab > 0) & np.asarray(far, dtype=bool) & np.isfinite(level)
+        vals = img[sel]
+    else:
+        near = np.asarray(near_um, dtype=np.float32)
+        sel = (lab > 0) & (near > POCKET_NEAR_UM) & np.isfinite(level)
+        rise = _blur_rise(img, level, near, np.asarray(core, dtype=bool))
+        vals = img[sel] - rise(near[sel])
     li = lab[sel]
     cnt = np.bincount(li, minlength=n + 1).astype(float)
-    tot = np.bincount(li, weights=img[sel], minlength=n + 1)
-    tot2 = np.bincount(li, weights=img[sel].astype(np.float64) ** 2, minlength=n + 1)
+    tot = np.bincount(li, weights=vals, minlength=n + 1)
+    tot2 = np.bincount(li, weights=vals.astype(np.float64) ** 2, minlength=n + 1)
     lev = np.bincount(li, weights=level[sel], minlength=n + 1)
     ok = cnt >= max(int(min_voxels), 2)
     c = np.maximum(cnt, 1.0)
@@ -302,6 +339,32 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
     out = ok & (m - lev / c > k * dev)
     out[0] = False
     return out
+
+
+def _blur_rise(image, level, near_um, core):
+    """The rise of the core lumen above its level with the distance from bright tissue.
+
+    Returns a function of the distance (um): the median of ``image - level`` over the
+    ``core`` voxels in each bin of ``PROFILE_BIN_UM`` between ``POCKET_NEAR_UM`` and
+    ``DIM_MARGIN_UM`` (a bin holding fewer than ``_PROFILE_MIN`` voxels takes the value
+    of the bin beyond it), 0 beyond ``DIM_MARGIN_UM``.
+    """
+    edges = np.arange(POCKET_NEAR_UM, DIM_MARGIN_UM + 1e-6, PROFILE_BIN_UM)
+    nb = len(edges) - 1
+    sel = core & (near_um > POCKET_NEAR_UM) & (near_um <= DIM_MARGIN_UM) & np.isfinite(level)
+    d = near_um[sel]
+    r = image[sel] - level[sel]
+    b = np.clip(np.searchsorted(edges, d, side="left") - 1, 0, nb - 1)
+    rise = np.zeros(nb + 1, np.float32)  # the last entry: beyond DIM_MARGIN_UM
+    for i in range(nb - 1, -1, -1):
+        ri = r[b == i]
+        rise[i] = float(np.median(ri)) if ri.size >= _PROFILE_MIN else rise[i + 1]
+
+    def at(dist):
+        i = np.clip(np.searchsorted(edges, dist, side="left") - 1, 0, nb - 1)
+        return np.where(dist > DIM_MARGIN_UM, np.float32(0), rise[i])
+
+    return at
 
 
 def window_half(voxel_size_um):
@@ -437,3 +500,160 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
     keep[np.unique(labels[touch])] = True
     keep[0] = False
     return keep[labels]
+
+
+#: :func:`dim_interface`: the lumen side of a dim interface is judged this deep, px.
+INTERFACE_DEPTH_PX = 3
+
+
+def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
+                  min_voxels: int = 20) -> np.ndarray:
+    """The voxels of the recovered lumen that belong to the dim cells beside it.
+
+    A dim cell against the lumen shows no edge in the threshold mask: the balls of the
+    recovery bulge into it, and a window mean straddling the two sees half the cell's
+    contrast, so the skin of the cell beside the lumen (1-2 px) passed for lumen (+2-4 %
+    lumen volume on tubes with 25-30 % dim cells at 1 x 3 um voxels). Here the edge
+    between the two is placed where the intensity is half-way between the lumen's
+    level and the cell's, measured on profiles across the interface pooled over each
+    stretch of it.
+
+    The unreached dark voxels of the envelope (``dark & ~reached``: dim cells, flagged
+    or not) touching ``reached`` are the cells. Each voxel within ``INTERFACE_DEPTH_PX``
+    pixels of them, in its slice, has a coordinate across the interface (its in-plane
+    distance to the other side less half a pixel: negative in the lumen, positive in
+    the cell) and a stretch (the 3-D component of the cells it is nearest to; tiles
+    of 12 and 24 um, pooling fewer voxels, took half and a third as much of the
+    excess on a 1 x 3 um stack with 26 % dim cells). Voxels closer than ``POCKET_NEAR_UM`` to bright
+    tissue are not used; each value is the image less the core lumen's level around it
+    and less the blur's rise at its distance from bright tissue (as
+    :func:`dim_pockets`). A stretch whose cell side (coordinates > 0) exceeds the lumen
+    level by ``k`` deviations of its mean is a dim cell of contrast ``D``; then, from
+    the interface into the lumen, each 1-px bin of coordinates whose mean exceeds
+    ``D / 2`` is the cell's, up to the first that does not.
+
+    Parameters
+    ----------
+    reached : (Z, Y, X) ndarray of bool
+        The recovered lumen.
+    dark : (Z, Y, X) ndarray of bool
+        The dark voxels of the envelope (the lumen, dim cells).
+    image : (Z, Y, X) ndarray
+        Background-flattened stack.
+    near_um : (Z, Y, X) ndarray of float
+        Distance from bright tissue (:func:`bright_distance_um`).
+    core : (Z, Y, X) ndarray of bool
+        The lumen no dim cell can be (its level is the reference).
+    k : float
+        Deviations.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    min_voxels : int
+        A stretch needs this many voxels on each side of its interface.
+
+    Returns
+    -------
+    (Z, Y, X) ndarray of bool
+        Voxels of ``reached`` to take out of the lumen (empty when none).
+
+    Examples
+    --------
+    A lumen (level 0) beside a dim cell 0.04 above it (noise 0.04) into which the
+    lumen reaches 2 px too far: those 2 px go back to the cell, none beyond.
+
+    >>> rng = np.random.default_rng(2)
+    >>> img = rng.normal(0, 0.04, (4, 40, 60)).astype(np.float32)
+    >>> img[:, :, 30:] += 0.04                                    # the cell: x >= 30
+    >>> reached = np.zeros(img.shape, bool); reached[:, :, :32] = True
+    >>> dark = np.ones(img.shape, bool)
+    >>> near = np.full(img.shape, 3.0, np.float32)
+    >>> core = np.zeros(img.shape, bool); core[:, :, :28] = True
+    >>> out = dim_interface(reached, dark, img, near, core, 2.5,
+    ...                     voxel_size_um=(2.0, 1.0, 1.0))
+    >>> bool(out[:, :, 30:32].all()), int(out[:, :, :30].sum())
+    (True, 0)
+    """
+    r = np.asarray(reached, dtype=bool)
+    cells = np.asarray(dark, dtype=bool) & ~r
+    out = np.zeros(r.shape, bool)
+    if not cells.any() or not r.any():
+        return out
+    _dz, dy, dx = (float(v) for v in voxel_size_um)
+    px = float(np.sqrt(dy * dx))
+    img = np.asarray(image, dtype=np.float32)
+    near = np.asarray(near_um, dtype=np.float32)
+    ref = np.asarray(core, dtype=bool) & (near > DIM_MARGIN_UM)
+    if np.count_nonzero(ref) < 100:
+        return out
+    # the cells that touch the lumen, their 3-D components cut into tiles
+    touch = ndi.binary_dilation(r, structure=ndi.generate_binary_structure(3, 1)) & cells
+    comp, n = ndi.label(cells)
+    if n == 0:
+        return out
+    keep = np.zeros(n + 1, bool)
+    keep[np.unique(comp[touch])] = True
+    keep[0] = False
+    comp = np.where(keep[comp], comp, 0)
+    if not comp.any():
+        return out
+    # the level of the core lumen around each voxel and the blur's rise near bright tissue
+    half = window_half(voxel_size_um)
+    size = (1, 6 * half[1] + 1, 6 * half[2] + 1)
+    w = ref.astype(np.float32)
+    num = ndi.uniform_filter(img * w, size=size, mode="nearest")
+    fill = ndi.uniform_filter(w, size=size, mode="nearest")
+    level = np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.nan)
+    del num, fill, w
+    rise = _blur_rise(img, level, near, np.asarray(core, dtype=bool))
+    # in-plane coordinates across the interface and the nearest cell component
+    depth = INTERFACE_DEPTH_PX
+    coord = np.full(r.shape, np.nan, np.float32)
+    owner = np.zeros(r.shape, np.int64)
+    for z in range(r.shape[0]):
+        cz = comp[z] > 0
+        if not cz.any() or not r[z].any():
+            continue
+        d_l, (iy, ix) = ndi.distance_transform_edt(~cz, sampling=(dy, dx), return_indices=True)
+        d_c, (jy, jx) = ndi.distance_transform_edt(~r[z], sampling=(dy, dx),
+                                                   return_indices=True)
+        lum_side = r[z] & (d_l <= depth * px + 1e-6)
+        cell_side = cz & (d_c <= depth * px + 1e-6)
+        coord[z][lum_side] = -(d_l[lum_side] / px - 0.5)
+        coord[z][cell_side] = d_c[cell_side] / px - 0.5
+        own = np.zeros(cz.shape, np.int64)
+        c_lab = comp[z]
+        own[lum_side] = c_lab[iy[lum_side], ix[lum_side]]
+        # a cell voxel belongs to its own component
+        own[cell_side] = c_lab[cell_side]
+        owner[z] = own
+    use = np.isfinite(coord) & (owner > 0) & (near > POCKET_NEAR_UM) & np.isfinite(level)
+    if not use.any():
+        return out
+    ukeys, grp = np.unique(owner[use], return_inverse=True)
+    g_n = len(ukeys)
+    c = coord[use]
+    v = (img[use] - level[use] - rise(near[use])).astype(np.float64)
+    cell = c > 0
+    n_cell = np.bincount(grp[cell], minlength=g_n).astype(float)
+    n_lum = np.bincount(grp[~cell], minlength=g_n).astype(float)
+    s1 = np.bincount(grp[cell], weights=v[cell], minlength=g_n)
+    s2 = np.bincount(grp[cell], weights=v[cell] ** 2, minlength=g_n)
+    m_cell = s1 / np.maximum(n_cell, 1)
+    var = np.maximum(s2 / np.maximum(n_cell, 1) - m_cell**2, 0)
+    ok = (n_cell >= min_voxels) & (n_lum >= min_voxels)
+    ok &= m_cell > k * np.sqrt(var / np.maximum(n_cell, 1))
+    if not ok.any():
+        return out
+    # from the interface into the lumen: 1-px bins above half the cell's contrast
+    take = np.zeros(c.shape, bool)
+    cont = ok.copy()
+    for b in range(depth):
+        in_bin = ~cell & (c <= -b) & (c > -(b + 1))
+        cnt = np.bincount(grp[in_bin], minlength=g_n)
+        tot = np.bincount(grp[in_bin], weights=v[in_bin], minlength=g_n)
+        above = (cnt > 0) & (tot / np.maximum(cnt, 1) > 0.5 * m_cell)
+        cont &= above
+        take |= in_bin & cont[grp]
+    idx = np.flatnonzero(use.ravel())[take]
+    out.ravel()[idx] = True
+    return out & r

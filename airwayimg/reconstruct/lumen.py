@@ -42,10 +42,11 @@ from .dimcells import (
     DIM_MARGIN_UM,
     DIM_TESTS,
     above_reference,
+    bright_distance_um,
     dark_window_mean,
     dim_above_lumen,
+    dim_interface,
     dim_pockets,
-    far_from_bright,
     median_dim_test,
 )
 from .distance import ball_opening, distance_inside_um
@@ -395,14 +396,15 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     dark = (envelope[box] & ~thr[box]) | lb
     del envelope
     reach_kw = dict(voxel_size_um=voxel_size_um, radius_um=ball_radius_um, workers=workers)
-    dim = far = None
+    dim = far = near = None
     if image is not None and dim_sigma > 0:
         img = np.asarray(image)[box]
         if dim_test in ("mean", "local"):
             # only away from bright tissue and specks (in 3-D): beside a bright wall, and
             # above or below one, the blur raises the lumen
             lit = thr[box] if bright is None else np.asarray(bright, dtype=bool)[box] | thr[box]
-            far = far_from_bright(lit, voxel_size_um=voxel_size_um, workers=workers)
+            near = bright_distance_um(lit, voxel_size_um=voxel_size_um, workers=workers)
+            far = near > DIM_MARGIN_UM
             del lit
             if dim_test == "local":
                 dim = dim_above_lumen(img, dark, far, lb, dim_sigma,
@@ -424,13 +426,24 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     reached = _reached(dark if dim is None else dark & ~dim, lb, **reach_kw)
     if dim_test == "local" and far is not None:
         # the pockets the balls bulge into, judged each as a whole
-        pockets = _dim_pockets(reached, lb, image=img, far=far, k=dim_sigma, **reach_kw)
+        pockets = _dim_pockets(reached, lb, image=img, far=far, near=near, k=dim_sigma,
+                               **reach_kw)
         if pockets.any():
             dim |= pockets
             reached = _reached(dark & ~dim, lb, **reach_kw)
         del pockets
     if dim is not None and spare_channel and dim.any():
         reached = _spare_channel(reached, dark, dim, lb, **reach_kw)
+    if dim_test == "local" and near is not None:
+        # the skin of the dim cells the balls bulged into: back to the cells, up to the
+        # half-way intensity between the lumen and the cell
+        core = ball_opening(reached, voxel_size_um=voxel_size_um,
+                            radius_um=CORE_RATIO * ball_radius_um, workers=workers)
+        skin = dim_interface(reached, dark, img, near, core, dim_sigma,
+                             voxel_size_um=voxel_size_um) & ~lb
+        if skin.any():
+            reached = _holding(reached & ~skin, lb)
+        del core, skin
     out = lum.copy()
     out[box] |= reached
     k = min(int(z_extend_slices), lum.shape[0] - 1)
@@ -509,7 +522,8 @@ def _spare_channel(reached, dark, dim, lumen, *, voxel_size_um, radius_um, worke
                     radius_um=radius_um, workers=workers)
 
 
-def _dim_pockets(reached, lumen, *, image, far, k, voxel_size_um, radius_um, workers):
+def _dim_pockets(reached, lumen, *, image, far, k, voxel_size_um, radius_um, workers,
+                 near=None):
     """The pockets of ``reached`` that are dim cells (:func:`~.dimcells.dim_pockets`).
 
     The pockets are the components of ``reached`` outside its opening by a ball
@@ -521,7 +535,8 @@ def _dim_pockets(reached, lumen, *, image, far, k, voxel_size_um, radius_um, wor
     if not pockets.any():
         return pockets
     labels, _n = ndi.label(pockets)
-    dim = dim_pockets(image, labels, far, core, k, voxel_size_um=voxel_size_um)
+    dim = dim_pockets(image, labels, far, core, k, voxel_size_um=voxel_size_um,
+                      near_um=near)
     return dim[labels]
 
 
