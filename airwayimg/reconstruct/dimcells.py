@@ -50,9 +50,9 @@ DIM_BLOB_UM = 1.5
 Z_BLUR_RATIO = 2.0
 #: Half-width (um) of the in-plane window of the local mean.
 DIM_WINDOW_UM = 3.0
-#: :func:`dim_pockets` with distances: pocket voxels this close (um) to bright tissue
-#: are not averaged (the blur there depends on the neighbour's own brightness).
-POCKET_NEAR_UM = 1.0
+#: :func:`dim_interface`: voxels this close (um) to bright tissue are not averaged (the
+#: blur there depends on the neighbour's own brightness).
+INTERFACE_NEAR_UM = 1.0
 #: Bins (um) of the core lumen's rise with the distance from bright tissue.
 PROFILE_BIN_UM = 0.25
 _PROFILE_MIN = 50
@@ -243,7 +243,7 @@ def dim_above_lumen(image, dark, far, reference, k, *, voxel_size_um) -> np.ndar
     return judged & (mean - np.float32(level) > limit)
 
 
-def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20, near_um=None):
+def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
     """Labels of the pockets whose mean exceeds the lumen's around them by ``k`` deviations.
 
     A window of 50-80 voxels sees a dim cell only when it is brighter than the lumen by
@@ -272,16 +272,7 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20, ne
     voxel_size_um : tuple of 3 float
         ``(dz, dy, dx)`` in um.
     min_voxels : int
-        Pockets with fewer voxels averaged are not judged.
-    near_um : (Z, Y, X) ndarray of float, optional
-        The distance of each voxel from bright tissue (:func:`bright_distance_um`).
-        When given, the voxels averaged are those more than ``POCKET_NEAR_UM`` from
-        bright tissue, not only the ``far`` ones, each less the rise the blur gives the
-        core lumen at its distance (the median, in bins of ``PROFILE_BIN_UM``, of the
-        core's voxels less the lumen's level around them; 0 beyond ``DIM_MARGIN_UM``).
-        A dim cell beside the lumen in a slice cut lengthwise through a tube's wall
-        has bright cells above or below it in the next slice: none of its voxels is
-        ``far``, and it went unjudged into the lumen.
+        Pockets with fewer ``far`` voxels are not judged.
 
     Returns
     -------
@@ -318,14 +309,8 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20, ne
         se2 = var_core / (float(np.median(wfill[judged])) * n_window)
         extra2 = max(s2 - se2, 0.0)
     del mean, mean2, wfill, judged
-    if near_um is None:
-        sel = (lab > 0) & np.asarray(far, dtype=bool) & np.isfinite(level)
-        vals = img[sel]
-    else:
-        near = np.asarray(near_um, dtype=np.float32)
-        sel = (lab > 0) & (near > POCKET_NEAR_UM) & np.isfinite(level)
-        rise = _blur_rise(img, level, near, np.asarray(core, dtype=bool))
-        vals = img[sel] - rise(near[sel])
+    sel = (lab > 0) & np.asarray(far, dtype=bool) & np.isfinite(level)
+    vals = img[sel]
     li = lab[sel]
     cnt = np.bincount(li, minlength=n + 1).astype(float)
     tot = np.bincount(li, weights=vals, minlength=n + 1)
@@ -345,13 +330,13 @@ def _blur_rise(image, level, near_um, core):
     """The rise of the core lumen above its level with the distance from bright tissue.
 
     Returns a function of the distance (um): the median of ``image - level`` over the
-    ``core`` voxels in each bin of ``PROFILE_BIN_UM`` between ``POCKET_NEAR_UM`` and
+    ``core`` voxels in each bin of ``PROFILE_BIN_UM`` between ``INTERFACE_NEAR_UM`` and
     ``DIM_MARGIN_UM`` (a bin holding fewer than ``_PROFILE_MIN`` voxels takes the value
     of the bin beyond it), 0 beyond ``DIM_MARGIN_UM``.
     """
-    edges = np.arange(POCKET_NEAR_UM, DIM_MARGIN_UM + 1e-6, PROFILE_BIN_UM)
+    edges = np.arange(INTERFACE_NEAR_UM, DIM_MARGIN_UM + 1e-6, PROFILE_BIN_UM)
     nb = len(edges) - 1
-    sel = core & (near_um > POCKET_NEAR_UM) & (near_um <= DIM_MARGIN_UM) & np.isfinite(level)
+    sel = core & (near_um > INTERFACE_NEAR_UM) & (near_um <= DIM_MARGIN_UM) & np.isfinite(level)
     d = near_um[sel]
     r = image[sel] - level[sel]
     b = np.clip(np.searchsorted(edges, d, side="left") - 1, 0, nb - 1)
@@ -524,7 +509,7 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     distance to the other side less half a pixel: negative in the lumen, positive in
     the cell) and a stretch (the 3-D component of the cells it is nearest to; tiles
     of 12 and 24 um, pooling fewer voxels, took half and a third as much of the
-    excess on a 1 x 3 um stack with 26 % dim cells). Voxels closer than ``POCKET_NEAR_UM`` to bright
+    excess on a 1 x 3 um stack with 26 % dim cells). Voxels closer than ``INTERFACE_NEAR_UM`` to bright
     tissue are not used; each value is the image less the core lumen's level around it
     and less the blur's rise at its distance from bright tissue (as
     :func:`dim_pockets`). A stretch whose cell side (coordinates > 0) exceeds the lumen
@@ -626,7 +611,7 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
         # a cell voxel belongs to its own component
         own[cell_side] = c_lab[cell_side]
         owner[z] = own
-    use = np.isfinite(coord) & (owner > 0) & (near > POCKET_NEAR_UM) & np.isfinite(level)
+    use = np.isfinite(coord) & (owner > 0) & (near > INTERFACE_NEAR_UM) & np.isfinite(level)
     if not use.any():
         return out
     ukeys, grp = np.unique(owner[use], return_inverse=True)

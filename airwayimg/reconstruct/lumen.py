@@ -426,8 +426,7 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
     reached = _reached(dark if dim is None else dark & ~dim, lb, **reach_kw)
     if dim_test == "local" and far is not None:
         # the pockets the balls bulge into, judged each as a whole
-        pockets = _dim_pockets(reached, lb, image=img, far=far, near=near, k=dim_sigma,
-                               **reach_kw)
+        pockets = _dim_pockets(reached, lb, image=img, far=far, k=dim_sigma, **reach_kw)
         if pockets.any():
             dim |= pockets
             reached = _reached(dark & ~dim, lb, **reach_kw)
@@ -522,8 +521,7 @@ def _spare_channel(reached, dark, dim, lumen, *, voxel_size_um, radius_um, worke
                     radius_um=radius_um, workers=workers)
 
 
-def _dim_pockets(reached, lumen, *, image, far, k, voxel_size_um, radius_um, workers,
-                 near=None):
+def _dim_pockets(reached, lumen, *, image, far, k, voxel_size_um, radius_um, workers):
     """The pockets of ``reached`` that are dim cells (:func:`~.dimcells.dim_pockets`).
 
     The pockets are the components of ``reached`` outside its opening by a ball
@@ -535,8 +533,7 @@ def _dim_pockets(reached, lumen, *, image, far, k, voxel_size_um, radius_um, wor
     if not pockets.any():
         return pockets
     labels, _n = ndi.label(pockets)
-    dim = dim_pockets(image, labels, far, core, k, voxel_size_um=voxel_size_um,
-                      near_um=near)
+    dim = dim_pockets(image, labels, far, core, k, voxel_size_um=voxel_size_um)
     return dim[labels]
 
 
