@@ -75,3 +75,45 @@ def test_pockets_judged_against_the_lumen_beside_them():
     far = np.ones(shape, bool)
     dim = dim_pockets(img, labels, far, core, 2.5, voxel_size_um=(2.0, 1.0, 1.0))
     assert dim.tolist() == [False, True, False]
+
+
+def _lumen_beside_cell(seed, excess, noise=0.05, bulge_px=2):
+    """A lumen (level 0, x < 30) beside a dim cell (``excess`` above it, x >= 30),
+    1 x 1 um pixels, 2 um slices, gaussian noise; the recovered lumen reaches
+    ``bulge_px`` into the cell, as the recovery's balls bulge into a cell's mouth."""
+    rng = np.random.default_rng(seed)
+    img = rng.normal(0, noise, (6, 48, 60)).astype(np.float32)
+    img[:, :, 30:] += excess
+    reached = np.zeros(img.shape, bool)
+    reached[:, :, : 30 + bulge_px] = True
+    core = np.zeros(img.shape, bool)
+    core[:, :, :26] = True
+    near = np.full(img.shape, 3.0, np.float32)  # nothing bright anywhere near
+    return img, reached, np.ones(img.shape, bool), near, core
+
+
+def test_dim_interface_gives_the_skin_back_to_the_cell():
+    """The cell is brighter than the lumen by less than the noise of a voxel (0.04 under
+    0.05): the profile across the interface, pooled over its whole stretch, puts the
+    edge at the half-way intensity; the 2 px the lumen took go back, none beyond."""
+    from airwayimg.reconstruct.dimcells import dim_interface
+
+    for seed in range(3):
+        img, reached, dark, near, core = _lumen_beside_cell(seed, 0.04)
+        skin = dim_interface(reached, dark, img, near, core, 2.5,
+                             voxel_size_um=(2.0, 1.0, 1.0))
+        assert skin[:, :, 30:32].mean() > 0.95, f"{skin[:, :, 30:32].mean():.0%} of the skin"
+        assert not skin[:, :, :30].any()
+        assert not (skin & ~reached).any()
+
+
+def test_dim_interface_leaves_a_lumen_level_neighbour_alone():
+    """Dark voxels beside the lumen at the lumen's own level (lumen the balls did not
+    reach, not a cell): nothing is taken out of the lumen."""
+    from airwayimg.reconstruct.dimcells import dim_interface
+
+    for seed in range(3):
+        img, reached, dark, near, core = _lumen_beside_cell(seed, 0.0)
+        skin = dim_interface(reached, dark, img, near, core, 2.5,
+                             voxel_size_um=(2.0, 1.0, 1.0))
+        assert skin.sum() <= 0.02 * reached[:, :, 30:32].sum()

@@ -190,6 +190,46 @@ def test_dim_test_holds_under_photon_noise():
         assert out[dim].mean() < 0.05
 
 
+def _tube_with_side_cell(seed=0, excess=0.03, noise=0.05):
+    """A tube along x (3 x 1 x 1 um voxels, lumen radius 14 um, wall 10 um) whose lumen
+    the sticks filled above and below 8 um from its centre, with a dim cell (12 um
+    along x, 16 um in z, the wall's whole depth) in its side wall: in the slices across
+    it the cell lies beside the lumen, brighter by ``excess`` under gaussian noise of
+    ``noise`` (the wall is 0.6)."""
+    z, y, x = np.mgrid[0:19, 0:64, 0:60]
+    zu, yu = z * 3.0 - 27.0, y - 31.5
+    r = np.hypot(zu, yu)
+    lumen = r < 14
+    wall = (r >= 14) & (r < 24)
+    dim = wall & (np.abs(zu) < 8) & (yu > 0) & (x >= 20) & (x < 32)
+    rng = np.random.default_rng(seed)
+    image = np.where(wall, 0.6, 0.0) + rng.normal(0, noise, lumen.shape)
+    image[dim] = excess + rng.normal(0, noise, int(dim.sum()))
+    classified = lumen & (np.abs(zu) < 8)
+    tissue = (wall | lumen) & ~classified
+    return lumen, dim, classified, tissue, wall & ~dim, image.astype(np.float32)
+
+
+def test_the_skin_of_a_cell_beside_the_lumen_stays_tissue():
+    """The balls bulge into the mouth of a dim cell beside the lumen, and the window
+    test does not see the cell's skin there (its window straddles lumen and cell): the
+    recovery took 9-10 % of the cell (53-60 of its 600 voxels on each of 4 seeds); the
+    half-way edge across the interface gives back all but 3-7 %."""
+    from airwayimg.reconstruct.lumen import recover_lumen
+
+    taken = []
+    for seed in range(4):
+        lumen, dim, classified, tissue, bright, image = _tube_with_side_cell(seed=seed)
+        out = recover_lumen(classified, tissue=tissue, thresholded=bright,
+                            voxel_size_um=(3.0, 1.0, 1.0), ball_radius_um=5.0, image=image,
+                            dim_sigma=2.5)
+        taken.append(out[dim].mean())
+        assert out[lumen].mean() > 0.99, f"lumen recovered {out[lumen].mean():.1%}"
+        assert not out[bright].any()
+    assert max(taken) < 0.08 and np.median(taken) < 0.05, \
+        f"cell taken {np.round(taken, 3).tolist()}"
+
+
 def _channel_with_bright_band(seed=0):
     """A tube along x (lumen radius 9 um, 2 x 1 x 1 um voxels) classified only at its
     start (x < 10), whose lumen holds a band 8 um long, across the whole channel,

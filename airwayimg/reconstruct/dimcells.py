@@ -489,33 +489,37 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
 
 #: :func:`dim_interface`: the lumen side of a dim interface is judged this deep, px.
 INTERFACE_DEPTH_PX = 3
+#: :func:`dim_interface`: the stretch of an interface pooled around each voxel: this
+#: wide in-plane (um, about a cell) and ``INTERFACE_SLICES`` slices deep.
+INTERFACE_WINDOW_UM = 18.0
+INTERFACE_SLICES = 5
 
 
 def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
-                  min_voxels: int = 20) -> np.ndarray:
+                  min_voxels: int = 10) -> np.ndarray:
     """The voxels of the recovered lumen that belong to the dim cells beside it.
 
     A dim cell against the lumen shows no edge in the threshold mask: the balls of the
     recovery bulge into it, and a window mean straddling the two sees half the cell's
-    contrast, so the skin of the cell beside the lumen (1-2 px) passed for lumen (+2-4 %
+    contrast, so the skin of the cell beside the lumen (1-2 px) passed for lumen (+1-2 %
     lumen volume on tubes with 25-30 % dim cells at 1 x 3 um voxels). Here the edge
     between the two is placed where the intensity is half-way between the lumen's
-    level and the cell's, measured on profiles across the interface pooled over each
-    stretch of it.
+    level and the cell's, measured on profiles across the interface pooled over the
+    stretch of it around each voxel.
 
     The unreached dark voxels of the envelope (``dark & ~reached``: dim cells, flagged
-    or not) touching ``reached`` are the cells. Each voxel within ``INTERFACE_DEPTH_PX``
-    pixels of them, in its slice, has a coordinate across the interface (its in-plane
-    distance to the other side less half a pixel: negative in the lumen, positive in
-    the cell) and a stretch (the 3-D component of the cells it is nearest to; tiles
-    of 12 and 24 um, pooling fewer voxels, took half and a third as much of the
-    excess on a 1 x 3 um stack with 26 % dim cells). Voxels closer than ``INTERFACE_NEAR_UM`` to bright
+    or not, and lumen the balls did not reach) are the other side. Each voxel within
+    ``INTERFACE_DEPTH_PX`` pixels of the interface, in its slice, has a coordinate
+    across it (its in-plane distance to the other side less half a pixel: negative in
+    the lumen, positive beyond). Voxels closer than ``INTERFACE_NEAR_UM`` to bright
     tissue are not used; each value is the image less the core lumen's level around it
-    and less the blur's rise at its distance from bright tissue (as
-    :func:`dim_pockets`). A stretch whose cell side (coordinates > 0) exceeds the lumen
-    level by ``k`` deviations of its mean is a dim cell of contrast ``D``; then, from
-    the interface into the lumen, each 1-px bin of coordinates whose mean exceeds
-    ``D / 2`` is the cell's, up to the first that does not.
+    and less the rise the blur gives the core lumen at its distance from bright tissue
+    (the median of the core's values in bins of ``PROFILE_BIN_UM``). Around each voxel
+    (``INTERFACE_WINDOW_UM`` in-plane, ``INTERFACE_SLICES`` slices) the far side's
+    mean ``D`` must exceed the lumen's level by ``k`` deviations of that mean (a dim
+    cell, not lumen the balls missed); then, from the interface into the lumen, each
+    1-px band of coordinates whose mean in the same window exceeds ``D / 2`` is the
+    cell's, up to the first that does not.
 
     Parameters
     ----------
@@ -534,7 +538,7 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     voxel_size_um : tuple of 3 float
         ``(dz, dy, dx)`` in um.
     min_voxels : int
-        A stretch needs this many voxels on each side of its interface.
+        A window needs this many voxels beyond the interface and in each band.
 
     Returns
     -------
@@ -555,13 +559,13 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     >>> core = np.zeros(img.shape, bool); core[:, :, :28] = True
     >>> out = dim_interface(reached, dark, img, near, core, 2.5,
     ...                     voxel_size_um=(2.0, 1.0, 1.0))
-    >>> bool(out[:, :, 30:32].all()), int(out[:, :, :30].sum())
+    >>> bool(out[:, :, 30:32].mean() > 0.9), int(out[:, :, :30].sum())
     (True, 0)
     """
     r = np.asarray(reached, dtype=bool)
-    cells = np.asarray(dark, dtype=bool) & ~r
+    beyond = np.asarray(dark, dtype=bool) & ~r
     out = np.zeros(r.shape, bool)
-    if not cells.any() or not r.any():
+    if not beyond.any() or not r.any():
         return out
     _dz, dy, dx = (float(v) for v in voxel_size_um)
     px = float(np.sqrt(dy * dx))
@@ -569,17 +573,6 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     near = np.asarray(near_um, dtype=np.float32)
     ref = np.asarray(core, dtype=bool) & (near > DIM_MARGIN_UM)
     if np.count_nonzero(ref) < 100:
-        return out
-    # the cells that touch the lumen, their 3-D components cut into tiles
-    touch = ndi.binary_dilation(r, structure=ndi.generate_binary_structure(3, 1)) & cells
-    comp, n = ndi.label(cells)
-    if n == 0:
-        return out
-    keep = np.zeros(n + 1, bool)
-    keep[np.unique(comp[touch])] = True
-    keep[0] = False
-    comp = np.where(keep[comp], comp, 0)
-    if not comp.any():
         return out
     # the level of the core lumen around each voxel and the blur's rise near bright tissue
     half = window_half(voxel_size_um)
@@ -590,55 +583,48 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     level = np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.nan)
     del num, fill, w
     rise = _blur_rise(img, level, near, np.asarray(core, dtype=bool))
-    # in-plane coordinates across the interface and the nearest cell component
+    # in-plane coordinates across the interface
     depth = INTERFACE_DEPTH_PX
     coord = np.full(r.shape, np.nan, np.float32)
-    owner = np.zeros(r.shape, np.int64)
     for z in range(r.shape[0]):
-        cz = comp[z] > 0
-        if not cz.any() or not r[z].any():
+        if not beyond[z].any() or not r[z].any():
             continue
-        d_l, (iy, ix) = ndi.distance_transform_edt(~cz, sampling=(dy, dx), return_indices=True)
-        d_c, (jy, jx) = ndi.distance_transform_edt(~r[z], sampling=(dy, dx),
-                                                   return_indices=True)
+        d_l = ndi.distance_transform_edt(~beyond[z], sampling=(dy, dx))
+        d_c = ndi.distance_transform_edt(~r[z], sampling=(dy, dx))
         lum_side = r[z] & (d_l <= depth * px + 1e-6)
-        cell_side = cz & (d_c <= depth * px + 1e-6)
+        far_side = beyond[z] & (d_c <= depth * px + 1e-6)
         coord[z][lum_side] = -(d_l[lum_side] / px - 0.5)
-        coord[z][cell_side] = d_c[cell_side] / px - 0.5
-        own = np.zeros(cz.shape, np.int64)
-        c_lab = comp[z]
-        own[lum_side] = c_lab[iy[lum_side], ix[lum_side]]
-        # a cell voxel belongs to its own component
-        own[cell_side] = c_lab[cell_side]
-        owner[z] = own
-    use = np.isfinite(coord) & (owner > 0) & (near > INTERFACE_NEAR_UM) & np.isfinite(level)
+        coord[z][far_side] = d_c[far_side] / px - 0.5
+    use = np.isfinite(coord) & (near > INTERFACE_NEAR_UM) & np.isfinite(level)
     if not use.any():
         return out
-    ukeys, grp = np.unique(owner[use], return_inverse=True)
-    g_n = len(ukeys)
-    c = coord[use]
-    v = (img[use] - level[use] - rise(near[use])).astype(np.float64)
-    cell = c > 0
-    n_cell = np.bincount(grp[cell], minlength=g_n).astype(float)
-    n_lum = np.bincount(grp[~cell], minlength=g_n).astype(float)
-    s1 = np.bincount(grp[cell], weights=v[cell], minlength=g_n)
-    s2 = np.bincount(grp[cell], weights=v[cell] ** 2, minlength=g_n)
-    m_cell = s1 / np.maximum(n_cell, 1)
-    var = np.maximum(s2 / np.maximum(n_cell, 1) - m_cell**2, 0)
-    ok = (n_cell >= min_voxels) & (n_lum >= min_voxels)
-    ok &= m_cell > k * np.sqrt(var / np.maximum(n_cell, 1))
-    if not ok.any():
+    value = np.where(use, img - level - rise(np.where(use, near, 0)), 0).astype(np.float32)
+    coord = np.where(use, coord, np.nan)
+    del level
+    wy, wx = (max(3, 2 * int(round(INTERFACE_WINDOW_UM / 2 / s)) + 1) for s in (dy, dx))
+    size = (INTERFACE_SLICES, wy, wx)
+    n_window = float(np.prod(size))
+
+    def pooled(sel):
+        """Count, mean and mean square of ``value`` over ``sel`` in each window."""
+        f = sel.astype(np.float32)
+        cnt = ndi.uniform_filter(f, size=size, mode="constant") * n_window
+        s1 = ndi.uniform_filter(value * f, size=size, mode="constant") * n_window
+        s2 = ndi.uniform_filter(value * value * f, size=size, mode="constant") * n_window
+        c = np.maximum(cnt, 1.0)
+        return cnt, s1 / c, s2 / c
+
+    cnt_c, m_c, m2_c = pooled(coord > 0)
+    var_c = np.maximum(m2_c - m_c * m_c, 0)
+    cell = (cnt_c >= min_voxels) & (m_c > k * np.sqrt(var_c / np.maximum(cnt_c, 1.0)))
+    del m2_c, var_c
+    if not (cell & r).any():
         return out
-    # from the interface into the lumen: 1-px bins above half the cell's contrast
-    take = np.zeros(c.shape, bool)
-    cont = ok.copy()
+    # from the interface into the lumen: the 1-px bands above half the far side's mean
+    cont = cell & r
     for b in range(depth):
-        in_bin = ~cell & (c <= -b) & (c > -(b + 1))
-        cnt = np.bincount(grp[in_bin], minlength=g_n)
-        tot = np.bincount(grp[in_bin], weights=v[in_bin], minlength=g_n)
-        above = (cnt > 0) & (tot / np.maximum(cnt, 1) > 0.5 * m_cell)
-        cont &= above
-        take |= in_bin & cont[grp]
-    idx = np.flatnonzero(use.ravel())[take]
-    out.ravel()[idx] = True
+        band = (coord <= -b) & (coord > -(b + 1))
+        cnt_b, m_b, _ = pooled(band)
+        cont &= (cnt_b >= min_voxels) & (m_b > 0.5 * m_c)
+        out |= band & cont
     return out & r

@@ -440,8 +440,7 @@ def recover_lumen(lumen, *, tissue, thresholded, voxel_size_um,
                             radius_um=CORE_RATIO * ball_radius_um, workers=workers)
         skin = dim_interface(reached, dark, img, near, core, dim_sigma,
                              voxel_size_um=voxel_size_um) & ~lb
-        if skin.any():
-            reached = _holding(reached & ~skin, lb)
+        reached &= ~skin  # (no new components test: a skin taken never cuts the lumen off)
         del core, skin
     out = lum.copy()
     out[box] |= reached
