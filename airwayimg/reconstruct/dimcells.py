@@ -603,28 +603,53 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     del level
     wy, wx = (max(3, 2 * int(round(INTERFACE_WINDOW_UM / 2 / s)) + 1) for s in (dy, dx))
     size = (INTERFACE_SLICES, wy, wx)
+    # in chunks of slices (overlapping by half a window): the pooled sums of a whole box
+    # would hold a dozen float arrays of its size at once
+    hz = INTERFACE_SLICES // 2
+    n_z = r.shape[0]
+    for z0 in range(0, n_z, _CHUNK_SLICES):
+        z1 = min(z0 + _CHUNK_SLICES, n_z)
+        lo, hi = max(z0 - hz, 0), min(z1 + hz, n_z)
+        part = _interface_bands(r[lo:hi], coord[lo:hi], value[lo:hi], size, k, min_voxels,
+                                depth)
+        out[z0:z1] = part[z0 - lo : z1 - lo]
+    return out & r
+
+
+_CHUNK_SLICES = 16
+
+
+def _interface_bands(reached, coord, value, size, k, min_voxels, depth):
+    """:func:`dim_interface`'s pooled test on a chunk of slices (see there)."""
     n_window = float(np.prod(size))
 
     def pooled(sel):
-        """Count, mean and mean square of ``value`` over ``sel`` in each window."""
+        """Count and mean (and mean square) of ``value`` over ``sel`` in each window."""
         f = sel.astype(np.float32)
-        cnt = ndi.uniform_filter(f, size=size, mode="constant") * n_window
-        s1 = ndi.uniform_filter(value * f, size=size, mode="constant") * n_window
-        s2 = ndi.uniform_filter(value * value * f, size=size, mode="constant") * n_window
-        c = np.maximum(cnt, 1.0)
-        return cnt, s1 / c, s2 / c
+        cnt = ndi.uniform_filter(f, size=size, mode="constant") * np.float32(n_window)
+        c = np.maximum(cnt, np.float32(1))
+        s1 = ndi.uniform_filter(value * f, size=size, mode="constant") * np.float32(n_window)
+        s1 /= c
+        s2 = ndi.uniform_filter(value * value * f, size=size, mode="constant")
+        s2 *= np.float32(n_window)
+        s2 /= c
+        return cnt, s1, s2
 
+    out = np.zeros(reached.shape, bool)
     cnt_c, m_c, m2_c = pooled(coord > 0)
-    var_c = np.maximum(m2_c - m_c * m_c, 0)
-    cell = (cnt_c >= min_voxels) & (m_c > k * np.sqrt(var_c / np.maximum(cnt_c, 1.0)))
-    del m2_c, var_c
-    if not (cell & r).any():
+    var_c = np.maximum(m2_c - m_c * m_c, np.float32(0))
+    del m2_c
+    cont = reached & (cnt_c >= min_voxels)
+    cont &= m_c > np.float32(k) * np.sqrt(var_c / np.maximum(cnt_c, np.float32(1)))
+    del var_c, cnt_c
+    if not cont.any():
         return out
     # from the interface into the lumen: the 1-px bands above half the far side's mean
-    cont = cell & r
+    half_c = np.float32(0.5) * m_c
+    del m_c
     for b in range(depth):
         band = (coord <= -b) & (coord > -(b + 1))
         cnt_b, m_b, _ = pooled(band)
-        cont &= (cnt_b >= min_voxels) & (m_b > 0.5 * m_c)
+        cont &= (cnt_b >= min_voxels) & (m_b > half_c)
         out |= band & cont
-    return out & r
+    return out
