@@ -978,3 +978,14 @@ def test_narrowed_tip_does_not_carry_the_end_past_the_cap_centre():
     end = axis.points_um[-1]
     assert (end - p1) @ t <= 1.0  # not past the centre
     assert np.linalg.norm(end - p1) <= 1.0
+
+
+def test_interior_move_of_a_polyline_with_no_station_away_from_its_ends():
+    """Three stations, the middle one near an end: nothing lies between the end stretches,
+    and the move is measured on the whole polylines (it raised on an empty selection)."""
+    from airwayimg.reconstruct.axis.polyline import _interior_move
+
+    q = np.array([[0.0, 0, 0], [1.0, 0, 0], [100.0, 0, 0]])
+    p = q + [0.0, 0.5, 0.0]
+    inside, overall = _interior_move(q, p, 30.0)
+    assert inside == pytest.approx(0.5) and overall == pytest.approx(0.5)

@@ -66,7 +66,9 @@ def _interior_move(q, p, end_um):
         s = arc_length(a)
         if len(a) < 3 or s[-1] <= 3.0 * end_um:
             return a
-        return a[(s >= end_um) & (s <= s[-1] - end_um)]
+        mid = (s >= end_um) & (s <= s[-1] - end_um)
+        # no station away from the ends (a few stations far apart): the whole polyline
+        return a[mid] if mid.any() else a
 
     inside = max(float(polyline_distance(inner(q), p).max()),
                  float(polyline_distance(inner(p), q).max()))
