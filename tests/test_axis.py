@@ -677,10 +677,20 @@ def test_end_extension_does_not_run_back_along_the_axis():
     assert len(out) <= len(q) + 2
     if len(out) > len(q):
         assert polyline_distance(out[len(q):], q[:-10]).min() >= R_LUMEN
-    # a regular end is still closed at the cap centre
+    # a regular end is still extended towards the cap centre along the tube, by at most
+    # a lumen radius per pass: the stretch to the pole holds no station (no evidence)
     good = _close_end(q[:-5], (q[:-5], radii[:-5]), fld, _TipEDT(tube.lumen, VOXEL), box,
                       spacing=2.0, r_lumen=R_LUMEN, step=min(VOXEL))
-    assert np.linalg.norm(good[-1] - p1) <= 0.5 * R_LUMEN  # one pass of the end rule
+    ahead = (good[-1] - q[-6]) @ t
+    assert ahead == pytest.approx(R_LUMEN, abs=0.5)
+    assert np.linalg.norm(good[-1] - q[-6] - ahead * t) <= 0.5
+    # a station within a lumen radius of the cap centre is closed at the centre
+    near = q[-6] + (np.linalg.norm(p1 - q[-6]) - 0.5 * R_LUMEN) * t
+    end = np.vstack([q[:-5], near])
+    closed = _close_end(end, (end, np.full(len(end), R_LUMEN)), fld,
+                        _TipEDT(tube.lumen, VOXEL), box, spacing=2.0, r_lumen=R_LUMEN,
+                        step=min(VOXEL))
+    assert np.linalg.norm(closed[-1] - p1) <= 1.0
 
 
 def test_pipeline_banana_axis_does_not_fold_back():

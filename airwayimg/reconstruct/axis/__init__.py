@@ -27,7 +27,7 @@ the last ~R cot(theta) of the tube (theta its angle to the face); there the axis
 follows the centroids of the lumen's sections *parallel* to the face (any plane cut of
 a cylinder has its centroid on the axis), through a least-squares line fitted from a
 lumen radius before the last perpendicular station to the face. A tube meeting the
-face at less than ~24 degrees is extrapolated along its end tangent to the face. At
+face at less than 30 degrees is extrapolated along its end tangent to the face. At
 a closed bud tip the axis ends at the centre of the tip's cap: one radius behind the
 cap's pole on the end ray, for the lumen (its radius measured 1.5-2.2 radii behind the
 pole) and for the outer surface; the farther of the two, the outer's at most 0.6

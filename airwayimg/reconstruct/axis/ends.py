@@ -7,7 +7,7 @@ face (every plane cut of a cylinder has its centroid on the axis), from a lumen 
 before the last perpendicular station down to the face, through a least-squares line
 fitted to them: the end is measured, not extrapolated from a tangent (a tangent 3
 degrees off, or the bend of a curved tube, put the face end 2-4 um off). A tube that
-meets the face at less than ~24 degrees, or whose face sections are not found, is
+meets the face at less than 30 degrees, or whose face sections are not found, is
 extrapolated along its end tangent as before.
 
 At a closed bud tip the axis ends at the centre of the tip's cap: one tube radius
@@ -144,7 +144,7 @@ def _cap_centre(ok_r, q, e, t, s, ray, s_pole, *, r_lumen, step, outer=None,
 def _face_end(q, fld, t, box, *, spacing, r_lumen, step, back):
     """Stations from the end of ``q`` (unit end tangent ``t``) to the stack's face it
     runs through, from the lumen's sections parallel to that face; None when the tube
-    meets the face at less than ~24 degrees or fewer than 3 such sections are found.
+    meets the face at less than 30 degrees or fewer than 3 such sections are found.
 
     The planes run every ``spacing`` of axis length from ``back`` before the end of
     ``q`` to the face; the centroids of the valid sections (area 0.5-1.6 x that of the
@@ -192,10 +192,10 @@ def _face_end(q, fld, t, box, *, spacing, r_lumen, step, back):
 _OUTER_LEAD = 0.6
 
 #: A face end is measured on sections parallel to the face only where the tube meets
-#: the face at more than ~24 degrees (|cos| of its angle to the face's normal): a
-#: shallower tube's face sections are longer than 2.5 diameters and run into the
-#: stack's other faces.
-_FACE_MIN_COS = 0.4
+#: the face at 30 degrees or more (|cos| of its angle to the face's normal): a
+#: shallower tube's face sections are longer than 2 diameters (a tube at 25 degrees
+#: to the top face of a 58 um stack ended 5 um off with them, 1.4 um without).
+_FACE_MIN_COS = 0.5
 
 
 def _tangents_at(q, idx):
@@ -245,6 +245,12 @@ def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step, outer=None,
         return np.concatenate([q, ext, face[None]]) if d_box > 1e-9 else q
     s_centre = _cap_centre(ok_r, q, e, t, s, ray, s_pole, r_lumen=r_lumen, step=step,
                            outer=outer, r_outer=r_outer)
+    # no extrapolation past the evidence: the last station with a valid section lies
+    # in the cap or before it, so a centre more than a lumen radius beyond it is a
+    # pole reached through a stretch without valid sections (a lumen lost before a
+    # face, the outer tube standing in for it): the end goes at most that far along
+    # the end tangent this iteration
+    s_centre = min(s_centre, r_lumen)
     centre = e + s_centre * t
     return _trim_or_extend(q, e, t, centre, spacing)
 
