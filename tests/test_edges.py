@@ -63,8 +63,9 @@ def test_dim_stretch_moves_to_the_dim_tissue_edge():
     assert err_off < -0.02
     measured = [v for v in rep["basal_dim_offset_um"] if v is not None]
     assert rep["basal_dim_slices_measured"] >= 6 and len(measured) == image.shape[0]
-    # the dim stretch moved outwards by about the recess (2 um)
-    assert 1.4 < float(np.median(measured)) < 2.2
+    # the dim stretch moved outwards by about the recess (2 um; the step is placed on
+    # the edges of 0.25 um bins)
+    assert 1.4 < float(np.median(measured)) < 2.3
     # the bright stretches: on the true edge too
     yy, xx = np.mgrid[:image.shape[1], :image.shape[2]]
     c = (image.shape[1] - 1) / 2.0
@@ -121,3 +122,52 @@ def test_a_tube_along_the_pixel_diagonal_keeps_its_edges():
     assert abs(g["edges"]["apical_offset_median_um"]) < 0.25
     assert abs(g["lumen_volume_um3"] / s.lumen_volume_um3 - 1) < 0.02
     assert abs(g["wall_volume_um3"] / s.wall_volume_um3 - 1) < 0.025
+
+
+def test_a_dim_dent_deeper_than_the_move_limit_comes_back():
+    """A dim sector whose boundary the sticks left 6 um inside the tube (three times
+    the 2 um limit of the bright edge's move): its step to the background is searched
+    up to ``dim_reach_um`` beyond the boundary and found there (the notch's square
+    corners stay: their nearest boundary is the bright wall beside)."""
+    image, outer, lumen, bright, true_area = _tube(0.06, recess_um=6.0)
+    on, _l, rep = refine_edges(image, outer, lumen, bright=bright, dim_margin_um=3.0, **KW)
+    near, _l, _ = refine_edges(image, outer, lumen, bright=bright, dim_margin_um=3.0,
+                               dim_reach_um=3.0, **KW)
+    z = image.shape[0] // 2
+    err_on, err_near = (_outer_area(m, z) / true_area - 1.0 for m in (on, near))
+    print(f"outer area vs truth: reach 10 um {err_on:+.2%}, reach 3 um {err_near:+.2%}")
+    assert abs(err_on) < 0.025
+    assert err_near < -0.06
+    measured = [v for v in rep["basal_dim_offset_um"] if v is not None]
+    assert len(measured) == image.shape[0] and 5.0 < float(np.median(measured)) < 6.8
+
+
+def test_a_deep_dent_of_background_is_not_filled():
+    """A 6 um dent holding only background: the search 10 um out finds no step."""
+    image, outer, lumen, bright, _ = _tube(0.0, recess_um=6.0)
+    on, _l, rep = refine_edges(image, outer, lumen, bright=bright, dim_margin_um=3.0, **KW)
+    off, _l, _ = refine_edges(image, outer, lumen, bright=bright, dim_margin_um=0.0, **KW)
+    added = int(np.count_nonzero(on & ~off))
+    print(f"added in the background dent: {added} px in {image.shape[0]} slices")
+    assert added <= 5 * image.shape[0]
+
+
+def test_specks_beyond_a_dim_stretch_do_not_pull_its_edge():
+    """Four specks (bright, but not tissue: the despeckled bright mask leaves them out) 7-9
+    um beyond a dim stretch, within the step's search: each bin's median ignores them
+    and the dim stretch moves by its recess, not towards them."""
+    image, outer, lumen, bright, true_area = _tube(0.06, recess_um=2.0)
+    _dz, dy, dx = VOXEL
+    c = (image.shape[1] - 1) / 2.0
+    rng = np.random.default_rng(5)
+    for ang in np.radians(rng.uniform(5.0, 65.0, 4)):
+        r = (R_OUT_UM + rng.uniform(7.0, 9.0)) / dy
+        y, x = int(round(c + r * np.sin(ang))), int(round(c + r * np.cos(ang)))
+        image[:, y - 1:y + 2, x - 1:x + 2] = 0.7
+    # (``bright`` was thresholded before the specks were drawn)
+    on, _l, rep = refine_edges(image, outer, lumen, bright=bright, dim_margin_um=3.0, **KW)
+    measured = [v for v in rep["basal_dim_offset_um"] if v is not None]
+    print("dim offsets:", measured)
+    assert len(measured) >= image.shape[0] - 2 and 1.3 < float(np.median(measured)) < 2.4
+    z = image.shape[0] // 2
+    assert abs(_outer_area(on, z) / true_area - 1.0) < 0.012

@@ -34,11 +34,14 @@ the same indicator field the contours use):
    ``smooth_slices``) and clipped to ``max_shift_um``;
 4. the new mask is ``g > g*`` (its boundary moved by ``-g*``), where the wall is bright;
 5. the outer surface's dim stretches (dim cells on the surface: no bright tissue near the
-   boundary, where steps 1-4 have no evidence) get their own half-way edge, between the
-   dim tissue and the background: steps 1-3 on the pixels farther than ``dim_margin_um``
-   from bright tissue, pooled over ``smooth_slices`` slices, in slices where the dim
-   tissue is measurably brighter than the background (``dim_min_snr``). Where the sticks
-   bridged a dim cell by a chord, the boundary lay 1-1.5 um inside the tube there.
+   boundary, where steps 1-4 have no evidence) get their own edge, between the dim
+   tissue and the background: the step of a two-level fit to the bin medians of the
+   profile of the pixels farther than ``dim_margin_um`` from bright tissue (outside: of
+   those facing such pixels), from ``dim_reach_um`` outside the boundary to
+   ``plateau_um[1]`` inside, pooled over ``smooth_slices`` slices, in slices where the
+   dim tissue is measurably brighter than the background (``dim_min_snr``).
+   Where the sticks bridged a dim cell by a chord, the boundary lay up to a cell's
+   thickness inside the tube there, beyond any window around the boundary.
 
 Because every later product (contours, surfaces, areas, volumes) is computed from the
 moved masks, they all agree with each other. Slices with fewer than ``min_pixels``
@@ -104,18 +107,25 @@ class EdgeParams:
         distance of the boundary (see :func:`edge_offsets`), 1.5 um.
     dim_margin_um : float
         The dim stretches of the outer surface: pixels farther than this from bright
-        tissue (on the dark side: this much farther than the boundary) make their own
-        edge profile, and the boundary where no bright tissue supports it moves to its
-        half-way crossing, um (3; 0 = off: those stretches stay where the sticks left
-        them).
+        tissue (on the dark side: those whose nearest tissue-side pixel is) make their
+        own edge profile, and the boundary where no bright tissue supports it moves to its
+        step (see ``dim_reach_um``), um (3; 0 = off: those stretches stay where the
+        sticks left them).
     dim_apical : bool
         The same for the apical surface (default False: where slices cut the apical
         wall obliquely, the wall's blur from the neighbouring slices passes for dim
         tissue and the lumen shrinks).
     dim_min_snr : float
-        A slice's dim profile counts only when its tissue level exceeds its dark level
-        by this many standard errors of the dark level (6): a dent of background is not
+        A slice's dim step counts only when its inner level exceeds its outer level by
+        this many standard errors of the difference (6): a dent of background is not
         moved.
+    dim_reach_um : float
+        How far beyond the boundary the dim stretches' edge is searched, um (10): the
+        largest outward move there. The sticks bridge a dim cell on the outer surface by
+        a chord, so the boundary can lie a whole cell (the wall's thickness) inside the
+        tube there; the edge found (a step between the dim tissue and the background)
+        is taken wherever it lies within this reach. Inwards the move stays within
+        ``max_shift_um``.
     """
 
     refine: bool = True
@@ -132,6 +142,7 @@ class EdgeParams:
     dim_margin_um: float = 3.0
     dim_apical: bool = False
     dim_min_snr: float = 6.0
+    dim_reach_um: float = 10.0
 
     def __post_init__(self):
         object.__setattr__(self, "plateau_um", tuple(float(v) for v in self.plateau_um))
@@ -141,6 +152,7 @@ class EdgeParams:
         check_positive("EdgeParams", "lumen_opening_um", self.lumen_opening_um, allow_zero=True)
         check_positive("EdgeParams", "dim_margin_um", self.dim_margin_um, allow_zero=True)
         check_positive("EdgeParams", "dim_min_snr", self.dim_min_snr, allow_zero=True)
+        check_positive("EdgeParams", "dim_reach_um", self.dim_reach_um)
 
 
 def _check(func, band_um, plateau_um, bin_um, smooth_slices, max_shift_um, min_pixels):
@@ -225,7 +237,7 @@ def _bright_distance(bright, voxel_size_um, workers=1):
     return d_b, has
 
 
-def _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside, min_snr=0.0):
+def _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside):
     """Position of the step equivalent to one slice's edge profile (um, NaN if none).
 
     The profile is normalised between the dark and tissue levels (medians of the pixels
@@ -254,11 +266,6 @@ def _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside, min_snr
         tissue, dark = np.median(vals[in_t]), np.median(vals[in_d])
         if not tissue > dark:
             return np.nan
-        if min_snr > 0:
-            dv = vals[in_d]
-            sd = 1.4826 * float(np.median(np.abs(dv - dark)))
-            if tissue - dark < min_snr * sd / np.sqrt(min(in_t.sum(), in_d.sum())):
-                return np.nan
         u = np.clip((vals - dark) / (tissue - dark), -0.5, 1.5)
         tot = np.bincount(bins, weights=u, minlength=n_bins)
         mean = np.interp(centres, centres[full], tot[full] / cnt[full])
@@ -339,17 +346,9 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
 
 
 def _offsets(img, m, g, near_bright, *, voxel_size_um, tissue_inside, band_um, plateau_um,
-             bin_um, min_pixels, support_um, workers=1, dim_margin_um=None, min_snr=0.0,
-             pool_slices=1):
+             bin_um, min_pixels, support_um, workers=1):
     """:func:`edge_offsets` given the signed distance ``g`` and the distance to the
-    bright tissue (:func:`_bright_distance`, or None).
-
-    With ``dim_margin_um`` (and ``near_bright``) the profile is that of the boundary's
-    dim stretches instead: tissue-side pixels farther than ``dim_margin_um`` from bright
-    tissue, dark-side ones whose nearest bright pixel is more than that beyond the
-    boundary; a slice is measured only where the tissue level exceeds the dark one by
-    ``min_snr`` standard errors of the dark level. The profile of slice ``z`` pools the
-    pixels of the ``pool_slices`` (odd) slices around it."""
+    bright tissue (:func:`_bright_distance`, or None)."""
     voxel = voxel_size_um
     n_bins = int(np.ceil(2 * band_um / bin_um))
     centres = -band_um + (np.arange(n_bins) + 0.5) * bin_um
@@ -386,15 +385,96 @@ def _offsets(img, m, g, near_bright, *, voxel_size_um, tissue_inside, band_um, p
                 return
             d_b = near_bright[0][z]
             t_side = gz > 0 if tissue_inside else gz < 0
-            if dim_margin_um is None:
-                sel &= np.where(t_side, d_b <= support_um, d_b <= np.abs(gz) + support_um)
-            else:
-                sel &= np.where(t_side, d_b > dim_margin_um, d_b > np.abs(gz) + dim_margin_um)
+            sel &= np.where(t_side, d_b <= support_um, d_b <= np.abs(gz) + support_um)
         vals = img[z][sel].astype(np.float64)
         bins = np.clip(((gz[sel] + band_um) / bin_um).astype(np.int64), 0, n_bins - 1)
         picked[z] = (vals, bins)
 
+    def measure(z):
+        if picked[z] is None or picked[z][0].size < min_pixels:
+            return
+        vals, bins = picked[z]
+        offsets[z] = _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside)
+
+    per_slice(select, nz, workers)
+    per_slice(measure, nz, workers)
+    return offsets, counts
+
+
+def _dim_zone(tissue, near_bright, dim_margin_um, voxel_size_um, workers=1):
+    """The dim stretches' pixels: on the tissue side, those farther than
+    ``dim_margin_um`` from bright tissue; on the dark side, those whose nearest
+    tissue-side pixel is (they face a dim stretch, however short). False in slices
+    without bright tissue."""
+    from scipy import ndimage as ndi
+
+    _dz, dy, dx = voxel_size_um
+    d_b, has = near_bright
+    zone = np.zeros(tissue.shape, bool)
+    todo = np.flatnonzero(has)
+
+    def plane(i):
+        z = todo[i]
+        t = tissue[z]
+        if not t.any() or t.all():
+            return
+        far = d_b[z] > dim_margin_um
+        iy, ix = ndi.distance_transform_edt(~t, sampling=(dy, dx), return_distances=False,
+                                            return_indices=True)
+        zone[z] = np.where(t, far, far[iy, ix])
+
+    per_slice(plane, len(todo), workers)
+    return zone
+
+
+def _dim_step_offsets(img, m, g, zone, *, voxel_size_um, reach_um, inside_um, min_snr,
+                      min_pixels, pool_slices, bin_um=0.25, exclude=None, workers=1):
+    """Per-slice offset (um, NaN where none) of the outer surface's dim stretches, found
+    as the step of a two-level fit to their profile.
+
+    The profile is that of the dim stretches' pixels (``zone``, :func:`_dim_zone`; ``g``
+    positive on the tissue side), from ``reach_um`` outside the boundary to
+    ``inside_um`` inside it, pooled over ``pool_slices`` slices. The
+    boundary runs there on no evidence (the sticks bridged the dim cells by chords), so
+    the dim tissue may reach several um beyond it: no window around the boundary holds
+    both its levels. The step is put where splitting the profile's bins into an inner
+    and an outer level explains the most of their variance (each bin one value, so the
+    many background pixels far out do not outweigh the few near the boundary), and
+    counts when the inner level exceeds the outer by ``min_snr`` standard errors of
+    the difference (the outer pixels' robust spread). Pixels of ``exclude`` (the lumen,
+    for the outer surface: behind a thin wall it is within reach) are left out.
+    """
+    dz, dy, dx = voxel_size_um
+    nz = m.shape[0]
+    n_bins = int(np.ceil((reach_um + inside_um) / bin_um))
+    offsets = np.full(nz, np.nan)
+    picked = [None] * nz
+
+    def select(z):
+        plane = m[z]
+        if not zone[z].any() or not plane.any() or plane.all():
+            return
+        gz = g[z]
+        sel = (gz > -reach_um) & (gz < inside_um)
+        if plane[0].any() or plane[-1].any() or plane[:, 0].any() or plane[:, -1].any():
+            # the image sides the mask reaches are left out (as for the profile)
+            edge = int(np.ceil(reach_um / min(dy, dx))) + 2
+            for side, touched in ((np.s_[:edge, :], plane[0].any()),
+                                  (np.s_[-edge:, :], plane[-1].any()),
+                                  (np.s_[:, :edge], plane[:, 0].any()),
+                                  (np.s_[:, -edge:], plane[:, -1].any())):
+                if touched:
+                    sel[side] = False
+        sel &= zone[z]
+        if exclude is not None:
+            sel &= ~exclude[z]
+        if not sel.any():
+            return
+        picked[z] = (img[z][sel].astype(np.float64),
+                     np.clip(((gz[sel] + reach_um) / bin_um).astype(np.int64), 0, n_bins - 1))
+
     h = int(pool_slices) // 2
+    centres = -reach_um + (np.arange(n_bins) + 0.5) * bin_um
 
     def measure(z):
         if picked[z] is None:
@@ -405,12 +485,39 @@ def _offsets(img, m, g, near_bright, *, voxel_size_um, tissue_inside, band_um, p
         if vals.size < min_pixels:
             return
         bins = np.concatenate([p[1] for p in parts])
-        offsets[z] = _equivalent_step(vals, bins, centres, n_bins, lo, hi, tissue_inside,
-                                      min_snr=min_snr)
+        cnt = np.bincount(bins, minlength=n_bins)
+        full = cnt >= max(3.0, _MIN_BIN_SHARE * cnt.sum() / n_bins)
+        if np.count_nonzero(full) < 8:
+            return
+        # each bin's median (a speck, not bright tissue after despeckling, holds a few
+        # pixels of a bin and must not raise its level)
+        order = np.lexsort((vals, bins))
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        mean = vals[order][(start + (cnt - 1) // 2)[full]]
+        c = centres[full]
+        # the split of the bins (outer | inner) with the least within-level variance
+        k = np.arange(2, mean.size - 1)  # at least 2 bins on either side
+        cs, cs2 = np.cumsum(mean), np.cumsum(mean**2)
+        n_out, n_in = k, mean.size - k
+        s_out, s_in = cs[k - 1], cs[-1] - cs[k - 1]
+        sse = (cs2[-1] - s_out**2 / n_out - s_in**2 / n_in)
+        best = int(k[np.argmin(sse)])
+        if c[best] - c[best - 1] > 1.0:
+            return  # no pixels where the step would be: no evidence of its place
+        at = 0.5 * (c[best - 1] + c[best])
+        inner, outer = vals[bins >= np.searchsorted(centres, at)], \
+            vals[bins < np.searchsorted(centres, at)]
+        if inner.size < 20 or outer.size < 20:
+            return
+        lev_in, lev_out = float(np.median(inner)), float(np.median(outer))
+        sd = 1.4826 * float(np.median(np.abs(outer - lev_out)))
+        se = sd * np.sqrt(1.0 / inner.size + 1.0 / outer.size)
+        if lev_in - lev_out > min_snr * max(se, 1e-12):
+            offsets[z] = at
 
     per_slice(select, nz, workers)
     per_slice(measure, nz, workers)
-    return offsets, counts
+    return offsets
 
 
 def _smooth_offsets(offsets, smooth_slices, max_shift_um, fill=True):
@@ -463,7 +570,7 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
                  plateau_um=(2.5, 5.0), bin_um=0.1, smooth_slices=5, max_shift_um=2.0,
                  min_pixels=300, outer_closing_um=0.0, lumen_opening_um=0.0,
                  opening_fraction=None, bright=None, support_um=1.5, dim_margin_um=0.0,
-                 dim_apical=False, dim_min_snr=6.0, workers=1):
+                 dim_apical=False, dim_min_snr=6.0, dim_reach_um=10.0, workers=1):
     """Move the basal (outer) and apical (lumen) boundaries to the half-way intensity.
 
     Parameters
@@ -482,7 +589,7 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
         Not used here (the caller applies it to ``lumen_opening_um``).
     bright : (Z, Y, X) ndarray of bool, optional
         The thresholded tissue (see :func:`edge_offsets`).
-    support_um, dim_margin_um, dim_apical, dim_min_snr
+    support_um, dim_margin_um, dim_apical, dim_min_snr, dim_reach_um
         As :class:`EdgeParams` (the dim stretches need ``bright``; default off here).
     workers : int
         Threads for the per-slice work (the result does not depend on them).
@@ -537,7 +644,12 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
         if not mask.any():
             new[name] = mask.copy()
             continue
-        g = _signed_distance(mask, voxel, cap, workers)
+        dim_here = (near_bright is not None and dim_margin_um > 0
+                    and (tissue_inside or dim_apical))
+        reach = float(dim_reach_um)
+        g_far = _signed_distance(mask, voxel, max(cap, reach + 1.0) if dim_here else cap,
+                                 workers)
+        g = np.clip(g_far, -cap, cap) if dim_here else g_far
         raw, counts = _offsets(img, mask, g, near_bright, tissue_inside=tissue_inside,
                                support_um=support_um, workers=workers, **kw)
         shift = _smooth_offsets(raw, smooth_slices, max_shift_um)
@@ -546,21 +658,28 @@ def refine_edges(image, outer, lumen, *, voxel_size_um, refine=True, band_um=5.5
             # move the boundary only where the wall is bright (as measured)
             supp = _bright_support(g, near_bright, tissue_inside, support_um, workers)
             kept = mask
-            if dim_margin_um > 0 and (tissue_inside or dim_apical):
-                # the dim stretches: their own half-way edge, between the dim tissue and
-                # the background (slices whose neighbourhood has none measured: kept)
-                raw_d, _ = _offsets(img, mask, g, near_bright, tissue_inside=tissue_inside,
-                                    support_um=support_um, workers=workers,
-                                    dim_margin_um=dim_margin_um, min_snr=dim_min_snr,
-                                    pool_slices=smooth_slices, **kw)
-                shift_d = _smooth_offsets(raw_d, smooth_slices, max_shift_um, fill=False)
+            if dim_here:
+                # the dim stretches: their own edge, the step between the dim tissue and
+                # the background, searched up to ``reach`` um beyond the boundary (slices
+                # whose neighbourhood has none measured: kept)
+                sign = np.float32(1.0 if tissue_inside else -1.0)
+                zone = _dim_zone(mask if tissue_inside else ~mask, near_bright,
+                                 dim_margin_um, voxel, workers)
+                raw_d = _dim_step_offsets(
+                    img, mask, g_far * sign, zone, voxel_size_um=voxel, reach_um=reach,
+                    inside_um=float(plateau_um[1]), min_snr=dim_min_snr,
+                    min_pixels=min_pixels, pool_slices=smooth_slices,
+                    exclude=lum if tissue_inside else ~o, workers=workers)
+                shift_d = np.clip(_smooth_offsets(raw_d, smooth_slices, np.inf, fill=False),
+                                  -reach, max_shift_um) * float(sign)
                 has_d = np.isfinite(shift_d)
                 if has_d.any():
                     kept = mask.copy()
                     zs = np.flatnonzero(has_d)
-                    kept[zs] = np.where(np.abs(g[zs]) < band_um,
-                                        g[zs] > shift_d[zs, None, None].astype(np.float32),
+                    kept[zs] = np.where(np.abs(g_far[zs]) < reach + 0.5,
+                                        g_far[zs] > shift_d[zs, None, None].astype(np.float32),
                                         mask[zs])
+                del zone
                 report[f"{name}_dim_offset_um"] = [
                     round(-float(v), 4) if np.isfinite(v) else None for v in shift_d]
                 report[f"{name}_dim_slices_measured"] = int(np.count_nonzero(np.isfinite(raw_d)))
