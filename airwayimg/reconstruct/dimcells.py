@@ -501,8 +501,9 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
 
     A dim cell against the lumen shows no edge in the threshold mask: the balls of the
     recovery bulge into it, and a window mean straddling the two sees half the cell's
-    contrast, so the skin of the cell beside the lumen (1-2 px) passed for lumen (+1-2 %
-    lumen volume on tubes with 25-30 % dim cells at 1 x 3 um voxels). Here the edge
+    contrast, so the skin of the cell beside the lumen (1-2 px) passed for lumen (2.3-4.7 %
+    of the lumen's voxels on tubes with 26-30 % dim cells at 1 x 3 and 0.8 x 2 um
+    voxels: most of their lumen volume excess). Here the edge
     between the two is placed where the intensity is half-way between the lumen's
     level and the cell's, measured on profiles across the interface pooled over the
     stretch of it around each voxel.
