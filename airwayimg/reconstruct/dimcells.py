@@ -30,9 +30,9 @@ from scipy import ndimage as ndi
 from .._validate import check_positive
 from .distance import ball_closing, ball_opening, distance_inside_um
 
-__all__ = ["DIM_TESTS", "DimCellParams", "above_reference", "dark_window_mean",
-           "dim_above_lumen", "dim_cells_outside", "dim_pockets",
-           "far_from_bright", "median_dim_test"]
+__all__ = ["DIM_TESTS", "DimCellParams", "above_reference", "bright_distance_um",
+           "dark_window_mean", "dim_above_lumen", "dim_cells_outside", "dim_interface",
+           "dim_pockets", "far_from_bright", "median_dim_test"]
 
 #: Choices of ``LumenParams.dim_test``: the dark-voxel window mean against its local
 #: noise (default), the 5 x 5 in-plane median, or the window mean against the lumen's
@@ -50,6 +50,12 @@ DIM_BLOB_UM = 1.5
 Z_BLUR_RATIO = 2.0
 #: Half-width (um) of the in-plane window of the local mean.
 DIM_WINDOW_UM = 3.0
+#: :func:`dim_interface`: voxels this close (um) to bright tissue are not averaged (the
+#: blur there depends on the neighbour's own brightness).
+INTERFACE_NEAR_UM = 1.0
+#: Bins (um) of the core lumen's rise with the distance from bright tissue.
+PROFILE_BIN_UM = 0.25
+_PROFILE_MIN = 50
 #: The exterior reference: dark voxels this far (um) beyond the closed outer region.
 _SHELL_UM = 10.0
 
@@ -100,14 +106,29 @@ def median_dim_test(image, lumen, k):
     return med > level + k * max(spread, 1e-6)
 
 
-def far_from_bright(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
-    """Voxels more than ``DIM_MARGIN_UM`` from every ``bright`` voxel, z distances
-    divided by ``Z_BLUR_RATIO`` (the blur of a bright wall above or below reaches
-    farther than beside it)."""
+def bright_distance_um(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
+    """Distance (um) of each voxel from the nearest ``bright`` voxel, z distances divided
+    by ``Z_BLUR_RATIO`` (the blur of a bright wall above or below reaches farther than
+    beside it), capped at ``DIM_MARGIN_UM + 1``; 0 on bright voxels.
+
+    Examples
+    --------
+    >>> b = np.zeros((5, 1, 9), bool); b[2, 0, 0] = True
+    >>> d = bright_distance_um(b, voxel_size_um=(2.0, 1.0, 1.0))
+    >>> float(d[2, 0, 0]), float(d[2, 0, 2]), float(d[3, 0, 0]), float(d[2, 0, 8])
+    (0.0, 2.0, 1.0, 3.0)
+    """
     dz, dy, dx = (float(v) for v in voxel_size_um)
     return distance_inside_um(~np.asarray(bright, dtype=bool),
                               voxel_size_um=(dz / Z_BLUR_RATIO, dy, dx),
-                              cap_um=DIM_MARGIN_UM + 1.0, workers=workers) > DIM_MARGIN_UM
+                              cap_um=DIM_MARGIN_UM + 1.0, workers=workers)
+
+
+def far_from_bright(bright, *, voxel_size_um, workers: int = 1) -> np.ndarray:
+    """Voxels more than ``DIM_MARGIN_UM`` from every ``bright`` voxel
+    (:func:`bright_distance_um`)."""
+    return bright_distance_um(bright, voxel_size_um=voxel_size_um,
+                              workers=workers) > DIM_MARGIN_UM
 
 
 def dark_window_mean(image, weights, *, voxel_size_um):
@@ -289,10 +310,11 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
         extra2 = max(s2 - se2, 0.0)
     del mean, mean2, wfill, judged
     sel = (lab > 0) & np.asarray(far, dtype=bool) & np.isfinite(level)
+    vals = img[sel]
     li = lab[sel]
     cnt = np.bincount(li, minlength=n + 1).astype(float)
-    tot = np.bincount(li, weights=img[sel], minlength=n + 1)
-    tot2 = np.bincount(li, weights=img[sel].astype(np.float64) ** 2, minlength=n + 1)
+    tot = np.bincount(li, weights=vals, minlength=n + 1)
+    tot2 = np.bincount(li, weights=vals.astype(np.float64) ** 2, minlength=n + 1)
     lev = np.bincount(li, weights=level[sel], minlength=n + 1)
     ok = cnt >= max(int(min_voxels), 2)
     c = np.maximum(cnt, 1.0)
@@ -302,6 +324,32 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
     out = ok & (m - lev / c > k * dev)
     out[0] = False
     return out
+
+
+def _blur_rise(image, level, near_um, core):
+    """The rise of the core lumen above its level with the distance from bright tissue.
+
+    Returns a function of the distance (um): the median of ``image - level`` over the
+    ``core`` voxels in each bin of ``PROFILE_BIN_UM`` between ``INTERFACE_NEAR_UM`` and
+    ``DIM_MARGIN_UM`` (a bin holding fewer than ``_PROFILE_MIN`` voxels takes the value
+    of the bin beyond it), 0 beyond ``DIM_MARGIN_UM``.
+    """
+    edges = np.arange(INTERFACE_NEAR_UM, DIM_MARGIN_UM + 1e-6, PROFILE_BIN_UM)
+    nb = len(edges) - 1
+    sel = core & (near_um > INTERFACE_NEAR_UM) & (near_um <= DIM_MARGIN_UM) & np.isfinite(level)
+    d = near_um[sel]
+    r = image[sel] - level[sel]
+    b = np.clip(np.searchsorted(edges, d, side="left") - 1, 0, nb - 1)
+    rise = np.zeros(nb + 1, np.float32)  # the last entry: beyond DIM_MARGIN_UM
+    for i in range(nb - 1, -1, -1):
+        ri = r[b == i]
+        rise[i] = float(np.median(ri)) if ri.size >= _PROFILE_MIN else rise[i + 1]
+
+    def at(dist):
+        i = np.clip(np.searchsorted(edges, dist, side="left") - 1, 0, nb - 1)
+        return np.where(dist > DIM_MARGIN_UM, np.float32(0), rise[i])
+
+    return at
 
 
 def window_half(voxel_size_um):
@@ -437,3 +485,172 @@ def dim_cells_outside(outer, *, image, bright, voxel_size_um, outer_reach_um=20.
     keep[np.unique(labels[touch])] = True
     keep[0] = False
     return keep[labels]
+
+
+#: :func:`dim_interface`: the lumen side of a dim interface is judged this deep, px.
+INTERFACE_DEPTH_PX = 3
+#: :func:`dim_interface`: the stretch of an interface pooled around each voxel: this
+#: wide in-plane (um, about a cell) and ``INTERFACE_SLICES`` slices deep.
+INTERFACE_WINDOW_UM = 18.0
+INTERFACE_SLICES = 5
+
+
+def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
+                  min_voxels: int = 10) -> np.ndarray:
+    """The voxels of the recovered lumen that belong to the dim cells beside it.
+
+    A dim cell against the lumen shows no edge in the threshold mask: the balls of the
+    recovery bulge into it, and a window mean straddling the two sees half the cell's
+    contrast, so the skin of the cell beside the lumen (1-2 px) passed for lumen (2.3-4.7 %
+    of the lumen's voxels on tubes with 26-30 % dim cells at 1 x 3 and 0.8 x 2 um
+    voxels: most of their lumen volume excess). Here the edge
+    between the two is placed where the intensity is half-way between the lumen's
+    level and the cell's, measured on profiles across the interface pooled over the
+    stretch of it around each voxel.
+
+    The unreached dark voxels of the envelope (``dark & ~reached``: dim cells, flagged
+    or not, and lumen the balls did not reach) are the other side. Each voxel within
+    ``INTERFACE_DEPTH_PX`` pixels of the interface, in its slice, has a coordinate
+    across it (its in-plane distance to the other side less half a pixel: negative in
+    the lumen, positive beyond). Voxels closer than ``INTERFACE_NEAR_UM`` to bright
+    tissue are not used; each value is the image less the core lumen's level around it
+    and less the rise the blur gives the core lumen at its distance from bright tissue
+    (the median of the core's values in bins of ``PROFILE_BIN_UM``). Around each voxel
+    (``INTERFACE_WINDOW_UM`` in-plane, ``INTERFACE_SLICES`` slices) the far side's
+    mean ``D`` must exceed the lumen's level by ``k`` deviations of that mean (a dim
+    cell, not lumen the balls missed); then, from the interface into the lumen, each
+    1-px band of coordinates whose mean in the same window exceeds ``D / 2`` is the
+    cell's, up to the first that does not.
+
+    Parameters
+    ----------
+    reached : (Z, Y, X) ndarray of bool
+        The recovered lumen.
+    dark : (Z, Y, X) ndarray of bool
+        The dark voxels of the envelope (the lumen, dim cells).
+    image : (Z, Y, X) ndarray
+        Background-flattened stack.
+    near_um : (Z, Y, X) ndarray of float
+        Distance from bright tissue (:func:`bright_distance_um`).
+    core : (Z, Y, X) ndarray of bool
+        The lumen no dim cell can be (its level is the reference).
+    k : float
+        Deviations.
+    voxel_size_um : tuple of 3 float
+        ``(dz, dy, dx)`` in um.
+    min_voxels : int
+        A window needs this many voxels beyond the interface and in each band.
+
+    Returns
+    -------
+    (Z, Y, X) ndarray of bool
+        Voxels of ``reached`` to take out of the lumen (empty when none).
+
+    Examples
+    --------
+    A lumen (level 0) beside a dim cell 0.04 above it (noise 0.04) into which the
+    lumen reaches 2 px too far: those 2 px go back to the cell, none beyond.
+
+    >>> rng = np.random.default_rng(2)
+    >>> img = rng.normal(0, 0.04, (4, 40, 60)).astype(np.float32)
+    >>> img[:, :, 30:] += 0.04                                    # the cell: x >= 30
+    >>> reached = np.zeros(img.shape, bool); reached[:, :, :32] = True
+    >>> dark = np.ones(img.shape, bool)
+    >>> near = np.full(img.shape, 3.0, np.float32)
+    >>> core = np.zeros(img.shape, bool); core[:, :, :28] = True
+    >>> out = dim_interface(reached, dark, img, near, core, 2.5,
+    ...                     voxel_size_um=(2.0, 1.0, 1.0))
+    >>> bool(out[:, :, 30:32].mean() > 0.9), int(out[:, :, :30].sum())
+    (True, 0)
+    """
+    r = np.asarray(reached, dtype=bool)
+    beyond = np.asarray(dark, dtype=bool) & ~r
+    out = np.zeros(r.shape, bool)
+    if not beyond.any() or not r.any():
+        return out
+    _dz, dy, dx = (float(v) for v in voxel_size_um)
+    px = float(np.sqrt(dy * dx))
+    img = np.asarray(image, dtype=np.float32)
+    near = np.asarray(near_um, dtype=np.float32)
+    ref = np.asarray(core, dtype=bool) & (near > DIM_MARGIN_UM)
+    if np.count_nonzero(ref) < 100:
+        return out
+    # the level of the core lumen around each voxel and the blur's rise near bright tissue
+    half = window_half(voxel_size_um)
+    size = (1, 6 * half[1] + 1, 6 * half[2] + 1)
+    w = ref.astype(np.float32)
+    num = ndi.uniform_filter(img * w, size=size, mode="nearest")
+    fill = ndi.uniform_filter(w, size=size, mode="nearest")
+    level = np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.nan)
+    del num, fill, w
+    rise = _blur_rise(img, level, near, np.asarray(core, dtype=bool))
+    # in-plane coordinates across the interface
+    depth = INTERFACE_DEPTH_PX
+    coord = np.full(r.shape, np.nan, np.float32)
+    for z in range(r.shape[0]):
+        if not beyond[z].any() or not r[z].any():
+            continue
+        d_l = ndi.distance_transform_edt(~beyond[z], sampling=(dy, dx))
+        d_c = ndi.distance_transform_edt(~r[z], sampling=(dy, dx))
+        lum_side = r[z] & (d_l <= depth * px + 1e-6)
+        far_side = beyond[z] & (d_c <= depth * px + 1e-6)
+        coord[z][lum_side] = -(d_l[lum_side] / px - 0.5)
+        coord[z][far_side] = d_c[far_side] / px - 0.5
+    use = np.isfinite(coord) & (near > INTERFACE_NEAR_UM) & np.isfinite(level)
+    if not use.any():
+        return out
+    value = np.where(use, img - level - rise(np.where(use, near, 0)), 0).astype(np.float32)
+    coord = np.where(use, coord, np.nan)
+    del level
+    wy, wx = (max(3, 2 * int(round(INTERFACE_WINDOW_UM / 2 / s)) + 1) for s in (dy, dx))
+    size = (INTERFACE_SLICES, wy, wx)
+    # in chunks of slices (overlapping by half a window): the pooled sums of a whole box
+    # would hold a dozen float arrays of its size at once
+    hz = INTERFACE_SLICES // 2
+    n_z = r.shape[0]
+    for z0 in range(0, n_z, _CHUNK_SLICES):
+        z1 = min(z0 + _CHUNK_SLICES, n_z)
+        lo, hi = max(z0 - hz, 0), min(z1 + hz, n_z)
+        part = _interface_bands(r[lo:hi], coord[lo:hi], value[lo:hi], size, k, min_voxels,
+                                depth)
+        out[z0:z1] = part[z0 - lo : z1 - lo]
+    return out & r
+
+
+_CHUNK_SLICES = 16
+
+
+def _interface_bands(reached, coord, value, size, k, min_voxels, depth):
+    """:func:`dim_interface`'s pooled test on a chunk of slices (see there)."""
+    n_window = float(np.prod(size))
+
+    def pooled(sel):
+        """Count and mean (and mean square) of ``value`` over ``sel`` in each window."""
+        f = sel.astype(np.float32)
+        cnt = ndi.uniform_filter(f, size=size, mode="constant") * np.float32(n_window)
+        c = np.maximum(cnt, np.float32(1))
+        s1 = ndi.uniform_filter(value * f, size=size, mode="constant") * np.float32(n_window)
+        s1 /= c
+        s2 = ndi.uniform_filter(value * value * f, size=size, mode="constant")
+        s2 *= np.float32(n_window)
+        s2 /= c
+        return cnt, s1, s2
+
+    out = np.zeros(reached.shape, bool)
+    cnt_c, m_c, m2_c = pooled(coord > 0)
+    var_c = np.maximum(m2_c - m_c * m_c, np.float32(0))
+    del m2_c
+    cont = reached & (cnt_c >= min_voxels)
+    cont &= m_c > np.float32(k) * np.sqrt(var_c / np.maximum(cnt_c, np.float32(1)))
+    del var_c, cnt_c
+    if not cont.any():
+        return out
+    # from the interface into the lumen: the 1-px bands above half the far side's mean
+    half_c = np.float32(0.5) * m_c
+    del m_c
+    for b in range(depth):
+        band = (coord <= -b) & (coord > -(b + 1))
+        cnt_b, m_b, _ = pooled(band)
+        cont &= (cnt_b >= min_voxels) & (m_b > half_c)
+        out |= band & cont
+    return out
