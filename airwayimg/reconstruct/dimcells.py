@@ -288,12 +288,7 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
         return out
     # the lumen's level around each voxel, from the core far from bright tissue
     half = window_half(voxel_size_um)
-    size = (1, 6 * half[1] + 1, 6 * half[2] + 1)
-    w = ref.astype(np.float32)
-    num = ndi.uniform_filter(img * w, size=size, mode="nearest")
-    fill = ndi.uniform_filter(w, size=size, mode="nearest")
-    level = np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.nan)
-    del num, w
+    level = core_level(img, ref, voxel_size_um=voxel_size_um)
     # noise and window-scale spread of the core
     mean, wfill = dark_window_mean(img, ref, voxel_size_um=voxel_size_um)
     mean2, _ = dark_window_mean(img * img, ref, voxel_size_um=voxel_size_um)
@@ -324,6 +319,44 @@ def dim_pockets(image, labels, far, core, k, *, voxel_size_um, min_voxels=20):
     out = ok & (m - lev / c > k * dev)
     out[0] = False
     return out
+
+
+def core_level(image, reference, *, voxel_size_um) -> np.ndarray:
+    """The mean of ``image`` over the ``reference`` voxels around each voxel, in-plane.
+
+    The window spans three dark windows each way in y and x (``6 h + 1`` pixels,
+    ``h`` from :func:`window_half`) and one slice in z, so the level follows a
+    background that changes across the field without mixing slices.
+
+    Parameters
+    ----------
+    image : ndarray, float (Z, Y, X)
+        Intensities (image units).
+    reference : ndarray, bool (Z, Y, X)
+        The voxels whose level is wanted (e.g. the core lumen far from bright tissue).
+    voxel_size_um : tuple of float
+        (z, y, x) voxel size (um).
+
+    Returns
+    -------
+    ndarray, float32 (Z, Y, X)
+        The local mean (image units); NaN where no reference voxel lies in the window.
+
+    Examples
+    --------
+    >>> img = np.zeros((1, 40, 40), np.float32); img[:, :, 20:] = 2.0
+    >>> ref = np.zeros(img.shape, bool); ref[:, :, :10] = True
+    >>> lev = core_level(img, ref, voxel_size_um=(2.0, 0.8, 0.8))
+    >>> float(lev[0, 20, 5]), bool(np.isnan(lev[0, 20, 39]))
+    (0.0, True)
+    """
+    half = window_half(voxel_size_um)
+    size = (1, 6 * half[1] + 1, 6 * half[2] + 1)
+    w = np.asarray(reference, dtype=bool).astype(np.float32)
+    img = np.asarray(image, dtype=np.float32)
+    num = ndi.uniform_filter(img * w, size=size, mode="nearest")
+    fill = ndi.uniform_filter(w, size=size, mode="nearest")
+    return np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.nan)
 
 
 def _blur_rise(image, level, near_um, core):
@@ -576,13 +609,7 @@ def dim_interface(reached, dark, image, near_um, core, k, *, voxel_size_um,
     if np.count_nonzero(ref) < 100:
         return out
     # the level of the core lumen around each voxel and the blur's rise near bright tissue
-    half = window_half(voxel_size_um)
-    size = (1, 6 * half[1] + 1, 6 * half[2] + 1)
-    w = ref.astype(np.float32)
-    num = ndi.uniform_filter(img * w, size=size, mode="nearest")
-    fill = ndi.uniform_filter(w, size=size, mode="nearest")
-    level = np.where(fill > 1e-3, num / np.maximum(fill, np.float32(1e-3)), np.nan)
-    del num, fill, w
+    level = core_level(img, ref, voxel_size_um=voxel_size_um)
     rise = _blur_rise(img, level, near, np.asarray(core, dtype=bool))
     # in-plane coordinates across the interface
     depth = INTERFACE_DEPTH_PX

@@ -345,6 +345,16 @@ def edge_offsets(image, mask, *, voxel_size_um, tissue_inside: bool, band_um=5.5
                     min_pixels=min_pixels, support_um=support_um)
 
 
+def _drop_touched_sides(sel, plane, edge_px):
+    """Clear, in place, ``sel`` within ``edge_px`` of each image side ``plane`` reaches."""
+    for side, touched in ((np.s_[:edge_px, :], plane[0].any()),
+                          (np.s_[-edge_px:, :], plane[-1].any()),
+                          (np.s_[:, :edge_px], plane[:, 0].any()),
+                          (np.s_[:, -edge_px:], plane[:, -1].any())):
+        if touched:
+            sel[side] = False
+
+
 def _offsets(img, m, g, near_bright, *, voxel_size_um, tissue_inside, band_um, plateau_um,
              bin_um, min_pixels, support_um, workers=1):
     """:func:`edge_offsets` given the signed distance ``g`` and the distance to the
@@ -370,12 +380,7 @@ def _offsets(img, m, g, near_bright, *, voxel_size_um, tissue_inside, band_um, p
             return
         gz = g[z]
         sel = np.abs(gz) < band_um
-        for side, touched in ((np.s_[:edge, :], plane[0].any()),
-                              (np.s_[-edge:, :], plane[-1].any()),
-                              (np.s_[:, :edge], plane[:, 0].any()),
-                              (np.s_[:, -edge:], plane[:, -1].any())):
-            if touched:
-                sel[side] = False
+        _drop_touched_sides(sel, plane, edge)
         n = int(np.count_nonzero(sel))
         counts[z] = n
         if n < min_pixels:
@@ -456,15 +461,8 @@ def _dim_step_offsets(img, m, g, zone, *, voxel_size_um, reach_um, inside_um, mi
             return
         gz = g[z]
         sel = (gz > -reach_um) & (gz < inside_um)
-        if plane[0].any() or plane[-1].any() or plane[:, 0].any() or plane[:, -1].any():
-            # the image sides the mask reaches are left out (as for the profile)
-            edge = int(np.ceil(reach_um / min(dy, dx))) + 2
-            for side, touched in ((np.s_[:edge, :], plane[0].any()),
-                                  (np.s_[-edge:, :], plane[-1].any()),
-                                  (np.s_[:, :edge], plane[:, 0].any()),
-                                  (np.s_[:, -edge:], plane[:, -1].any())):
-                if touched:
-                    sel[side] = False
+        # the image sides the mask reaches are left out (as for the profile)
+        _drop_touched_sides(sel, plane, int(np.ceil(reach_um / min(dy, dx))) + 2)
         sel &= zone[z]
         if exclude is not None:
             sel &= ~exclude[z]
