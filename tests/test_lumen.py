@@ -94,23 +94,33 @@ def test_bad_parameters():
         restore_lumen(np.zeros(5, bool), thresholded=np.zeros(5, bool), sticks=np.zeros(5, bool))
 
 
-def _tube_with_dim_patch(seed=0, excess=0.03, noise=0.05):
-    """A tube along x (2 x 1 x 1 um voxels, lumen radius 14 um, wall 10 um) whose lumen
-    the sticks filled above and below 8 um from its centre, and a patch of dim cells
-    (16 x 14 um, the wall's whole depth) on the lumen's top: brighter than the lumen by
-    ``excess`` under gaussian noise of ``noise`` (the wall is 0.6)."""
-    z, y, x = np.mgrid[0:26, 0:64, 0:48]
-    zu, yu = z * 2.0 - 25.0, y - 31.5
+def _tube_with_dim_cells(dim_region, *, shape, dz_um, seed, excess, noise):
+    """A tube along x (dz x 1 x 1 um voxels, lumen radius 14 um, wall 10 um, centred in
+    the (Z, Y, X) field ``shape``) whose lumen the sticks filled above and below 8 um from
+    its centre; the wall voxels where ``dim_region(zu, yu, x)`` holds (um from the axis,
+    x in voxels) are dim cells brighter than the lumen by ``excess`` under gaussian noise
+    of ``noise`` (the wall is 0.6). Returns (lumen, dim, classified, tissue, bright wall,
+    image)."""
+    z, y, x = np.mgrid[0:shape[0], 0:shape[1], 0:shape[2]]
+    zu, yu = z * dz_um - (shape[0] - 1) * dz_um / 2.0, y - (shape[1] - 1) / 2.0
     r = np.hypot(zu, yu)
     lumen = r < 14
     wall = (r >= 14) & (r < 24)
-    dim = wall & (zu > 0) & (np.abs(yu) < 7) & (x >= 16) & (x < 32)
+    dim = wall & dim_region(zu, yu, x)
     rng = np.random.default_rng(seed)
     image = np.where(wall, 0.6, 0.0) + rng.normal(0, noise, lumen.shape)
     image[dim] = excess + rng.normal(0, noise, int(dim.sum()))
     classified = lumen & (np.abs(zu) < 8)
     tissue = (wall | lumen) & ~classified
     return lumen, dim, classified, tissue, wall & ~dim, image.astype(np.float32)
+
+
+def _tube_with_dim_patch(seed=0, excess=0.03, noise=0.05):
+    """2 x 1 x 1 um voxels; a patch of dim cells (16 x 14 um, the wall's whole depth) on
+    the lumen's top."""
+    return _tube_with_dim_cells(
+        lambda zu, yu, x: (zu > 0) & (np.abs(yu) < 7) & (x >= 16) & (x < 32),
+        shape=(26, 64, 48), dz_um=2.0, seed=seed, excess=excess, noise=noise)
 
 
 def test_dim_cells_wider_than_the_ball_stay_tissue():
@@ -191,23 +201,11 @@ def test_dim_test_holds_under_photon_noise():
 
 
 def _tube_with_side_cell(seed=0, excess=0.03, noise=0.05):
-    """A tube along x (3 x 1 x 1 um voxels, lumen radius 14 um, wall 10 um) whose lumen
-    the sticks filled above and below 8 um from its centre, with a dim cell (12 um
-    along x, 16 um in z, the wall's whole depth) in its side wall: in the slices across
-    it the cell lies beside the lumen, brighter by ``excess`` under gaussian noise of
-    ``noise`` (the wall is 0.6)."""
-    z, y, x = np.mgrid[0:19, 0:64, 0:60]
-    zu, yu = z * 3.0 - 27.0, y - 31.5
-    r = np.hypot(zu, yu)
-    lumen = r < 14
-    wall = (r >= 14) & (r < 24)
-    dim = wall & (np.abs(zu) < 8) & (yu > 0) & (x >= 20) & (x < 32)
-    rng = np.random.default_rng(seed)
-    image = np.where(wall, 0.6, 0.0) + rng.normal(0, noise, lumen.shape)
-    image[dim] = excess + rng.normal(0, noise, int(dim.sum()))
-    classified = lumen & (np.abs(zu) < 8)
-    tissue = (wall | lumen) & ~classified
-    return lumen, dim, classified, tissue, wall & ~dim, image.astype(np.float32)
+    """3 x 1 x 1 um voxels; a dim cell (12 um along x, 16 um in z, the wall's whole depth)
+    in the side wall: in the slices across it the cell lies beside the lumen."""
+    return _tube_with_dim_cells(
+        lambda zu, yu, x: (np.abs(zu) < 8) & (yu > 0) & (x >= 20) & (x < 32),
+        shape=(19, 64, 60), dz_um=3.0, seed=seed, excess=excess, noise=noise)
 
 
 def test_the_skin_of_a_cell_beside_the_lumen_stays_tissue():
