@@ -655,7 +655,7 @@ def test_is_simple_rejects_reversal_and_revisit():
 
 def test_end_extension_does_not_run_back_along_the_axis():
     """An end whose tangent points back into the tube is not extended through it."""
-    from airwayimg.reconstruct.axis.ends import _close_end, _TipEDT
+    from airwayimg.reconstruct.axis.ends import _close_end
     from airwayimg.reconstruct.axis.sections import _box_um, _Field
 
     p0, p1 = np.array([60.0, 100.0, 39.0]), np.array([330.0, 190.0, 39.0])
@@ -670,7 +670,7 @@ def test_end_extension_does_not_run_back_along_the_axis():
     hook = q[-1] + 2.0 * np.arange(1, 6)[:, None] * (-t + [0.0, 0.0, -0.3])
     q = np.vstack([q, hook])
     radii = np.full(len(q), R_LUMEN)
-    out = _close_end(q, (q, radii), fld, _TipEDT(tube.lumen, VOXEL), box, spacing=2.0,
+    out = _close_end(q, (q, radii), fld, box, spacing=2.0,
                      r_lumen=R_LUMEN, step=min(VOXEL))
     # not extended back through the lumen towards p0 (the old behaviour appended
     # dozens of stations running back along the body, ~100 um)
@@ -679,7 +679,7 @@ def test_end_extension_does_not_run_back_along_the_axis():
         assert polyline_distance(out[len(q):], q[:-10]).min() >= R_LUMEN
     # a regular end is still extended towards the cap centre along the tube, by at most
     # a lumen radius per pass: the stretch to the pole holds no station (no evidence)
-    good = _close_end(q[:-5], (q[:-5], radii[:-5]), fld, _TipEDT(tube.lumen, VOXEL), box,
+    good = _close_end(q[:-5], (q[:-5], radii[:-5]), fld, box,
                       spacing=2.0, r_lumen=R_LUMEN, step=min(VOXEL))
     ahead = (good[-1] - q[-6]) @ t
     assert ahead == pytest.approx(R_LUMEN, abs=0.5)
@@ -688,7 +688,7 @@ def test_end_extension_does_not_run_back_along_the_axis():
     near = q[-6] + (np.linalg.norm(p1 - q[-6]) - 0.5 * R_LUMEN) * t
     end = np.vstack([q[:-5], near])
     closed = _close_end(end, (end, np.full(len(end), R_LUMEN)), fld,
-                        _TipEDT(tube.lumen, VOXEL), box, spacing=2.0, r_lumen=R_LUMEN,
+                        box, spacing=2.0, r_lumen=R_LUMEN,
                         step=min(VOXEL))
     assert np.linalg.norm(closed[-1] - p1) <= 1.0
 
@@ -727,7 +727,6 @@ def test_compute_axis_composes_without_mutating_the_minwidth_result(straight):
     from dataclasses import fields
 
     from airwayimg.reconstruct.axis import AxisDiagnostics, refine_axis
-    from airwayimg.reconstruct.axis.ends import _TipEDT
     from airwayimg.reconstruct.axis.sections import _box_um, _Field
 
     tube, _ = straight
@@ -746,7 +745,7 @@ def test_compute_axis_composes_without_mutating_the_minwidth_result(straight):
     shape = tube.lumen.shape
     fld = _Field(tube.lumen, VOXEL, (0, 0, 0), shape, shape)
     r0 = float(np.sqrt(tube.lumen.sum() * np.prod(VOXEL) / (np.pi * 300.0)))
-    ref = refine_axis(mw.points_um, fld, _TipEDT(tube.lumen, VOXEL), _box_um(shape, VOXEL),
+    ref = refine_axis(mw.points_um, fld, _box_um(shape, VOXEL),
                       lumen_radius_um=r0, step_um=min(VOXEL), spacing_um=2.0,
                       smoothing_um=4.0, max_iterations=20, tolerance_um=0.05)
     assert ref.converged
@@ -920,7 +919,7 @@ def _shortened_cap_capsule(cut_um):
 def test_tip_centre_from_the_outer_cap_when_the_lumen_cap_is_short():
     """The lumen caps are 4 um short, the outer caps intact: the axis still ends at the
     cap centres (the outer cap's), where the lumen alone would end ~2 um short."""
-    from airwayimg.reconstruct.axis.ends import _close_end, _TipEDT
+    from airwayimg.reconstruct.axis.ends import _close_end
     from airwayimg.reconstruct.axis.sections import _box_um, _Field
 
     tube, p0, p1 = _shortened_cap_capsule(4.0)
@@ -933,7 +932,7 @@ def test_tip_centre_from_the_outer_cap_when_the_lumen_cap_is_short():
     fld = _Field(tube.lumen, VOXEL, (0, 0, 0), shape, shape)
     q = axis.points_um[:-8]
     radii = np.full(len(q), R_LUMEN)
-    alone = _close_end(q, (q, radii), fld, _TipEDT(tube.lumen, VOXEL), _box_um(shape, VOXEL),
+    alone = _close_end(q, (q, radii), fld, _box_um(shape, VOXEL),
                        spacing=2.0, r_lumen=R_LUMEN, step=min(VOXEL))
     t = (p1 - p0) / np.linalg.norm(p1 - p0)
     assert (alone[-1] - p1) @ t < -1.0

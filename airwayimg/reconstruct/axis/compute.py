@@ -17,7 +17,6 @@ from ..._geometry import arc_length
 from ..._validate import check_choice, check_positive, check_range, check_spacing
 from ...errors import NoLumenError, ParameterError
 from ..types import Axis, AxisTree
-from .ends import _TipEDT
 from .minwidth import MinWidthResult, minwidth_axis
 from .pieces import (
     _MIN_FRACTION,
@@ -369,7 +368,6 @@ def compute_axis(
     f_outer = _Field(outer, voxel, lo, hi, shape, origin=origin, workers=workers)
     box = _box_um(shape, voxel)
     step = min(voxel)
-    edt = _TipEDT(lumen, voxel, origin, shape)
 
     # radius scales for the section grids: volume / length of a cylinder
     pts0 = mw.points_um
@@ -450,7 +448,7 @@ def compute_axis(
         )
         return axis, diagnostics
     if method == "refined":
-        ref = refine_axis(pts0, f_lumen, edt, box, lumen_radius_um=r_lumen, step_um=step,
+        ref = refine_axis(pts0, f_lumen, box, lumen_radius_um=r_lumen, step_um=step,
                           spacing_um=spacing_um, smoothing_um=smoothing_um,
                           max_iterations=max_iterations, tolerance_um=tolerance_um,
                           progress=progress, outer_field=f_outer, outer_radius_um=r_outer)

@@ -23,10 +23,9 @@ carry the end out). See :mod:`airwayimg.reconstruct.axis` for the measured accur
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from ..._geometry import arc_length, polyline_distance, unit_vectors
-from .sections import _cross_sections, _region
+from .sections import _cross_sections
 
 
 def _ray_box_exit(p, t, lo, hi):
@@ -48,46 +47,6 @@ def _end_tangent(q, back_um):
     if t @ (q[-1] - q[j]) < 0:
         t = -t
     return unit_vectors(t)[0]
-
-
-class _TipEDT:
-    """Anisotropic distance transform of the lumen in boxes around the tips (cached).
-
-    ``lumen`` is the stack's mask or a box of it whose first voxel is at ``origin``
-    (z, y, x) in a stack of ``shape`` (default: the box is the stack).
-    """
-
-    def __init__(self, lumen, voxel, origin=(0, 0, 0), shape=None):
-        self.lumen = lumen
-        self.voxel = np.asarray(voxel, float)
-        self.origin = np.asarray(origin, int)
-        self.shape = np.array(lumen.shape if shape is None else shape)
-        self.boxes = []  # (lo, hi, edt)
-
-    def sample(self, xyz, seg_a, seg_b, margin_um):
-        """EDT (um) at (N, 3) points, computed in the box around segment a-b + margin.
-
-        Values up to ``margin_um`` are exact for points on the segment (their nearest
-        background voxel lies inside the box).
-        """
-        shape = self.shape
-        ends = np.array([seg_a, seg_b], float)[:, ::-1] / self.voxel
-        half = np.ceil(margin_um / self.voxel).astype(int) + 2
-        lo = np.clip(np.floor(ends.min(0)).astype(int) - half, 0, shape)
-        hi = np.clip(np.ceil(ends.max(0)).astype(int) + half + 1, 0, shape)
-        for blo, bhi, edt in self.boxes:  # noqa: B007 (edt is used after the break)
-            if np.all(blo <= lo) and np.all(bhi >= hi):
-                break
-        else:
-            # grow the box a little so that later iterations (the pole moving by a
-            # voxel or two) reuse it
-            grow = np.ceil(0.1 * margin_um / self.voxel).astype(int) + 1
-            blo, bhi = np.clip(lo - grow, 0, shape), np.clip(hi + grow, 0, shape)
-            crop = _region(self.lumen, self.origin, blo, bhi)
-            edt = ndimage.distance_transform_edt(crop, sampling=self.voxel)
-            self.boxes.append((blo, bhi, edt))
-        idx = (np.asarray(xyz, float).reshape(-1, 3)[:, ::-1] / self.voxel - blo).T
-        return ndimage.map_coordinates(edt, idx, order=1, mode="nearest")
 
 
 def _ray_pole(val, s):
@@ -205,15 +164,14 @@ def _tangents_at(q, idx):
     return unit_vectors(b - a)[0]
 
 
-def _close_end(q, ok_r, fld, edt, box, *, spacing, r_lumen, step, outer=None,
+def _close_end(q, ok_r, fld, box, *, spacing, r_lumen, step, outer=None,
                r_outer=None):
     """Continue the polyline ``q`` (ending at its last point) to a face or tip centre.
 
     ``ok_r`` = (stations, lumen radii) of the iteration's sections; ``fld`` the lumen
     field; ``box`` the (lo, hi) box of pixel centres, um. ``outer`` (the outer mask's
     field) and ``r_outer`` (its radius scale, um), when given, place a closed tip's
-    centre from the outer (basal) cap as well (see the module docstring). ``edt`` is
-    not used (tips are no longer fitted with a sphere); it is kept for the callers.
+    centre from the outer (basal) cap as well (see the module docstring).
     """
     lo, hi = box
     back = max(2.0 * spacing, min(r_lumen, 0.25 * arc_length(q)[-1]))

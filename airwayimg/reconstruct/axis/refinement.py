@@ -62,7 +62,6 @@ class Refinement:
 def refine_axis(
     start_um,
     lumen_field: _Field,
-    tip_edt,
     box_um,
     *,
     lumen_radius_um: float,
@@ -84,8 +83,6 @@ def refine_axis(
         First guess (the minimal-width axis points), um.
     lumen_field : _Field
         The lumen mask as a sampled field (:class:`.sections._Field`).
-    tip_edt : _TipEDT
-        Distance transform of the lumen around the tips (:class:`.ends._TipEDT`).
     box_um : (lo, hi)
         The box of pixel centres, (x, y, z) um.
     lumen_radius_um : float
@@ -149,9 +146,9 @@ def refine_axis(
         kw = {"spacing": spacing_um, "r_lumen": r_lumen, "step": step}
         if outer_field is not None:
             kw.update(outer=outer_field, r_outer=float(outer_radius_um))
-        q = _close_end(q, cal, lumen_field, tip_edt, box_um, **kw)
+        q = _close_end(q, cal, lumen_field, box_um, **kw)
         if anchor is None:
-            q = _close_end(q[::-1], cal, lumen_field, tip_edt, box_um, **kw)[::-1]
+            q = _close_end(q[::-1], cal, lumen_field, box_um, **kw)[::-1]
         else:
             far = np.linalg.norm(q - anchor, axis=1) >= spacing_um
             if not far.any():  # nothing left beyond the anchor: a stub, stop here

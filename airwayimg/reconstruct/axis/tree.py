@@ -31,7 +31,6 @@ from scipy.spatial import cKDTree
 
 from ..._geometry import arc_length, unit_vectors
 from ..types import Axis, AxisTree
-from .ends import _TipEDT
 from .polyline import _resample, _smooth, _tangents
 from .refinement import refine_axis
 from .sections import _Field, _measure, _region
@@ -267,19 +266,6 @@ class _Partition:
         sub[...] = padded[:shape[0], :shape[1], :shape[2]]
 
 
-class _CropEDT(_TipEDT):
-    """The tip distance transform of a cropped mask, in full-stack coordinates."""
-
-    def __init__(self, sub, lo, voxel):
-        super().__init__(sub, voxel)
-        self.offset_um = np.asarray(lo, float)[::-1] * np.asarray(voxel, float)
-
-    def sample(self, xyz, seg_a, seg_b, margin_um):
-        off = self.offset_um
-        return super().sample(np.asarray(xyz, float) - off, np.asarray(seg_a) - off,
-                              np.asarray(seg_b) - off, margin_um)
-
-
 def _project(points, line):
     """Index of the nearest vertex of ``line`` to each point."""
     return cKDTree(line).query(np.atleast_2d(points), k=1)[1]
@@ -416,7 +402,7 @@ def tree_axis(graph: SkeletonGraph, lumen, outer, *, voxel_size_um, spacing_um, 
                 anchor = par[_project(start[0], par)[0]] if p.anchor_um is None else p.anchor_um
                 start = np.concatenate([anchor[None], start[np.linalg.norm(
                     start - anchor, axis=1) >= spacing_um]])
-            ref = refine_axis(start, fld, _CropEDT(sub, lo, voxel), box_um,
+            ref = refine_axis(start, fld, box_um,
                               lumen_radius_um=p.radius_um, step_um=step, spacing_um=spacing_um,
                               smoothing_um=smoothing_um, max_iterations=max_iterations,
                               tolerance_um=tolerance_um, anchor_start_um=anchor,
